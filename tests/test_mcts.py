@@ -1,0 +1,303 @@
+"""Tests of the batched Dec-MCTS tree search (torchcomm.mcts)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchcomm._mcts_reference import RefGraph, RefTree
+from torchcomm.mcts import Graph, edge_stats, init_tree, path_cost, search, top_candidates
+
+INF = math.inf
+
+
+def random_graph(V, A, D, seed, *, p_none=0.3, dtype=torch.float64):
+    """Random directed graph with dyadic edge lengths (exact sums) and random disks."""
+    g = torch.Generator().manual_seed(seed)
+    succ = torch.randint(0, V, (V, A), generator=g)
+    succ[torch.rand(V, A, generator=g) < p_none] = -1
+    lens = (torch.randint(1, 9, (V, A), generator=g).to(dtype)) / 4
+    lens[succ < 0] = INF
+    cover = torch.rand(V, D, generator=g) < 2.0 / V
+    return Graph(succ, lens, cover)
+
+
+def dyadic_weights(B, D, seed, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randint(0, 9, (B, D), generator=g).to(dtype) / (8 * D) * 4
+
+
+def two_child_graph():
+    succ = torch.tensor([[1, 2], [-1, -1], [-1, -1]])
+    lens = torch.tensor([[1.0, 1.0], [INF, INF], [INF, INF]], dtype=torch.float64)
+    cover = torch.tensor([[False, False], [True, False], [False, True]])
+    return Graph(succ, lens, cover)
+
+
+# --------------------------------------------------------------------------- discounting
+
+
+def test_discounting_matches_hand_computation():
+    g = two_child_graph()
+    gamma = 0.9
+    tree = init_tree(torch.tensor([0]), torch.tensor([1.0], dtype=torch.float64), num_nodes=8, max_depth=2, num_actions=2)
+    # c_p = 0: greedy on the discounted mean, so the selections are known by hand:
+    # u=1 expand A (first untried), u=2 expand B, then A (1 > .5), A (.558 > .5),
+    # B (.5 > .346), B (.789 > .346), B (.480 > .346).
+    weights = [(1.0, 0.0), (1.0, 0.5), (0.2, 0.5), (0.0, 0.5), (0.0, 1.0), (0.0, 0.0), (0.0, 0.25)]
+    chosen = ["A", "B", "A", "A", "B", "B", "B"]
+    for s, w in enumerate(weights):
+        tree = search(tree, g, torch.tensor([w], dtype=torch.float64), 1, gamma=gamma, c_p=0.0, expand="first")
+        n = s + 1
+        hand = {}
+        for child, node in (("A", 1), ("B", 2)):
+            us = [u for u in range(1, n + 1) if chosen[u - 1] == child]
+            rew = [weights[u - 1][0 if child == "A" else 1] for u in us]
+            cnt = sum(gamma ** (n - u) for u in us)
+            tot = sum(gamma ** (n - u) * r for u, r in zip(us, rew))
+            hand[node] = (cnt, tot / cnt if cnt else 0.0, max(us) if us else 0)
+        count, mean = edge_stats(tree, gamma=gamma)
+        assert int(tree.n_visits[0, 0]) == n
+        for node, (cnt, mu, last) in hand.items():
+            if node >= int(tree.num_nodes[0]):
+                continue
+            assert float(count[0, node]) == pytest.approx(cnt, rel=1e-12)
+            assert float(mean[0, node]) == pytest.approx(mu, rel=1e-12)
+            assert int(tree.stamp[0, node]) == last
+    # the stored (lazy) value is exact as of the stamp: B was last updated at u=7
+    assert float(tree.edge_count[0, 2]) == pytest.approx(gamma**5 + gamma**2 + gamma + 1, rel=1e-12)
+    assert float(tree.edge_count[0, 1]) == pytest.approx(gamma**3 + gamma + 1, rel=1e-12)
+    # A was not chosen after u=4: its current count decayed by gamma^(7-4)
+    assert float(count[0, 1]) == pytest.approx(gamma**6 + gamma**4 + gamma**3, rel=1e-12)
+
+
+def test_gamma_one_is_plain_counts():
+    g = two_child_graph()
+    tree = init_tree(torch.tensor([0]), torch.tensor([1.0], dtype=torch.float64), num_nodes=3, max_depth=1, num_actions=2)
+    tree = search(tree, g, torch.tensor([[0.5, 0.25]], dtype=torch.float64), 20, gamma=1.0, expand="first")
+    count, mean = edge_stats(tree, gamma=1.0)
+    assert float(count[0, 1] + count[0, 2]) == 20.0
+    torch.testing.assert_close(mean[0, 1:], torch.tensor([0.5, 0.25], dtype=torch.float64))
+
+
+# --------------------------------------------------------------------------- known optimum
+
+
+def fork_graph():
+    # 0 -> 1, 2, 3; 1 -> 4, 5; 2 -> 6, 7; 3 -> 8; every edge has length 1.
+    succ = torch.full((9, 3), -1)
+    for v, kids in {0: [1, 2, 3], 1: [4, 5], 2: [6, 7], 3: [8]}.items():
+        succ[v, : len(kids)] = torch.tensor(kids)
+    lens = torch.where(succ >= 0, 1.0, INF)
+    cover = torch.zeros(9, 4, dtype=torch.bool)
+    cover[7, 0] = True  # heavy disk down branch 2
+    cover[1, 1] = cover[4, 1] = True
+    cover[3, 2] = cover[8, 2] = True
+    cover[5, 3] = True
+    return Graph(succ, lens, cover), torch.tensor([0.6, 0.2, 0.15, 0.1])
+
+
+def test_best_path_is_top_candidate_in_every_tree():
+    g, w = fork_graph()
+    roots = torch.tensor([0, 0, 0, 0, 1, 2])
+    B = roots.numel()
+    tree = init_tree(roots, torch.full((B,), 2.0), num_nodes=101, max_depth=4, num_actions=3)
+    tree = search(tree, g, w.expand(B, 4).clone(), 100, generator=torch.Generator().manual_seed(1))
+    paths, cover, valid = top_candidates(tree, g, 3)
+    assert bool(valid.all())
+    best = {0: [0, 2, 7], 1: [1, 5], 2: [2, 7]}
+    for b in range(B):
+        want = best[int(roots[b])]
+        assert paths[b, 0, : len(want)].tolist() == want
+        assert bool((paths[b, 0, len(want):] == -1).all())
+        assert cover[b, 0].tolist() == (g.vertex_cover[torch.tensor(want)].any(0)).tolist()
+
+
+# --------------------------------------------------------------------------- budgets and edges
+
+
+def _feasible_from(g, v, cost, depth, budget, max_depth):
+    if depth >= max_depth:
+        return False
+    return bool(((g.succ[v] >= 0) & (cost + g.edge_len[v] <= budget)).any())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_budget_never_exceeded_and_paths_follow_edges(seed):
+    V, A, D, B, S, md = 30, 4, 12, 5, 60, 7
+    g = random_graph(V, A, D, seed)
+    gen = torch.Generator().manual_seed(100 + seed)
+    roots = torch.randint(0, V, (B,), generator=gen)
+    budget = torch.rand(B, generator=gen, dtype=torch.float64) * 6
+    budget[0] = 0.0
+    tree = init_tree(roots, budget, num_nodes=S // 2, max_depth=md, num_actions=A)
+    tree = search(tree, g, torch.rand(B, D, generator=gen, dtype=torch.float64), S, generator=gen)
+    assert bool((tree.cost <= budget[:, None]).all())
+    paths, cover, valid = top_candidates(tree, g, 6)
+    pc = path_cost(paths, g)
+    assert bool((pc[valid] <= budget[:, None].expand_as(pc)[valid]).all())
+    assert bool((paths[~valid] == -1).all())
+    assert bool((paths[..., 0][valid] == roots[:, None].expand_as(valid)[valid]).all())
+    # every stored rollout: starts at the root, passes the node, follows edges, within
+    # budget, and stops only when no feasible action is left (or at max_depth)
+    for b in range(B):
+        for n in range(int(tree.num_nodes[b])):
+            seq = tree.rollout[b, n]
+            L = int((seq >= 0).sum())
+            assert bool((seq[:L] >= 0).all()) and bool((seq[L:] == -1).all())
+            assert int(seq[0]) == int(roots[b]) and int(seq[tree.depth[b, n]]) == int(tree.vertex[b, n])
+            c = float(path_cost(seq, g))
+            assert c <= float(budget[b])
+            if n > 0:
+                assert not _feasible_from(g, int(seq[L - 1]), c, L - 1, float(budget[b]), md)
+    assert bool((tree.num_nodes <= S // 2).all())
+
+
+def test_path_cost_by_hand():
+    g = two_child_graph()
+    paths = torch.tensor([[[0, 1, -1], [0, -1, -1], [1, 0, -1], [-1, -1, -1]]])
+    torch.testing.assert_close(path_cost(paths, g), torch.tensor([[1.0, 0.0, INF, 0.0]], dtype=torch.float64))
+
+
+# --------------------------------------------------------------------------- batch independence
+
+
+def test_batch_independence_with_same_draws():
+    V, A, D, B, S, md = 25, 3, 10, 4, 40, 6
+    g = random_graph(V, A, D, 7)
+    gen = torch.Generator().manual_seed(5)
+    roots = torch.tensor([0, 3, 3, 11])
+    budget = torch.tensor([3.0, 4.0, 4.0, 2.5], dtype=torch.float64)
+    w = torch.rand(B, D, generator=gen, dtype=torch.float64)
+    w[2] = 0.0  # zero weights in one tree must not change the others
+    u = torch.rand(S, B, md + 1, generator=gen, dtype=torch.float64)
+    tree = search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), g, w, S, uniforms=u, c_p=0.5)
+    for b in range(B):
+        alone = search(init_tree(roots[b : b + 1], budget[b : b + 1], num_nodes=S + 1, max_depth=md, num_actions=A),
+                       g, w[b : b + 1], S, uniforms=u[:, b : b + 1], c_p=0.5)
+        for name, x, y in zip(tree._fields, tree, alone):
+            torch.testing.assert_close(x[b : b + 1], y, rtol=0, atol=0, msg=f"field {name}, tree {b}")
+    # changing tree 2's weights leaves the others bit-identical
+    w2 = w.clone()
+    w2[2] = 1.0
+    tree2 = search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), g, w2, S, uniforms=u, c_p=0.5)
+    keep = torch.tensor([0, 1, 3])
+    for x, y in zip(tree, tree2):
+        torch.testing.assert_close(x[keep], y[keep], rtol=0, atol=0)
+
+
+def test_generator_reproducible_and_float32():
+    g = random_graph(20, 3, 8, 3, dtype=torch.float32)
+    make = lambda: init_tree(torch.tensor([0, 5]), torch.tensor([3.0, 3.0]), num_nodes=30, max_depth=5, num_actions=3)
+    w = torch.rand(2, 8)
+    t1 = search(make(), g, w, 29, generator=torch.Generator().manual_seed(3))
+    t2 = search(make(), g, w, 29, generator=torch.Generator().manual_seed(3))
+    for x, y in zip(t1, t2):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)
+    assert t1.edge_count.dtype == torch.float32
+
+
+# --------------------------------------------------------------------------- reference
+
+
+def _compare_with_reference(tree, refs, rtol=1e-12):
+    for b, ref in enumerate(refs):
+        n = len(ref.nodes)
+        assert int(tree.num_nodes[b]) == n
+        nodes = ref.nodes
+        assert tree.vertex[b, :n].tolist() == [x.vertex for x in nodes]
+        assert tree.parent[b, :n].tolist() == [x.parent for x in nodes]
+        assert tree.action_from_parent[b, :n].tolist() == [x.action for x in nodes]
+        assert tree.depth[b, :n].tolist() == [x.depth for x in nodes]
+        assert tree.children[b, :n].tolist() == [x.children for x in nodes]
+        assert tree.n_visits[b, :n].tolist() == [x.n_visits for x in nodes]
+        assert tree.stamp[b, :n].tolist() == [x.stamp for x in nodes]
+        H = tree.rollout.shape[-1]
+        assert tree.rollout[b, :n].tolist() == [x.rollout + [-1] * (H - len(x.rollout)) for x in nodes]
+        dt = tree.edge_count.dtype
+        torch.testing.assert_close(tree.cost[b, :n], torch.tensor([x.cost for x in nodes], dtype=dt), rtol=rtol, atol=0)
+        torch.testing.assert_close(tree.edge_count[b, :n], torch.tensor([x.count for x in nodes], dtype=dt), rtol=rtol, atol=0)
+        torch.testing.assert_close(tree.edge_reward[b, :n], torch.tensor([x.reward for x in nodes], dtype=dt), rtol=rtol, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "seed,expand,gamma,c_p,cap",
+    [(0, "first", 0.9, 0.7, None), (1, "random", 0.9, 1 / math.sqrt(2), None), (2, "random", 1.0, 0.3, None),
+     (3, "random", 0.6, 2.0, 12), (4, "first", 0.95, 0.0, 8)],
+)
+def test_batched_matches_reference(seed, expand, gamma, c_p, cap):
+    V, A, D, B, S, md = 40, 4, 16, 3, 50, 8
+    g = random_graph(V, A, D, seed)
+    gen = torch.Generator().manual_seed(1000 + seed)
+    roots = torch.randint(0, V, (B,), generator=gen)
+    budget = (torch.randint(4, 24, (B,), generator=gen) / 4).to(torch.float64)
+    N = S + 1 if cap is None else cap  # cap: a full tree keeps simulating without expanding
+    tree = init_tree(roots, budget, num_nodes=N, max_depth=md, num_actions=A)
+    rg = RefGraph(g)
+    refs = [RefTree(int(roots[b]), float(budget[b]), num_nodes=N, max_depth=md, num_actions=A) for b in range(B)]
+    for it in range(2):  # two calls with different weights (the others' plans changed)
+        w = dyadic_weights(B, D, 10 * seed + it)
+        u = torch.rand(S, B, md + 1, generator=gen, dtype=torch.float64)
+        tree = search(tree, g, w, S, gamma=gamma, c_p=c_p, expand=expand, uniforms=u)
+        for b, ref in enumerate(refs):
+            ref.search(rg, w[b].tolist(), u[:, b].tolist(), gamma=gamma, c_p=c_p, first=expand == "first")
+        _compare_with_reference(tree, refs)
+    paths, _, valid = top_candidates(tree, g, 5)
+    for b, ref in enumerate(refs):
+        want = ref.top_candidates(5)
+        got = [[x for x in p if x >= 0] for p, ok in zip(paths[b].tolist(), valid[b].tolist()) if ok]
+        assert got == want
+
+
+def test_tiny_trees_root_included_when_too_few_nodes():
+    g = two_child_graph()
+    tree = init_tree(torch.tensor([0, 1]), torch.tensor([1.0, 1.0], dtype=torch.float64), num_nodes=5, max_depth=2, num_actions=2)
+    tree = search(tree, g, torch.tensor([[1.0, 0.5], [1.0, 0.5]], dtype=torch.float64), 4, generator=torch.Generator().manual_seed(0))
+    paths, cover, valid = top_candidates(tree, g, 4)
+    assert valid.tolist() == [[True, True, True, False], [True, False, False, False]]
+    assert paths[0, :3, :2].tolist() == [[0, 1], [0, 2], [0, -1]]
+    assert paths[1, 0].tolist() == [1, -1, -1]  # vertex 1 has no action: the root is the only node
+    assert cover[1, 0].tolist() == [True, False]
+    assert bool((paths[0, 3] == -1).all()) and not bool(cover[0, 3].any())
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def test_validation_errors():
+    g = two_child_graph()
+    ok = dict(num_nodes=4, max_depth=2, num_actions=2)
+    with pytest.raises(ValueError, match="budget"):
+        init_tree(torch.tensor([0]), torch.tensor([-1.0]), **ok)
+    with pytest.raises(ValueError, match="budget: expected shape"):
+        init_tree(torch.tensor([0]), torch.tensor([1.0, 2.0]), **ok)
+    with pytest.raises(ValueError, match="root"):
+        init_tree(torch.tensor([0.0]), torch.tensor([1.0]), **ok)
+    with pytest.raises(ValueError, match="num_nodes"):
+        init_tree(torch.tensor([0]), torch.tensor([1.0]), num_nodes=0, max_depth=2, num_actions=2)
+    tree = init_tree(torch.tensor([0]), torch.tensor([1.0], dtype=torch.float64), **ok)
+    w = torch.ones(1, 2, dtype=torch.float64)
+    with pytest.raises(ValueError, match="num_simulations"):
+        search(tree, g, w, 0)
+    with pytest.raises(ValueError, match="gamma"):
+        search(tree, g, w, 1, gamma=0.5)
+    with pytest.raises(ValueError, match="gamma"):
+        search(tree, g, w, 1, gamma=1.1)
+    with pytest.raises(ValueError, match="c_p"):
+        search(tree, g, w, 1, c_p=-1.0)
+    with pytest.raises(ValueError, match=r"value_weights: expected shape \(1, 2\)"):
+        search(tree, g, torch.ones(1, 3), 1)
+    with pytest.raises(ValueError, match="expand"):
+        search(tree, g, w, 1, expand="best")
+    with pytest.raises(ValueError, match="uniforms"):
+        search(tree, g, w, 2, uniforms=torch.rand(1, 1, 3))
+    with pytest.raises(ValueError, match="graph.succ: expected A = 3"):
+        search(init_tree(torch.tensor([0]), torch.tensor([1.0]), num_nodes=4, max_depth=2, num_actions=3), g, w, 1)
+    with pytest.raises(ValueError, match="root vertices"):
+        search(init_tree(torch.tensor([7]), torch.tensor([1.0]), **ok), g, w, 1)
+    with pytest.raises(ValueError, match="graph.edge_len"):
+        search(tree, Graph(g.succ, g.edge_len[:, :1], g.vertex_cover), w, 1)
+    with pytest.raises(ValueError, match="k"):
+        top_candidates(tree, g, 0)
