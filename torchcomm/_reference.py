@@ -1,0 +1,72 @@
+"""Straightforward per-pair reference implementations (private; tests and benchmarks).
+
+Written from the equations of DESIGN.md §1.3–1.4 one robot pair and one DAG node at a time,
+with none of the structure the batched kernels exploit: each node's particles are evolved
+on their own, each particle's ``E[f^i]`` comes from the objective with the particle
+substituted into the view. Same random draws as the batched kernel when given ``noise``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchcomm.update import _q_update
+
+
+def predict_view(view: Tensor, objective, ctx, alpha, betas, T, mask=None):
+    """Observer-local noiseless prediction: ``view [R, K] -> ([T+1, R, K], [T, R, K])``."""
+    preds, conds = [view], []
+    v = view
+    for s in range(T):
+        c = objective.conditional(v, *ctx)
+        conds.append(c)
+        v = _q_update(v, c, alpha, betas[s], mask)
+        preds.append(v)
+    return torch.stack(preds), torch.stack(conds)
+
+
+def pair_table(i, j, view, belief, objective, ctx, alpha, betas, noise_scale, T, noise, mask=None):
+    """``sigma [T, T+1]`` for robot ``i`` about robot ``j`` (one trial).
+
+    Args:
+        view: ``[R, K]`` robot ``i``'s view; belief: ``[P, K]``; noise: ``[T, P, K]``;
+        ctx: objective context for this view (e.g. ``cover [R, K, D]``).
+    """
+    preds, conds = predict_view(view, objective, ctx, alpha, betas, T, mask)
+    mj = None if mask is None else mask[j]
+    sigma = torch.zeros(T, T + 1, dtype=view.dtype, device=view.device)
+    for t in range(1, T + 1):
+        for tau in range(0, t + 1):
+            if tau == 0:
+                continue  # a reply just arrived: a point, sigma exactly 0
+            start = 0 if tau == t else t - tau
+            parts = belief.clone() if tau == t else preds[start, j].expand_as(belief).clone()
+            for s in range(start, t):
+                parts = _q_update(parts, conds[s, j] + noise_scale * noise[s], alpha, betas[s], mj)
+            utils = []
+            for p in range(parts.shape[0]):
+                v = preds[t].clone()
+                v[j] = parts[p]
+                utils.append(objective.expected_local(v, *ctx)[i])
+            u = torch.stack(utils)
+            sigma[t - 1, tau] = (u - u[0]).std(correction=0)
+    return sigma
+
+
+def uncertainty_table_loop(views, particles, objective, ctx, alpha, betas, noise_scale, T, noise, mask=None):
+    """Per-pair loop over one trial: ``views [R, R, K]``, ``particles [R, R, P, K]``,
+    ``noise`` broadcastable to ``[R, R, T, P, K]``, ``ctx`` per view (``[R, R, ...]``) or shared.
+    Returns ``sigma [R, R, T, T+1]``."""
+    R = views.shape[0]
+    P, K = particles.shape[-2:]
+    noise = noise.expand(R, R, T, P, K)
+    out = torch.zeros(R, R, T, T + 1, dtype=views.dtype, device=views.device)
+    for i in range(R):
+        ctx_i = tuple(c[i] if c.dim() >= 4 else c for c in ctx)
+        mask_i = None if mask is None else (mask[i] if mask.dim() == 3 else mask)
+        for j in range(R):
+            if i == j:
+                continue
+            out[i, j] = pair_table(i, j, views[i], particles[i, j], objective, ctx_i, alpha, betas, noise_scale, T, noise[i, j], mask_i)
+    return out

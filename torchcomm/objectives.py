@@ -1,0 +1,373 @@
+"""Team objectives and their exact expectations under independent plan distributions.
+
+Shape letters (DESIGN.md §4): ``R`` robots, ``K`` candidates per robot, ``D`` reward disks,
+``S`` Monte-Carlo samples; every other leading dim is batch (trials, views, ...).
+
+Every objective answers, for distributions ``q: [..., R, K]`` (robots independent):
+
+- :meth:`~Objective.conditional` — ``E[f^i | x^i = k]``, ``[..., R, K]``;
+- :meth:`~Objective.expected_local` — ``E[f^i]``, ``[..., R]``;
+- :meth:`~Objective.expected_global` — ``E[g]``, ``[...]``;
+- :meth:`~Objective.influence` — for *views*: ``views[..., i, :, :]`` is robot ``i``'s view of
+  the team, and ``influence(views)[..., i, j, k] = E_i[f^i | x^j = k]`` under that view. The
+  expected local utility is multilinear in the robots' distributions, so with the others
+  fixed ``E[f^i]`` is the linear function ``q^j · influence[i, j]`` of ``q^j``: that is what
+  makes the uncertainty ``σ`` cheap (DESIGN §1.4).
+
+``f^i`` is the difference reward ``g(x^i ∪ x^(i)) − g(∅ ∪ x^(i))``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from torchcomm._checks import check_distribution, check_int, check_same_device, check_shape, check_tensor, check_finite
+
+__all__ = ["Objective", "Chain", "Coverage", "Sampled", "exclusive_prod"]
+
+
+def exclusive_prod(x: Tensor, dim: int) -> Tensor:
+    """Product of all entries but one along ``dim``, without division (stable at 0).
+
+    Args:
+        x: any tensor.
+        dim: the dimension to take the products over.
+
+    Returns:
+        Tensor of ``x``'s shape: ``out[..., i, ...] = prod_{j != i} x[..., j, ...]``.
+
+    Example:
+        >>> exclusive_prod(torch.tensor([2.0, 0.0, 3.0]), 0)
+        tensor([0., 6., 0.])
+    """
+    ones = torch.ones_like(x.narrow(dim, 0, 1))
+    prefix = torch.cat([ones, x.narrow(dim, 0, x.shape[dim] - 1)], dim).cumprod(dim)
+    rev = x.flip(dim)
+    suffix = torch.cat([ones, rev.narrow(dim, 0, x.shape[dim] - 1)], dim).cumprod(dim).flip(dim)
+    return prefix * suffix
+
+
+class Objective:
+    """Base class: subclasses implement :meth:`conditional` (and may override the rest).
+
+    ``*ctx`` are the objective's extra per-call tensors (e.g. coverage matrices), passed
+    through unchanged; they broadcast against ``q``'s leading dims.
+    """
+
+    #: True when the expectations are Monte-Carlo estimates (they take a ``generator``).
+    stochastic = False
+
+    def check(self, q: Tensor, *ctx) -> None:
+        """Validate ``q: [..., R, K]`` (and context) at the boundary; raises ``ValueError``."""
+        check_tensor("q", q, min_dim=2, floating=True)
+        check_distribution("q", q)
+
+    def conditional(self, q: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
+        """``E[f^i | x^i = k]`` for every robot and candidate.
+
+        Args:
+            q: ``[..., R, K]`` distributions.
+            *ctx: objective context (see the subclass).
+            generator: random generator (stochastic objectives only).
+
+        Returns:
+            ``[..., R, K]``.
+        """
+        raise NotImplementedError
+
+    def expected_local(self, q: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
+        """``E[f^i] = sum_k q^i[k] E[f^i | x^i = k]``: ``[..., R, K] -> [..., R]``."""
+        return (q * self.conditional(q, *ctx, generator=generator)).sum(-1)
+
+    def expected_global(self, q: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
+        """``E[g]``: ``[..., R, K] -> [...]``."""
+        raise NotImplementedError
+
+    def influence(self, views: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
+        """``E_i[f^i | x^j = k]`` under each robot's own view.
+
+        The default differentiates ``E[f^i]`` (multilinear, so its gradient with respect to
+        ``q^j`` is ``E[f^i | x^j = ·]`` up to a constant, which the identity
+        ``E[f^i] = sum_k q^j[k] E[f^i | x^j = k]`` fixes); subclasses override with closed forms.
+
+        Args:
+            views: ``[..., R, R, K]``; ``views[..., i, :, :]`` is robot ``i``'s view.
+            *ctx: context broadcastable against ``views`` with the view dim (e.g. coverage
+                ``[..., R, R, K, D]`` or ``[..., 1, R, K, D]``).
+            generator: random generator (stochastic objectives only).
+
+        Returns:
+            ``[..., R, R, K]``: ``out[..., i, j, k] = E[f^i | x^j = k]`` under view ``i``.
+        """
+        with torch.enable_grad():
+            v = views.detach().requires_grad_(True)
+            loc = self.expected_local(v, *ctx, generator=generator)  # [..., R(view), R]
+            own = loc.diagonal(dim1=-2, dim2=-1)  # [..., R]: E[f^i] under view i
+            (grad,) = torch.autograd.grad(own.sum(), v)
+        # On the simplex E[f^i] = sum_k q^j[k] E[f^i | x^j = k]; the ambient gradient can
+        # differ from E[f^i | x^j = .] by a constant per (i, j), fixed by that identity.
+        const = own.detach().unsqueeze(-1) - (views * grad).sum(-1)  # [..., R, R]
+        return grad + const.unsqueeze(-1)
+
+
+class Chain(Objective):
+    """The chain game (DESIGN §1.2): ``g = sum_{i<R-1} 1(x^{i+1} = x^i + 1)``.
+
+    Each robot picks one of ``A`` actions (``K = A``). Optimum ``g = R - 1`` (robot ``i``
+    picks action ``i`` when ``A >= R``). ``E[f^i | x^i = a] = q^{i-1}[a-1] + q^{i+1}[a+1]``.
+
+    Args:
+        num_robots: ``R >= 2``.
+        num_actions: ``A >= 1``.
+
+    Example:
+        >>> chain = Chain(3, 3)
+        >>> q = torch.eye(3)  # robot i surely picks action i
+        >>> chain.expected_global(q)
+        tensor(2.)
+    """
+
+    def __init__(self, num_robots: int, num_actions: int):
+        self.num_robots = check_int("num_robots", num_robots, minimum=2)
+        self.num_actions = check_int("num_actions", num_actions, minimum=1)
+
+    def __repr__(self) -> str:
+        return f"Chain(num_robots={self.num_robots}, num_actions={self.num_actions})"
+
+    def check(self, q: Tensor, *ctx) -> None:
+        super().check(q)
+        check_shape("q", q, [self.num_robots, self.num_actions])
+
+    @staticmethod
+    def _down(q: Tensor) -> Tensor:
+        # out[..., i, a] = q[..., i-1, a-1] (0 off the ends)
+        out = torch.zeros_like(q)
+        out[..., 1:, 1:] = q[..., :-1, :-1]
+        return out
+
+    @staticmethod
+    def _up(q: Tensor) -> Tensor:
+        # out[..., i, a] = q[..., i+1, a+1] (0 off the ends)
+        out = torch.zeros_like(q)
+        out[..., :-1, :-1] = q[..., 1:, 1:]
+        return out
+
+    def conditional(self, q, *ctx, generator=None):
+        return self._down(q) + self._up(q)
+
+    def expected_global(self, q, *ctx, generator=None):
+        return (q[..., :-1, :-1] * q[..., 1:, 1:]).sum((-1, -2))
+
+    def influence(self, views, *ctx, generator=None):
+        R = views.shape[-2]
+        idx = torch.arange(R, device=views.device)
+        own = views[..., idx, idx, :]  # [..., R, K]: q^i under view i
+        nxt = torch.zeros_like(own)  # view i's copy of q^{i+1} (0 for the last robot)
+        nxt[..., :-1, :] = views[..., idx[:-1], idx[1:], :]
+        prv = torch.zeros_like(own)  # view i's copy of q^{i-1} (0 for the first robot)
+        prv[..., 1:, :] = views[..., idx[1:], idx[:-1], :]
+
+        def up(x):  # up(x)[..., a] = x[..., a + 1]
+            return torch.nn.functional.pad(x[..., 1:], (0, 1))
+
+        def down(x):  # down(x)[..., a] = x[..., a - 1]
+            return torch.nn.functional.pad(x[..., :-1], (1, 0))
+
+        cond = down(prv) + up(nxt)  # [..., R, K]: E[f^i | x^i = k]
+        # f^i does not depend on non-neighbours: there E[f^i | x^j = k] = E[f^i].
+        out = (own * cond).sum(-1)[..., :, None, None].expand_as(views).clone()
+        out[..., idx, idx, :] = cond
+        # E[f^i | x^{i-1} = b] = q^i[b+1] + E[1(x^{i+1} = x^i + 1)]
+        with_next = (own * up(nxt)).sum(-1, keepdim=True)
+        out[..., idx[1:], idx[:-1], :] = (up(own) + with_next)[..., 1:, :]
+        # E[f^i | x^{i+1} = b] = q^i[b-1] + E[1(x^i = x^{i-1} + 1)]
+        with_prev = (own * down(prv)).sum(-1, keepdim=True)
+        out[..., idx[:-1], idx[1:], :] = (down(own) + with_prev)[..., :-1, :]
+        return out
+
+
+class Coverage(Objective):
+    """Weighted coverage / team orienteering (DESIGN §1.2), exact expectations.
+
+    Candidate ``k`` of robot ``j`` covers the disks ``cover[..., j, k, :]``; ``g`` is the
+    total weight of the disks covered by at least one robot. With
+    ``p^j_d = sum_k q^j[k] cover[j, k, d]``:
+    ``E[f^i | x^i = k] = sum_d w_d cover[i, k, d] prod_{j != i} (1 - p^j_d)``, ``O(R K D)``,
+    the product over ``j != i`` taken without division.
+
+    Args:
+        weights: ``[..., D]`` non-negative disk weights (broadcast against the batch).
+        normalize: divide utilities by the total weight, so they lie in ``[0, 1]`` and
+            ``expected_global`` is the fraction of the available reward (DESIGN §1.1
+            choice).
+
+    The context of every method is ``cover``: ``[..., R, K, D]`` (bool or float in ``[0, 1]``),
+    broadcastable against ``q``'s leading dims.
+
+    Example:
+        >>> cov = Coverage(torch.tensor([1.0, 1.0]))
+        >>> q = torch.tensor([[1.0], [1.0]])            # two robots, one candidate each
+        >>> cover = torch.tensor([[[True, False]], [[True, False]]])
+        >>> cov.expected_global(q, cover)                # both cover disk 0 only
+        tensor(0.5000)
+    """
+
+    def __init__(self, weights: Tensor, normalize: bool = True):
+        check_tensor("weights", weights, min_dim=1, floating=True)
+        check_finite("weights", weights)
+        if bool((weights < 0).any()):
+            raise ValueError(f"weights: expected non-negative weights, got min {float(weights.min()):.3g}")
+        total = weights.sum(-1, keepdim=True)
+        if normalize:
+            if bool((total <= 0).any()):
+                raise ValueError("weights: expected a positive total weight to normalise by, got 0")
+            weights = weights / total
+        self.weights = weights
+        self.normalize = normalize
+
+    def __repr__(self) -> str:
+        return f"Coverage(D={self.weights.shape[-1]}, normalize={self.normalize})"
+
+    def check(self, q: Tensor, *ctx) -> None:
+        super().check(q)
+        if len(ctx) != 1:
+            raise ValueError(f"cover: expected one context tensor cover [..., R, K, D], got {len(ctx)}")
+        (cover,) = ctx
+        check_tensor("cover", cover, min_dim=3)
+        check_same_device(q=q, cover=cover, weights=self.weights)
+        check_shape("cover", cover, [q.shape[-2], q.shape[-1], self.weights.shape[-1]])
+        try:
+            torch.broadcast_shapes(q.shape[:-2], cover.shape[:-3])
+        except RuntimeError:
+            raise ValueError(f"cover: leading dims {tuple(cover.shape[:-3])} do not broadcast with q's {tuple(q.shape[:-2])}") from None
+
+    def _prep(self, q, cover):
+        c = cover.to(q.dtype)
+        p = torch.einsum("...rk,...rkd->...rd", q, c)  # [..., R, D]
+        return c, p
+
+    def miss_others(self, q: Tensor, cover: Tensor) -> Tensor:
+        """``prod_{j != i} (1 - p^j_d)``: probability no other robot covers disk d.
+
+        Args:
+            q: ``[..., R, K]``.
+            cover: ``[..., R, K, D]``.
+
+        Returns:
+            ``[..., R, D]``.
+        """
+        _, p = self._prep(q, cover)
+        return exclusive_prod(1 - p, -2)
+
+    def value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
+        """Per-disk value of covering it, for robot ``i``: ``w_d prod_{j != i}(1 - p^j_d)``.
+
+        ``E[f^i | x^i = path] = sum_d value_weights[i, d] covered(path)[d]`` for any path,
+        which is the rollout reward of Dec-MCTS.
+
+        Returns:
+            ``[..., R, D]``.
+        """
+        return self.weights.unsqueeze(-2) * self.miss_others(q, cover)
+
+    def conditional(self, q, cover, generator=None):
+        c, p = self._prep(q, cover)
+        vw = self.weights.unsqueeze(-2) * exclusive_prod(1 - p, -2)  # [..., R, D]
+        return torch.einsum("...rkd,...rd->...rk", c, vw)
+
+    def expected_global(self, q, cover, generator=None):
+        _, p = self._prep(q, cover)
+        miss_all = (1 - p).prod(-2)  # [..., D]
+        return (self.weights * (1 - miss_all)).sum(-1)
+
+    def influence(self, views, cover, generator=None):
+        R = views.shape[-2]
+        idx = torch.arange(R, device=views.device)
+        c, p = self._prep(views, cover)  # c: [..., R?, R, K, D] broadcast; p: [..., R, R, D]
+        x = 1 - p
+        own_p = p[..., idx, idx, :]  # [..., R, D]: p^i under view i
+        # y: view i's miss probabilities with robot i's own entry set to 1, so that the
+        # exclusive product at j gives prod_{l not in {i, j}} (1 - p^l).
+        eye = torch.eye(R, dtype=torch.bool, device=views.device).unsqueeze(-1)
+        y = torch.where(eye, torch.ones_like(x), x)
+        m2 = exclusive_prod(y, -2)  # [..., R(i), R(j), D]
+        w = self.weights.unsqueeze(-2).unsqueeze(-2)  # [..., 1, 1, D]
+        # E[f^i | x^j = k] = sum_d w_d p^i_d (1 - cover[j, k, d]) prod_{l not in {i,j}} (1 - p^l_d)
+        a = w * own_p.unsqueeze(-2) * m2  # [..., R, R, D]
+        out = a.sum(-1, keepdim=True) - torch.einsum("...jkd,...jd->...jk", c, a)
+        # diagonal: E[f^i | x^i = k] = sum_d w_d cover[i, k, d] prod_{l != i} (1 - p^l_d)
+        c4 = c if c.dim() >= 4 else c.unsqueeze(-4)
+        c4 = c4.expand(*c4.shape[:-4], R, R, *c4.shape[-2:])
+        diag = torch.einsum("...kd,...d->...k", c4[..., idx, idx, :, :], (w.squeeze(-2) * m2)[..., idx, idx, :])
+        out[..., idx, idx, :] = diag
+        return out
+
+
+class Sampled(Objective):
+    """A user-defined batched objective, expectations by Monte-Carlo sampling.
+
+    Args:
+        g: callable ``g(x) -> reward``: ``x`` is ``int64 [..., S, R]`` joint choices, with
+            ``-1`` meaning "the robot does nothing"; returns ``[..., S]``.
+        num_samples: joint plans ``S`` drawn from ``q`` per call.
+
+    Conditional utilities use common random numbers: the same joint samples for every
+    substituted candidate. Every method takes ``generator``.
+    """
+
+    stochastic = True
+
+    def __init__(self, g: Callable[[Tensor], Tensor], num_samples: int = 256):
+        if not callable(g):
+            raise ValueError(f"g: expected a callable, got {type(g).__name__}")
+        self.g = g
+        self.num_samples = check_int("num_samples", num_samples, minimum=1)
+
+    def _sample(self, q, generator):
+        S = self.num_samples
+        flat = q.reshape(-1, q.shape[-1])
+        x = torch.multinomial(flat, S, replacement=True, generator=generator)  # [B*R, S]
+        x = x.reshape(*q.shape[:-1], S)  # [..., R, S]
+        return x.movedim(-1, -2)  # [..., S, R]
+
+    def _substituted(self, x: Tensor, who: int, K: int) -> Tensor:
+        # rewards of g with robot `who` set to each k in 0..K-1 and to nothing (-1)
+        choices = torch.arange(-1, K, device=x.device)  # [K+1]
+        xs = x.unsqueeze(-3).repeat_interleave(K + 1, dim=-3).clone()  # [..., K+1, S, R]
+        xs[..., who] = choices.view(-1, 1).expand(xs.shape[:-1])
+        return self.g(xs)  # [..., K+1, S]
+
+    def conditional(self, q, *ctx, generator=None):
+        x = self._sample(q, generator)
+        R, K = q.shape[-2:]
+        outs = []
+        for i in range(R):  # R evaluations of g, each batched over candidates and samples
+            r = self._substituted(x, i, K)
+            outs.append((r[..., 1:, :] - r[..., :1, :]).mean(-1))
+        return torch.stack(outs, -2)
+
+    def expected_global(self, q, *ctx, generator=None):
+        return self.g(self._sample(q, generator)).to(q.dtype).mean(-1)
+
+    def influence(self, views, *ctx, generator=None):
+        # views: [..., R(i), R, K]. f^i = g(x) - g(x with i -> nothing); condition on x^j = k.
+        x = self._sample(views, generator)  # [..., R(i), S, R]
+        R, K = views.shape[-2:]
+        out = torch.zeros_like(views)
+        idx = torch.arange(R, device=views.device)
+        for i in range(R):
+            xi = x[..., i, :, :]  # robot i's view samples [..., S, R]
+            none_i = xi.clone()
+            none_i[..., i] = -1
+            for j in range(R):
+                r = self._substituted(xi, j, K)[..., 1:, :]  # [..., K, S]
+                if j == i:
+                    r0 = self._substituted(xi, i, K)[..., :1, :]
+                    out[..., i, j, :] = (r - r0).mean(-1)
+                else:
+                    r_none = self._substituted(none_i, j, K)[..., 1:, :]
+                    out[..., i, j, :] = (r - r_none).mean(-1)
+        return out
