@@ -1,0 +1,189 @@
+"""Tests of sims.info_world on a small world (150 vertices)."""
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import networkx as nx
+import pytest
+import torch
+
+from sims.info_world import World, WorldConfig, free_points, load_world, make_world, plot_world, save_world
+from torchcomm import dubins
+
+SMALL = WorldConfig(
+    width=40.0, height=40.0, num_obstacles=3, obstacle_min=4.0, obstacle_max=8.0, num_vertices=150,
+    num_disks=15, disk_radius=4.0, num_robots=3, budget=30.0, min_reachable=10,
+)
+
+
+@pytest.fixture(scope="module")
+def world():
+    return make_world(SMALL, seed=3)
+
+
+def edges(world):
+    src, col = (world.succ >= 0).nonzero(as_tuple=True)
+    return src, world.succ[src, col], world.edge_len[src, col]
+
+
+def assert_same_world(a: World, b: World):
+    for k in ("vertices", "obstacles", "succ", "edge_len", "vertex_cover", "disk_xy", "weights", "starts"):
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
+    assert a.config == b.config and a.seed == b.seed
+    assert a.budget == b.budget and a.disk_radius == b.disk_radius
+    assert sorted(a.graph.edges(data="length")) == sorted(b.graph.edges(data="length"))
+
+
+def test_shapes_and_dtypes(world):
+    V, D, R = SMALL.num_vertices, SMALL.num_disks, SMALL.num_robots
+    A = world.succ.shape[1]
+    assert world.vertices.shape == (V, 3) and world.vertices.dtype == torch.float32
+    assert world.obstacles.shape == (SMALL.num_obstacles, 4)
+    assert world.succ.shape == (V, A) and world.succ.dtype == torch.int64
+    assert world.edge_len.shape == (V, A) and world.edge_len.dtype == torch.float32
+    assert world.vertex_cover.shape == (V, D) and world.vertex_cover.dtype == torch.bool
+    assert world.disk_xy.shape == (D, 2) and world.weights.shape == (D,)
+    assert world.starts.shape == (R,) and world.starts.dtype == torch.int64
+    assert A == int(world.out_degree.max())
+    assert bool((world.weights >= SMALL.weight_min).all() and (world.weights <= SMALL.weight_max).all())
+
+
+def test_deterministic_from_seed(world):
+    torch.manual_seed(123)  # the global RNG must not matter
+    again = make_world(SMALL, seed=3)
+    assert_same_world(world, again)
+
+
+def test_different_seeds_differ(world):
+    other = make_world(SMALL, seed=4)
+    assert not torch.equal(world.vertices, other.vertices)
+    assert not torch.equal(world.disk_xy, other.disk_xy)
+
+
+def test_vertices_free(world):
+    assert bool(free_points(world.vertices[:, :2], world.obstacles, SMALL.width, SMALL.height).all())
+
+
+def test_every_disk_visible_and_cover_matches(world):
+    d = torch.cdist(world.vertices[:, :2].double(), world.disk_xy.double())
+    assert torch.equal(world.vertex_cover, d <= world.disk_radius)
+    assert bool(world.vertex_cover.any(0).all())
+
+
+def test_no_edge_hits_an_obstacle(world):
+    src, dst, length = edges(world)
+    v = world.vertices.double()
+    pts = dubins.sample(v[src], v[dst], SMALL.turning_radius, step=0.05)  # far denser than generation
+    xy = pts[..., :2].reshape(-1, 2)
+    assert bool(((xy[:, 0] >= 0) & (xy[:, 0] <= SMALL.width) & (xy[:, 1] >= 0) & (xy[:, 1] <= SMALL.height)).all())
+    for x0, y0, x1, y1 in world.obstacles.double().tolist():
+        inside = (xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1)
+        assert not bool(inside.any())
+    # Edges are the shortest Dubins paths, short, between close vertices.
+    path = dubins.shortest_path(v[src], v[dst], SMALL.turning_radius)
+    torch.testing.assert_close(length.double(), path.length, atol=1e-4, rtol=1e-5)
+    assert bool((length < SMALL.max_edge_length).all())
+    assert bool(((v[src, :2] - v[dst, :2]).norm(dim=-1) < SMALL.connection_radius).all())
+    assert bool((src != dst).all())
+
+
+def test_padded_tensors_match_graph(world):
+    g = world.graph
+    V = world.num_vertices
+    assert sorted(g.nodes) == list(range(V))
+    assert g.number_of_edges() == int((world.succ >= 0).sum())
+    for v in range(V):
+        row, lens = world.succ[v], world.edge_len[v]
+        valid = row >= 0
+        k = int(valid.sum())
+        assert bool(valid[:k].all()) and not bool(valid[k:].any())  # padding at the end
+        assert bool(torch.isinf(lens[~valid]).all()) and bool(torch.isfinite(lens[valid]).all())
+        assert bool((lens[1:k] >= lens[: k - 1]).all())  # sorted by length
+        got = {int(u): float(l) for u, l in zip(row[:k], lens[:k])}
+        want = {u: d["length"] for u, d in g[v].items()}
+        assert got == pytest.approx(want)
+        assert len(set(row[:k].tolist())) == k
+
+
+def test_out_degree_at_least_one(world):
+    assert bool((world.out_degree >= 1).all())
+    assert all(d >= 1 for _, d in world.graph.out_degree())
+
+
+def test_starts_distinct_and_reach(world):
+    starts = world.starts.tolist()
+    assert len(set(starts)) == SMALL.num_robots
+    for s in starts:
+        reach = nx.single_source_dijkstra_path_length(world.graph, s, cutoff=world.budget, weight="length")
+        assert len(reach) >= SMALL.min_reachable
+
+
+def test_save_load_round_trip(world, tmp_path):
+    path = tmp_path / "world.pt"
+    save_world(world, path)
+    assert_same_world(world, load_world(path))
+
+
+def test_plot_world_writes_png(world, tmp_path):
+    # Random walks from the starts, -1 padded.
+    g = torch.Generator().manual_seed(0)
+    H = 6
+    paths = torch.full((SMALL.num_robots, H), -1, dtype=torch.int64)
+    for r, s in enumerate(world.starts.tolist()):
+        v = s
+        steps = int(torch.randint(1, H + 1, (1,), generator=g))
+        for h in range(steps):
+            paths[r, h] = v
+            deg = int(world.out_degree[v])
+            v = int(world.succ[v, int(torch.randint(deg, (1,), generator=g))])
+    fig = plot_world(world, paths=paths, title="test")
+    out = tmp_path / "world.png"
+    fig.savefig(out, dpi=60)
+    assert out.stat().st_size > 1000
+    fig2 = plot_world(world, paths=[p.tolist() for p in paths], ax=fig.axes[0])
+    assert fig2 is fig
+    plot_world(world).savefig(tmp_path / "bare.png", dpi=40)
+    with pytest.raises(ValueError, match="paths"):
+        plot_world(world, paths=torch.zeros(3, dtype=torch.int64))
+
+
+def test_max_degree_caps_actions():
+    w = make_world(WorldConfig(**{**SMALL.__dict__, "max_degree": 5}), seed=3)
+    assert w.succ.shape[1] <= 5
+    assert bool((w.out_degree >= 1).all())
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("num_vertices", -5), ("num_vertices", 1), ("num_disks", 0), ("num_robots", 0),
+        ("num_obstacles", -1), ("width", 0.0), ("height", -1.0), ("budget", float("nan")),
+        ("turning_radius", 0.0), ("connection_radius", float("inf")), ("disk_radius", -2.0),
+        ("num_robots", 2.5), ("num_vertices", True), ("start_spread", 1.5), ("max_degree", 0),
+        ("collision_step", 0.0), ("max_edge_factor", 0.5), ("min_reachable", 0),
+    ],
+)
+def test_config_validation(field, value):
+    with pytest.raises(ValueError, match=field):
+        WorldConfig(**{field: value})
+
+
+def test_config_cross_field_validation():
+    with pytest.raises(ValueError, match="weight_min"):
+        WorldConfig(weight_min=5.0, weight_max=2.0)
+    with pytest.raises(ValueError, match="obstacle_min"):
+        WorldConfig(obstacle_min=20.0, obstacle_max=10.0)
+    with pytest.raises(ValueError, match="num_robots"):
+        WorldConfig(num_vertices=5, num_robots=8, min_reachable=2)
+
+
+def test_make_world_validation():
+    with pytest.raises(ValueError, match="cfg"):
+        make_world({"num_vertices": 10}, seed=0)
+    with pytest.raises(ValueError, match="seed"):
+        make_world(SMALL, seed=1.5)
+    with pytest.raises(ValueError, match="min_reachable"):
+        make_world(WorldConfig(**{**SMALL.__dict__, "budget": 1.0, "min_reachable": 100}), seed=0)
