@@ -168,22 +168,6 @@ def init_tree(root: Tensor, budget: Tensor, *, num_nodes: int, max_depth: int, n
     )
 
 
-def _pick(allowed: Tensor, u: Tensor) -> Tensor:
-    """Index of the ``floor(u * n)``-th True of each row of ``allowed [B, A]`` (n >= 1 assumed)."""
-    n = allowed.sum(-1)
-    k = (u * n.to(u.dtype)).long().clamp(max=(n - 1).clamp(min=0))
-    rank = allowed.long().cumsum(-1) - 1
-    return (allowed & (rank == k[:, None])).long().argmax(-1)
-
-
-def _feasible(graph: Graph, v: Tensor, cost: Tensor, depth: Tensor, budget: Tensor, max_depth: int):
-    """Feasible actions ``[B, A]`` from vertices ``v [B]`` with path ``cost``/``depth [B]``."""
-    nxt = graph.succ[v]
-    ln = graph.edge_len[v].to(cost.dtype)
-    ok = (nxt >= 0) & (cost[:, None] + ln <= budget[:, None]) & (depth < max_depth)[:, None]
-    return ok, nxt, ln
-
-
 def search(
     tree: Tree,
     graph: Graph,
@@ -263,101 +247,171 @@ def search(
             raise ValueError("uniforms: expected values in [0, 1), got some outside")
 
     t = Tree(*(x.clone() for x in tree))
-    w = value_weights.to(dt)
-    g = torch.tensor(float(gamma), dtype=dt, device=dev)
-    two_cp = 2.0 * float(c_p)
-    ar = torch.arange(B, device=dev)
-    arH = torch.arange(H, device=dev)
+    ctx = _prepare(t, graph, value_weights.to(dt), gamma, c_p, expand == "first")
+    if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see _pick)
+        uniforms = uniforms.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)
     for s in range(S):
-        u = uniforms[s].to(dt) if uniforms is not None else torch.rand(B, H, generator=generator, dtype=dt, device=dev)
-        _simulate(t, graph, w, u, g, two_cp, expand == "first", ar, arH, max_depth)
+        u = uniforms[s] if uniforms is not None else torch.rand(B, H, generator=generator, dtype=dt, device=dev)
+        _simulate(t, ctx, u)
     return t
 
 
-def _simulate(t: Tree, graph: Graph, w: Tensor, u: Tensor, g: Tensor, two_cp: float, first: bool,
-              ar: Tensor, arH: Tensor, max_depth: int) -> None:
+class _Ctx(NamedTuple):
+    """Per-call constants of ``search`` (private)."""
+
+    succ0: Tensor  # [V, A] successors with -1 -> 0 (only read where feasible)
+    len_nan: Tensor  # [V, A] edge lengths in the tree dtype, NaN where no edge (never feasible)
+    cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = "no vertex"
+    reward_table: Tensor  # [B, D4, 16] sum of value_weights over the disks of each nibble value
+    gamma: Tensor  # [] tree dtype
+    two_cp: float
+    first: bool
+    ar: Tensor  # [B] arange
+
+
+_NIB_SHIFT = torch.arange(4)  # bit k of a nibble <-> disk 4j + k
+
+
+def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: bool) -> _Ctx:
+    B = t.vertex.shape[0]
+    dt, dev = t.cost.dtype, t.cost.device
+    V, D = graph.vertex_cover.shape
+    D4 = -(-D // 32) * 8  # nibble bytes, padded to whole int64 words
+    # Rewards from nibble codes: covered disks are OR-ed as packed nibbles along the path,
+    # then one table lookup per nibble replaces a [B, H, D] gather (the hot spot).
+    cov = torch.zeros(V + 1, D4 * 4, dtype=torch.uint8, device=dev)
+    cov[:V, :D] = graph.vertex_cover.to(torch.uint8)
+    shift = _NIB_SHIFT.to(dev)
+    cover_nib = (cov.view(V + 1, D4, 4) << shift.to(torch.uint8)).sum(-1).to(torch.uint8).view(torch.int64)
+    wp = torch.zeros(B, D4 * 4, dtype=dt, device=dev)
+    wp[:, :D] = w
+    bits = ((torch.arange(16, device=dev)[:, None] >> shift) & 1).to(dt)  # [16, 4]
+    table = wp.view(B, D4, 4) @ bits.T  # [B, D4, 16]
+    return _Ctx(
+        succ0=graph.succ.clamp(min=0),
+        len_nan=torch.where(graph.succ >= 0, graph.edge_len.to(dt), torch.full((), math.nan, dtype=dt, device=dev)),
+        cover_nib=cover_nib,
+        reward_table=table,
+        gamma=torch.tensor(float(gamma), dtype=dt, device=dev),
+        two_cp=2.0 * float(c_p),
+        first=first,
+        ar=torch.arange(B, device=dev),
+    )
+
+
+def _pick(allowed: Tensor, u: Tensor) -> Tensor:
+    """Index of the ``floor(u * n)``-th True of each row of ``allowed [B, A]``, ``u [B]``.
+
+    ``u < 1`` makes ``u * n < n`` in floating point, so this counts the actions whose
+    running count is ``<= u * n``; the last column is left out so that a row without
+    any allowed action gives an in-range index (its result is never used).
+    """
+    cs = allowed.cumsum(-1)
+    return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
+
+
+def _or_reduce(x: Tensor) -> Tensor:
+    """Bitwise OR over dim 1 of ``x [B, L, ...]`` by halving (log L ops)."""
+    while x.shape[1] > 1:
+        h = x.shape[1] // 2
+        y = x[:, :h] | x[:, h : 2 * h]
+        x = torch.cat([y, x[:, 2 * h :]], 1) if x.shape[1] % 2 else y
+    return x[:, 0]
+
+
+def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
     """One simulation in every tree, mutating the (private copy of the) tree in place."""
     B, N, A = t.children.shape
-    H = max_depth + 1
-    full = t.num_nodes >= N
-    cur = torch.zeros(B, dtype=torch.int64, device=ar.device)
-    path = torch.full((B, H), -1, dtype=torch.int64, device=ar.device)  # nodes, column = depth
+    H = t.rollout.shape[-1]
+    md = H - 1
+    ar, dev = ctx.ar, t.vertex.device
+    base = ar * N
+    bud = t.budget[:, None]
+    not_full = t.num_nodes < N
+    cur = torch.zeros(B, dtype=torch.int64, device=dev)
+    path = torch.full((B, H), -1, dtype=torch.int64, device=dev)  # nodes, column = depth
     path[:, 0] = 0
-    active = torch.ones(B, dtype=torch.bool, device=ar.device)
+    active = torch.ones(B, dtype=torch.bool, device=dev)
     do_exp = torch.zeros_like(active)
-    untried_leaf = torch.zeros(B, A, dtype=torch.bool, device=ar.device)
-    budget = t.budget
+    untried_leaf = torch.zeros(B, A, dtype=torch.bool, device=dev)
     # (1) selection, one depth level per step
-    for d in range(max_depth + 1):
-        v = t.vertex[ar, cur]
-        feas, _, _ = _feasible(graph, v, t.cost[ar, cur], t.depth[ar, cur], budget, max_depth)
-        ch = t.children[ar, cur]
+    for d in range(md + 1):
+        flat = base + cur
+        v = t.vertex.view(-1).index_select(0, flat)
+        ch = t.children.view(B * N, A).index_select(0, flat)
         expanded = ch >= 0
-        untried = feas & ~expanded
-        can_exp = active & untried.any(-1) & ~full
-        go = active & ~can_exp & expanded.any(-1)
-        do_exp |= can_exp
-        untried_leaf = torch.where(can_exp[:, None], untried, untried_leaf)
+        if d < md:  # nodes at max_depth have no feasible action
+            feas = (t.cost.view(-1).index_select(0, flat)[:, None] + ctx.len_nan.index_select(0, v)) <= bud
+            untried = feas & ~expanded
+            can_exp = active & not_full & untried.any(-1)
+            do_exp |= can_exp
+            untried_leaf = torch.where(can_exp[:, None], untried, untried_leaf)
+            go = active & ~can_exp & expanded.any(-1)
+        else:
+            go = active & expanded.any(-1)
         if not bool(go.any()):
             break
+        # D-UCT; unexpanded actions point at node 0, whose edge stats are 0 (masked below)
         chc = ch.clamp(min=0)
-        rows = ar[:, None]
-        cnt = t.edge_count[rows, chc]
-        tj = cnt * g.pow((t.n_visits[ar, cur][:, None] - t.stamp[rows, chc]).to(g.dtype))
-        tj = torch.where(expanded, tj, torch.zeros_like(tj))
-        tot = tj.sum(-1).clamp(min=1.0)
-        safe_t = torch.where(expanded, tj, torch.ones_like(tj))
-        mean = t.edge_reward[rows, chc] / torch.where(expanded, cnt, torch.ones_like(cnt))
-        score = mean + two_cp * torch.sqrt(torch.log(tot)[:, None] / safe_t)
+        cnt = t.edge_count.gather(1, chc)
+        n_p = t.n_visits.view(-1).index_select(0, flat)
+        tj = cnt * ctx.gamma.pow((n_p[:, None] - t.stamp.gather(1, chc)).to(cnt.dtype))
+        score = t.edge_reward.gather(1, chc) / cnt
+        if ctx.two_cp != 0.0:
+            tot = tj.sum(-1).clamp(min=1.0)
+            score = score + ctx.two_cp * torch.sqrt(torch.log(tot)[:, None] / tj)
         score = torch.where(expanded, score, torch.full_like(score, -math.inf))
-        nxt = ch[ar, score.argmax(-1)]
-        cur = torch.where(go, nxt, cur)
+        cur = torch.where(go, ch.gather(1, score.argmax(-1, keepdim=True)).squeeze(1), cur)
         path[:, d + 1] = torch.where(go, cur, path[:, d + 1])
         active = go
     # (2) expansion
-    leaf_v = t.vertex[ar, cur]
-    leaf_cost = t.cost[ar, cur]
-    leaf_depth = t.depth[ar, cur]
     bi = do_exp.nonzero().squeeze(1)
     if bi.numel():
-        ue = torch.zeros_like(u[:, 0]) if first else u[:, 0]
-        a = _pick(untried_leaf, ue)[bi]
+        ul = untried_leaf[bi]
+        a = ul.long().argmax(-1) if ctx.first else _pick(ul, u[bi, 0])
         p = cur[bi]
+        pv = t.vertex[bi, p]
         new = t.num_nodes[bi]
-        nv = graph.succ[leaf_v[bi], a]
-        nc = leaf_cost[bi] + graph.edge_len[leaf_v[bi], a].to(leaf_cost.dtype)
-        nd = leaf_depth[bi] + 1
-        t.vertex[bi, new] = nv
+        nd = t.depth[bi, p] + 1
+        t.vertex[bi, new] = ctx.succ0[pv, a]
         t.parent[bi, new] = p
         t.action_from_parent[bi, new] = a
         t.depth[bi, new] = nd
-        t.cost[bi, new] = nc
+        t.cost[bi, new] = t.cost[bi, p] + ctx.len_nan[pv, a]
         t.children[bi, p, a] = new
         t.num_nodes[bi] += 1
         cur = cur.index_put((bi,), new)
         path[bi, nd] = new
-        leaf_v = leaf_v.index_put((bi,), nv)
-        leaf_cost = leaf_cost.index_put((bi,), nc)
-        leaf_depth = leaf_depth.index_put((bi,), nd)
-    # (3) rollout: a batched random walk; seq has a dummy column H for finished walks
-    seq = torch.full((B, H + 1), -1, dtype=torch.int64, device=ar.device)
-    seq[:, :H] = torch.where(path >= 0, t.vertex.gather(1, path.clamp(min=0)), path)
-    rv, rc, rd = leaf_v, leaf_cost, leaf_depth
+    # (3) rollout: a batched random walk. Dead walks keep moving harmlessly (alive only
+    # ever turns False) but record -1, so no per-step masking of the walk itself.
+    rv, rc, start = t.vertex[ar, cur], t.cost[ar, cur], t.depth[ar, cur]
+    steps_left = md - start
+    ar_md = torch.arange(md, device=dev)
+    depth_ok = steps_left[None, :] > ar_md[:, None]  # [md, B]
     alive = torch.ones_like(active)
-    for k in range(max_depth):
-        feas, nxt, ln = _feasible(graph, rv, rc, rd, budget, max_depth)
-        alive = alive & feas.any(-1)
+    n_steps = torch.zeros_like(start)
+    roll = torch.full((B, md), -1, dtype=torch.int64, device=dev)
+    for k in range(md):
+        c = rc[:, None] + ctx.len_nan.index_select(0, rv)
+        cs = (c <= bud).cumsum(-1)
+        alive = alive & depth_ok[k] & (cs[:, -1] > 0)
         if not bool(alive.any()):
             break
-        a = _pick(feas, u[:, 1 + k])
-        rv = torch.where(alive, nxt[ar, a], rv)
-        rc = torch.where(alive, rc + ln[ar, a], rc)
-        rd = rd + alive.long()
-        seq[ar, torch.where(alive, rd, torch.full_like(rd, H))] = rv
+        a = (cs[:, :-1] <= (u[:, 1 + k] * cs[:, -1])[:, None]).sum(-1, keepdim=True)  # = _pick
+        rv = ctx.succ0.index_select(0, rv).gather(1, a).squeeze(1)
+        rc = c.gather(1, a).squeeze(1)
+        roll[:, k] = rv
+        n_steps += alive
+    roll = torch.where(ar_md[None, :] < n_steps[:, None], roll, torch.full_like(roll, -1))
+    seq = torch.full((B, H + md + 1), -1, dtype=torch.int64, device=dev)
+    seq[:, :H] = torch.where(path >= 0, t.vertex.gather(1, path.clamp(min=0)), path)
+    seq.scatter_(1, start[:, None] + 1 + ar_md, roll)
     seq = seq[:, :H]
-    # (4) reward of the full path
-    covered = (graph.vertex_cover[seq.clamp(min=0)] & (seq >= 0)[:, :, None]).any(1)
-    r = (covered.to(w.dtype) * w).sum(-1)
+    # (4) reward of the full path, from OR-ed nibble codes
+    V1, W = ctx.cover_nib.shape
+    words = ctx.cover_nib.index_select(0, torch.where(seq >= 0, seq, V1 - 1).view(-1)).view(B, H, W)
+    nib = _or_reduce(words).view(torch.uint8)[:, : ctx.reward_table.shape[1]]
+    r = ctx.reward_table.gather(2, nib.long()[:, :, None]).squeeze(2).sum(-1)
     if bi.numel():
         t.rollout[bi, cur[bi]] = seq[bi]
     # (5) backup along the path (nodes of one path are distinct: no loop needed)
@@ -366,7 +420,7 @@ def _simulate(t: Tree, graph: Graph, w: Tensor, u: Tensor, g: Tensor, two_cp: fl
     pn, kn = path[eb, ed], kids[eb, ed]
     t.n_visits[eb, pn] += 1
     n_p = t.n_visits[eb, pn]
-    decay = g.pow((n_p - t.stamp[eb, kn]).to(g.dtype))
+    decay = ctx.gamma.pow((n_p - t.stamp[eb, kn]).to(ctx.gamma.dtype))
     t.edge_count[eb, kn] = t.edge_count[eb, kn] * decay + 1.0
     t.edge_reward[eb, kn] = t.edge_reward[eb, kn] * decay + r[eb]
     t.stamp[eb, kn] = n_p
