@@ -261,7 +261,9 @@ class _Ctx(NamedTuple):
 
     succ0: Tensor  # [V, A] successors with -1 -> 0 (only read where feasible)
     len_nan: Tensor  # [V, A] edge lengths in the tree dtype, NaN where no edge (never feasible)
-    cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = "no vertex"
+    walk_succ: Tensor  # [V + 1, A + 1] succ0 plus a sink row V and a last "to the sink" action
+    walk_len: Tensor  # [V + 1, A + 1] len_nan likewise (sink action length 0, sink row NaN)
+    cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = sink
     reward_table: Tensor  # [B, D4, 16] sum of value_weights over the disks of each nibble value
     gamma: Tensor  # [] tree dtype
     two_cp: float
@@ -287,9 +289,19 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
     wp[:, :D] = w
     bits = ((torch.arange(16, device=dev)[:, None] >> shift) & 1).to(dt)  # [16, 4]
     table = wp.view(B, D4, 4) @ bits.T  # [B, D4, 16]
+    A = graph.succ.shape[1]
+    succ0 = graph.succ.clamp(min=0)
+    len_nan = torch.where(graph.succ >= 0, graph.edge_len.to(dt), torch.full((), math.nan, dtype=dt, device=dev))
+    walk_succ = torch.full((V + 1, A + 1), V, dtype=torch.int64, device=dev)
+    walk_succ[:V, :A] = succ0
+    walk_len = torch.full((V + 1, A + 1), math.nan, dtype=dt, device=dev)
+    walk_len[:V, :A] = len_nan
+    walk_len[:, A] = 0.0
     return _Ctx(
-        succ0=graph.succ.clamp(min=0),
-        len_nan=torch.where(graph.succ >= 0, graph.edge_len.to(dt), torch.full((), math.nan, dtype=dt, device=dev)),
+        succ0=succ0,
+        len_nan=len_nan,
+        walk_succ=walk_succ,
+        walk_len=walk_len,
         cover_nib=cover_nib,
         reward_table=table,
         gamma=torch.tensor(float(gamma), dtype=dt, device=dev),
@@ -382,38 +394,35 @@ def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
         t.num_nodes[bi] += 1
         cur = cur.index_put((bi,), new)
         path[bi, nd] = new
-    # (3) rollout: a batched random walk. Dead walks keep moving harmlessly (alive only
-    # ever turns False) but record -1, so no per-step masking of the walk itself.
+    # (3) rollout: a batched random walk on the graph extended with a sink vertex V and
+    # a last action "go to the sink" taken exactly when no real action is feasible (see
+    # _pick: with n = 0 the count reaches A). Walks beyond max_depth keep going but land
+    # past column H of seq and are cut off, so no per-step masking is needed.
+    V = ctx.walk_succ.shape[0] - 1
     rv, rc, start = t.vertex[ar, cur], t.cost[ar, cur], t.depth[ar, cur]
-    steps_left = md - start
     ar_md = torch.arange(md, device=dev)
-    depth_ok = steps_left[None, :] > ar_md[:, None]  # [md, B]
-    alive = torch.ones_like(active)
-    n_steps = torch.zeros_like(start)
-    roll = torch.full((B, md), -1, dtype=torch.int64, device=dev)
-    for k in range(md):
-        c = rc[:, None] + ctx.len_nan.index_select(0, rv)
+    roll = torch.full((B, md), V, dtype=torch.int64, device=dev)
+    for k in range(md - int(start.min())):
+        c = rc[:, None] + ctx.walk_len.index_select(0, rv)  # [B, A + 1]
         cs = (c <= bud).cumsum(-1)
-        alive = alive & depth_ok[k] & (cs[:, -1] > 0)
-        if not bool(alive.any()):
-            break
-        a = (cs[:, :-1] <= (u[:, 1 + k] * cs[:, -1])[:, None]).sum(-1, keepdim=True)  # = _pick
-        rv = ctx.succ0.index_select(0, rv).gather(1, a).squeeze(1)
+        a = (cs <= (u[:, 1 + k] * cs[:, -2])[:, None]).sum(-1, keepdim=True)  # = _pick
+        rv = ctx.walk_succ.index_select(0, rv).gather(1, a).squeeze(1)
         rc = c.gather(1, a).squeeze(1)
         roll[:, k] = rv
-        n_steps += alive
-    roll = torch.where(ar_md[None, :] < n_steps[:, None], roll, torch.full_like(roll, -1))
-    seq = torch.full((B, H + md + 1), -1, dtype=torch.int64, device=dev)
-    seq[:, :H] = torch.where(path >= 0, t.vertex.gather(1, path.clamp(min=0)), path)
+        if k % 4 == 3 and bool((rv == V).all()):
+            break
+    seq = torch.full((B, H + md + 1), V, dtype=torch.int64, device=dev)
+    seq[:, :H] = torch.where(path >= 0, t.vertex.gather(1, path.clamp(min=0)), V)
     seq.scatter_(1, start[:, None] + 1 + ar_md, roll)
-    seq = seq[:, :H]
-    # (4) reward of the full path, from OR-ed nibble codes
-    V1, W = ctx.cover_nib.shape
-    words = ctx.cover_nib.index_select(0, torch.where(seq >= 0, seq, V1 - 1).view(-1)).view(B, H, W)
+    seq = seq[:, :H].contiguous()
+    # (4) reward of the full path, from OR-ed nibble codes (row V of cover_nib is empty)
+    W = ctx.cover_nib.shape[1]
+    words = ctx.cover_nib.index_select(0, seq.view(-1)).view(B, H, W)
     nib = _or_reduce(words).view(torch.uint8)[:, : ctx.reward_table.shape[1]]
     r = ctx.reward_table.gather(2, nib.long()[:, :, None]).squeeze(2).sum(-1)
     if bi.numel():
-        t.rollout[bi, cur[bi]] = seq[bi]
+        sb = seq[bi]
+        t.rollout[bi, cur[bi]] = torch.where(sb == V, torch.full_like(sb, -1), sb)
     # (5) backup along the path (nodes of one path are distinct: no loop needed)
     kids = path[:, 1:]
     eb, ed = (kids >= 0).nonzero(as_tuple=True)
