@@ -26,12 +26,15 @@ def predict_view(view: Tensor, objective, ctx, alpha, betas, T, mask=None):
     return torch.stack(preds), torch.stack(conds)
 
 
-def pair_table(i, j, view, belief, objective, ctx, alpha, betas, noise_scale, T, noise, mask=None):
+def pair_table(i, j, view, belief, objective, ctx, alpha, betas, noise_scale, T, noise, mask=None,
+               batch_particles=False):
     """``sigma [T, T+1]`` for robot ``i`` about robot ``j`` (one trial).
 
     Args:
         view: ``[R, K]`` robot ``i``'s view; belief: ``[P, K]``; noise: ``[T, P, K]``;
         ctx: objective context for this view (e.g. ``cover [R, K, D]``).
+        batch_particles: evaluate the objective for all particles of a node in one call
+            (``[P, R, K]``) instead of one particle at a time.
     """
     preds, conds = predict_view(view, objective, ctx, alpha, betas, T, mask)
     mj = None if mask is None else mask[j]
@@ -44,12 +47,17 @@ def pair_table(i, j, view, belief, objective, ctx, alpha, betas, noise_scale, T,
             parts = belief.clone() if tau == t else preds[start, j].expand_as(belief).clone()
             for s in range(start, t):
                 parts = _q_update(parts, conds[s, j] + noise_scale * noise[s], alpha, betas[s], mj)
-            utils = []
-            for p in range(parts.shape[0]):
-                v = preds[t].clone()
-                v[j] = parts[p]
-                utils.append(objective.expected_local(v, *ctx)[i])
-            u = torch.stack(utils)
+            if batch_particles:
+                v = preds[t].expand(parts.shape[0], *preds[t].shape).clone()
+                v[:, j] = parts
+                u = objective.expected_local(v, *ctx)[:, i]
+            else:
+                utils = []
+                for p in range(parts.shape[0]):
+                    v = preds[t].clone()
+                    v[j] = parts[p]
+                    utils.append(objective.expected_local(v, *ctx)[i])
+                u = torch.stack(utils)
             sigma[t - 1, tau] = (u - u[0]).std(correction=0)
     return sigma
 
