@@ -301,3 +301,17 @@ def test_validation_errors():
         search(tree, Graph(g.succ, g.edge_len[:, :1], g.vertex_cover), w, 1)
     with pytest.raises(ValueError, match="k"):
         top_candidates(tree, g, 0)
+
+
+def test_degenerate_sizes_one_action_no_disks_infinite_budget_one_node():
+    g = Graph(torch.tensor([[1], [2], [-1]]), torch.tensor([[1.0], [1.0], [INF]]), torch.zeros(3, 0, dtype=torch.bool))
+    full = search(init_tree(torch.tensor([0]), torch.tensor([INF]), num_nodes=1, max_depth=1, num_actions=1),
+                  g, torch.zeros(1, 0), 3)
+    assert int(full.num_nodes[0]) == 1 and int(full.n_visits[0, 0]) == 0  # full tree: roll out, never expand
+    paths, cover, valid = top_candidates(full, g, 2)
+    assert paths[0].tolist() == [[0, -1], [-1, -1]] and valid.tolist() == [[True, False]] and cover.shape == (1, 2, 0)
+    t = search(init_tree(torch.tensor([0, 1]), torch.tensor([INF, 0.5]), num_nodes=5, max_depth=3, num_actions=1),
+               g, torch.zeros(2, 0), 6)
+    assert t.num_nodes.tolist() == [3, 1]  # chain 0-1-2 fully expanded; tree 1 cannot move (budget 0.5)
+    assert t.rollout[0, 1].tolist() == [0, 1, 2, -1]
+    assert t.n_visits[0].tolist() == [6, 5, 0, 0, 0] and int(t.n_visits[1, 0]) == 0

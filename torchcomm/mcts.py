@@ -278,7 +278,7 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
     B = t.vertex.shape[0]
     dt, dev = t.cost.dtype, t.cost.device
     V, D = graph.vertex_cover.shape
-    D4 = -(-D // 32) * 8  # nibble bytes, padded to whole int64 words
+    D4 = max(1, -(-D // 32)) * 8  # nibble bytes, padded to whole int64 words
     # Rewards from nibble codes: covered disks are OR-ed as packed nibbles along the path,
     # then one table lookup per nibble replaces a [B, H, D] gather (the hot spot).
     cov = torch.zeros(V + 1, D4 * 4, dtype=torch.uint8, device=dev)
@@ -314,9 +314,10 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
 def _pick(allowed: Tensor, u: Tensor) -> Tensor:
     """Index of the ``floor(u * n)``-th True of each row of ``allowed [B, A]``, ``u [B]``.
 
-    ``u < 1`` makes ``u * n < n`` in floating point, so this counts the actions whose
-    running count is ``<= u * n``; the last column is left out so that a row without
-    any allowed action gives an in-range index (its result is never used).
+    ``u < 1`` makes ``u * n < n`` in floating point, so the answer is the number of
+    actions whose running count is ``<= u * n``. The last column is left out so that a
+    row without any allowed action gives an in-range index (never used). The rollout
+    inlines the same count over ``A + 1`` columns, where the extra column is the sink.
     """
     cs = allowed.cumsum(-1)
     return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
