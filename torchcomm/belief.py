@@ -41,7 +41,7 @@ from torchcomm._checks import (
     check_same_device,
     check_tensor,
 )
-from torchcomm.update import _q_update
+from torchcomm.update import _noisy_q_update_fused, _q_update
 
 __all__ = ["Prediction", "point_belief", "predict", "uncertainty_table", "UncertaintyTable"]
 
@@ -165,11 +165,11 @@ def _uncertainty_table(views, particles, objective, ctx, alpha, betas, noise_sca
             x[s] = pred.views[s].unsqueeze(-2)
         active = x[: s + 1]
         c = pred.cond[s].unsqueeze(-2)  # [..., R, R, 1, K]
-        eps = noise_scale * noise[..., s, :, :]  # broadcast [..., R|1, R, P, K]
-        active.copy_(_q_update(active, c + eps, alpha, betas[s], m))
+        eps = noise[..., s, :, :]  # broadcast [..., R|1, R, P, K]
+        active.copy_(_noisy_q_update_fused(active, c, eps, alpha, float(betas[s]), noise_scale, m))
         if s == 0:
             advanced = x[0].clone()
-        v = (active * infl[s].unsqueeze(-2)).sum(-1)  # [s+1, ..., R, R, P]
+        v = torch.matmul(active, infl[s].unsqueeze(-1)).squeeze(-1)  # [s+1, ..., R, R, P]
         std = (v - v[..., :1]).std(-1, correction=0)  # [s+1, ..., R, R]
         t = s + 1
         # slot 0 -> tau = t; slot u -> tau = t - u (u = 1..s); tau = 0 stays exactly 0

@@ -136,6 +136,21 @@ def q_update(q: Tensor, cond: Tensor, alpha, beta, mask: Tensor | None = None) -
     return _q_update(q, cond, alpha, beta, mask)
 
 
+def _noisy_q_update_fused(q: Tensor, cond: Tensor, noise: Tensor, alpha: float, beta: float, noise_scale: float,
+                          mask: Tensor | None) -> Tensor:
+    # Kernel for large particle sets: Eq. 2 with cond + noise_scale * noise, in-place on its
+    # own temporaries (about half the memory traffic of _q_update). alpha, beta: scalars.
+    k = alpha / beta
+    u = q.clamp_min(FLOOR).log_().mul_(-alpha)
+    u.add_(cond, alpha=k).add_(noise, alpha=k * noise_scale)
+    if mask is not None:
+        u.masked_fill_(~mask, 0.0)
+    u.sub_((q * u).sum(-1, keepdim=True)).add_(1.0).mul_(q).clamp_min_(FLOOR)
+    if mask is not None:
+        u.masked_fill_(~mask, 0.0)
+    return u.div_(u.sum(-1, keepdim=True))
+
+
 def _noisy_q_update(q, cond, alpha, beta, noise, mask):
     return _q_update(q, cond + noise, alpha, beta, mask)
 
