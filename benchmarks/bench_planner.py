@@ -55,7 +55,7 @@ def time_it(fn, repeats):
         t = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+    return min(ts)  # least disturbed run: the machine is shared
 
 
 def batched_step(obj, cover, views, parts, T, P):
@@ -91,7 +91,7 @@ def main(argv=None):
     ap.add_argument("--horizons", default="1,4,8")
     ap.add_argument("--particles", default="10,64")
     ap.add_argument("--loop-pairs", type=int, default=6, help="pairs the loop is timed on (scaled to all)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0 = torch default)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "results_planner.md"))
