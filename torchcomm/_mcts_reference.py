@@ -38,6 +38,9 @@ class RefGraph:
         self.lens = lens
         self.cover = [[d for d, c in enumerate(row) if c] for row in cover]
         self.num_actions = len(succ[0]) if succ else 0
+        # rollout order: by edge length, ties by action index (missing edges dropped)
+        self.by_length = [sorted((a for a in range(self.num_actions) if succ[v][a] >= 0), key=lambda a: (lens[v][a], a))
+                          for v in range(len(succ))]
 
 
 def _feasible(g: RefGraph, v, cost, depth, budget, max_depth):
@@ -101,7 +104,7 @@ class RefTree:
         seq = [nodes[n].vertex for n in path]
         v, cost, depth = node.vertex, node.cost, node.depth
         for k in range(md):
-            feas = _feasible(g, v, cost, depth, self.budget, md)
+            feas = [] if depth >= md else [a for a in g.by_length[v] if cost + g.lens[v][a] <= self.budget]
             if not feas:
                 break
             a = _pick(feas, u[1 + k])

@@ -25,10 +25,12 @@ Choices (DESIGN.md asks to mark them):
   ``expand="random"`` (default) picks uniformly among the untried actions,
   ``expand="first"`` picks the lowest action index.
 * Rollouts are uniform random walks over feasible actions; every random choice of
-  simulation ``s`` in tree ``b`` reads one number of ``uniforms[s, b, :]``
-  (column 0: expansion, column ``1 + k``: rollout step ``k``), choosing the
-  ``floor(u * n)``-th of ``n`` allowed actions in action order. The numbers of one tree
-  never depend on the others, which makes batch independence testable.
+  simulation ``s`` in tree ``b`` reads one number ``u`` of ``uniforms[s, b, :]``
+  (column 0: expansion, column ``1 + k``: rollout step ``k``) and takes the
+  ``floor(u * n)``-th of the ``n`` allowed actions: in action order for expansion, in
+  order of increasing edge length (ties: lower action index) for rollouts, where the
+  feasible actions are then a prefix. The numbers of one tree never depend on the
+  others, which makes batch independence testable.
 * When the tree is full (``N`` nodes used), selection follows D-UCT to a node without
   children and rolls out from it without expanding; the edges on the way are updated.
 * A node without feasible actions is a terminal leaf: it is evaluated (its path reward)
@@ -261,8 +263,9 @@ class _Ctx(NamedTuple):
 
     succ0: Tensor  # [V, A] successors with -1 -> 0 (only read where feasible)
     len_nan: Tensor  # [V, A] edge lengths in the tree dtype, NaN where no edge (never feasible)
-    walk_succ: Tensor  # [V + 1, A + 1] succ0 plus a sink row V and a last "to the sink" action
-    walk_len: Tensor  # [V + 1, A + 1] len_nan likewise (sink action length 0, sink row NaN)
+    walk_len: Tensor  # [V + 1, A] len_nan with each row sorted (stable, missing last); row V = sink, NaN
+    walk_len_flat: Tensor  # [(V + 1) * A] walk_len flattened
+    walk_succ_flat: Tensor  # [(V + 1) * A] successors in the same order, flattened
     cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = sink
     reward_table: Tensor  # [B, D4, 16] sum of value_weights over the disks of each nibble value
     gamma: Tensor  # [] tree dtype
@@ -292,16 +295,18 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
     A = graph.succ.shape[1]
     succ0 = graph.succ.clamp(min=0)
     len_nan = torch.where(graph.succ >= 0, graph.edge_len.to(dt), torch.full((), math.nan, dtype=dt, device=dev))
-    walk_succ = torch.full((V + 1, A + 1), V, dtype=torch.int64, device=dev)
-    walk_succ[:V, :A] = succ0
-    walk_len = torch.full((V + 1, A + 1), math.nan, dtype=dt, device=dev)
-    walk_len[:V, :A] = len_nan
-    walk_len[:, A] = 0.0
+    key = torch.where(graph.succ >= 0, graph.edge_len.to(dt), torch.full((), math.inf, dtype=dt, device=dev))
+    order = torch.sort(key, dim=1, stable=True).indices
+    walk_succ = torch.full((V + 1, A), V, dtype=torch.int64, device=dev)
+    walk_succ[:V] = succ0.gather(1, order)
+    walk_len = torch.full((V + 1, A), math.nan, dtype=dt, device=dev)
+    walk_len[:V] = len_nan.gather(1, order)
     return _Ctx(
         succ0=succ0,
         len_nan=len_nan,
-        walk_succ=walk_succ,
         walk_len=walk_len,
+        walk_len_flat=walk_len.reshape(-1),
+        walk_succ_flat=walk_succ.reshape(-1),
         cover_nib=cover_nib,
         reward_table=table,
         gamma=torch.tensor(float(gamma), dtype=dt, device=dev),
@@ -395,20 +400,21 @@ def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
         t.num_nodes[bi] += 1
         cur = cur.index_put((bi,), new)
         path[bi, nd] = new
-    # (3) rollout: a batched random walk on the graph extended with a sink vertex V and
-    # a last action "go to the sink" taken exactly when no real action is feasible (see
-    # _pick: with n = 0 the count reaches A). Walks beyond max_depth keep going but land
-    # past column H of seq and are cut off, so no per-step masking is needed.
-    V = ctx.walk_succ.shape[0] - 1
+    # (3) rollout: a batched random walk. Each vertex's actions are pre-sorted by length,
+    # so the feasible ones (cost + len <= budget) are a prefix of n actions and the
+    # floor(u * n)-th is read directly. A walk with no feasible action moves to the sink
+    # vertex V (no actions, no disks) and stays there; walks beyond max_depth keep going
+    # but land past column H of seq and are cut off: no per-step masking is needed.
+    V = ctx.walk_len.shape[0] - 1
     rv, rc, start = t.vertex[ar, cur], t.cost[ar, cur], t.depth[ar, cur]
     ar_md = torch.arange(md, device=dev)
     roll = torch.full((B, md), V, dtype=torch.int64, device=dev)
+    sink = torch.full_like(rv, V)
     for k in range(md - int(start.min())):
-        c = rc[:, None] + ctx.walk_len.index_select(0, rv)  # [B, A + 1]
-        cs = (c <= bud).cumsum(-1)
-        a = (cs <= (u[:, 1 + k] * cs[:, -2])[:, None]).sum(-1, keepdim=True)  # = _pick
-        rv = ctx.walk_succ.index_select(0, rv).gather(1, a).squeeze(1)
-        rc = c.gather(1, a).squeeze(1)
+        n = ((rc[:, None] + ctx.walk_len.index_select(0, rv)) <= bud).sum(-1)
+        flat = rv * A + (u[:, 1 + k] * n).long()  # u < 1: index < n when n >= 1
+        rc = rc + ctx.walk_len_flat.index_select(0, flat)
+        rv = torch.where(n > 0, ctx.walk_succ_flat.index_select(0, flat), sink)
         roll[:, k] = rv
         if k % 4 == 3 and bool((rv == V).all()):
             break
