@@ -66,6 +66,7 @@ __all__ = [
     "plot_requests",
     "plot_requests_per_iteration",
     "requests_markdown",
+    "claims",
 ]
 
 EXPERIMENT = "chain_game"
@@ -195,6 +196,7 @@ class PolicyResult:
     requests_per_iteration: list  # [I]  mean requests per trial at iteration n (all pairs)
     comm_rate_per_iteration: list  # [I]  delivered / (R (R-1)) at iteration n
     requests_by_iteration: list  # [I][R][R]  mean requests per trial at iteration n, per pair
+    confidence: list  # [I][R]  mean over trials of max_k q^i[k] after iteration n (convergence)
 
     @classmethod
     def from_dict(cls, d: dict) -> "PolicyResult":
@@ -315,8 +317,9 @@ def _progress(progress, total: int):
     return progress, False
 
 
-def _rows_from(name, policy, theta, utility, requests, delivered, R) -> PolicyResult:
-    """Metrics of one group of trials: utility ``[I, E]``, requests/delivered ``bool [I, E, R, R]``."""
+def _rows_from(name, policy, theta, utility, requests, delivered, confidence, R) -> PolicyResult:
+    """Metrics of one group of trials: utility ``[I, E]``, requests/delivered ``bool [I, E, R, R]``,
+    confidence ``[I, E, R]``."""
     u = utility.detach().to("cpu", torch.float64)
     req = requests.detach().to("cpu", torch.float64)
     dl = delivered.detach().to("cpu", torch.float64)
@@ -335,6 +338,7 @@ def _rows_from(name, policy, theta, utility, requests, delivered, R) -> PolicyRe
         requests_per_iteration=req.sum((-1, -2)).mean(1).tolist(),
         comm_rate_per_iteration=rate_it.tolist(),
         requests_by_iteration=by_it.tolist(),
+        confidence=confidence.detach().to("cpu", torch.float64).mean(1).tolist(),
     )
 
 
@@ -384,9 +388,10 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
             theta = torch.tensor(cfg.thetas, dtype=dtype, device=device).repeat_interleave(n).view(G * n, 1, 1)
             policy = make_policy("planned", objective=objective, horizon=cfg.horizon, theta=theta,
                                  num_particles=cfg.particles, alpha=cfg.alpha, noise_scale=cfg.noise_scale)
-            stamps = [time.perf_counter()]
+            stamps, conf = [time.perf_counter()], []
 
-            def tick(*_):
+            def tick(n, state, *_):
+                conf.append(state.q.amax(-1))
                 stamps.append(time.perf_counter())
 
             if bar is not None and hasattr(bar, "set_description"):
@@ -399,21 +404,23 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
             u = res.utility.view(I, G, n)
             rq = res.requests.view(I, G, n, R, R)
             dl = res.delivered.view(I, G, n, R, R)
+            cf = torch.stack(conf).view(I, G, n, R)
             for k, t in enumerate(cfg.thetas):
                 rows.append(_rows_from(f"planned_theta={_theta_label(t)}", "planned", float(t),
-                                       u[:, k], rq[:, k], dl[:, k], R))
+                                       u[:, k], rq[:, k], dl[:, k], cf[:, k], R))
         for ref in cfg.references:
             kw = {"p": cfg.random_p} if ref == "random" else {}
             policy = make_policy(ref, **kw)
             if bar is not None and hasattr(bar, "set_description"):
                 bar.set_description(f"{EXPERIMENT} {ref}")
-            t0 = time.perf_counter()
+            t0, conf = time.perf_counter(), []
             res = run_team(objective, q0, policy, iterations=I, local_step=local_step, beta_schedule=beta,
                            horizon=cfg.horizon, channel=channel, progress=bar,
+                           callback=lambda n, state, *_: conf.append(state.q.amax(-1)),
                            generator=torch.Generator(device=device).manual_seed(cfg.seed + 2 + REFERENCES.index(ref)))
             timing["references_s"][ref] = time.perf_counter() - t0
             label = f"random_p={cfg.random_p:g}" if ref == "random" else ref
-            rows.append(_rows_from(label, ref, None, res.utility, res.requests, res.delivered, R))
+            rows.append(_rows_from(label, ref, None, res.utility, res.requests, res.delivered, torch.stack(conf), R))
     finally:
         if owned and bar is not None:
             bar.close()
@@ -426,6 +433,93 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
     if out is not None:
         write_outputs(results, out)
     return results
+
+
+# ----------------------------------------------------------------------------- claims
+
+
+def _first_reach(curve: Sequence[float], level: float) -> int | None:
+    """1-based iteration where ``curve`` first reaches ``level`` (None if never)."""
+    return next((n + 1 for n, v in enumerate(curve) if v >= level), None)
+
+
+def claims(results: ChainGameResults, *, target_cut: float = 0.75, most: float = 0.9,
+           confident: float = 0.9, time_budget_s: float = 60.0) -> list:
+    """Evaluate the DESIGN §3 A claims on measured results.
+
+    Args:
+        results: a run.
+        target_cut: the communication cut to look at (the θ with ``comm_rate_rel_theta0``
+            nearest ``1 - target_cut`` among θ > 0).
+        most: "keeps most of the utility" means final ``E[g]`` ratio ``>= most``.
+        confident: a robot has converged when the mean of ``max_k q^i[k]`` reaches this.
+        time_budget_s: the sweep-time target.
+
+    Returns:
+        a list of ``{"id", "claim", "holds", "numbers"}`` dicts (``holds`` is a bool, or
+        None when the run lacks the rows to decide).
+    """
+    out = []
+    R = results.config.robots
+    sweep = results.sweep
+    far = [(i, j) for i in range(R) for j in range(R) if abs(i - j) > 1]
+    worst = max((r.requests[i][j] for r in sweep for i, j in far), default=0.0)
+    out.append({"id": "non_neighbours_zero", "claim": "non-neighbours never request each other (|i-j| > 1: exactly 0)",
+                "holds": worst == 0.0, "numbers": {"max_non_neighbour_requests": worst, "rows": len(sweep)}})
+
+    rep = results.report_row()
+    if rep is not None and R >= 3:
+        M = rep.requests
+        ends = [M[1][0], M[R - 2][R - 1]]  # the end robots asked by their single neighbour
+        mids = [M[i][j] for i in range(R) for j in range(1, R - 1) if abs(i - j) == 1]
+        ref = next((r for r in results.rows if r.policy == "all-to-all"), rep)
+        conv = [_first_reach([c[i] for c in ref.confidence], confident) for i in range(R)]
+        end_c = [conv[0], conv[-1]]
+        mid_c = conv[1:-1]
+        slower = None if None in conv else (sum(end_c) / 2 > sum(mid_c) / len(mid_c))
+        nb_pos = all(M[i][j] > 0 for i in range(R) for j in range(R) if abs(i - j) == 1)
+        out.append({"id": "neighbours_ends_asked_more",
+                    "claim": "requests go to neighbours; end robots, which converge slower, are asked more",
+                    "holds": bool(nb_pos and sum(ends) / 2 > sum(mids) / len(mids) and slower is not False),
+                    "numbers": {"theta": rep.theta, "end_asked_per_neighbour": sum(ends) / 2,
+                                "middle_asked_per_neighbour": sum(mids) / len(mids),
+                                "asked_total_by_robot": [sum(M[i][j] for i in range(R)) for j in range(R)],
+                                "asks_total_by_robot": [sum(M[i]) for i in range(R)],
+                                "convergence_policy": ref.name, "convergence_level": confident,
+                                "iteration_converged_by_robot": conv, "ends_converge_slower": slower}})
+        half = len(rep.requests_per_iteration) // 2
+        per = {}
+        for r in sweep:
+            e, l = sum(r.requests_per_iteration[:half]), sum(r.requests_per_iteration[half:])
+            per[_theta_label(r.theta)] = {"early": e, "late": l}
+        e, l = per[_theta_label(rep.theta)]["early"], per[_theta_label(rep.theta)]["late"]
+        out.append({"id": "fewer_late", "claim": "fewer requests in the second half of the iterations than the first",
+                    "holds": l < e, "numbers": {"theta": rep.theta, "early": e, "late": l, "per_theta": per,
+                                                 "all_theta_hold": all(v["late"] < v["early"] for v in per.values()
+                                                                       if v["early"] > 0)}})
+    base = next((r for r in sweep if r.theta == 0.0), None)
+    cands = [r for r in sweep if r.theta and r.comm_rate_rel_theta0 is not None]
+    if base is not None and cands:
+        r = min(cands, key=lambda r: abs(r.comm_rate_rel_theta0 - (1 - target_cut)))
+        fr = r.utility_final / base.utility_final if base.utility_final else None
+        ar = r.utility_auc / base.utility_auc if base.utility_auc else None
+        out.append({"id": "cut_keeps_utility",
+                    "claim": f"a θ that cuts communication by ~{100 * target_cut:.0f}% keeps most (>= {100 * most:.0f}%) "
+                             "of the θ = 0 final utility",
+                    "holds": fr is not None and fr >= most,
+                    "numbers": {"theta": r.theta, "comm_rate": r.comm_rate, "comm_cut": 1 - r.comm_rate_rel_theta0,
+                                "utility_final": r.utility_final, "utility_final_theta0": base.utility_final,
+                                "utility_final_ratio": fr, "utility_auc": r.utility_auc,
+                                "utility_auc_theta0": base.utility_auc, "utility_auc_ratio": ar}})
+    if results.timing.get("sweep_s") is not None:
+        cfg = results.config
+        full = cfg.trials >= 100 and cfg.iterations >= 100
+        out.append({"id": "sweep_time", "claim": f"the sweep runs in under {time_budget_s:g} s",
+                    "holds": results.timing["sweep_s"] < time_budget_s,
+                    "numbers": {"sweep_s": results.timing["sweep_s"], "total_s": results.timing["total_s"],
+                                "trials": cfg.trials, "thetas": len(cfg.thetas), "iterations": cfg.iterations,
+                                "full_size": full}})
+    return out
 
 
 # ----------------------------------------------------------------------------- outputs

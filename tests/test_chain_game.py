@@ -1,0 +1,190 @@
+"""Chain-game experiment end to end at tiny size: files, numbers, TensorBoard, API == file == CLI,
+progress bar, notebook."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchcomm.experiment.chain_game import ChainGameConfig, ChainGameResults, claims, run_chain_game
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(trials=4, iterations=12, thetas=(0.0, 1e-3, 1e-1))
+TINY_ARGS = ["--trials", "4", "--iterations", "12", "--thetas", "0,0.001,0.1"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    torch.set_num_threads(1)  # small tensors; also makes the CLI comparison bit-exact
+    out = tmp_path_factory.mktemp("chain") / "run"
+    return out, run_chain_game(ChainGameConfig(**TINY), out=out, progress=False)
+
+
+def test_files_exist(run):
+    out, res = run
+    for f in ("config.json", "results.json", "results.csv", "requests.md", "utility.png", "requests.png",
+              "requests_per_iteration.png"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    assert (out / "utility.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["run_name"] == res.run_name and saved["config"]["trials"] == 4
+    assert res.run_name.startswith("chain_game_R4A4_")
+    md = (out / "requests.md").read_text()
+    assert "## planned_theta=0.001" in md and "| i \\ j | 0 | 1 | 2 | 3 |" in md
+    assert not [p for p in out.rglob("*.tmp*")]
+
+
+def test_numbers_consistent(run):
+    _, res = run
+    cfg = res.config
+    R, I = cfg.robots, cfg.iterations
+    assert [r.name for r in res.rows] == ["planned_theta=0", "planned_theta=0.001", "planned_theta=0.1",
+                                          "all-to-all", "random_p=0.2", "none"]
+    for r in res.rows:
+        assert 0.0 <= r.comm_rate <= 1.0
+        assert len(r.utility_mean) == len(r.utility_std) == len(r.requests_per_iteration) == I
+        assert all(0.0 <= u <= R - 1 + 1e-5 for u in r.utility_mean)
+        assert all(r.requests[i][i] == 0 for i in range(R))
+        # perfect channel: requests = deliveries, and the counts add up
+        total = sum(map(sum, r.requests))
+        assert math.isclose(total, sum(r.requests_per_iteration), rel_tol=1e-9, abs_tol=1e-9)
+        assert math.isclose(r.comm_rate, total / (R * (R - 1) * I), rel_tol=1e-9, abs_tol=1e-12)
+        assert r.utility_final == r.utility_mean[-1]
+    for r in res.sweep:  # non-neighbours never request each other: exactly 0
+        assert all(r.requests[i][j] == 0.0 for i in range(R) for j in range(R) if abs(i - j) > 1), r.name
+    t0 = res.row(theta=0.0)
+    assert t0.comm_rate_rel_theta0 == 1.0
+    assert all(r.comm_rate <= t0.comm_rate + 0.02 for r in res.sweep)  # θ = 0 talks most, up to noise
+    assert res.row(theta=0.1).comm_rate < t0.comm_rate
+    assert res.row(policy="all-to-all").comm_rate == 1.0 and res.row(policy="none").comm_rate == 0.0
+    assert 0.05 < res.row(policy="random").comm_rate < 0.4
+    assert res.row(policy="none").comm_rate_rel_theta0 == 0.0
+    by_id = {c["id"]: c for c in claims(res)}
+    assert by_id["non_neighbours_zero"]["holds"] is True
+    assert res.timing["sweep_s"] > 0 and len(res.timing["sweep_iteration_s"]) == I
+
+
+def test_seeds_reproducible_and_trials_differ(run):
+    _, res = run
+    again = run_chain_game(ChainGameConfig(**TINY), progress=False, run_name=res.run_name)
+    assert again.rows == res.rows
+    assert max(res.row(policy="all-to-all").utility_std) > 0  # random q0: trials differ
+
+
+def test_api_equals_file(run):
+    out, res = run
+    loaded = ChainGameResults.load(out / "results.json")
+    assert loaded == res
+    raw = json.loads((out / "results.json").read_text())
+    row = raw["results"][1]
+    for key in ("theta", "policy", "comm_rate", "comm_rate_rel_theta0", "utility_mean", "utility_std",
+                "requests", "requests_per_iteration"):
+        assert row[key] == getattr(res.rows[1], key), key
+    assert raw["config"]["thetas"] == [0.0, 0.001, 0.1] and "sweep_s" in raw["timing"]
+
+
+def test_cli_equals_api(run, tmp_path):
+    _, res = run
+    out = tmp_path / "cli"
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "chain_game.py"), "--out", str(out), "--threads", "1",
+                        *TINY_ARGS], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "planned_theta=0.001" in p.stdout
+    assert p.stderr.strip() == ""  # no progress bar when stderr is not a TTY
+    cli = ChainGameResults.load(out)
+    assert cli.config == res.config
+    assert cli.rows == res.rows
+
+
+def test_tensorboard_read_back(run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    out, res = run
+    tb = out / "tb"
+    assert sorted(p.name for p in tb.iterdir()) == sorted([r.name for r in res.rows] + ["summary"])
+    for d in tb.iterdir():  # hparams go into the same run: no nested run folders
+        assert [p for p in d.iterdir() if p.is_dir()] == []
+        assert len(list(d.glob("events.out.tfevents.*"))) == 1
+    ea = EventAccumulator(str(tb / "planned_theta=0.001"), size_guidance={"scalars": 0, "images": 0})
+    ea.Reload()
+    tags = ea.Tags()
+    row = res.row(theta=1e-3)
+    for tag in ("utility/mean", "utility/std", "comm/rate", "comm/requests/0_1", "comm/requests/1_0",
+                "comm/requests/0_2", "time/iteration_s", "utility/final", "comm/rate_overall"):
+        assert tag in tags["scalars"], tag
+    um = ea.Scalars("utility/mean")
+    assert [e.step for e in um] == list(range(1, 13))
+    assert [e.value for e in um] == pytest.approx(row.utility_mean, rel=1e-6)
+    cr = ea.Scalars("comm/rate")
+    assert sum(e.value for e in cr) / len(cr) == pytest.approx(row.comm_rate, rel=1e-6)
+    assert all(e.value == 0 for e in ea.Scalars("comm/requests/0_2"))
+    assert sum(e.value for e in ea.Scalars("comm/requests/1_0")) == pytest.approx(row.requests[1][0], rel=1e-6)
+    assert "requests/matrix" in tags["images"]
+    img = ea.Images("requests/matrix")[0]
+    assert img.width > 0 and img.encoded_image_string[:4] == b"\x89PNG"
+    content = ea.PluginTagToContent("hparams")
+    assert set(content) >= {"_hparams_/experiment", "_hparams_/session_start_info", "_hparams_/session_end_info"}
+    start = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"]).session_start_info
+    hp = start.hparams
+    assert hp["trials"].number_value == 4 and hp["beta.gamma"].number_value == pytest.approx(0.95)
+    assert hp["policy"].string_value == "planned" and hp["theta"].number_value == pytest.approx(1e-3)
+    assert hp["thetas"].string_value == "0.0,0.001,0.1"
+    exp = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/experiment"]).experiment
+    assert {m.name.tag for m in exp.metric_infos} >= {"utility/final", "utility/auc", "comm/rate_overall"}
+    summ = EventAccumulator(str(tb / "summary"), size_guidance={"images": 0})
+    summ.Reload()
+    assert {"figures/utility", "figures/requests"} <= set(summ.Tags()["images"])
+
+
+def test_progress_bar_modes(capsys):
+    cfg = ChainGameConfig(trials=1, iterations=2, thetas=(0.0,), references=("none",))
+    run_chain_game(cfg)  # default: tqdm with disable=None -> quiet when stderr is not a TTY
+    assert capsys.readouterr().err == ""
+    run_chain_game(cfg, progress=True)
+    assert "chain_game" in capsys.readouterr().err
+
+    class Bar:
+        n = 0
+
+        def update(self, k):
+            self.n += k
+
+    bar = Bar()
+    run_chain_game(cfg, progress=bar)
+    assert bar.n == 4  # iterations x (sweep + one reference)
+
+
+def test_rejects_bad_config():
+    with pytest.raises(ValueError, match="cfg: expected a ChainGameConfig"):
+        run_chain_game({"trials": 3})
+
+
+def test_notebook_executes(tmp_path):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    nb = nbformat.read(ROOT / "notebooks" / "chain_game.ipynb", as_version=4)
+    env = {"CHAIN_GAME_TRIALS": "3", "CHAIN_GAME_ITERATIONS": "10", "CHAIN_GAME_THETAS": "0,0.001,0.1",
+           "CHAIN_GAME_OUT": str(tmp_path / "nb")}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)  # the kernel inherits the environment
+    try:
+        nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                                resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert "structural checks passed" in outputs
+    assert "non-neighbours never request each other" in outputs
+    assert (tmp_path / "nb" / "results.json").is_file()

@@ -1,0 +1,138 @@
+"""Configs: dataclass <-> CLI overrides <-> JSON round trip, strict errors, run names, writers."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from torchcomm.experiment import config as C
+from torchcomm.experiment.chain_game import BetaConfig, ChainGameConfig
+from torchcomm.experiment.logging import flatten, write_csv, write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "chain_game.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("chain_game_script", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _custom():
+    return ChainGameConfig(trials=7, iterations=13, seed=5, thetas=(0.0, 1e-4, 0.1 + 0.2), alpha=0.25,
+                           beta=BetaConfig(beta0=2.0, gamma=0.9, beta_min=0.01), init="uniform",
+                           references=("none", "random"), random_p=0.35, report_theta=1e-4, dtype="float64")
+
+
+def test_round_trip_dataclass_cli_json(tmp_path):
+    cfg = _custom()
+    script = _script()
+    argv = ["--out", str(tmp_path)]
+    for item in C.to_overrides(cfg):
+        argv += ["--set", item]
+    via_cli = script.resolve_config(script.build_parser().parse_args(argv))
+    assert via_cli == cfg
+    C.save_config(via_cli, tmp_path / "config.json", run_name="x")
+    back = C.load_config(ChainGameConfig, tmp_path / "config.json")
+    assert back == cfg and back.thetas[2] == 0.1 + 0.2  # floats exact through CLI and JSON
+    assert C.from_dict(ChainGameConfig, C.to_dict(cfg)) == cfg
+    # a config.json from a run is a valid --config file; flags override it
+    args = script.build_parser().parse_args(["--config", str(tmp_path / "config.json"), "--trials", "3"])
+    assert script.resolve_config(args) == dataclasses.replace(cfg, trials=3)
+
+
+def test_overrides_parse_by_type():
+    cfg = C.apply_overrides(ChainGameConfig(), ["thetas=0,1e-3", "beta.gamma=0.9", "references=[\"none\"]",
+                                                "init=uniform", "trials= 4"])
+    assert cfg.thetas == (0.0, 1e-3) and cfg.beta.gamma == 0.9 and cfg.references == ("none",)
+    assert cfg.trials == 4 and cfg.beta.beta0 == 1.0  # untouched nested keys keep their values
+    assert C.apply_overrides(cfg, ["thetas="]).thetas == ()
+
+
+@pytest.mark.parametrize("items, message", [
+    (["trails=3"], "unknown config key 'trails'"),
+    (["beta.gama=0.9"], "unknown config key 'beta.gama'"),
+    (["trials=abc"], "config key 'trials': expected int, got 'abc'"),
+    (["trials=1.5"], "config key 'trials': expected int, got '1.5'"),
+    (["alpha=fast"], "config key 'alpha': expected float, got 'fast'"),
+    (["thetas=0,x"], "config key 'thetas[1]': expected float, got 'x'"),
+    (["trials=-2"], "trials: expected an int >= 1, got -2"),
+    (["thetas=0,-1e-3"], "thetas: expected numbers >= 0"),
+    (["references=all-to-all,bogus"], "references: expected a subset of"),
+    (["trials"], "expected key=value"),
+])
+def test_overrides_rejected(items, message):
+    with pytest.raises(C.ConfigError, match=re.escape(message)):
+        C.apply_overrides(ChainGameConfig(), items)
+
+
+@pytest.mark.parametrize("values, message", [
+    ({"trials": "3"}, "config key 'trials': expected int, got '3'"),
+    ({"trials": True}, "config key 'trials': expected int, got True"),
+    ({"alpha": None}, "config key 'alpha': expected float, got None"),
+    ({"beta": {"beta0": 1.0, "oops": 1}}, "unknown config key 'beta.oops'"),
+    ({"beta": 3}, "config key 'beta': expected a mapping"),
+    ({"thetas": 0.1}, "config key 'thetas': expected a list of float"),
+    ({"trials": -1}, "trials: expected an int >= 1, got -1"),
+])
+def test_json_rejected(values, message):
+    with pytest.raises(C.ConfigError, match=re.escape(message)):
+        C.from_dict(ChainGameConfig, values)
+
+
+def test_dataclass_rejects_negative_trials():
+    with pytest.raises(ValueError, match=re.escape("trials: expected an int >= 1, got -5")):
+        ChainGameConfig(trials=-5)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--trials", "-3"], "trials: expected an int >= 1, got -3"),
+    (["--set", "foo=1"], "unknown config key 'foo'"),
+    (["--iterations", "ten"], "config key 'iterations': expected int, got 'ten'"),
+])
+def test_cli_errors_exit_nonzero(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        _script().main(argv)
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_subprocess_error_and_print_config():
+    bad = subprocess.run([sys.executable, str(SCRIPT), "--set", "trials=-1"], capture_output=True, text=True,
+                         cwd=ROOT, timeout=120)
+    assert bad.returncode != 0 and "trials: expected an int >= 1, got -1" in bad.stderr
+    ok = subprocess.run([sys.executable, str(SCRIPT), "--print-config", "--trials", "3", "--set", "beta.gamma=0.5"],
+                        capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    got = json.loads(ok.stdout)
+    assert got["trials"] == 3 and got["beta"]["gamma"] == 0.5
+
+
+def test_run_name_and_hash():
+    import datetime as dt
+
+    cfg = ChainGameConfig()
+    when = dt.datetime(2026, 1, 2, 3, 4, 5)
+    name = C.run_name("chain_game", cfg.scenario, cfg, when)
+    assert re.fullmatch(r"chain_game_R4A4_[0-9a-f]{8}_20260102-030405", name), name
+    assert C.config_hash(cfg) == C.config_hash(ChainGameConfig())
+    assert C.config_hash(cfg) != C.config_hash(dataclasses.replace(cfg, trials=3))
+    assert C.flat_keys(ChainGameConfig)[:3] == ["actions", "alpha", "beta.beta0"]
+
+
+def test_writers_atomic(tmp_path):
+    assert flatten({"a": {"b": {"c": 1}}, "d": 2}) == {"a.b.c": 1, "d": 2}
+    p = write_json(tmp_path / "x.json", {"m": [[1.0, 2.0], [3.0, float("nan")]], "t": (1, 2)})
+    assert json.loads(p.read_text()) == {"m": [[1.0, 2.0], [3.0, None]], "t": [1, 2]}
+    write_csv(tmp_path / "x.csv", [{"a": 1, "b": None}, {"a": 2, "c": "z"}])
+    assert (tmp_path / "x.csv").read_text() == "a,b,c\n1,,\n2,,z\n"
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["x.csv", "x.json"]  # no temp files left
