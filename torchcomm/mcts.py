@@ -328,15 +328,6 @@ def _pick(allowed: Tensor, u: Tensor) -> Tensor:
     return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
 
 
-def _or_reduce(x: Tensor) -> Tensor:
-    """Bitwise OR over dim 1 of ``x [B, L, ...]`` by halving (log L ops)."""
-    while x.shape[1] > 1:
-        h = x.shape[1] // 2
-        y = x[:, :h] | x[:, h : 2 * h]
-        x = torch.cat([y, x[:, 2 * h :]], 1) if x.shape[1] % 2 else y
-    return x[:, 0]
-
-
 def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
     """One simulation in every tree, mutating the (private copy of the) tree in place."""
     B, N, A = t.children.shape
@@ -421,14 +412,17 @@ def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
     seq = torch.full((B, H + md + 1), V, dtype=torch.int64, device=dev)
     seq[:, :H] = torch.where(path >= 0, t.vertex.gather(1, path.clamp(min=0)), V)
     seq.scatter_(1, start[:, None] + 1 + ar_md, roll)
-    seq = seq[:, :H].contiguous()
-    # (4) reward of the full path, from OR-ed nibble codes (row V of cover_nib is empty)
-    W = ctx.cover_nib.shape[1]
-    words = ctx.cover_nib.index_select(0, seq.view(-1)).view(B, H, W)
-    nib = _or_reduce(words).view(torch.uint8)[:, : ctx.reward_table.shape[1]]
+    seq[:, H:] = V  # steps beyond max_depth do not count
+    # (4) reward of the full path: OR the nibble-coded disks of its vertices (row V of
+    # cover_nib is empty) by halving over a power-of-two length, then one table lookup
+    Hp = 1 << (H - 1).bit_length()
+    x = ctx.cover_nib.index_select(0, seq[:, :Hp].T.reshape(-1)).view(Hp, B, -1)
+    while x.shape[0] > 1:
+        x = x[: x.shape[0] // 2] | x[x.shape[0] // 2 :]
+    nib = x[0].view(torch.uint8)[:, : ctx.reward_table.shape[1]]
     r = ctx.reward_table.gather(2, nib.long()[:, :, None]).squeeze(2).sum(-1)
     if bi.numel():
-        sb = seq[bi]
+        sb = seq[bi, :H]
         t.rollout[bi, cur[bi]] = torch.where(sb == V, torch.full_like(sb, -1), sb)
     # (5) backup along the path (nodes of one path are distinct: no loop needed)
     kids = path[:, 1:]
