@@ -283,7 +283,7 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
     V, D = graph.vertex_cover.shape
     D4 = max(1, -(-D // 32)) * 8  # nibble bytes, padded to whole int64 words
     # Rewards from nibble codes: covered disks are OR-ed as packed nibbles along the path,
-    # then one table lookup per nibble replaces a [B, H, D] gather (the hot spot).
+    # then one table lookup per nibble replaces a [B, H, D] gather (once the hot spot).
     cov = torch.zeros(V + 1, D4 * 4, dtype=torch.uint8, device=dev)
     cov[:V, :D] = graph.vertex_cover.to(torch.uint8)
     shift = _NIB_SHIFT.to(dev)
@@ -321,8 +321,7 @@ def _pick(allowed: Tensor, u: Tensor) -> Tensor:
 
     ``u < 1`` makes ``u * n < n`` in floating point, so the answer is the number of
     actions whose running count is ``<= u * n``. The last column is left out so that a
-    row without any allowed action gives an in-range index (never used). The rollout
-    inlines the same count over ``A + 1`` columns, where the extra column is the sink.
+    row without any allowed action gives an in-range index (never used).
     """
     cs = allowed.cumsum(-1)
     return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
