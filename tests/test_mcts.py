@@ -315,3 +315,25 @@ def test_degenerate_sizes_one_action_no_disks_infinite_budget_one_node():
     assert t.num_nodes.tolist() == [3, 1]  # chain 0-1-2 fully expanded; tree 1 cannot move (budget 0.5)
     assert t.rollout[0, 1].tolist() == [0, 1, 2, -1]
     assert t.n_visits[0].tolist() == [6, 5, 0, 0, 0] and int(t.n_visits[1, 0]) == 0
+
+
+def test_expansion_and_rollout_are_uniform_over_feasible_actions():
+    # root 0 -> {1, 2, 3, 4}; 1 -> {5, 6, 7, 8} where 7 is too far for the budget
+    succ = torch.full((9, 4), -1)
+    succ[0] = torch.tensor([1, 2, 3, 4])
+    succ[1] = torch.tensor([5, 6, 7, 8])
+    lens = torch.where(succ >= 0, 1.0, INF)
+    lens[1, 2] = 5.0
+    g = Graph(succ, lens, torch.zeros(9, 1, dtype=torch.bool))
+    B = 4000
+    gen = torch.Generator().manual_seed(0)
+    tree = search(init_tree(torch.zeros(B, dtype=torch.int64), torch.full((B,), 2.0), num_nodes=2, max_depth=3, num_actions=4),
+                  g, torch.zeros(B, 1), 1, generator=gen)
+    first = torch.bincount(tree.vertex[:, 1], minlength=9)[1:5].double()
+    assert bool(((first - B / 4).abs() < 4 * math.sqrt(B * 0.25 * 0.75)).all()), first  # 4 sigma
+    from_1 = tree.rollout[tree.vertex[:, 1] == 1, 1, 2]
+    counts = torch.bincount(from_1, minlength=9)[5:].double()
+    m = from_1.numel()
+    assert counts[2] == 0  # vertex 7 is over budget
+    keep = counts[[0, 1, 3]]
+    assert bool(((keep - m / 3).abs() < 4 * math.sqrt(m * (1 / 3) * (2 / 3))).all()), counts
