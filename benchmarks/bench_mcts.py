@@ -45,6 +45,7 @@ def main(argv=None) -> None:
     ap.add_argument("--max-depth", type=int, default=29, help="H = max_depth + 1")
     ap.add_argument("--budget", type=float, default=1.0)
     ap.add_argument("--ref-trees", type=int, default=40)
+    ap.add_argument("--scale-trees", type=int, default=4000, help="one extra batched run this wide (0 = skip)")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs of each; the fastest is reported")
     # One thread: on a shared 2-core machine, two torch threads contend with the other
     # processes and ran ~10x slower in our measurements.
@@ -56,18 +57,22 @@ def main(argv=None) -> None:
 
     graph = geometric_graph(args.vertices, args.degree, args.disks, 0.05, seed=0)
     B = args.trials * args.robots
+    B_all = max(B, args.scale_trees)
     gen = torch.Generator().manual_seed(1)
-    roots = torch.randint(0, args.vertices, (B,), generator=gen)
-    budget = torch.full((B,), args.budget)
-    w = torch.rand(B, args.disks, generator=gen)
+    roots = torch.randint(0, args.vertices, (B_all,), generator=gen)
+    budget = torch.full((B_all,), args.budget)
+    w = torch.rand(B_all, args.disks, generator=gen)
     w = w / w.sum(-1, keepdim=True)  # total available reward 1 per tree
     S, md = args.sims, args.max_depth
-    uniforms = torch.rand(S, B, md + 1, generator=gen)
+    uniforms = torch.rand(S, B, md + 1, generator=gen)  # the same draws for both implementations
 
-    def batched(n_trees):
+    def batched(n_trees, draws=True):
         tree = init_tree(roots[:n_trees], budget[:n_trees], num_nodes=S + 1, max_depth=md, num_actions=args.degree)
         t0 = time.perf_counter()
-        tree = search(tree, graph, w[:n_trees], S, uniforms=uniforms[:, :n_trees])
+        if draws:
+            tree = search(tree, graph, w[:n_trees], S, uniforms=uniforms[:, :n_trees])
+        else:  # realistic use: draws from a generator inside the search
+            tree = search(tree, graph, w[:n_trees], S, generator=torch.Generator().manual_seed(2))
         return time.perf_counter() - t0, tree
 
     rg = RefGraph(Graph(graph.succ, graph.edge_len.double(), graph.vertex_cover))
@@ -85,12 +90,14 @@ def main(argv=None) -> None:
 
     batched(min(B, 8))  # warm-up
     # interleave the runs so that load from other processes hits both alike
-    t_batch = t_small = t_ref = math.inf
+    t_batch = t_small = t_ref = t_gen = math.inf
     for _ in range(args.repeats):
         tb, tree = batched(B)
         ts, _ = batched(args.ref_trees)
         tr, refs = reference()
-        t_batch, t_small, t_ref = min(t_batch, tb), min(t_small, ts), min(t_ref, tr)
+        tg, _ = batched(B, draws=False)
+        t_batch, t_small, t_ref, t_gen = min(t_batch, tb), min(t_small, ts), min(t_ref, tr), min(t_gen, tg)
+    t_scale = batched(args.scale_trees, draws=False)[0] if args.scale_trees else None
 
     paths, _, valid = top_candidates(tree, graph, 10)
     assert bool((path_cost(paths, graph)[valid] <= args.budget + 1e-5).all())
@@ -98,10 +105,13 @@ def main(argv=None) -> None:
     mean_len = float((tree.rollout[:, 1:S + 1] >= 0).sum(-1).double().mean())
 
     rows = [
-        ("batched `search`", B, t_batch, B * S / t_batch),
-        ("batched `search`", args.ref_trees, t_small, args.ref_trees * S / t_small),
-        ("plain-Python reference", args.ref_trees, t_ref, args.ref_trees * S / t_ref),
+        ("batched `search`, given draws", B, t_batch, B * S / t_batch),
+        ("batched `search`, given draws", args.ref_trees, t_small, args.ref_trees * S / t_small),
+        ("plain-Python reference, given draws", args.ref_trees, t_ref, args.ref_trees * S / t_ref),
+        ("batched `search`, generator draws", B, t_gen, B * S / t_gen),
     ]
+    if t_scale is not None:
+        rows.append(("batched `search`, generator draws (1 run)", args.scale_trees, t_scale, args.scale_trees * S / t_scale))
     ratio = rows[0][3] / rows[2][3]
     cmd = "python benchmarks/bench_mcts.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
@@ -122,9 +132,14 @@ def main(argv=None) -> None:
     lines += [f"| {name} | {n} | {t:.2f} | {rate:,.0f} |" for name, n, t, rate in rows]
     lines += [
         "",
-        f"Batched ({B} trees) / reference: **{ratio:.0f}x** tree-simulations per second. "
+        f"Batched ({B} trees) / reference: **{ratio:.1f}x** tree-simulations per second. "
         f"Same node counts as the reference in {same}/{args.ref_trees} trees given the same uniforms "
         "(float32 vs float64 may break rare near-ties).",
+        "",
+        "The batched search costs a fixed number of tensor ops per simulation (selection: per",
+        "depth level; rollout: ~11 ops per step), so on a CPU it is bound by per-op overhead",
+        "and its rate grows with the number of trees; the reference's rate per tree is",
+        "constant. Timings on this shared machine vary by up to ~2x between runs.",
         "",
     ]
     text = "\n".join(lines)

@@ -337,3 +337,20 @@ def test_expansion_and_rollout_are_uniform_over_feasible_actions():
     assert counts[2] == 0  # vertex 7 is over budget
     keep = counts[[0, 1, 3]]
     assert bool(((keep - m / 3).abs() < 4 * math.sqrt(m * (1 / 3) * (2 / 3))).all()), counts
+
+
+def test_inplace_matches_copy_and_copy_leaves_input_alone():
+    g = random_graph(20, 3, 8, 11)
+    make = lambda: init_tree(torch.tensor([0, 4, 9]), torch.tensor([3.0, 2.0, 4.0], dtype=torch.float64),
+                             num_nodes=25, max_depth=5, num_actions=3)
+    w = dyadic_weights(3, 8, 1)
+    u = torch.rand(24, 3, 6, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    before = make()
+    grown = search(before, g, w, 24, uniforms=u)
+    for x, y in zip(before, make()):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)  # the input tree is untouched
+    mine = make()
+    out = search(mine, g, w, 24, uniforms=u, inplace=True)
+    assert out.edge_count.data_ptr() == mine.edge_count.data_ptr()
+    for x, y in zip(grown, out):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)

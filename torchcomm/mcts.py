@@ -181,6 +181,7 @@ def search(
     expand: str = "random",
     uniforms: Tensor | None = None,
     generator: torch.Generator | None = None,
+    inplace: bool = False,
 ) -> Tree:
     """Run ``num_simulations`` D-UCT simulations in every tree of the batch.
 
@@ -190,7 +191,7 @@ def search(
     ``sum_d value_weights[b, d] * covered[d]`` and backs the reward up to the root.
 
     Args:
-        tree: the trees to grow (not modified; a new ``Tree`` is returned).
+        tree: the trees to grow (not modified unless ``inplace``).
         graph: the ``Graph`` (``A`` must equal the tree's ``A``).
         value_weights: float ``[B, D]`` value of collecting each disk in each tree.
         num_simulations: ``S >= 1``.
@@ -203,9 +204,11 @@ def search(
         uniforms: optional float ``[S, B, H]`` numbers in ``[0, 1)`` used for every
             random choice (see the module docstring); drawn from ``generator`` if None.
         generator: random generator for the draws when ``uniforms`` is None.
+        inplace: grow ``tree``'s own tensors instead of a copy (saves copying the
+            ``O(B * N * H)`` tree on every call when the caller drops the old tree).
 
     Returns:
-        The grown ``Tree``.
+        The grown ``Tree`` (sharing ``tree``'s tensors when ``inplace``).
 
     Example:
         >>> g = Graph(torch.tensor([[1, 2], [-1, -1], [-1, -1]]),
@@ -248,7 +251,9 @@ def search(
         if uniforms.numel() and (float(uniforms.min()) < 0 or float(uniforms.max()) >= 1):
             raise ValueError("uniforms: expected values in [0, 1), got some outside")
 
-    t = Tree(*(x.clone() for x in tree))
+    t = tree if inplace else Tree(*(x.clone() for x in tree))
+    if inplace and not all(x.is_contiguous() for x in t):
+        raise ValueError("tree: expected contiguous tensors with inplace=True (as init_tree makes them)")
     ctx = _prepare(t, graph, value_weights.to(dt), gamma, c_p, expand == "first")
     if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see _pick)
         uniforms = uniforms.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)
@@ -284,10 +289,10 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
     D4 = max(1, -(-D // 32)) * 8  # nibble bytes, padded to whole int64 words
     # Rewards from nibble codes: covered disks are OR-ed as packed nibbles along the path,
     # then one table lookup per nibble replaces a [B, H, D] gather (once the hot spot).
-    cov = torch.zeros(V + 1, D4 * 4, dtype=torch.uint8, device=dev)
-    cov[:V, :D] = graph.vertex_cover.to(torch.uint8)
+    cov = torch.zeros(V + 1, D4, 4, dtype=torch.uint8, device=dev)
+    cov.view(V + 1, D4 * 4)[:V, :D] = graph.vertex_cover
+    cover_nib = (cov[..., 0] | (cov[..., 1] << 1) | (cov[..., 2] << 2) | (cov[..., 3] << 3)).view(torch.int64)
     shift = _NIB_SHIFT.to(dev)
-    cover_nib = (cov.view(V + 1, D4, 4) << shift.to(torch.uint8)).sum(-1).to(torch.uint8).view(torch.int64)
     wp = torch.zeros(B, D4 * 4, dtype=dt, device=dev)
     wp[:, :D] = w
     bits = ((torch.arange(16, device=dev)[:, None] >> shift) & 1).to(dt)  # [16, 4]
