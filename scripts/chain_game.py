@@ -38,8 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", help="torch device (cpu, cuda)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key (dotted for nested: beta.gamma=0.9); repeatable")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (1 is fastest for these small tensors on a busy machine)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: these small tensors run fastest on one thread — "
+                        "the full sweep took 32 s on 1 thread and 210 s on 2 on a shared 2-core machine; "
+                        "0 keeps torch's default)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a TTY")
     p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
     return p
@@ -67,7 +69,7 @@ def main(argv=None) -> int:
         return 0
     import torch
 
-    if args.threads is not None:
+    if args.threads:
         torch.set_num_threads(args.threads)
     name = C.run_name("chain_game", cfg.scenario, cfg)
     out = args.out or Path("runs") / name
