@@ -182,3 +182,25 @@ def test_bad_input():
         cov.check(torch.full((3, 2), 0.5), torch.ones(3, 2, 5, dtype=torch.bool))
     with pytest.raises(ValueError, match="g"):
         Sampled("not callable")
+
+
+def test_public_methods_validate():
+    cov = Coverage(torch.ones(4))
+    q = torch.full((3, 2), 0.5)
+    cover = torch.ones(3, 2, 4, dtype=torch.bool)
+    with pytest.raises(ValueError, match="q"):
+        cov.conditional(q * 2, cover)  # unnormalised
+    with pytest.raises(ValueError, match="q"):
+        cov.expected_global(-q, cover)  # negative
+    bad = q.clone()
+    bad[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="q"):
+        cov.expected_local(bad, cover)
+    with pytest.raises(ValueError, match="cover"):
+        cov.conditional(torch.full((3, 3), 1 / 3), cover)  # K mismatch
+    with pytest.raises(ValueError, match="cover"):
+        cov.value_weights(q, cover.to("meta"))  # device mismatch
+    with pytest.raises(ValueError, match="views"):
+        cov.influence(q, cover)
+    with pytest.raises(ValueError, match="q"):
+        Chain(3, 2).influence(torch.full((3, 3, 3), 1 / 3))

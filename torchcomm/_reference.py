@@ -19,7 +19,7 @@ def predict_view(view: Tensor, objective, ctx, alpha, betas, T, mask=None):
     preds, conds = [view], []
     v = view
     for s in range(T):
-        c = objective.conditional(v, *ctx)
+        c = objective._conditional(v, *ctx)
         conds.append(c)
         v = _q_update(v, c, alpha, betas[s], mask)
         preds.append(v)
@@ -50,13 +50,13 @@ def pair_table(i, j, view, belief, objective, ctx, alpha, betas, noise_scale, T,
             if batch_particles:
                 v = preds[t].expand(parts.shape[0], *preds[t].shape).clone()
                 v[:, j] = parts
-                u = objective.expected_local(v, *ctx)[:, i]
+                u = objective._expected_local(v, *ctx)[:, i]
             else:
                 utils = []
                 for p in range(parts.shape[0]):
                     v = preds[t].clone()
                     v[j] = parts[p]
-                    utils.append(objective.expected_local(v, *ctx)[i])
+                    utils.append(objective._expected_local(v, *ctx)[i])
                 u = torch.stack(utils)
             sigma[t - 1, tau] = (u - u[0]).std(correction=0)
     return sigma

@@ -86,7 +86,7 @@ def _predict(views, objective, ctx, alpha, betas, T, mask):
     conds = []
     v = views
     for s in range(T):
-        c = objective.conditional(v, *ctx)  # [..., R(i), R(j), K]: E[f^j | x^j] under view i
+        c = objective._conditional(v, *ctx)  # [..., R(i), R(j), K]: E[f^j | x^j] under view i
         conds.append(c)
         v = _q_update(v, c, alpha, betas[s], mask)
         preds.append(v)
@@ -150,7 +150,7 @@ def _uncertainty_table(views, particles, objective, ctx, alpha, betas, noise_sca
     pred = _predict(views, objective, ctx, alpha, betas, T, mask)
     # Linear coefficients of E[f^i] in q^j at steps t = 1..T, centred per (i, j) (std is
     # shift-invariant on the simplex; a constant row becomes exactly 0).
-    infl = objective.influence(pred.views[1:], *ctx)  # [T, ..., R, R, K]
+    infl = objective._influence(pred.views[1:], *ctx)  # [T, ..., R, R, K]
     infl = infl - infl[..., :1]
     P, K = particles.shape[-2:]
     batch = particles.shape[:-2]  # (..., R, R)

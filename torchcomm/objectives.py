@@ -51,7 +51,12 @@ def exclusive_prod(x: Tensor, dim: int) -> Tensor:
 
 
 class Objective:
-    """Base class: subclasses implement :meth:`conditional` (and may override the rest).
+    """Base class of team objectives.
+
+    Subclasses implement the private kernels ``_conditional`` and ``_expected_global``
+    (and may override ``_influence`` with a closed form); the public methods validate their
+    input at the boundary (``ValueError`` with expected vs got) and call them. The kernels
+    of :mod:`torchcomm.belief` and :mod:`torchcomm.team` call the private ones directly.
 
     ``*ctx`` are the objective's extra per-call tensors (e.g. coverage matrices), passed
     through unchanged; they broadcast against ``q``'s leading dims.
@@ -76,22 +81,21 @@ class Objective:
         Returns:
             ``[..., R, K]``.
         """
-        raise NotImplementedError
+        self.check(q, *ctx)
+        return self._conditional(q, *ctx, generator=generator)
 
     def expected_local(self, q: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
         """``E[f^i] = sum_k q^i[k] E[f^i | x^i = k]``: ``[..., R, K] -> [..., R]``."""
-        return (q * self.conditional(q, *ctx, generator=generator)).sum(-1)
+        self.check(q, *ctx)
+        return self._expected_local(q, *ctx, generator=generator)
 
     def expected_global(self, q: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
         """``E[g]``: ``[..., R, K] -> [...]``."""
-        raise NotImplementedError
+        self.check(q, *ctx)
+        return self._expected_global(q, *ctx, generator=generator)
 
     def influence(self, views: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
         """``E_i[f^i | x^j = k]`` under each robot's own view.
-
-        The default differentiates ``E[f^i]`` (multilinear, so its gradient with respect to
-        ``q^j`` is ``E[f^i | x^j = ·]`` up to a constant, which the identity
-        ``E[f^i] = sum_k q^j[k] E[f^i | x^j = k]`` fixes); subclasses override with closed forms.
 
         Args:
             views: ``[..., R, R, K]``; ``views[..., i, :, :]`` is robot ``i``'s view.
@@ -102,13 +106,31 @@ class Objective:
         Returns:
             ``[..., R, R, K]``: ``out[..., i, j, k] = E[f^i | x^j = k]`` under view ``i``.
         """
+        self.check(views, *ctx)
+        if views.dim() < 3 or views.shape[-3] != views.shape[-2]:
+            raise ValueError(f"views: expected shape [..., R, R, K], got {tuple(views.shape)}")
+        return self._influence(views, *ctx, generator=generator)
+
+    # -- kernels (no validation) ------------------------------------------------------
+
+    def _conditional(self, q: Tensor, *ctx, generator=None) -> Tensor:
+        raise NotImplementedError
+
+    def _expected_global(self, q: Tensor, *ctx, generator=None) -> Tensor:
+        raise NotImplementedError
+
+    def _expected_local(self, q: Tensor, *ctx, generator=None) -> Tensor:
+        return (q * self._conditional(q, *ctx, generator=generator)).sum(-1)
+
+    def _influence(self, views: Tensor, *ctx, generator=None) -> Tensor:
+        # Generic: differentiate E[f^i] (multilinear, so its gradient with respect to q^j
+        # is E[f^i | x^j = .] up to a constant per (i, j), which the identity
+        # E[f^i] = sum_k q^j[k] E[f^i | x^j = k] fixes). Subclasses override with closed forms.
         with torch.enable_grad():
             v = views.detach().requires_grad_(True)
-            loc = self.expected_local(v, *ctx, generator=generator)  # [..., R(view), R]
+            loc = self._expected_local(v, *ctx, generator=generator)  # [..., R(view), R]
             own = loc.diagonal(dim1=-2, dim2=-1)  # [..., R]: E[f^i] under view i
             (grad,) = torch.autograd.grad(own.sum(), v)
-        # On the simplex E[f^i] = sum_k q^j[k] E[f^i | x^j = k]; the ambient gradient can
-        # differ from E[f^i | x^j = .] by a constant per (i, j), fixed by that identity.
         const = own.detach().unsqueeze(-1) - (views * grad).sum(-1)  # [..., R, R]
         return grad + const.unsqueeze(-1)
 
@@ -155,13 +177,13 @@ class Chain(Objective):
         out[..., :-1, :-1] = q[..., 1:, 1:]
         return out
 
-    def conditional(self, q, *ctx, generator=None):
+    def _conditional(self, q, *ctx, generator=None):
         return self._down(q) + self._up(q)
 
-    def expected_global(self, q, *ctx, generator=None):
+    def _expected_global(self, q, *ctx, generator=None):
         return (q[..., :-1, :-1] * q[..., 1:, 1:]).sum((-1, -2))
 
-    def influence(self, views, *ctx, generator=None):
+    def _influence(self, views, *ctx, generator=None):
         R = views.shape[-2]
         idx = torch.arange(R, device=views.device)
         own = views[..., idx, idx, :]  # [..., R, K]: q^i under view i
@@ -259,6 +281,7 @@ class Coverage(Objective):
         Returns:
             ``[..., R, D]``.
         """
+        self.check(q, cover)
         _, p = self._prep(q, cover)
         return exclusive_prod(1 - p, -2)
 
@@ -271,19 +294,21 @@ class Coverage(Objective):
         Returns:
             ``[..., R, D]``.
         """
-        return self.weights.unsqueeze(-2) * self.miss_others(q, cover)
+        self.check(q, cover)
+        _, p = self._prep(q, cover)
+        return self.weights.unsqueeze(-2) * exclusive_prod(1 - p, -2)
 
-    def conditional(self, q, cover, generator=None):
+    def _conditional(self, q, cover, generator=None):
         c, p = self._prep(q, cover)
         vw = self.weights.unsqueeze(-2) * exclusive_prod(1 - p, -2)  # [..., R, D]
         return torch.einsum("...rkd,...rd->...rk", c, vw)
 
-    def expected_global(self, q, cover, generator=None):
+    def _expected_global(self, q, cover, generator=None):
         _, p = self._prep(q, cover)
         miss_all = (1 - p).prod(-2)  # [..., D]
         return (self.weights * (1 - miss_all)).sum(-1)
 
-    def influence(self, views, cover, generator=None):
+    def _influence(self, views, cover, generator=None):
         R = views.shape[-2]
         idx = torch.arange(R, device=views.device)
         c, p = self._prep(views, cover)  # c: [..., R?, R, K, D] broadcast; p: [..., R, R, D]
@@ -340,7 +365,7 @@ class Sampled(Objective):
         xs[..., who] = choices.view(-1, 1).expand(xs.shape[:-1])
         return self.g(xs)  # [..., K+1, S]
 
-    def conditional(self, q, *ctx, generator=None):
+    def _conditional(self, q, *ctx, generator=None):
         x = self._sample(q, generator)
         R, K = q.shape[-2:]
         outs = []
@@ -349,10 +374,10 @@ class Sampled(Objective):
             outs.append((r[..., 1:, :] - r[..., :1, :]).mean(-1))
         return torch.stack(outs, -2)
 
-    def expected_global(self, q, *ctx, generator=None):
+    def _expected_global(self, q, *ctx, generator=None):
         return self.g(self._sample(q, generator)).to(q.dtype).mean(-1)
 
-    def influence(self, views, *ctx, generator=None):
+    def _influence(self, views, *ctx, generator=None):
         # views: [..., R(i), R, K]. f^i = g(x) - g(x with i -> nothing); condition on x^j = k.
         x = self._sample(views, generator)  # [..., R(i), S, R]
         R, K = views.shape[-2:]

@@ -138,7 +138,7 @@ def gradient_step(objective, alpha: float) -> Callable:
     def local_step(n: int, state: TeamState, beta: Tensor):
         R = state.q.shape[1]
         idx = torch.arange(R, device=state.q.device)
-        cond = objective.conditional(state.views, *state.copies)[:, idx, idx, :]  # [E, R, K]
+        cond = objective._conditional(state.views, *state.copies)[:, idx, idx, :]  # [E, R, K]
         return _q_update(state.q, cond, alpha, beta, None), state.own_ctx
 
     return local_step
@@ -183,6 +183,7 @@ def run_team(
     check_int("iterations", iterations, minimum=1)
     channel = channel or PerfectChannel()
     state = init_team(q0, policy, own_ctx)
+    objective.check(q0, *own_ctx)
     utils, reqs, dels = [], [], []
     for n in range(iterations):
         betas = beta_schedule(n, horizon, dtype=q0.dtype, device=q0.device)
@@ -193,7 +194,7 @@ def run_team(
         copies = tuple(apply_delivery(c, o, delivered) for c, o in zip(state.copies, ctx))
         comm = policy.observe(state.comm, decision, delivered, views)
         state = TeamState(q, views, tuple(ctx), copies, comm)
-        u = objective.expected_global(q, *ctx)
+        u = objective._expected_global(q, *ctx)
         utils.append(u)
         reqs.append(decision.requests)
         dels.append(delivered)
