@@ -79,6 +79,9 @@ def resolve(args):
     if args.gpus_per_chunk is not None and args.gpus_per_chunk < 0:
         raise S.SweepError(f"--gpus-per-chunk: expected >= 0, got {args.gpus_per_chunk}")
     plan = S.plan_sweep(exp, base, S.parse_grid(args.grid), chunk_trials=args.chunk_trials, threads=args.threads)
+    if args.backend == "local" or args.address is None:  # a remote cluster's devices are checked there
+        for dev in sorted({str(getattr(p.config, "device", "cpu")) for p in plan.points}):
+            S.check_device(dev)
     return exp, base, plan
 
 

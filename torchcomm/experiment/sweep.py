@@ -578,7 +578,7 @@ def plan_sweep(experiment: str | Experiment, base=None, grid=None, *, chunk_tria
             raise ConfigError(f"grid point {name}: {e}") from None
         points.append(Point(i, name, assignments, cfg, _split(exp, i, cfg, chunk_trials)))
     blob = {"format": FORMAT, "experiment": exp.name, "threads": threads,
-            "points": [[p.name, [c.hash for c in p.chunks]] for p in points]}
+            "points": [[c.hash for c in p.chunks] for p in points]}  # not the names: spelling-independent
     h = hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
     return SweepPlan(exp, base, tuple((k, v) for k, _, v in resolved), chunk_trials, threads, tuple(points), h)
 
@@ -590,7 +590,7 @@ def _sha(obj) -> str:
     return hashlib.sha1(json.dumps(obj, sort_keys=True, allow_nan=False).encode()).hexdigest()
 
 
-def execute_chunk(experiment: str, config: dict, threads: int) -> dict:
+def execute_chunk(experiment: str | Experiment, config: dict, threads: int) -> dict:
     """Run one chunk (also the body of a Ray task): rebuild the config, fix the torch
     thread count, run, return the JSON-able result and its wall time."""
     import platform
@@ -880,7 +880,9 @@ def _run_ray(plan: SweepPlan, todo: list, *, out: Path, address: str | None, num
         if gpus > have:
             raise SweepError(f"device {device!r}: each chunk asks for {gpus:g} GPU but the Ray cluster has {have:g}")
         task = ray.remote(execute_chunk).options(num_cpus=1, num_gpus=gpus, max_retries=0)
-        refs = {task.remote(plan.experiment.name, _config.to_dict(c.config), plan.threads): c for c in todo}
+        # the Experiment itself travels (its functions by reference), so experiments registered
+        # at run time in an importable module work on workers that never registered them
+        refs = {task.remote(plan.experiment, _config.to_dict(c.config), plan.threads): c for c in todo}
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
             for r in ready:
