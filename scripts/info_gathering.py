@@ -1,0 +1,88 @@
+"""Information-gathering experiment (DESIGN §3 B): 8 Dubins robots, Dec-MCTS, five comm scenarios.
+
+Usage:
+    python scripts/info_gathering.py --out runs/info                      # the full run (50 trials)
+    python scripts/info_gathering.py --out runs/small --trials 10 --scenarios all-to-all,none
+    python scripts/info_gathering.py --out runs/x --set sims_per_iteration=32 --set world.num_vertices=500
+    python scripts/info_gathering.py --print-config                         # the resolved config as JSON
+
+Precedence: defaults < --config FILE.json < --trials/--scenarios/--seed/--device < --set key=value.
+Writes config.json, results.json, results.md, reward.png, paths.png, requests_<scenario>.png and
+TensorBoard runs (``tensorboard --logdir DIR/tb``) into --out (default runs/<run name>). A killed
+run resumes from DIR/partial when started again with the same config and --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a file: make the repository importable without install
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from torchcomm.experiment import config as C  # noqa: E402
+from torchcomm.experiment.info_gathering import InfoGatheringConfig, run_info_gathering  # noqa: E402
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="info_gathering.py", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="config keys: " + ", ".join(C.flat_keys(InfoGatheringConfig)))
+    p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<run name>)")
+    p.add_argument("--config", type=Path, default=None, help="JSON config (a config.json of an earlier run works)")
+    p.add_argument("--trials", help="evaluation trials (worlds)")
+    p.add_argument("--scenarios", help="comma-separated subset of all-to-all,random,planned,greedy,none")
+    p.add_argument("--seed", help="base seed")
+    p.add_argument("--device", help="torch device (cpu, cuda)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config key (dotted for nested: world.num_vertices=500); repeatable")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: fastest for these tensors on a busy 2-core machine)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar even on a TTY")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
+    return p
+
+
+def resolve_config(args) -> InfoGatheringConfig:
+    """Defaults < --config < shortcut flags < --set; raises ConfigError."""
+    cfg = InfoGatheringConfig()
+    if args.config is not None:
+        cfg = C.load_config(InfoGatheringConfig, args.config)
+    shortcuts = [f"{k}={getattr(args, k)}" for k in ("trials", "scenarios", "seed", "device")
+                 if getattr(args, k) is not None]
+    return C.apply_overrides(cfg, shortcuts + list(args.overrides))
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        cfg = resolve_config(args)
+    except (C.ConfigError, OSError, json.JSONDecodeError) as e:
+        parser.error(str(e))  # exits with status 2
+    if args.print_config:
+        print(json.dumps(C.to_dict(cfg), indent=2))
+        return 0
+    import torch
+
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    name = C.run_name("info_gathering", cfg.scenario, cfg)
+    out = args.out or Path("runs") / name
+    log = None if args.quiet else (lambda s: print(s, flush=True))
+    results = run_info_gathering(cfg, out=out, progress=False if args.no_progress else None, run_name=name, log=log)
+    t = results.timing
+    print(results.table())
+    b = t["breakdown_s"]
+    print(f"\nrun {results.run_name}: total {t['total_s']:.1f} s = worlds {b['worlds']:.1f} + calibration "
+          f"{b['calibration']:.1f} + scenarios {b['scenario_runs']:.1f} (tree search {b['tree_search']:.1f}, "
+          f"comm planner {b['comm_planner']:.1f}) ({results.environment['threads']} threads)")
+    print(f"wrote {out}/results.json, results.md, reward.png, paths.png; TensorBoard: tensorboard --logdir {out}/tb")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,386 @@
+"""The Dec-MCTS robot team planner (DESIGN.md §2) on top of :mod:`torchcomm.mcts`.
+
+Shape letters (DESIGN.md §4): ``E`` trials, ``R`` robots, ``K`` candidates, ``D`` reward
+disks, ``H`` max sequence length, ``V`` graph vertices, ``A`` max actions, ``B = E*R`` trees.
+
+Every robot of every trial owns one tree; all ``B = E*R`` trees move through one batched
+:func:`torchcomm.mcts.search` call per lock-step iteration. One iteration of robot ``i``
+(:meth:`DecMCTS.local_step`, usable as the ``local_step`` of :func:`torchcomm.team.run_team`):
+
+1. **Rewards from its copies.** ``vw^i = Coverage.value_weights`` of view ``i``, row ``i``:
+   ``vw^i_d = w_d prod_{j != i} (1 - p^j_d)`` with ``p^j`` from ``i``'s copies of
+   ``(q^j, cover^j)``; a path's rollout reward is ``sum_d vw^i_d covered(path)_d``, the exact
+   ``E[f^i | x^i = path]`` (DESIGN §2 choice: exact by default).
+2. **Grow the tree** by ``sims_per_iteration`` simulations (trees persist across iterations).
+3. **Re-select** ``X̂^i`` = the top ``K`` nodes (:func:`torchcomm.mcts.top_candidates`) every
+   ``reselect_every`` iterations (``τ_n = reselect_every * sims_per_iteration`` simulations).
+   Rows with fewer than ``K`` real candidates are padded with duplicates of the best one
+   (no mask, so no NaN and no special case downstream; a duplicate only splits its
+   candidate's probability, never changes the argmax plan).
+4. **Re-initialise** ``q^i`` when the candidate set changed (some new candidate's path is
+   not among the old ones); when it did not change, ``q^i`` is carried over, permuted to
+   the new order. Choice (``reinit``):
+
+   * ``"values"`` (default): ``q^i[k] ∝ exp(c[k] / β)`` with ``c[k]`` the exact conditional
+     utility of the new candidate under ``i``'s view — the Boltzmann distribution Eq. 2
+     converges to for fixed utilities, so a changed set does not throw the optimisation
+     back to uniform (early on, the set changes almost every iteration);
+   * ``"uniform"``: ``q^i = 1/K``.
+5. **Update** ``q^i <- Q(q^i, c)`` (:func:`torchcomm.update.q_update`, Eq. 2) with
+   ``c[k] = E[f^i | x^i = k]`` under ``i``'s own view; β is the run's cooling schedule.
+
+The plan of robot ``i`` is its candidate ``argmax_k q^i[k]``.
+
+Worlds that differ per trial are stacked as **one disjoint graph**: trial ``e``'s vertex
+``v`` is ``e*V + v`` (``V`` padded to the largest world, ``A`` to the largest out-degree);
+disks keep their per-trial index ``d < D``, and the per-tree ``value_weights [B, D]`` say
+what disk ``d`` is worth in that tree's trial. :class:`TrialCoverage` is the coverage
+objective with per-trial weights ``[E, D]`` (the library's :class:`Coverage` broadcasts its
+weights against the batch of each call, which for per-trial weights lines ``E`` up with the
+view dim; this subclass aligns them with the trial dim of ``cover``).
+
+Example:
+    >>> import torch
+    >>> from torchcomm.comm import CommPolicy, Decision
+from torchcomm.mcts import Graph
+    >>> succ = torch.tensor([[1, 2], [0, 2], [0, 1]])
+    >>> g = Graph(succ, torch.ones(3, 2), torch.eye(3, dtype=torch.bool))
+    >>> planner = DecMCTS(g, roots=torch.tensor([[0, 1]]), budget=2.0,
+    ...                   objective=TrialCoverage(torch.ones(1, 3)), iterations=3,
+    ...                   sims_per_iteration=4, num_candidates=3, max_depth=2,
+    ...                   generator=torch.Generator().manual_seed(0))
+    >>> q0, ctx0 = planner.initial()
+    >>> q0.shape, ctx0[0].shape
+    (torch.Size([1, 2, 3]), torch.Size([1, 2, 3, 3]))
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import Tensor
+
+from torchcomm._checks import check_int, check_positive, check_tensor
+from torchcomm.comm import CommPolicy, Decision
+from torchcomm.mcts import Graph, Tree, init_tree, path_cost, search, top_candidates
+from torchcomm.objectives import Coverage, exclusive_prod
+from torchcomm.update import q_update
+
+__all__ = ["TrialCoverage", "DecMCTS", "FirstContact", "stack_graphs", "plan_reward"]
+
+REINIT = ("values", "uniform")
+
+
+class TrialCoverage(Coverage):
+    """:class:`~torchcomm.objectives.Coverage` with per-trial disk weights ``[E, D]``.
+
+    The context ``cover`` of every call must have the trial dim ``E`` first:
+    ``[E, R, K, D]`` (one robot's own candidates) or ``[E, R, R, K, D]`` (copies, observer
+    dim second). ``q``'s batch right-aligns with ``cover``'s batch as usual, so extra
+    leading dims of ``q`` (e.g. the horizon of the planner's predictions) are fine.
+
+    Args:
+        weights: ``[E, D]`` non-negative disk weights per trial (``[D]`` is one trial).
+        normalize: divide each trial's weights by its total (utilities in ``[0, 1]``).
+
+    Example:
+        >>> cov = TrialCoverage(torch.tensor([[1.0, 3.0], [1.0, 1.0]]))
+        >>> q = torch.ones(2, 1, 1)                      # 2 trials, 1 robot, 1 candidate
+        >>> cover = torch.tensor([True, False]).expand(2, 1, 1, 2)
+        >>> cov.expected_global(q, cover)
+        tensor([0.2500, 0.5000])
+    """
+
+    def __init__(self, weights: Tensor, normalize: bool = True):
+        check_tensor("weights", weights, min_dim=1, floating=True)
+        if weights.dim() == 1:
+            weights = weights.unsqueeze(0)
+        if weights.dim() != 2:
+            raise ValueError(f"weights: expected shape [E, D], got {tuple(weights.shape)}")
+        super().__init__(weights, normalize=normalize)
+
+    def __repr__(self) -> str:
+        E, D = self.weights.shape
+        return f"TrialCoverage(E={E}, D={D}, normalize={self.normalize})"
+
+    def _w(self, cover: Tensor) -> Tensor:
+        """Weights aligned with ``cover``'s batch: ``[E, 1, ..., D]`` (``cover.dim() - 3`` batch dims)."""
+        E, D = self.weights.shape
+        if cover.shape[0] != E and E != 1:
+            raise ValueError(f"cover: expected the trial dim E={E} first, got shape {tuple(cover.shape)}")
+        return self.weights.view(E, *([1] * (cover.dim() - 4)), D)
+
+    def value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
+        """``w_d prod_{j != i}(1 - p^j_d)``: ``[..., R, D]`` (see :class:`Coverage`)."""
+        self.check(q, cover)
+        return self._value_weights(q, cover)
+
+    def _value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
+        _, p = self._prep(q, cover)
+        return self._w(cover).unsqueeze(-2) * exclusive_prod(1 - p, -2)
+
+    # Kernels (the public methods of Objective validate, then call these).
+    def _conditional(self, q, cover, generator=None):
+        c, p = self._prep(q, cover)
+        vw = self._w(cover).unsqueeze(-2) * exclusive_prod(1 - p, -2)
+        return torch.einsum("...rkd,...rd->...rk", c, vw)
+
+    def _expected_global(self, q, cover, generator=None):
+        _, p = self._prep(q, cover)
+        return (self._w(cover) * (1 - (1 - p).prod(-2))).sum(-1)
+
+    def _influence(self, views, cover, generator=None):
+        R = views.shape[-2]
+        idx = torch.arange(R, device=views.device)
+        c, p = self._prep(views, cover)  # p: [..., R(i), R(j), D]
+        own_p = p[..., idx, idx, :]  # [..., R(i), D]
+        eye = torch.eye(R, dtype=torch.bool, device=views.device).unsqueeze(-1)
+        m2 = exclusive_prod(torch.where(eye, torch.ones_like(p), 1 - p), -2)  # prod over l not in {i, j}
+        w = self._w(cover).unsqueeze(-2)  # [E, 1.., 1(j), D], batch incl. the observer dim
+        a = w * own_p.unsqueeze(-2) * m2  # [..., R(i), R(j), D]
+        out = a.sum(-1, keepdim=True) - torch.einsum("...jkd,...jd->...jk", c, a)
+        c4 = c if c.dim() >= 4 else c.unsqueeze(-4)
+        c4 = c4.expand(*c4.shape[:-4], R, R, *c4.shape[-2:])
+        wm = (w * m2)[..., idx, idx, :]  # [..., R(i), D]
+        out[..., idx, idx, :] = torch.einsum("...kd,...d->...k", c4[..., idx, idx, :, :], wm)
+        return out
+
+
+def stack_graphs(succs: Sequence[Tensor], edge_lens: Sequence[Tensor], covers: Sequence[Tensor]) -> tuple[Graph, int]:
+    """Stack per-trial graphs into one disjoint :class:`~torchcomm.mcts.Graph`.
+
+    Trial ``e``'s vertex ``v`` becomes ``e * V + v`` with ``V`` the largest vertex count
+    (smaller worlds get isolated padding vertices); actions are padded to the largest
+    out-degree ``A``; disks keep their per-trial index (``D`` = the largest disk count).
+
+    Args:
+        succs: ``E`` int64 ``[V_e, A_e]`` successor tables (``-1`` = no action).
+        edge_lens: ``E`` float ``[V_e, A_e]`` edge lengths (``inf`` where none).
+        covers: ``E`` bool ``[V_e, D_e]`` vertex covers.
+
+    Returns:
+        ``(graph, V)``: the stacked graph (``[E*V, A]``, ``[E*V, D]``) and the vertex offset
+        per trial.
+    """
+    E = len(succs)
+    if not (E == len(edge_lens) == len(covers)) or E == 0:
+        raise ValueError(f"succs/edge_lens/covers: expected the same number >= 1 of trials, got {len(succs)}, {len(edge_lens)}, {len(covers)}")
+    V = max(s.shape[0] for s in succs)
+    A = max(s.shape[1] for s in succs)
+    D = max(c.shape[1] for c in covers)
+    dt = edge_lens[0].dtype
+    succ = torch.full((E, V, A), -1, dtype=torch.int64)
+    elen = torch.full((E, V, A), math.inf, dtype=dt)
+    cov = torch.zeros((E, V, D), dtype=torch.bool)
+    for e, (s, ln, c) in enumerate(zip(succs, edge_lens, covers)):
+        v, a = s.shape
+        succ[e, :v, :a] = torch.where(s >= 0, s + e * V, s)
+        elen[e, :v, :a] = ln
+        cov[e, :v, : c.shape[1]] = c
+    return Graph(succ.view(E * V, A), elen.view(E * V, A), cov.view(E * V, D)), V
+
+
+def plan_reward(q: Tensor, cover: Tensor, weights: Tensor) -> Tensor:
+    """Total weight covered by the union of every robot's argmax plan, as a fraction.
+
+    Args:
+        q: ``[E, R, K]``.
+        cover: bool ``[E, R, K, D]``.
+        weights: ``[E, D]`` raw disk weights.
+
+    Returns:
+        ``[E]`` fraction of the total weight covered by ``argmax_k q^i[k]`` of all robots.
+    """
+    k = q.argmax(-1)  # [E, R]
+    c = cover.gather(2, k[..., None, None].expand(*k.shape, 1, cover.shape[-1])).squeeze(2)  # [E, R, D]
+    covered = c.any(1).to(weights.dtype)
+    return (covered * weights).sum(-1) / weights.sum(-1)
+
+
+class _State(NamedTuple):
+    tree: Tree
+    paths: Tensor  # [B, K, H] candidate vertex sequences (-1 padded)
+    cover: Tensor  # [B, K, D] bool
+
+
+class DecMCTS:
+    """Batched Dec-MCTS for ``E`` trials of ``R`` robots (stateful wrapper around the trees).
+
+    Args:
+        graph: the (stacked) graph; every tree of trial ``e`` lives in trial ``e``'s part.
+        roots: int64 ``[E, R]`` start vertex of every robot (ids of ``graph``).
+        budget: path-length budget, a number or ``[E, R]``.
+        objective: :class:`TrialCoverage` with weights ``[E, D]`` (D = the graph's disks).
+        iterations: lock-step iterations to preallocate tree nodes for
+            (``N = iterations * sims_per_iteration + 1``).
+        sims_per_iteration: simulations per robot per iteration.
+        num_candidates: ``K``.
+        alpha: step size of Eq. 2.
+        reselect_every: re-select the candidates every this many iterations.
+        reinit: ``"values"`` or ``"uniform"`` (see the module docstring).
+        max_depth: max edges of a path (tree path + rollout).
+        gamma: D-UCT discount.
+        c_p: D-UCT exploration constant (rewards are fractions of the total weight).
+        generator: random generator of the searches.
+
+    Attributes:
+        timing: seconds spent in ``search``, in candidate selection, and in the Q update.
+    """
+
+    def __init__(self, graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *, iterations: int,
+                 sims_per_iteration: int = 16, num_candidates: int = 10, alpha: float = 0.5,
+                 reselect_every: int = 1, reinit: str = "values", max_depth: int = 12, gamma: float = 0.9,
+                 c_p: float = 0.1, generator: torch.Generator | None = None):
+        check_tensor("roots", roots)
+        if roots.dim() != 2 or roots.dtype != torch.int64:
+            raise ValueError(f"roots: expected int64 [E, R], got {roots.dtype} {tuple(roots.shape)}")
+        if not isinstance(objective, TrialCoverage):
+            raise ValueError(f"objective: expected a TrialCoverage, got {type(objective).__name__}")
+        E, R = roots.shape
+        if objective.weights.shape[0] != E or objective.weights.shape[1] != graph.vertex_cover.shape[1]:
+            raise ValueError(f"objective.weights: expected shape {(E, graph.vertex_cover.shape[1])} ([E, D]), "
+                             f"got {tuple(objective.weights.shape)}")
+        if reinit not in REINIT:
+            raise ValueError(f"reinit: expected one of {REINIT}, got {reinit!r}")
+        check_positive("alpha", alpha)
+        self.E, self.R = E, R
+        self.S = check_int("sims_per_iteration", sims_per_iteration, minimum=1)
+        self.K = check_int("num_candidates", num_candidates, minimum=1)
+        self.iterations = check_int("iterations", iterations, minimum=1)
+        self.reselect_every = check_int("reselect_every", reselect_every, minimum=1)
+        self.max_depth = check_int("max_depth", max_depth, minimum=1)
+        self.alpha, self.reinit, self.gamma, self.c_p = float(alpha), reinit, float(gamma), float(c_p)
+        self.graph, self.objective, self.generator = graph, objective, generator
+        dt = objective.weights.dtype
+        bud = torch.as_tensor(budget, dtype=dt).expand(E, R).reshape(-1).clone()
+        self.budget = bud
+        self.roots = roots
+        tree = init_tree(roots.reshape(-1), bud, num_nodes=self.iterations * self.S + 1,
+                         max_depth=self.max_depth, num_actions=graph.succ.shape[1])
+        B, H = E * R, self.max_depth + 1
+        paths = torch.full((B, self.K, H), -1, dtype=torch.int64)
+        paths[:, :, 0] = roots.reshape(-1, 1)
+        cover = graph.vertex_cover[roots.reshape(-1)].unsqueeze(1).expand(B, self.K, -1).clone()
+        self.state = _State(tree, paths, cover)
+        self.timing = {"search_s": 0.0, "select_s": 0.0, "update_s": 0.0}
+        self.changed_count = torch.zeros(E, R, dtype=torch.int64)  # candidate-set changes per robot
+
+    # ------------------------------------------------------------------ team interface
+
+    def initial(self) -> tuple[Tensor, tuple[Tensor]]:
+        """``(q0 [E, R, K], (cover0 [E, R, K, D],))``: every candidate is "stay at the start"."""
+        q0 = torch.full((self.E, self.R, self.K), 1.0 / self.K, dtype=self.objective.weights.dtype)
+        return q0, (self.state.cover.view(self.E, self.R, self.K, -1).clone(),)
+
+    @property
+    def paths(self) -> Tensor:
+        """int64 ``[E, R, K, H]`` current candidate sequences."""
+        return self.state.paths.view(self.E, self.R, self.K, -1)
+
+    def plans(self, q: Tensor) -> Tensor:
+        """int64 ``[E, R, H]``: every robot's argmax candidate path."""
+        k = q.argmax(-1)
+        p = self.paths
+        return p.gather(2, k[..., None, None].expand(*k.shape, 1, p.shape[-1])).squeeze(2)
+
+    def own_value_weights(self, views: Tensor, copies: Tensor) -> Tensor:
+        """``[E, R, D]``: row ``i`` of view ``i``'s value weights (the rollout rewards of robot ``i``)."""
+        vw = self.objective._value_weights(views, copies)  # [E, R(view), R, D]
+        idx = torch.arange(self.R)
+        return vw[:, idx, idx, :]
+
+    def local_step(self, n: int, state, beta: Tensor):
+        """One lock-step iteration of every robot (``run_team``'s ``local_step``).
+
+        Args:
+            n: iteration index.
+            state: :class:`torchcomm.team.TeamState` with ``q [E, R, K]``, ``views
+                [E, R, R, K]`` and ``copies = (cover [E, R, R, K, D],)``.
+            beta: the temperature of this iteration.
+
+        Returns:
+            ``(q [E, R, K], (cover [E, R, K, D],))``.
+        """
+        E, R, K, B = self.E, self.R, self.K, self.E * self.R
+        t0 = time.perf_counter()
+        vw = self.own_value_weights(state.views, state.copies[0])  # [E, R, D]
+        tree = search(self.state.tree, self.graph, vw.reshape(B, -1), self.S, gamma=self.gamma, c_p=self.c_p,
+                      generator=self.generator)
+        t1 = time.perf_counter()
+        q = state.q.reshape(B, K)
+        paths, cover = self.state.paths, self.state.cover
+        if (n + 1) % self.reselect_every == 0:
+            new_paths, new_cover, valid = top_candidates(tree, self.graph, K)
+            # pad with duplicates of the best candidate (always valid: the root is ranked last)
+            new_paths = torch.where(valid[..., None], new_paths, new_paths[:, :1])
+            new_cover = torch.where(valid[..., None], new_cover, new_cover[:, :1])
+            same = (new_paths[:, :, None, :] == paths[:, None, :, :]).all(-1)  # [B, K(new), K(old)]
+            found = same.any(-1)
+            changed = ~found.all(-1)  # [B]
+            match = same.long().argmax(-1)  # first old candidate with the same path
+            carried = q.gather(1, match) * found
+            carried = carried / carried.sum(-1, keepdim=True).clamp_min(1e-30)
+            cond = (new_cover.to(vw.dtype) * vw.reshape(B, 1, -1)).sum(-1)  # [B, K]
+            if self.reinit == "values":
+                fresh = torch.softmax(cond / beta, -1)
+            else:
+                fresh = torch.full_like(q, 1.0 / K)
+            q = torch.where(changed[:, None], fresh, carried)
+            self.changed_count += changed.view(E, R).long()
+            paths, cover = new_paths, new_cover
+        else:
+            cond = (cover.to(vw.dtype) * vw.reshape(B, 1, -1)).sum(-1)
+        t2 = time.perf_counter()
+        q = q_update(q, cond, self.alpha, beta)
+        t3 = time.perf_counter()
+        self.state = _State(tree, paths, cover)
+        self.timing["search_s"] += t1 - t0
+        self.timing["select_s"] += t2 - t1
+        self.timing["update_s"] += t3 - t2
+        return q.view(E, R, K), (cover.view(E, R, K, -1),)
+
+    def candidate_costs(self) -> Tensor:
+        """``[E, R, K]`` path length of every candidate (each must be ``<=`` its budget)."""
+        return path_cost(self.state.paths, self.graph).view(self.E, self.R, self.K)
+
+
+class _ContactState(NamedTuple):
+    inner: object  # the wrapped policy's state
+    heard: Tensor  # bool [E, R, R]  i has received at least one reply from j
+
+
+class FirstContact(CommPolicy):
+    """Wrap a policy so that robot ``i`` also requests every teammate it never heard from.
+
+    Why: Dec-MCTS robots start with trivial candidate sets ("stay at the start"), so a copy
+    that was never refreshed has ``K`` identical candidates; the influence of such a copy on
+    ``E[f^i]`` is constant over ``k``, its uncertainty ``σ`` is exactly 0 forever and the
+    belief planner would never ask (the σ model measures the drift of ``q^j`` over a *known*
+    candidate set, not a set it has never seen). The extra first requests are counted in
+    the communication rate like any other.
+
+    Args:
+        policy: the wrapped policy (e.g. a :class:`~torchcomm.comm.BeliefPlanner`).
+    """
+
+    def __init__(self, policy: CommPolicy):
+        self.policy = policy
+        self.name = policy.name
+
+    def __repr__(self) -> str:
+        return f"FirstContact({self.policy!r})"
+
+    def init(self, views):
+        R = views.shape[-2]
+        heard = torch.eye(R, dtype=torch.bool, device=views.device).expand(views.shape[:-1]).clone()
+        return _ContactState(self.policy.init(views), heard)
+
+    def decide(self, state, views, *ctx, betas=1.0, generator=None):
+        d = self.policy.decide(state.inner, views, *ctx, betas=betas, generator=generator)
+        return d._replace(requests=d.requests | ~state.heard)
+
+    def observe(self, state, decision, delivered, views):
+        return _ContactState(self.policy.observe(state.inner, decision, delivered, views), state.heard | delivered)

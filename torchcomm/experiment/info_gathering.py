@@ -1,0 +1,807 @@
+"""The information-gathering experiment (DESIGN §3 B) as a Python API.
+
+``R = 8`` Dubins robots plan paths on a PRM of ``V = 1000`` configurations with batched
+Dec-MCTS (:class:`torchcomm.decmcts.DecMCTS`); a communication policy decides who asks whom
+for a fresh copy of ``(X̂^j, q^j)``. Five scenarios: ``all-to-all``, ``random`` (each pair
+with ``p = 0.2``), ``planned`` (``T = 4``), ``greedy`` (``T = 1``) — both with ``θ``
+calibrated to a target communication rate — and ``none``.
+
+**Batching.** All ``trials`` worlds are stacked into one disjoint graph
+(:func:`torchcomm.decmcts.stack_graphs`: vertex ids offset by ``e * V``), so one scenario is
+one :func:`torchcomm.team.run_team` call over ``E = trials`` with ``B = E * R`` trees. The
+calibration runs ``G`` values of θ × ``C`` calibration worlds as one batch of ``G * C``
+trials with a per-trial ``θ`` tensor ``[G*C, 1, 1]``.
+
+**Iteration counts.** The paper counts iterations summed over the robots. One lock-step
+iteration is ``R`` robot-iterations (every robot grows its tree by ``sims_per_iteration``
+simulations, re-selects, updates ``q``), so a run of ``robot_iterations = 400`` is
+``400 / R = 50`` lock-step iterations. The reward reported at count ``c`` (``c = 50, 100,
+..., 400``) is measured after lock-step iteration ``n = ceil(c / R)``, the first at which the
+team has done at least ``c`` robot-iterations (``R = 8``: ``n = 7, 13, 19, 25, 32, 38, 44,
+50``, i.e. ``56, 104, ..., 400``). The full per-lock-step curve is in ``results.json`` too.
+
+**Reward.** Total weight of the disks covered by the union of the robots' current argmax
+plans (:func:`torchcomm.decmcts.plan_reward`), in % of the world's total weight.
+
+**θ calibration** (:func:`calibrate`): a batched G-ary search in ``log θ`` on calibration
+worlds whose seeds (``seed + 100000 + c``) are disjoint from the evaluation seeds
+(``seed + t``). Each round evaluates ``G`` log-spaced θ strictly inside the current
+bracket (one batched run), keeps the adjacent pair whose rates straddle the target, and the
+final θ interpolates the rate linearly in ``log θ`` inside the last bracket.
+
+**Seeds** (common random numbers): evaluation world ``t`` uses seed ``seed + t``; the tree
+searches of every scenario use ``seed + 1``; the policy/channel of scenario ``k`` (index in
+:data:`SCENARIOS`) use ``seed + 2 + k``. Calibration runs use ``seed + 50000 + round``.
+
+Example:
+    >>> from sims.info_world import WorldConfig
+    >>> cfg = InfoGatheringConfig(world=TINY_WORLD, trials=2, robot_iterations=8, report_every=4,
+    ...                           sims_per_iteration=4, scenarios=("all-to-all", "none"))
+    >>> res = run_info_gathering(cfg, progress=False)
+    >>> sorted(res.scenarios), res.counts
+    (['all-to-all', 'none'], [4, 8])
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from torchcomm.comm import make_policy
+from torchcomm.decmcts import DecMCTS, FirstContact, TrialCoverage, plan_reward, stack_graphs
+from torchcomm.experiment import config as _config
+from torchcomm.experiment import logging as _log
+from torchcomm.experiment.config import ConfigError
+from torchcomm.team import BetaSchedule, run_team
+from sims.info_world import WorldConfig
+
+__all__ = [
+    "EXPERIMENT",
+    "SCENARIOS",
+    "TINY_WORLD",
+    "BetaConfig",
+    "InfoGatheringConfig",
+    "ScenarioResult",
+    "InfoGatheringResults",
+    "run_info_gathering",
+    "calibrate",
+    "write_outputs",
+    "reachable_overlap",
+]
+
+EXPERIMENT = "info_gathering"
+SCENARIOS = ("all-to-all", "random", "planned", "greedy", "none")
+#: A small world for tests and quick looks (``--set`` overrides build on the full defaults).
+TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15,
+                         num_robots=3, budget=25.0, min_reachable=8)
+CALIBRATION_OFFSET = 100000  # calibration world seeds: seed + CALIBRATION_OFFSET + c
+
+
+@dataclasses.dataclass(frozen=True)
+class BetaConfig:
+    """Temperature schedule ``beta_n = max(beta_min, beta0 * gamma**n)`` (per lock-step iteration).
+
+    Utilities are fractions of the total weight (a path's conditional utility is a few
+    percent), so β starts at the scale of the utility differences and cools to a tenth.
+    """
+
+    beta0: float = 0.05
+    gamma: float = 0.9
+    beta_min: float = 0.002
+
+
+def _need(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+@dataclasses.dataclass(frozen=True)
+class InfoGatheringConfig:
+    """Config of the information-gathering experiment (defaults: the full DESIGN §3 B run).
+
+    Attributes:
+        world: the world generator's choices (``world.num_robots`` is ``R``).
+        trials: evaluation trials (worlds with seeds ``seed .. seed + trials - 1``).
+        seed: base seed (see the module docstring for how it is split).
+        scenarios: which of :data:`SCENARIOS` to run.
+        robot_iterations: iterations summed over the robots (``R`` per lock-step iteration).
+        report_every: report the reward every this many robot-iterations.
+        sims_per_iteration: MCTS simulations per robot per lock-step iteration.
+        num_candidates: ``K``.
+        reselect_every: re-select ``X̂`` every this many iterations (``τ_n`` = that times
+            ``sims_per_iteration`` simulations).
+        reinit: re-initialisation of ``q`` on a changed candidate set, ``"values"``
+            (Boltzmann of the conditional utilities at β) or ``"uniform"``.
+        max_depth: max edges per path (budget 60 with edges of median length ~12 never
+            needs more than ~9).
+        duct_gamma: D-UCT discount γ.
+        c_p: D-UCT exploration constant (rewards are fractions of the total weight).
+        alpha: step size of Eq. 2 (robots and the planner's model of them).
+        beta: temperature schedule.
+        noise_scale: std of the belief noise on the conditional utilities (utilities are
+            fractions of the total weight, a robot's candidates differ by ~0.01).
+        particles: ``P``.
+        horizon: ``T`` of ``planned`` (``greedy`` is ``T = 1``).
+        random_p: delivery probability of ``random``.
+        target_rate: communication rate θ is calibrated to.
+        planned_theta / greedy_theta: fixed θ (skip the calibration) or ``None``.
+        calibration_trials: ``C`` calibration worlds (disjoint seeds).
+        calibration_grid: ``G`` θ values per calibration round (one batched run).
+        calibration_rounds: rounds of the G-ary search.
+        theta_range: initial bracket ``(lo, hi)`` of θ.
+        rate_tolerance: |calibrated rate - target| above this is flagged in the results.
+        example_trial: trial drawn in ``paths.png``.
+        device: torch device.
+        dtype: ``"float32"`` or ``"float64"``.
+        cache_worlds: keep generated worlds in ``out/worlds`` (resumed runs reuse them).
+    """
+
+    world: WorldConfig = WorldConfig()
+    trials: int = 50
+    seed: int = 0
+    scenarios: tuple[str, ...] = SCENARIOS
+    robot_iterations: int = 400
+    report_every: int = 50
+    sims_per_iteration: int = 16
+    num_candidates: int = 10
+    reselect_every: int = 1
+    reinit: str = "values"
+    max_depth: int = 10
+    duct_gamma: float = 0.9
+    c_p: float = 0.1
+    alpha: float = 0.5
+    beta: BetaConfig = BetaConfig()
+    noise_scale: float = 0.01
+    particles: int = 10
+    horizon: int = 4
+    random_p: float = 0.2
+    target_rate: float = 0.2
+    planned_theta: float | None = None
+    greedy_theta: float | None = None
+    calibration_trials: int = 6
+    calibration_grid: int = 5
+    calibration_rounds: int = 2
+    theta_range: tuple[float, ...] = (1e-6, 1e-2)
+    rate_tolerance: float = 0.03
+    example_trial: int = 0
+    device: str = "cpu"
+    dtype: str = "float32"
+    cache_worlds: bool = True
+
+    def __post_init__(self):
+        for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1), ("sims_per_iteration", 1),
+                         ("num_candidates", 1), ("reselect_every", 1), ("max_depth", 1), ("particles", 1),
+                         ("horizon", 1), ("calibration_trials", 1), ("calibration_grid", 1),
+                         ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0)):
+            v = getattr(self, name)
+            _need(isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"{name}: expected an int >= {lo}, got {v!r}")
+        bad = [s for s in self.scenarios if s not in SCENARIOS]
+        _need(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {SCENARIOS}, got {self.scenarios!r}")
+        _need(len(set(self.scenarios)) == len(self.scenarios), f"scenarios: duplicates in {self.scenarios!r}")
+        _need(self.reinit in ("values", "uniform"), f"reinit: expected 'values' or 'uniform', got {self.reinit!r}")
+        _need(0.5 < self.duct_gamma <= 1, f"duct_gamma: expected a number in (0.5, 1], got {self.duct_gamma!r}")
+        _need(self.c_p >= 0 and self.alpha > 0 and self.noise_scale >= 0,
+              f"c_p >= 0, alpha > 0, noise_scale >= 0 expected, got {self.c_p}, {self.alpha}, {self.noise_scale}")
+        b = self.beta
+        _need(b.beta0 > 0 and b.beta_min > 0 and 0 < b.gamma <= 1, f"beta: expected beta0 > 0, beta_min > 0, gamma in (0, 1], got {b!r}")
+        _need(0 <= self.random_p <= 1 and 0 < self.target_rate < 1, f"random_p in [0, 1], target_rate in (0, 1) expected, got {self.random_p}, {self.target_rate}")
+        for name in ("planned_theta", "greedy_theta"):
+            v = getattr(self, name)
+            _need(v is None or v >= 0, f"{name}: expected None or >= 0, got {v!r}")
+        _need(len(self.theta_range) == 2 and 0 < self.theta_range[0] < self.theta_range[1],
+              f"theta_range: expected (lo, hi) with 0 < lo < hi, got {self.theta_range!r}")
+        _need(self.example_trial < self.trials, f"example_trial: expected < trials ({self.trials}), got {self.example_trial}")
+        _need(self.dtype in ("float32", "float64"), f"dtype: expected float32 or float64, got {self.dtype!r}")
+
+    @property
+    def robots(self) -> int:
+        return self.world.num_robots
+
+    @property
+    def iterations(self) -> int:
+        """Lock-step iterations: ``ceil(robot_iterations / R)``."""
+        return -(-self.robot_iterations // self.robots)
+
+    @property
+    def counts(self) -> list:
+        """Reported robot-iteration counts ``report_every, 2 * report_every, ..``."""
+        return list(range(self.report_every, self.robot_iterations + 1, self.report_every))
+
+    @property
+    def count_iterations(self) -> list:
+        """The lock-step iteration (1-based) each reported count is measured after."""
+        return [-(-c // self.robots) for c in self.counts]
+
+    @property
+    def scenario(self) -> str:
+        return f"R{self.robots}V{self.world.num_vertices}"
+
+
+@dataclasses.dataclass
+class ScenarioResult:
+    """The measured numbers of one scenario (lists of plain floats, as in results.json)."""
+
+    name: str
+    theta: float | None
+    comm_rate: float  # delivered / (R (R-1) I), over all trials
+    reward_percent_mean: list  # [len(counts)] at the reported robot-iteration counts
+    reward_percent_std: list  # sample std over trials
+    reward_percent_curve_mean: list  # [I] after every lock-step iteration
+    reward_percent_curve_std: list
+    request_rates: list  # [R][R] fraction of iterations i requested j (requester x replier)
+    delivered_rates: list  # [R][R]
+    requests_per_iteration: list  # [I] mean requests per trial (all pairs)
+    request_rates_by_trial: list  # [E][R][R]
+    reward_percent_final_by_trial: list  # [E]
+    example_paths: list  # [R][H] argmax plans of the example trial at the end
+    time_s: dict  # run_s, search_s, planner_s
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ScenarioResult":
+        return cls(**d)
+
+
+@dataclasses.dataclass
+class InfoGatheringResults:
+    """Everything :func:`run_info_gathering` measured — the content of ``results.json``."""
+
+    run_name: str
+    config: InfoGatheringConfig
+    counts: list
+    count_iterations: list
+    scenarios: dict  # name -> ScenarioResult
+    calibration: dict  # policy -> {theta, rate, history: [[theta, rate], ..]}
+    overlap: list  # [E][R][R] Jaccard overlap of reachable vertex sets
+    claims: dict
+    timing: dict
+    environment: dict
+    experiment: str = EXPERIMENT
+
+    def to_dict(self) -> dict:
+        return {"experiment": self.experiment, "run_name": self.run_name, "config": _config.to_dict(self.config),
+                "counts": self.counts, "count_iterations": self.count_iterations,
+                "scenarios": {k: dataclasses.asdict(v) for k, v in self.scenarios.items()},
+                "calibration": self.calibration, "overlap": self.overlap, "claims": self.claims,
+                "timing": self.timing, "environment": self.environment}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "InfoGatheringResults":
+        return cls(run_name=d["run_name"], config=_config.from_dict(InfoGatheringConfig, d["config"]),
+                   counts=d["counts"], count_iterations=d["count_iterations"],
+                   scenarios={k: ScenarioResult.from_dict(v) for k, v in d["scenarios"].items()},
+                   calibration=d["calibration"], overlap=d["overlap"], claims=d["claims"], timing=d["timing"],
+                   environment=d["environment"], experiment=d.get("experiment", EXPERIMENT))
+
+    @classmethod
+    def load(cls, path) -> "InfoGatheringResults":
+        """Read ``results.json`` (a file, or a run folder holding one)."""
+        path = Path(path)
+        if path.is_dir():
+            path = path / "results.json"
+        return cls.from_dict(json.loads(path.read_text()))
+
+    def table(self) -> str:
+        """Markdown table like the paper's: rows = robot-iteration counts, columns = scenarios."""
+        names = [s for s in SCENARIOS if s in self.scenarios]
+        head = "| robot-iterations (lock-step n) | " + " | ".join(names) + " |"
+        lines = [head, "|" + "---|" * (len(names) + 1)]
+        for j, (c, n) in enumerate(zip(self.counts, self.count_iterations)):
+            cells = [f"{self.scenarios[s].reward_percent_mean[j]:.1f} ± {self.scenarios[s].reward_percent_std[j]:.1f}"
+                     for s in names]
+            lines.append(f"| {c} ({n}) | " + " | ".join(cells) + " |")
+        rates = [f"{100 * self.scenarios[s].comm_rate:.1f}%" for s in names]
+        lines.append("| comm rate | " + " | ".join(rates) + " |")
+        thetas = ["" if self.scenarios[s].theta is None else f"{self.scenarios[s].theta:.3g}" for s in names]
+        lines.append("| θ | " + " | ".join(thetas) + " |")
+        return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- worlds
+
+
+def _worlds(cfg: InfoGatheringConfig, seeds, cache: Path | None):
+    from sims.info_world import load_world, make_world, save_world
+
+    out = []
+    for s in seeds:
+        path = None if cache is None else cache / f"world_{s}.pt"
+        if path is not None and path.exists():
+            w = load_world(path)
+            if w.config == cfg.world:
+                out.append(w)
+                continue
+        w = make_world(cfg.world, s)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            save_world(w, tmp)
+            os.replace(tmp, path)
+        out.append(w)
+    return out
+
+
+class _Batch:
+    """Stacked worlds: graph, roots ``[E, R]``, weights ``[E, D]``."""
+
+    def __init__(self, worlds, repeat: int, dtype, device):
+        ws = [w for _ in range(repeat) for w in worlds]
+        g, V = stack_graphs([w.succ for w in ws], [w.edge_len.to(dtype) for w in ws], [w.vertex_cover for w in ws])
+        self.graph = type(g)(*(x.to(device) for x in g))
+        self.roots = torch.stack([w.starts + e * V for e, w in enumerate(ws)]).to(device)
+        self.weights = torch.stack([w.weights for w in ws]).to(dtype=dtype, device=device)
+        self.budget = torch.tensor([[w.budget] * w.starts.numel() for w in ws], dtype=dtype, device=device)
+        self.E = len(ws)
+
+
+def reachable_overlap(worlds) -> torch.Tensor:
+    """``[E, R, R]`` Jaccard overlap ``|A_i ∩ A_j| / |A_i ∪ A_j|`` of the vertex sets each robot
+    reaches within its budget (diagonal 1)."""
+    import networkx as nx
+
+    out = []
+    for w in worlds:
+        sets = [set(nx.single_source_dijkstra_path_length(w.graph, int(s), cutoff=w.budget, weight="length"))
+                for s in w.starts.tolist()]
+        R = len(sets)
+        m = torch.ones(R, R, dtype=torch.float64)
+        for i in range(R):
+            for j in range(R):
+                if i != j:
+                    m[i, j] = len(sets[i] & sets[j]) / max(1, len(sets[i] | sets[j]))
+        out.append(m)
+    return torch.stack(out)
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def _policy(name: str, cfg: InfoGatheringConfig, objective, theta):
+    if name == "random":
+        return make_policy("random", p=cfg.random_p)
+    if name in ("planned", "greedy"):
+        kw = dict(objective=objective, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
+                  noise_scale=cfg.noise_scale)
+        if name == "planned":
+            kw["horizon"] = cfg.horizon
+        return FirstContact(make_policy(name, **kw))
+    return make_policy(name)
+
+
+class _Timed:
+    """Adds the time of ``decide`` to ``self.seconds`` (the comm planner's share)."""
+
+    def __init__(self, policy):
+        self.policy, self.seconds = policy, 0.0
+
+    def __getattr__(self, k):
+        return getattr(self.policy, k)
+
+    def init(self, views):
+        return self.policy.init(views)
+
+    def decide(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return self.policy.decide(*a, **k)
+        finally:
+            self.seconds += time.perf_counter() - t
+
+    def observe(self, *a, **k):
+        return self.policy.observe(*a, **k)
+
+
+def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed: int, bar=None):
+    """One scenario over a batch of trials: (reward [I, E] fraction, TeamResult, planner, timing)."""
+    dev = batch.weights.device
+    objective = TrialCoverage(batch.weights)
+    planner = DecMCTS(batch.graph, batch.roots, batch.budget, objective, iterations=cfg.iterations,
+                      sims_per_iteration=cfg.sims_per_iteration, num_candidates=cfg.num_candidates,
+                      alpha=cfg.alpha, reselect_every=cfg.reselect_every, reinit=cfg.reinit,
+                      max_depth=cfg.max_depth, gamma=cfg.duct_gamma, c_p=cfg.c_p,
+                      generator=torch.Generator(device=dev).manual_seed(cfg.seed + 1))
+    policy = _Timed(_policy(name, cfg, objective, theta))
+    T = cfg.horizon if name == "planned" else 1
+    q0, ctx = planner.initial()
+    rewards = []
+
+    def cb(n, state, u, req, dl):
+        rewards.append(plan_reward(state.q, state.own_ctx[0], batch.weights))
+
+    t0 = time.perf_counter()
+    res = run_team(objective, q0, policy, iterations=cfg.iterations, local_step=planner.local_step,
+                   beta_schedule=BetaSchedule(cfg.beta.beta0, cfg.beta.gamma, cfg.beta.beta_min), horizon=T,
+                   own_ctx=ctx, callback=cb, progress=bar,
+                   generator=torch.Generator(device=dev).manual_seed(policy_seed))
+    timing = {"run_s": time.perf_counter() - t0, "search_s": planner.timing["search_s"],
+              "select_update_s": planner.timing["select_s"] + planner.timing["update_s"], "planner_s": policy.seconds}
+    return torch.stack(rewards), res, planner, timing
+
+
+def _rates(res, mask=None):
+    """Delivered rate per trial ``[E]``."""
+    I, E, R, _ = res.delivered.shape
+    return res.delivered.double().sum((0, 2, 3)) / (R * (R - 1) * I)
+
+
+def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None) -> dict:
+    """Calibrate θ of ``planned`` / ``greedy`` to ``cfg.target_rate`` on ``worlds``.
+
+    Batched G-ary search in ``log θ`` (module docstring). Returns ``{"theta", "rate",
+    "history": [[theta, rate], ...], "time_s"}`` where ``rate`` is the interpolated
+    estimate at ``theta``.
+    """
+    t_start = time.perf_counter()
+    G, C = cfg.calibration_grid, len(worlds)
+    dtype, dev = getattr(torch, cfg.dtype), torch.device(cfg.device)
+    batch = _Batch(worlds, G, dtype, dev)
+    lo, hi = math.log(cfg.theta_range[0]), math.log(cfg.theta_range[1])
+    history = []
+    target = cfg.target_rate
+    r_lo, r_hi = None, None  # rates at the bracket ends (unknown for the initial bracket)
+    for rnd in range(cfg.calibration_rounds):
+        logs = [lo + (hi - lo) * (g + 1) / (G + 1) for g in range(G)]
+        thetas = torch.tensor([math.exp(x) for x in logs], dtype=dtype, device=dev)
+        theta = thetas.repeat_interleave(C).view(G * C, 1, 1)
+        _, res, _, _ = _run(cfg, batch, name, theta, cfg.seed + 50000 + rnd, bar=bar)
+        rates = _rates(res).view(G, C).mean(1).tolist()
+        for x, r in zip(logs, rates):
+            history.append([math.exp(x), r])
+        if log is not None:
+            log(f"calibration {name} round {rnd}: " + ", ".join(f"θ={math.exp(x):.3g}→{r:.3f}" for x, r in zip(logs, rates)))
+        pts = [(lo, r_lo)] + list(zip(logs, rates)) + [(hi, r_hi)]
+        # rate decreases with θ: first adjacent pair with rate(left) >= target >= rate(right)
+        k = next((k for k in range(len(pts) - 1)
+                  if (pts[k][1] is None or pts[k][1] >= target) and (pts[k + 1][1] is None or pts[k + 1][1] <= target)
+                  and (pts[k][1] is not None or pts[k + 1][1] is not None)), None)
+        if k is None:  # not monotone on this grid: take the point nearest the target
+            best = min(zip(logs, rates), key=lambda p: abs(p[1] - target))
+            k = pts.index(best)
+            k = min(k, len(pts) - 2)
+        (lo, r_lo), (hi, r_hi) = pts[k], pts[k + 1]
+    if r_lo is not None and r_hi is not None and r_lo != r_hi:
+        x = lo + (hi - lo) * (r_lo - target) / (r_lo - r_hi)
+        rate = target
+    elif r_lo is None:
+        x, rate = hi, r_hi
+    elif r_hi is None:
+        x, rate = lo, r_lo
+    else:
+        x, rate = 0.5 * (lo + hi), r_lo
+    return {"theta": math.exp(x), "rate": rate, "history": history, "calibration_seeds": [w.seed for w in worlds],
+            "time_s": time.perf_counter() - t_start}
+
+
+def _environment(cfg) -> dict:
+    return {"torch": torch.__version__, "device": cfg.device, "threads": torch.get_num_threads(),
+            "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "processor": platform.processor()}
+
+
+def _progress(progress, total: int):
+    if progress is False:
+        return None, False
+    if progress is None or progress is True:
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=EXPERIMENT, unit="it", disable=None if progress is None else False,
+                    leave=False), True
+    return progress, False
+
+
+def _scenario_result(cfg, name, theta, reward, res, planner, timing) -> ScenarioResult:
+    pct = 100 * reward.double().cpu()  # [I, E]
+    I, E = pct.shape
+    std = pct.std(1) if E > 1 else torch.zeros(I, dtype=torch.float64)
+    idx = [n - 1 for n in cfg.count_iterations]
+    req = res.requests.double().cpu()
+    dl = res.delivered.double().cpu()
+    plans = planner.plans(res.final.q)[cfg.example_trial]
+    V = planner.graph.succ.shape[0] // planner.E
+    plans = torch.where(plans >= 0, plans - cfg.example_trial * V, plans)
+    return ScenarioResult(
+        name=name, theta=None if theta is None else float(theta),
+        comm_rate=float(res.comm_rate),
+        reward_percent_mean=pct.mean(1)[idx].tolist(), reward_percent_std=std[idx].tolist(),
+        reward_percent_curve_mean=pct.mean(1).tolist(), reward_percent_curve_std=std.tolist(),
+        request_rates=req.mean((0, 1)).tolist(), delivered_rates=dl.mean((0, 1)).tolist(),
+        requests_per_iteration=req.sum((-1, -2)).mean(1).tolist(),
+        request_rates_by_trial=req.mean(0).tolist(),
+        reward_percent_final_by_trial=pct[-1].tolist(),
+        example_paths=[[v for v in p if v >= 0] for p in plans.tolist()],
+        time_s=timing)
+
+
+def _corr(x: torch.Tensor, y: torch.Tensor) -> dict:
+    x, y = x.double().flatten(), y.double().flatten()
+    if x.numel() < 3 or float(x.std()) == 0 or float(y.std()) == 0:
+        return {"pearson": None, "spearman": None, "n": int(x.numel())}
+
+    def rank(v):
+        return v.argsort().argsort().double()
+
+    pear = float(torch.corrcoef(torch.stack([x, y]))[0, 1])
+    spear = float(torch.corrcoef(torch.stack([rank(x), rank(y)]))[0, 1])
+    return {"pearson": pear, "spearman": spear, "n": int(x.numel())}
+
+
+def _claims(cfg, scen: dict, overlap: torch.Tensor) -> dict:
+    """The DESIGN §3 B claims, each with its numbers and a true/false verdict."""
+    fin = {k: v.reward_percent_mean[-1] for k, v in scen.items()}
+    out = {"final_reward_percent": fin}
+    if len(fin) > 1:
+        out["all_to_all_best"] = {"holds": "all-to-all" in fin and fin["all-to-all"] >= max(fin.values())}
+        out["none_worst"] = {"holds": "none" in fin and fin["none"] <= min(fin.values())}
+    if "planned" in fin and "all-to-all" in fin:
+        gap = fin["all-to-all"] - fin["planned"]
+        out["planned_near_all_to_all"] = {"gap_points": gap, "planned_rate": scen["planned"].comm_rate,
+                                          "holds": gap <= 3.0}
+    if "planned" in fin and "random" in fin:
+        out["planned_above_random"] = {"diff_points": fin["planned"] - fin["random"],
+                                       "planned_rate": scen["planned"].comm_rate, "random_rate": scen["random"].comm_rate,
+                                       "holds": fin["planned"] > fin["random"]}
+    if "planned" in fin and "greedy" in fin:
+        out["horizon_ge_greedy"] = {"diff_points": fin["planned"] - fin["greedy"], "holds": fin["planned"] >= fin["greedy"]}
+    R = overlap.shape[-1]
+    off = ~torch.eye(R, dtype=torch.bool)
+    for name in ("planned", "greedy", "random"):
+        if name not in scen:
+            continue
+        rq = torch.tensor(scen[name].request_rates_by_trial, dtype=torch.float64)  # [E, R, R]
+        pair = _corr(overlap[:, off], rq[:, off])
+        ov_mean = (overlap * off).sum(-1) / (R - 1)  # [E, R] mean overlap of robot j with the others
+        asked = (rq * off).sum(-2) / (R - 1)  # [E, R] how often robot j is asked
+        iso = ov_mean.argmin(-1)
+        asked_iso = asked.gather(1, iso[:, None]).squeeze(1)
+        I = len(scen[name].requests_per_iteration)
+        rpi = scen[name].requests_per_iteration
+        h = max(1, I // 2)
+        early, late = sum(rpi[1:h]) / max(1, len(rpi[1:h])), sum(rpi[h:]) / max(1, len(rpi[h:]))
+        out[f"{name}_overlap_vs_requests"] = {
+            "pair_corr": pair, "asked_corr": _corr(ov_mean, asked),
+            "asked_rate_most_isolated": float(asked_iso.mean()), "asked_rate_mean": float(asked.mean()),
+            "holds": bool(pair["pearson"] is not None and pair["pearson"] > 0 and float(asked_iso.mean()) < float(asked.mean())),
+        }
+        out[f"{name}_more_requests_early"] = {
+            "requests_per_iteration_first_half_excl_iteration0": early, "requests_per_iteration_second_half": late,
+            "holds": early > late}
+    return out
+
+
+def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progress=None, *,
+                       run_name: str | None = None, log=None) -> InfoGatheringResults:
+    """Run the information-gathering experiment; write the run folder if ``out`` is given.
+
+    A killed run resumes: finished calibrations and scenarios are kept in ``out/partial``
+    (keyed by the config hash) and are not redone.
+
+    Args:
+        cfg: the config (default: the full experiment).
+        out: run folder (``config.json``, ``results.json``, ``results.md``, PNGs, ``tb/``).
+        progress: ``None`` (tqdm on a TTY), ``True``/``False``, or a tqdm-like object.
+        run_name: override the generated run name.
+        log: optional ``print``-like callable for progress lines.
+
+    Returns:
+        :class:`InfoGatheringResults` (the same numbers as ``out/results.json``).
+    """
+    cfg = cfg or InfoGatheringConfig()
+    if not isinstance(cfg, InfoGatheringConfig):
+        raise ConfigError(f"cfg: expected an InfoGatheringConfig, got {type(cfg).__name__}")
+    name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
+    out = None if out is None else Path(out)
+    h = _config.config_hash(cfg)
+    partial = None if out is None else out / "partial"
+    if out is not None:
+        _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=name)
+    cache = (out / "worlds") if (out is not None and cfg.cache_worlds) else None
+    t_start = time.perf_counter()
+    timing = {"worlds_s": 0.0, "calibration_s": {}, "scenarios_s": {}}
+    dtype, dev = getattr(torch, cfg.dtype), torch.device(cfg.device)
+
+    def load_partial(key):
+        if partial is None:
+            return None
+        p = partial / f"{key}.json"
+        if p.exists():
+            d = json.loads(p.read_text())
+            if d.get("config_hash") == h:
+                return d["data"]
+        return None
+
+    def save_partial(key, data):
+        if partial is not None:
+            _log.write_json(partial / f"{key}.json", {"config_hash": h, "data": data})
+
+    t = time.perf_counter()
+    eval_seeds = [cfg.seed + k for k in range(cfg.trials)]
+    worlds = _worlds(cfg, eval_seeds, cache)
+    timing["worlds_s"] += time.perf_counter() - t
+    calib_seeds = [cfg.seed + CALIBRATION_OFFSET + c for c in range(cfg.calibration_trials)]
+    assert not set(calib_seeds) & set(eval_seeds)
+    need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None]
+    n_runs = len(cfg.scenarios) + len(need_cal) * cfg.calibration_rounds
+    bar, owned = _progress(progress, total=cfg.iterations * n_runs)
+    calibration, scen = {}, {}
+    try:
+        if need_cal:
+            t = time.perf_counter()
+            cal_worlds = _worlds(cfg, calib_seeds, cache)
+            timing["worlds_s"] += time.perf_counter() - t
+            for s in need_cal:
+                got = load_partial(f"calibration_{s}")
+                if got is None:
+                    if bar is not None and hasattr(bar, "set_description"):
+                        bar.set_description(f"{EXPERIMENT} calibrate {s}")
+                    got = calibrate(cfg, s, cal_worlds, bar=bar, log=log)
+                    save_partial(f"calibration_{s}", got)
+                elif bar is not None:
+                    bar.update(cfg.iterations * cfg.calibration_rounds)
+                calibration[s] = got
+                timing["calibration_s"][s] = got["time_s"]
+        batch = _Batch(worlds, 1, dtype, dev)
+        for k, s in enumerate(SCENARIOS):
+            if s not in cfg.scenarios:
+                continue
+            got = load_partial(f"scenario_{s}")
+            if got is None:
+                theta = None
+                if s in ("planned", "greedy"):
+                    theta = getattr(cfg, f"{s}_theta")
+                    theta = calibration[s]["theta"] if theta is None else theta
+                if bar is not None and hasattr(bar, "set_description"):
+                    bar.set_description(f"{EXPERIMENT} {s}")
+                reward, res, planner, tm = _run(cfg, batch, s, theta, cfg.seed + 2 + k, bar=bar)
+                got = dataclasses.asdict(_scenario_result(cfg, s, theta, reward, res, planner, tm))
+                save_partial(f"scenario_{s}", got)
+                if log is not None:
+                    log(f"{s}: final {got['reward_percent_mean'][-1]:.1f}% rate {100 * got['comm_rate']:.1f}% "
+                        f"in {tm['run_s']:.0f} s")
+            elif bar is not None:
+                bar.update(cfg.iterations)
+            scen[s] = ScenarioResult.from_dict(got)
+            timing["scenarios_s"][s] = scen[s].time_s
+    finally:
+        if owned and bar is not None:
+            bar.close()
+    for s in calibration:
+        calibration[s]["evaluation_rate"] = scen[s].comm_rate
+        calibration[s]["within_tolerance"] = abs(scen[s].comm_rate - cfg.target_rate) <= cfg.rate_tolerance
+    t = time.perf_counter()
+    overlap = reachable_overlap(worlds)
+    timing["overlap_s"] = time.perf_counter() - t
+    claims = _claims(cfg, scen, overlap)
+    sc = timing["scenarios_s"].values()
+    timing["breakdown_s"] = {
+        "worlds": timing["worlds_s"],
+        "calibration": sum(timing["calibration_s"].values()),
+        "tree_search": sum(v["search_s"] for v in sc),
+        "candidates_and_q_update": sum(v["select_update_s"] for v in sc),
+        "comm_planner": sum(v["planner_s"] for v in sc),
+        "scenario_runs": sum(v["run_s"] for v in sc),
+    }
+    timing["total_s"] = time.perf_counter() - t_start
+    results = InfoGatheringResults(name, cfg, cfg.counts, cfg.count_iterations, scen, calibration,
+                                   overlap.tolist(), claims, timing, _environment(cfg))
+    if out is not None:
+        write_outputs(results, out, worlds=worlds)
+    return results
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def plot_reward(results: InfoGatheringResults):
+    """Reward (% of total) vs robot-iterations per scenario, mean ± std band."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 4.2), dpi=100)
+    ax = fig.add_subplot()
+    R = results.config.robots
+    for s in SCENARIOS:
+        if s not in results.scenarios:
+            continue
+        r = results.scenarios[s]
+        x = [R * (n + 1) for n in range(len(r.reward_percent_curve_mean))]
+        m = torch.tensor(r.reward_percent_curve_mean)
+        sd = torch.tensor(r.reward_percent_curve_std)
+        ax.plot(x, m, label=f"{s} ({100 * r.comm_rate:.0f}%)")
+        ax.fill_between(x, m - sd, m + sd, alpha=0.12)
+    ax.set_xlabel("robot-iterations (summed over the team)")
+    ax.set_ylabel("reward collected (% of total)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_paths(results: InfoGatheringResults, world):
+    """The example world with the team's final argmax paths, all-to-all vs none (those present)."""
+    from matplotlib.figure import Figure
+
+    from sims.info_world import plot_world
+
+    names = [s for s in ("all-to-all", "none") if s in results.scenarios] or list(results.scenarios)[:1]
+    fig = Figure(figsize=(6.5 * len(names), 6.5), dpi=90)
+    for k, s in enumerate(names):
+        ax = fig.add_subplot(1, len(names), k + 1)
+        r = results.scenarios[s]
+        plot_world(world, r.example_paths, ax=ax,
+                   title=f"{s}: {r.reward_percent_final_by_trial[results.config.example_trial]:.1f}% collected")
+    fig.tight_layout()
+    return fig
+
+
+def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboard: bool = True,
+                  figures: bool = True) -> Path:
+    """Write ``config.json``, ``results.json``, ``results.md``, ``reward.png``, ``paths.png``,
+    ``requests_<scenario>.png`` and TensorBoard runs ``tb/<scenario>/`` into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = results.config
+    _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=results.run_name)
+    _log.write_json(out / "results.json", results.to_dict())
+    md = [f"# {results.run_name}", "", "Reward collected (% of total, mean ± std over "
+          f"{cfg.trials} trials) after each count of robot-iterations.", "", results.table(), ""]
+    _log.write_text(out / "results.md", "\n".join(md))
+    figs = {}
+    if figures or tensorboard:
+        figs["reward"] = plot_reward(results)
+        if worlds is None:
+            from sims.info_world import make_world
+
+            worlds = {cfg.example_trial: make_world(cfg.world, cfg.seed + cfg.example_trial)}
+        figs["paths"] = plot_paths(results, worlds[cfg.example_trial])
+        for s, r in results.scenarios.items():
+            if s != "none":
+                figs[f"requests_{s}"] = _log.matrix_figure(r.request_rates, fmt="{:.2f}",
+                                                           title=f"{s}: request rate (requester x replier)")
+    if figures:
+        for k, fig in figs.items():
+            tmp = out / f".{k}.tmp.png"
+            fig.savefig(tmp)
+            os.replace(tmp, out / f"{k}.png")
+    if tensorboard:
+        _write_tensorboard(results, out / "tb", figs)
+    return out
+
+
+def _write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) -> None:
+    cfg = results.config
+    R = cfg.robots
+    hp = _config.to_dict(cfg)
+    for s, r in results.scenarios.items():
+        w = _log.open_writer(logdir / s)
+        try:
+            for n, (m, sd) in enumerate(zip(r.reward_percent_curve_mean, r.reward_percent_curve_std)):
+                w.add_scalar("reward/percent", m, R * (n + 1))
+                w.add_scalar("reward/percent_std", sd, R * (n + 1))
+                # step = robot-iterations; perfect channel: delivered = requested
+                w.add_scalar("comm/rate", r.requests_per_iteration[n] / (R * (R - 1)), R * (n + 1))
+            for i in range(R):
+                for j in range(R):
+                    if i != j:
+                        w.add_scalar(f"comm/requests/{i}_{j}", r.request_rates[i][j], 0)
+            for k, v in r.time_s.items():
+                w.add_scalar(f"time/{k}", v, 0)
+            if f"requests_{s}" in figs:
+                _log.log_figure(w, "requests/matrix", figs[f"requests_{s}"])
+            metrics = {"reward/final_percent": r.reward_percent_mean[-1], "comm/rate_overall": r.comm_rate}
+            _log.log_hparams(w, {**hp, "policy": s, "theta": -1.0 if r.theta is None else r.theta,
+                                 "run_name": results.run_name}, metrics)
+        finally:
+            w.close()
+    if figs:
+        w = _log.open_writer(logdir / "summary")
+        try:
+            for k in ("reward", "paths"):
+                if k in figs:
+                    _log.log_figure(w, f"figures/{k}", figs[k])
+        finally:
+            w.close()
