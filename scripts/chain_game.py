@@ -22,7 +22,7 @@ if __package__ in (None, ""):  # run as a file: make the repository importable w
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from torchcomm.experiment import config as C  # noqa: E402
-from torchcomm.experiment.chain_game import ChainGameConfig, run_chain_game  # noqa: E402
+from torchcomm.experiment.chain_game import ChainGameConfig, check_device, run_chain_game  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,6 +62,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         cfg = resolve_config(args)
+        check_device(cfg)
     except (C.ConfigError, OSError, json.JSONDecodeError) as e:
         parser.error(str(e))  # exits with status 2
     if args.print_config:

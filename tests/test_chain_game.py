@@ -188,3 +188,14 @@ def test_notebook_executes(tmp_path):
     assert "structural checks passed" in outputs
     assert "non-neighbours never request each other" in outputs
     assert (tmp_path / "nb" / "results.json").is_file()
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_runs_on_cuda(tmp_path):
+    res = run_chain_game(ChainGameConfig(device="cuda", **TINY), out=tmp_path, progress=False)
+    R = res.config.robots
+    assert res.environment["device"] == "cuda"
+    for r in res.sweep:
+        assert all(r.requests[i][j] == 0.0 for i in range(R) for j in range(R) if abs(i - j) > 1)
+    assert res.row(policy="all-to-all").comm_rate == 1.0

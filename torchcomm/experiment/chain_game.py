@@ -67,6 +67,7 @@ __all__ = [
     "plot_requests_per_iteration",
     "requests_markdown",
     "claims",
+    "check_device",
 ]
 
 EXPERIMENT = "chain_game"
@@ -305,6 +306,17 @@ class ChainGameResults:
 # ----------------------------------------------------------------------------- running
 
 
+def check_device(cfg: ChainGameConfig) -> torch.device:
+    """The config's device, or :class:`ConfigError` if torch cannot use it here."""
+    try:
+        device = torch.device(cfg.device)
+    except (RuntimeError, ValueError) as e:
+        raise ConfigError(f"device: expected a torch device such as 'cpu' or 'cuda', got {cfg.device!r} ({e})") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device: {cfg.device!r} requested but CUDA is not available (torch {torch.__version__})")
+    return device
+
+
 def _progress(progress, total: int):
     """``(bar, owned)``: ``None`` = tqdm on a TTY only, ``True`` always, ``False`` never, or a bar."""
     if progress is False:
@@ -367,11 +379,12 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
         raise ConfigError(f"cfg: expected a ChainGameConfig, got {type(cfg).__name__}")
     from sims.chain import initial_distributions, make_chain
 
+    device = check_device(cfg)
     name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
     if out is not None:
         _config.save_config(cfg, Path(out) / "config.json", experiment=EXPERIMENT, run_name=name)
     t_start = time.perf_counter()
-    device, dtype = torch.device(cfg.device), DTYPES[cfg.dtype]
+    dtype = DTYPES[cfg.dtype]
     R, A, I, n = cfg.robots, cfg.actions, cfg.iterations, cfg.trials
     objective = make_chain(R, A)
     q0 = initial_distributions(n, R, A, kind=cfg.init, device=device, dtype=dtype,
