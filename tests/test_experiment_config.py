@@ -81,6 +81,7 @@ def test_overrides_rejected(items, message):
     ({"alpha": None}, "config key 'alpha': expected float, got None"),
     ({"beta": {"beta0": 1.0, "oops": 1}}, "unknown config key 'beta.oops'"),
     ({"beta": 3}, "config key 'beta': expected a mapping"),
+    ({"beta": []}, "config key 'beta': expected a mapping"),
     ({"thetas": 0.1}, "config key 'thetas': expected a list of float"),
     ({"trials": -1}, "trials: expected an int >= 1, got -1"),
 ])

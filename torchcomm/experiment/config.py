@@ -210,9 +210,11 @@ def _build(cls, values: Mapping, prefix: str, *, from_string: bool, base=None):
         tp = hints[name]
         sub_base = getattr(base, name) if base is not None and not isinstance(base, type) else None
         if _is_dataclass_type(tp):
-            sub = values.get(name, {})
             start = sub_base if sub_base is not None else tp()
-            kwargs[name] = _build(tp, sub, f"{prefix}{name}.", from_string=from_string, base=start) if sub else start
+            if name in values:
+                kwargs[name] = _build(tp, values[name], f"{prefix}{name}.", from_string=from_string, base=start)
+            else:
+                kwargs[name] = start
         elif name in values:
             kwargs[name] = _convert(prefix + name, tp, values[name], from_string=from_string)
     try:
