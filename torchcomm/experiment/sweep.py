@@ -122,7 +122,11 @@ class Experiment:
         merge: ``(chunk result dicts in chunk order, their trial counts, point config) ->
             merged dict``; default :func:`merge_stacked`.
         aliases: grid keys that stand for config keys (``{"theta": "thetas"}``).
-        seed_stride: seed step between chunks of a point.
+        seed_stride: seed step between chunks of a point (``seeds="stride"``).
+        seeds: ``"stride"`` — chunk ``k`` runs ``seed + k * seed_stride`` (for experiments
+            that draw all trials from one generator); ``"trials"`` — chunk ``k`` runs
+            ``seed + (trials of the chunks before it)``, for experiments whose trial ``t``
+            is seeded ``seed + t`` (the chunks then hold exactly the big run's trials).
         summary_rows: optional ``merged dict -> [flat dict]`` for ``results.csv``.
         volatile: keys of a result dict that vary from run to run (wall times) and are left
             out of :meth:`SweepResults.numbers`.
@@ -134,11 +138,14 @@ class Experiment:
     merge: Callable[[list, list, Any], dict] | None = None
     aliases: Mapping[str, str] = dataclasses.field(default_factory=dict)
     seed_stride: int = SEED_STRIDE
+    seeds: str = "stride"
     summary_rows: Callable[[dict], list] | None = None
     volatile: tuple = ("timing", "environment")
 
     def __post_init__(self):
         keys = set(_config.flat_keys(self.config_cls))
+        if self.seeds not in ("stride", "trials"):
+            raise SweepError(f"experiment {self.name!r}: seeds: expected 'stride' or 'trials', got {self.seeds!r}")
         missing = [k for k in ("seed", "trials") if k not in keys]
         if missing:
             raise SweepError(f"experiment {self.name!r}: config {self.config_cls.__name__} lacks the "
@@ -401,7 +408,7 @@ class SweepPlan:
         """The content of ``sweep.json``."""
         return {"format": FORMAT, "experiment": self.experiment.name, "sweep_hash": self.hash,
                 "grid": [[k, list(v)] for k, v in self.grid], "chunk_trials": self.chunk_trials,
-                "threads": self.threads, "seed_stride": self.experiment.seed_stride,
+                "threads": self.threads, "seeds": self.experiment.seeds, "seed_stride": self.experiment.seed_stride,
                 "base": _config.to_dict(self.base),
                 "points": [{"index": p.index, "name": p.name, "trials": p.trials,
                             "chunks": [{"key": c.key, "trials": c.trials, "seed": c.seed, "chunk_hash": c.hash}
@@ -523,7 +530,7 @@ def _split(exp: Experiment, point: int, cfg, chunk_trials: int | None) -> tuple:
     sizes = [size] * (n // size) + ([n % size] if n % size else [])
     chunks = []
     for k, m in enumerate(sizes):
-        seed = cfg.seed + k * exp.seed_stride
+        seed = cfg.seed + (k * exp.seed_stride if exp.seeds == "stride" else sum(sizes[:k]))
         c = dataclasses.replace(cfg, trials=m, seed=seed) if k or m != n else cfg
         chunks.append(Chunk(point, k, c, m, seed, _config.config_hash(c, 16)))
     return tuple(chunks)
