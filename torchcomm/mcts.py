@@ -273,6 +273,7 @@ class _Ctx(NamedTuple):
     walk_succ_flat: Tensor  # [(V + 1) * A] successors in the same order, flattened
     cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = sink
     reward_table: Tensor  # [B, D4, 16] sum of value_weights over the disks of each nibble value
+    table_base: Tensor  # [B, D4] flat offset of reward_table[b, j, 0]
     gamma: Tensor  # [] tree dtype
     two_cp: float
     first: bool
@@ -313,7 +314,8 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
         walk_len_flat=walk_len.reshape(-1),
         walk_succ_flat=walk_succ.reshape(-1),
         cover_nib=cover_nib,
-        reward_table=table,
+        reward_table=table.contiguous(),
+        table_base=torch.arange(B * D4, device=dev).view(B, D4) * 16,
         gamma=torch.tensor(float(gamma), dtype=dt, device=dev),
         two_cp=2.0 * float(c_p),
         first=first,
@@ -332,8 +334,22 @@ def _pick(allowed: Tensor, u: Tensor) -> Tensor:
     return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
 
 
+def _take(x: Tensor, flat: Tensor) -> Tensor:
+    """``x.view(-1)[flat]`` with ``flat``'s shape (index_select: much faster than gather
+    or advanced indexing on CPU)."""
+    return x.view(-1).index_select(0, flat.reshape(-1)).view(flat.shape)
+
+
+def _put(x: Tensor, flat: Tensor, value: Tensor) -> None:
+    """``x.view(-1)[flat] = value`` in place (``flat`` without duplicates)."""
+    x.view(-1).index_copy_(0, flat.reshape(-1), value.reshape(-1).to(x.dtype))
+
+
 def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
-    """One simulation in every tree, mutating the (private copy of the) tree in place."""
+    """One simulation in every tree, mutating the (private copy of the) tree in place.
+
+    Node ``n`` of tree ``b`` is addressed by the flat index ``b * N + n`` throughout.
+    """
     B, N, A = t.children.shape
     H = t.rollout.shape[-1]
     md = H - 1
@@ -347,14 +363,15 @@ def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
     active = torch.ones(B, dtype=torch.bool, device=dev)
     do_exp = torch.zeros_like(active)
     untried_leaf = torch.zeros(B, A, dtype=torch.bool, device=dev)
+    children2 = t.children.view(B * N, A)
     # (1) selection, one depth level per step
     for d in range(md + 1):
         flat = base + cur
-        v = t.vertex.view(-1).index_select(0, flat)
-        ch = t.children.view(B * N, A).index_select(0, flat)
+        v = _take(t.vertex, flat)
+        ch = children2.index_select(0, flat)
         expanded = ch >= 0
         if d < md:  # nodes at max_depth have no feasible action
-            feas = (t.cost.view(-1).index_select(0, flat)[:, None] + ctx.len_nan.index_select(0, v)) <= bud
+            feas = (_take(t.cost, flat)[:, None] + ctx.len_nan.index_select(0, v)) <= bud
             untried = feas & ~expanded
             can_exp = active & not_full & untried.any(-1)
             do_exp |= can_exp
@@ -365,56 +382,60 @@ def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
         if not bool(go.any()):
             break
         # D-UCT; unexpanded actions point at node 0, whose edge stats are 0 (masked below)
-        chc = ch.clamp(min=0)
-        cnt = t.edge_count.gather(1, chc)
-        n_p = t.n_visits.view(-1).index_select(0, flat)
-        tj = cnt * ctx.gamma.pow((n_p[:, None] - t.stamp.gather(1, chc)).to(cnt.dtype))
-        score = t.edge_reward.gather(1, chc) / cnt
+        chf = base[:, None] + ch.clamp(min=0)
+        cnt = _take(t.edge_count, chf)
+        tj = cnt * ctx.gamma.pow((_take(t.n_visits, flat)[:, None] - _take(t.stamp, chf)).to(cnt.dtype))
+        score = _take(t.edge_reward, chf) / cnt
         if ctx.two_cp != 0.0:
             tot = tj.sum(-1).clamp(min=1.0)
             score = score + ctx.two_cp * torch.sqrt(torch.log(tot)[:, None] / tj)
         score = torch.where(expanded, score, torch.full_like(score, -math.inf))
-        cur = torch.where(go, ch.gather(1, score.argmax(-1, keepdim=True)).squeeze(1), cur)
+        best = _take(ch, ar * A + score.argmax(-1))
+        cur = torch.where(go, best, cur)
         path[:, d + 1] = torch.where(go, cur, path[:, d + 1])
         active = go
     # (2) expansion
     bi = do_exp.nonzero().squeeze(1)
     if bi.numel():
-        ul = untried_leaf[bi]
-        a = ul.long().argmax(-1) if ctx.first else _pick(ul, u[bi, 0])
-        p = cur[bi]
-        pv = t.vertex[bi, p]
-        new = t.num_nodes[bi]
-        nd = t.depth[bi, p] + 1
-        t.vertex[bi, new] = ctx.succ0[pv, a]
-        t.parent[bi, new] = p
-        t.action_from_parent[bi, new] = a
-        t.depth[bi, new] = nd
-        t.cost[bi, new] = t.cost[bi, p] + ctx.len_nan[pv, a]
-        t.children[bi, p, a] = new
-        t.num_nodes[bi] += 1
-        cur = cur.index_put((bi,), new)
-        path[bi, nd] = new
+        ul = untried_leaf.index_select(0, bi)
+        a = ul.long().argmax(-1) if ctx.first else _pick(ul, u[:, 0].index_select(0, bi))
+        p = cur.index_select(0, bi)
+        pf = bi * N + p
+        new = t.num_nodes.index_select(0, bi)
+        nf = bi * N + new
+        pv = _take(t.vertex, pf)
+        ea = pv * A + a
+        nd = _take(t.depth, pf) + 1
+        _put(t.vertex, nf, _take(ctx.succ0, ea))
+        _put(t.parent, nf, p)
+        _put(t.action_from_parent, nf, a)
+        _put(t.depth, nf, nd)
+        _put(t.cost, nf, _take(t.cost, pf) + _take(ctx.len_nan, ea))
+        _put(t.children, pf * A + a, new)
+        _put(t.num_nodes, bi, new + 1)
+        cur = cur.index_copy(0, bi, new)
+        _put(path, bi * H + nd, new)
     # (3) rollout: a batched random walk. Each vertex's actions are pre-sorted by length,
     # so the feasible ones (cost + len <= budget) are a prefix of n actions and the
     # floor(u * n)-th is read directly. A walk with no feasible action moves to the sink
     # vertex V (no actions, no disks) and stays there; walks beyond max_depth keep going
     # but land past column H of seq and are cut off: no per-step masking is needed.
     V = ctx.walk_len.shape[0] - 1
-    rv, rc, start = t.vertex[ar, cur], t.cost[ar, cur], t.depth[ar, cur]
+    flat = base + cur
+    rv, rc, start = _take(t.vertex, flat), _take(t.cost, flat), _take(t.depth, flat)
     ar_md = torch.arange(md, device=dev)
     roll = torch.full((B, md), V, dtype=torch.int64, device=dev)
     sink = torch.full_like(rv, V)
     for k in range(md - int(start.min())):
         n = ((rc[:, None] + ctx.walk_len.index_select(0, rv)) <= bud).sum(-1)
-        flat = rv * A + (u[:, 1 + k] * n).long()  # u < 1: index < n when n >= 1
-        rc = rc + ctx.walk_len_flat.index_select(0, flat)
-        rv = torch.where(n > 0, ctx.walk_succ_flat.index_select(0, flat), sink)
+        fa = rv * A + (u[:, 1 + k] * n).long()  # u < 1: index < n when n >= 1
+        rc = rc + ctx.walk_len_flat.index_select(0, fa)
+        rv = torch.where(n > 0, ctx.walk_succ_flat.index_select(0, fa), sink)
         roll[:, k] = rv
         if k % 4 == 3 and bool((rv == V).all()):
             break
     seq = torch.full((B, H + md + 1), V, dtype=torch.int64, device=dev)
-    seq[:, :H] = torch.where(path >= 0, t.vertex.gather(1, path.clamp(min=0)), V)
+    seq[:, :H] = torch.where(path >= 0, _take(t.vertex, base[:, None] + path.clamp(min=0)), V)
     seq.scatter_(1, start[:, None] + 1 + ar_md, roll)
     seq[:, H:] = V  # steps beyond max_depth do not count
     # (4) reward of the full path: OR the nibble-coded disks of its vertices (row V of
@@ -423,21 +444,24 @@ def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
     x = ctx.cover_nib.index_select(0, seq[:, :Hp].T.reshape(-1)).view(Hp, B, -1)
     while x.shape[0] > 1:
         x = x[: x.shape[0] // 2] | x[x.shape[0] // 2 :]
-    nib = x[0].view(torch.uint8)[:, : ctx.reward_table.shape[1]]
-    r = ctx.reward_table.gather(2, nib.long()[:, :, None]).squeeze(2).sum(-1)
+    D4 = ctx.reward_table.shape[1]
+    nib = x[0].view(torch.uint8)[:, :D4].long()
+    r = _take(ctx.reward_table, ctx.table_base + nib).sum(-1)
     if bi.numel():
-        sb = seq[bi, :H]
-        t.rollout[bi, cur[bi]] = torch.where(sb == V, torch.full_like(sb, -1), sb)
+        sb = seq.index_select(0, bi)[:, :H]
+        t.rollout.view(B * N, H).index_copy_(0, bi * N + new, torch.where(sb == V, torch.full_like(sb, -1), sb))
     # (5) backup along the path (nodes of one path are distinct: no loop needed)
     kids = path[:, 1:]
     eb, ed = (kids >= 0).nonzero(as_tuple=True)
-    pn, kn = path[eb, ed], kids[eb, ed]
-    t.n_visits[eb, pn] += 1
-    n_p = t.n_visits[eb, pn]
-    decay = ctx.gamma.pow((n_p - t.stamp[eb, kn]).to(ctx.gamma.dtype))
-    t.edge_count[eb, kn] = t.edge_count[eb, kn] * decay + 1.0
-    t.edge_reward[eb, kn] = t.edge_reward[eb, kn] * decay + r[eb]
-    t.stamp[eb, kn] = n_p
+    ebN = eb * N
+    pf = ebN + _take(path, eb * H + ed)
+    kf = ebN + _take(kids.contiguous(), eb * md + ed)
+    n_p = _take(t.n_visits, pf) + 1
+    _put(t.n_visits, pf, n_p)
+    decay = ctx.gamma.pow((n_p - _take(t.stamp, kf)).to(ctx.gamma.dtype))
+    _put(t.edge_count, kf, _take(t.edge_count, kf) * decay + 1.0)
+    _put(t.edge_reward, kf, _take(t.edge_reward, kf) * decay + r.index_select(0, eb))
+    _put(t.stamp, kf, n_p)
 
 
 def edge_stats(tree: Tree, *, gamma: float = 0.9) -> tuple[Tensor, Tensor]:
