@@ -224,6 +224,10 @@ class DecMCTS:
         max_depth: max edges of a path (tree path + rollout).
         gamma: D-UCT discount.
         c_p: D-UCT exploration constant (rewards are fractions of the total weight).
+        share_draws: the batch is this many copies of the same ``E / share_draws`` trials
+            (e.g. one θ per copy in a calibration) and the copies' trees read the same random
+            numbers (common random numbers: differences between copies come from their
+            communication only).
         generator: random generator of the searches.
 
     Attributes:
@@ -233,7 +237,7 @@ class DecMCTS:
     def __init__(self, graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *, iterations: int,
                  sims_per_iteration: int = 16, num_candidates: int = 10, alpha: float = 0.5,
                  reselect_every: int = 1, reinit: str = "values", max_depth: int = 12, gamma: float = 0.9,
-                 c_p: float = 0.1, generator: torch.Generator | None = None):
+                 c_p: float = 0.1, share_draws: int = 1, generator: torch.Generator | None = None):
         check_tensor("roots", roots)
         if roots.dim() != 2 or roots.dtype != torch.int64:
             raise ValueError(f"roots: expected int64 [E, R], got {roots.dtype} {tuple(roots.shape)}")
@@ -253,6 +257,9 @@ class DecMCTS:
         self.reselect_every = check_int("reselect_every", reselect_every, minimum=1)
         self.max_depth = check_int("max_depth", max_depth, minimum=1)
         self.alpha, self.reinit, self.gamma, self.c_p = float(alpha), reinit, float(gamma), float(c_p)
+        self.share = check_int("share_draws", share_draws, minimum=1)
+        if E % self.share:
+            raise ValueError(f"share_draws: expected a divisor of E={E}, got {share_draws}")
         self.graph, self.objective, self.generator = graph, objective, generator
         dt = objective.weights.dtype
         bud = torch.as_tensor(budget, dtype=dt).expand(E, R).reshape(-1).clone()
@@ -307,8 +314,13 @@ class DecMCTS:
         E, R, K, B = self.E, self.R, self.K, self.E * self.R
         t0 = time.perf_counter()
         vw = self.own_value_weights(state.views, state.copies[0])  # [E, R, D]
+        u = None
+        if self.share > 1:
+            dt = self.state.tree.cost.dtype
+            u = torch.rand(self.S, B // self.share, self.max_depth + 1, generator=self.generator, dtype=dt,
+                           device=vw.device).repeat(1, self.share, 1)
         tree = search(self.state.tree, self.graph, vw.reshape(B, -1), self.S, gamma=self.gamma, c_p=self.c_p,
-                      generator=self.generator)
+                      uniforms=u, generator=self.generator)
         t1 = time.perf_counter()
         q = state.q.reshape(B, K)
         paths, cover = self.state.paths, self.state.cover

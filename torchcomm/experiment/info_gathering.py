@@ -27,7 +27,10 @@ plans (:func:`torchcomm.decmcts.plan_reward`), in % of the world's total weight.
 worlds whose seeds (``seed + 100000 + c``) are disjoint from the evaluation seeds
 (``seed + t``). Each round evaluates ``G`` log-spaced θ strictly inside the current
 bracket (one batched run), keeps the adjacent pair whose rates straddle the target, and the
-final θ interpolates the rate linearly in ``log θ`` inside the last bracket.
+final θ interpolates the rate linearly in ``log θ`` inside the last bracket; it is then
+verified by one more run on the ``C`` calibration worlds (``verified_rate``). Within a round,
+the ``G`` copies of a world share their tree-search random numbers (``share_draws``), so the
+rates of neighbouring θ differ by their communication, not by search luck.
 
 **Seeds** (common random numbers): evaluation world ``t`` uses seed ``seed + t``; the tree
 searches of every scenario use ``seed + 1``; the policy/channel of scenario ``k`` (index in
@@ -165,10 +168,10 @@ class InfoGatheringConfig:
     target_rate: float = 0.2
     planned_theta: float | None = None
     greedy_theta: float | None = None
-    calibration_trials: int = 6
-    calibration_grid: int = 5
+    calibration_trials: int = 4
+    calibration_grid: int = 4
     calibration_rounds: int = 2
-    theta_range: tuple[float, ...] = (1e-6, 1e-2)
+    theta_range: tuple[float, ...] = (1e-7, 1e-3)
     rate_tolerance: float = 0.03
     example_trial: int = 0
     device: str = "cpu"
@@ -397,14 +400,14 @@ class _Timed:
         return self.policy.observe(*a, **k)
 
 
-def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed: int, bar=None):
+def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed: int, bar=None, share: int = 1):
     """One scenario over a batch of trials: (reward [I, E] fraction, TeamResult, planner, timing)."""
     dev = batch.weights.device
     objective = TrialCoverage(batch.weights)
     planner = DecMCTS(batch.graph, batch.roots, batch.budget, objective, iterations=cfg.iterations,
                       sims_per_iteration=cfg.sims_per_iteration, num_candidates=cfg.num_candidates,
                       alpha=cfg.alpha, reselect_every=cfg.reselect_every, reinit=cfg.reinit,
-                      max_depth=cfg.max_depth, gamma=cfg.duct_gamma, c_p=cfg.c_p,
+                      max_depth=cfg.max_depth, gamma=cfg.duct_gamma, c_p=cfg.c_p, share_draws=share,
                       generator=torch.Generator(device=dev).manual_seed(cfg.seed + 1))
     policy = _Timed(_policy(name, cfg, objective, theta))
     T = cfg.horizon if name == "planned" else 1
@@ -449,7 +452,7 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
         logs = [lo + (hi - lo) * (g + 1) / (G + 1) for g in range(G)]
         thetas = torch.tensor([math.exp(x) for x in logs], dtype=dtype, device=dev)
         theta = thetas.repeat_interleave(C).view(G * C, 1, 1)
-        _, res, _, _ = _run(cfg, batch, name, theta, cfg.seed + 50000 + rnd, bar=bar)
+        _, res, _, _ = _run(cfg, batch, name, theta, cfg.seed + 50000 + rnd, bar=bar, share=G)
         rates = _rates(res).view(G, C).mean(1).tolist()
         for x, r in zip(logs, rates):
             history.append([math.exp(x), r])
@@ -474,8 +477,14 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
         x, rate = lo, r_lo
     else:
         x, rate = 0.5 * (lo + hi), r_lo
-    return {"theta": math.exp(x), "rate": rate, "history": history, "calibration_seeds": [w.seed for w in worlds],
-            "time_s": time.perf_counter() - t_start}
+    theta = math.exp(x)
+    # verify: the calibrated θ on the calibration worlds alone (C trials, cheap)
+    _, res, _, _ = _run(cfg, _Batch(worlds, 1, dtype, dev), name, theta, cfg.seed + 50000 + cfg.calibration_rounds, bar=bar)
+    verified = float(_rates(res).mean())
+    if log is not None:
+        log(f"calibration {name}: θ = {theta:.3g}, interpolated rate {rate:.3f}, verified {verified:.3f}")
+    return {"theta": theta, "rate": rate, "verified_rate": verified, "history": history,
+            "calibration_seeds": [w.seed for w in worlds], "time_s": time.perf_counter() - t_start}
 
 
 def _environment(cfg) -> dict:
@@ -626,7 +635,7 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
     calib_seeds = [cfg.seed + CALIBRATION_OFFSET + c for c in range(cfg.calibration_trials)]
     assert not set(calib_seeds) & set(eval_seeds)
     need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None]
-    n_runs = len(cfg.scenarios) + len(need_cal) * cfg.calibration_rounds
+    n_runs = len(cfg.scenarios) + len(need_cal) * (cfg.calibration_rounds + 1)
     bar, owned = _progress(progress, total=cfg.iterations * n_runs)
     calibration, scen = {}, {}
     try:
@@ -642,7 +651,7 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
                     got = calibrate(cfg, s, cal_worlds, bar=bar, log=log)
                     save_partial(f"calibration_{s}", got)
                 elif bar is not None:
-                    bar.update(cfg.iterations * cfg.calibration_rounds)
+                    bar.update(cfg.iterations * (cfg.calibration_rounds + 1))
                 calibration[s] = got
                 timing["calibration_s"][s] = got["time_s"]
         batch = _Batch(worlds, 1, dtype, dev)
