@@ -113,6 +113,7 @@ def main(argv=None) -> None:
     if t_scale is not None:
         rows.append(("batched `search`, generator draws (1 run)", args.scale_trees, t_scale, args.scale_trees * S / t_scale))
     ratio = rows[0][3] / rows[2][3]
+    load = "/".join(f"{x:.1f}" for x in os.getloadavg())
     cmd = "python benchmarks/bench_mcts.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
         "# Batched D-UCT search vs one-tree-at-a-time reference",
@@ -136,10 +137,13 @@ def main(argv=None) -> None:
         f"Same node counts as the reference in {same}/{args.ref_trees} trees given the same uniforms "
         "(float32 vs float64 may break rare near-ties).",
         "",
-        "The batched search costs a fixed number of tensor ops per simulation (selection: per",
-        "depth level; rollout: ~11 ops per step), so on a CPU it is bound by per-op overhead",
-        "and its rate grows with the number of trees; the reference's rate per tree is",
-        "constant. Timings on this shared machine vary by up to ~2x between runs.",
+        "The batched search issues a fixed number of tensor ops per simulation (selection:",
+        "~30 per depth level; rollout: ~10 per step) whatever the number of trees, so with",
+        "few trees it is bound by per-op overhead (compare its rows at different widths); the",
+        "reference's rate per tree does not depend on the number of trees.",
+        f"Load average (1/5/15 min) at the end of the run: {load} -- other jobs shared the",
+        "2 cores, so absolute rates vary by up to ~2-3x between runs; the interleaved runs",
+        "keep the batched/reference ratio comparable.",
         "",
     ]
     text = "\n".join(lines)
