@@ -142,8 +142,9 @@ def main(argv=None) -> None:
         "few trees it is bound by per-op overhead (compare its rows at different widths); the",
         "reference's rate per tree does not depend on the number of trees.",
         f"Load average (1/5/15 min) at the end of the run: {load} -- other jobs shared the",
-        "2 cores, so absolute rates vary by up to ~2-3x between runs; the interleaved runs",
-        "keep the batched/reference ratio comparable.",
+        "2 cores, so absolute rates vary by up to ~2-3x between runs, and the ratio too",
+        "(the many small ops of the batched search suffer more from contention); the runs",
+        "are interleaved so that both implementations see the same load.",
         "",
     ]
     text = "\n".join(lines)
