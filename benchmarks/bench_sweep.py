@@ -134,6 +134,14 @@ def main(argv=None) -> int:
               f"(`ray.init` / `ray.shutdown`); first sweep in a fresh local process {info['local_warmup_s']:.1f} s "
               "(imports; the first `torch.broadcast_shapes` call imports sympy). A `--backend ray` command that "
               "starts its own Ray pays start-up + shutdown + the fresh-workers column.", ""]
+    med = rows.get("medium") or next(iter(rows.values()))
+    lines += ["Reading: Ray's fixed cost is start-up plus fresh workers (each worker imports torch and the "
+              "library before its first chunk) — tens of seconds on this machine, which a tiny grid never earns "
+              "back. On warm workers the per-task overhead is small, and with chunks of about "
+              f"{med['chunk_s']:.1f} s Ray's {args.ray_cpus} single-thread workers run two chunks at once, so the "
+              f"medium grid takes {med['ray_warm_s'] / med['local_s']:.2f}x the local time (local runs its chunks "
+              f"one after another with {args.threads} thread). The numbers are identical on both backends (last "
+              "column: merged results compared for equality).", ""]
     text = "\n".join(lines)
     print(text)
     out = Path(args.out)

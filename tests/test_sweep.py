@@ -349,7 +349,7 @@ def test_sigkill_part_way_then_resume_equals_uninterrupted(tmp_path):
 def ray_local():
     """One local Ray (127.0.0.1, 2 CPUs, no dashboard) for the module; skipped without Ray."""
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
-    ray = pytest.importorskip("ray")
+    ray = pytest.importorskip("ray", exc_type=ImportError)  # absent or broken: skip
     S._import_ray(local=True)
     tmp = tempfile.mkdtemp(prefix="tcray-", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
     ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", _temp_dir=tmp,
@@ -385,3 +385,53 @@ def test_ray_finishes_a_sweep_started_locally(ray_local, finished, tmp_path):
 def test_ray_without_gpus_rejects_cuda_chunks(ray_local, tmp_path):
     with pytest.raises(S.SweepError, match="asks for 1 GPU but the Ray cluster has 0"):
         S.run_sweep(tiny_plan(), tmp_path / "sw", backend="ray", gpus_per_chunk=1.0, progress=False, log=False)
+
+
+# ----------------------------------------------------------------------------- registry
+
+
+@dataclasses.dataclass(frozen=True)
+class ToyConfig:
+    trials: int = 5
+    seed: int = 0
+    scale: float = 1.0
+
+
+@dataclasses.dataclass
+class ToyResults:
+    values: list
+
+    def to_dict(self):
+        return {"values": self.values}
+
+
+def run_toy(cfg):
+    """Trial t is seeded seed + t: chunks with trial-range seeds hold exactly the big run's trials."""
+    return ToyResults([cfg.scale * float(torch.rand((), generator=torch.Generator().manual_seed(cfg.seed + t)))
+                       for t in range(cfg.trials)])
+
+
+def merge_toy(results, trials, cfg):
+    return {"values": [v for r in results for v in r["values"]]}
+
+
+def test_registered_experiment_with_trial_range_seeds_merges_to_the_big_run(tmp_path):
+    exp = S.register(S.Experiment("toy", ToyConfig, run_toy, merge_toy, seeds="trials"), replace=True)
+    assert "toy" in S.experiments()
+    plan = S.plan_sweep("toy", ToyConfig(trials=5, seed=10), grid={"scale": [1.0, 2.0]}, chunk_trials=2)
+    assert [c.seed for c in plan.points[0].chunks] == [10, 12, 14]
+    res = S.run_sweep(plan, tmp_path / "toy", progress=False, log=False)
+    for p, (_, numbers) in zip(plan.points, res.numbers()):
+        assert numbers == run_toy(p.config).to_dict()
+    # without a merge: the chunk results side by side
+    plain = S.register(dataclasses.replace(exp, name="toy_stacked", merge=None), replace=True)
+    res = S.run_sweep(S.plan_sweep(plain, ToyConfig(trials=3), chunk_trials=2), tmp_path / "st", progress=False,
+                      log=False)
+    assert res.points[0]["results"]["trials"] == [2, 1] and len(res.points[0]["results"]["chunks"]) == 2
+    with pytest.raises(S.SweepError, match="lacks the fields"):
+        S.Experiment("bad", _NoTrials, run_toy)
+
+
+@dataclasses.dataclass(frozen=True)
+class _NoTrials:
+    seed: int = 0

@@ -776,11 +776,12 @@ class SweepResults:
         raise KeyError(f"no point {name!r}; have {[p['name'] for p in self.points]}")
 
     def summary_rows(self) -> list:
-        """One flat row per point (and per experiment summary row, when it has any)."""
+        """One flat row per point and experiment summary row (grid values as ``grid.<key>``)."""
         exp = get_experiment(self.experiment)
         rows = []
         for p in self.points:
-            head = {"point": p["name"], **p["grid"], "trials": p["trials"], "chunks": p["chunks"]}
+            head = {"point": p["name"], **{f"grid.{k}": v for k, v in p["grid"].items()}, "trials": p["trials"],
+                    "chunks": p["chunks"]}
             sub = exp.summary_rows(p["results"]) if exp.summary_rows else [{}]
             rows += [{**head, **r} for r in sub]
         return rows
@@ -942,6 +943,8 @@ def run_sweep(plan: SweepPlan, out, *, backend: str = "local", address: str | No
         raise SweepError(f"gpus_per_chunk: expected a number >= 0, got {gpus_per_chunk!r}")
     log = (lambda msg: None) if log is False else (log or _stderr_log)
     out = Path(out)
+    if backend == "ray":
+        _import_ray(local=address is None)  # a missing Ray is an error before anything is written
     if not (backend == "ray" and address is not None):  # a remote cluster checks its own devices
         for dev in sorted({getattr(p.config, "device", "cpu") for p in plan.points}):
             check_device(dev)
