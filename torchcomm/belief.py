@@ -22,8 +22,9 @@ Choices (DESIGN §1.3 leaves them open):
   trajectory that is active at step ``s`` and (by default) by every observer ``i``: each
   node's particle distribution is exactly as specified, and differences between nodes
   (what the DP compares) are less noisy. Pass ``noise`` with an observer dim to draw per pair.
-- **Population std** (``P = 1`` gives ``σ = 0``), taken of the utilities minus particle 0's,
-  so identical particles give exactly 0.
+- **Population std** (``P = 1`` gives ``σ = 0``), of the projections of the particles'
+  differences from particle 0 (std is shift-invariant): identical particles give exactly 0,
+  and tiny differences survive float32 rounding of the dominant entries.
 """
 
 from __future__ import annotations
@@ -169,8 +170,11 @@ def _uncertainty_table(views, particles, objective, ctx, alpha, betas, noise_sca
         active.copy_(_noisy_q_update_fused(active, c, eps, alpha, float(betas[s]), noise_scale, m))
         if s == 0:
             advanced = x[0].clone()
-        v = torch.matmul(active, infl[s].unsqueeze(-1)).squeeze(-1)  # [s+1, ..., R, R, P]
-        std = (v - v[..., :1]).std(-1, correction=0)  # [s+1, ..., R, R]
+        # Project the particles' differences from particle 0: identical particles give exactly
+        # 0, and differences far below the dominant entries' rounding (float32 near
+        # convergence) are not lost before the projection.
+        v = torch.matmul(active - active[..., :1, :], infl[s].unsqueeze(-1)).squeeze(-1)  # [s+1, ..., R, R, P]
+        std = v.std(-1, correction=0)  # [s+1, ..., R, R]
         t = s + 1
         # slot 0 -> tau = t; slot u -> tau = t - u (u = 1..s); tau = 0 stays exactly 0
         sigma[..., s, t] = std[0]
