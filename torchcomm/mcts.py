@@ -251,7 +251,7 @@ def search(
         if uniforms.numel() and (float(uniforms.min()) < 0 or float(uniforms.max()) >= 1):
             raise ValueError("uniforms: expected values in [0, 1), got some outside")
 
-    t = tree if inplace else Tree(*(x.clone() for x in tree))
+    t = tree if inplace else Tree(*(x.clone(memory_format=torch.contiguous_format) for x in tree))
     if inplace and not all(x.is_contiguous() for x in t):
         raise ValueError("tree: expected contiguous tensors with inplace=True (as init_tree makes them)")
     ctx = _prepare(t, graph, value_weights.to(dt), gamma, c_p, expand == "first")
