@@ -110,7 +110,8 @@ def main(argv=None) -> int:
         return 130
     rows = res.summary_rows()
     if rows and not args.quiet:
-        cols = [k for k in rows[0] if k in ("point", "name", "comm_rate", "utility_final", "utility_auc")]
+        cols = [k for k in rows[0] if k in ("point", "name", "scenario", "comm_rate", "utility_final", "utility_auc",
+                                          "reward_percent_final")]
         print("  ".join(f"{c:>14}" for c in cols))
         for r in rows:
             print("  ".join(f"{r[c]:>14.4f}" if isinstance(r[c], float) else f"{str(r[c]):>14}" for c in cols))

@@ -435,3 +435,27 @@ def test_registered_experiment_with_trial_range_seeds_merges_to_the_big_run(tmp_
 @dataclasses.dataclass(frozen=True)
 class _NoTrials:
     seed: int = 0
+
+
+def test_info_gathering_chunks_hold_the_big_runs_worlds(tmp_path):
+    """Trial-range chunks evaluate exactly the big run's worlds (the reachable-overlap matrices
+    depend on the worlds only); the merged curve statistics are those of all trials."""
+    ig = pytest.importorskip("torchcomm.experiment.info_gathering")
+    base = ig.InfoGatheringConfig(world=ig.TINY_WORLD, trials=3, robot_iterations=6, report_every=3,
+                                  sims_per_iteration=3, scenarios=("all-to-all", "none"), example_trial=2)
+    plan = S.plan_sweep("info_gathering", base, chunk_trials=2)
+    assert [(c.seed, c.trials, c.config.example_trial) for c in plan.points[0].chunks] == [(0, 2, 0), (2, 1, 0)]
+    res = S.run_sweep(plan, tmp_path / "ig", progress=False, log=False)
+    merged = res.points[0]["results"]
+    torch.set_num_threads(1)
+    whole = json.loads(json.dumps(ig.run_info_gathering(base, progress=False).to_dict()))
+    assert merged["overlap"] == whole["overlap"]
+    assert ig.InfoGatheringResults.from_dict(merged).config == base
+    for s in base.scenarios:
+        m = merged["scenarios"][s]
+        fin = torch.tensor(m["reward_percent_final_by_trial"], dtype=torch.float64)
+        assert len(fin) == 3 and len(m["request_rates_by_trial"]) == 3
+        assert m["reward_percent_mean"][-1] == pytest.approx(float(fin.mean()))
+        assert m["reward_percent_std"][-1] == pytest.approx(float(fin.std()))
+    assert merged["claims"]["final_reward_percent"]["none"] == merged["scenarios"]["none"]["reward_percent_mean"][-1]
+    assert res.summary_rows()[0]["scenario"] == "all-to-all"

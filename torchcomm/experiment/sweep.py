@@ -87,6 +87,7 @@ __all__ = [
     "execute_chunk",
     "check_device",
     "merge_chain_game",
+    "merge_info_gathering",
     "merge_stacked",
 ]
 
@@ -127,6 +128,9 @@ class Experiment:
             that draw all trials from one generator); ``"trials"`` — chunk ``k`` runs
             ``seed + (trials of the chunks before it)``, for experiments whose trial ``t``
             is seeded ``seed + t`` (the chunks then hold exactly the big run's trials).
+        chunk_config: optional ``(point config, trials, seed, first trial) -> chunk config``
+            when more than ``trials`` and ``seed`` change (fields that index trials, like the
+            info-gathering ``example_trial``).
         summary_rows: optional ``merged dict -> [flat dict]`` for ``results.csv``.
         volatile: keys of a result dict that vary from run to run (wall times) and are left
             out of :meth:`SweepResults.numbers`.
@@ -139,6 +143,7 @@ class Experiment:
     aliases: Mapping[str, str] = dataclasses.field(default_factory=dict)
     seed_stride: int = SEED_STRIDE
     seeds: str = "stride"
+    chunk_config: Callable[[Any, int, int, int], Any] | None = None
     summary_rows: Callable[[dict], list] | None = None
     volatile: tuple = ("timing", "environment")
 
@@ -318,6 +323,126 @@ def _chain_game() -> Experiment:
 
 
 _BUILTIN["chain_game"] = _chain_game
+
+
+def _sum_tree(values: list):
+    """Sum numbers leaf by leaf over equally shaped dicts (wall times); other leaves from the first."""
+    first = values[0]
+    if isinstance(first, dict):
+        keys = list(dict.fromkeys(k for v in values if isinstance(v, dict) for k in v))
+        return {k: _sum_tree([v.get(k) for v in values if isinstance(v, dict) and k in v]) for k in keys}
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        return math.fsum(values)
+    return first
+
+
+def _pooled_std_n1(means, stds, weights):
+    # a one-trial chunk reports std 0 (or None): its (n - 1) s^2 term is 0 either way
+    stds = [[0.0 if w == 1 else x for x in st] for st, w in zip(stds, weights)]
+    return _pooled_std(means, stds, weights)
+
+
+def merge_info_gathering(results: list, trials: list, cfg) -> dict:
+    """Merge information-gathering chunk results (``InfoGatheringResults.to_dict()``).
+
+    Chunks hold consecutive trial ranges (chunk seeds ``seed + first trial``: the big run's
+    worlds). Per scenario: curves and rates are trial-weighted means, ``*_std`` pooled
+    sample stds, the ``*_by_trial`` lists and ``overlap`` are concatenated in trial order,
+    ``example_paths`` come from the chunk holding ``example_trial``, times are summed. Each
+    chunk calibrates its own θ on its own calibration worlds unless ``planned_theta`` /
+    ``greedy_theta`` are set: the merged ``theta`` is then the trial-weighted mean and
+    ``calibration[s]["chunks"]`` keeps every chunk's calibration — fix θ for a sweep whose
+    chunks must share one. The claims are recomputed on the merged numbers.
+    """
+    if len(results) == 1:
+        return results[0]
+    from torchcomm.experiment import info_gathering as ig
+    import torch
+
+    first = results[0]
+    for key in ("counts", "count_iterations"):
+        if any(r[key] != first[key] for r in results):
+            raise SweepError(f"info_gathering merge: chunks differ in {key!r}")
+    names = [list(r["scenarios"]) for r in results]
+    if any(n != names[0] for n in names):
+        raise SweepError(f"info_gathering merge: chunks have different scenarios: {names}")
+    starts = [sum(trials[:k]) for k in range(len(trials))]
+    holder = next(k for k, (a, n) in enumerate(zip(starts, trials)) if a <= cfg.example_trial < a + n)
+    scen = {}
+    for s in names[0]:
+        parts = [r["scenarios"][s] for r in results]
+        row = {"name": s}
+        thetas = [p["theta"] for p in parts]
+        row["theta"] = None if None in thetas else (thetas[0] if len(set(thetas)) == 1 else _wmean(thetas, trials))
+        row["comm_rate"] = _wmean([p["comm_rate"] for p in parts], trials)
+        for m in ("reward_percent", "reward_percent_curve"):
+            row[f"{m}_mean"] = _wmean([p[f"{m}_mean"] for p in parts], trials)
+            row[f"{m}_std"] = _pooled_std_n1([p[f"{m}_mean"] for p in parts], [p[f"{m}_std"] for p in parts], trials)
+        for key in ("request_rates", "delivered_rates", "requests_per_iteration"):
+            row[key] = _wmean([p[key] for p in parts], trials)
+        for key in ("request_rates_by_trial", "reward_percent_final_by_trial"):
+            row[key] = [x for p in parts for x in p[key]]
+        row["example_paths"] = parts[holder]["example_paths"]
+        row["time_s"] = _sum_tree([p["time_s"] for p in parts])
+        extra = set(parts[0]) - set(row)
+        if extra:
+            raise SweepError(f"info_gathering merge: unknown scenario fields {sorted(extra)}")
+        scen[s] = {k: row[k] for k in parts[0]}  # the field order of ScenarioResult
+    calibration = {}
+    for s in dict.fromkeys(k for r in results for k in r["calibration"]):
+        chunks = [r["calibration"].get(s) for r in results]
+        calibration[s] = {"theta": scen[s]["theta"] if s in scen else None, "chunks": chunks}
+        if s in scen:
+            calibration[s]["evaluation_rate"] = scen[s]["comm_rate"]
+            calibration[s]["within_tolerance"] = abs(scen[s]["comm_rate"] - cfg.target_rate) <= cfg.rate_tolerance
+    overlap = [x for r in results for x in r["overlap"]]
+    try:
+        objs = {k: ig.ScenarioResult.from_dict(v) for k, v in scen.items()}
+        claims = _log.to_jsonable(ig._claims(cfg, objs, torch.tensor(overlap, dtype=torch.float64)))
+        claims = json.loads(json.dumps(claims, allow_nan=False))
+    except (AttributeError, TypeError, KeyError, ValueError):  # the claims helper changed: keep the chunks'
+        claims = {"chunks": [r["claims"] for r in results]}
+    extra = set(first) - {"experiment", "run_name", "config", "counts", "count_iterations", "scenarios",
+                          "calibration", "overlap", "claims", "timing", "environment"}
+    if extra:
+        raise SweepError(f"info_gathering merge: unknown result fields {sorted(extra)}")
+    timing = _sum_tree([r.get("timing", {}) for r in results])
+    timing["chunks"] = len(results)
+    return {"experiment": first.get("experiment", "info_gathering"), "run_name": _ig_name(cfg),
+            "config": _config.to_dict(cfg), "counts": first["counts"], "count_iterations": first["count_iterations"],
+            "scenarios": scen, "calibration": calibration, "overlap": overlap, "claims": claims, "timing": timing,
+            "environment": first.get("environment", {})}
+
+
+def _ig_name(cfg) -> str:
+    return f"info_gathering_{cfg.scenario}_{_config.config_hash(cfg)}"
+
+
+def _run_info_gathering(cfg):
+    from torchcomm.experiment.info_gathering import run_info_gathering
+
+    return run_info_gathering(cfg, progress=False, run_name=_ig_name(cfg))
+
+
+def _ig_chunk_config(point_cfg, trials: int, seed: int, start: int):
+    ex = point_cfg.example_trial - start
+    return dataclasses.replace(point_cfg, trials=trials, seed=seed, example_trial=ex if 0 <= ex < trials else 0)
+
+
+def _ig_summary(merged: dict) -> list:
+    return [{"scenario": k, "theta": v["theta"], "comm_rate": v["comm_rate"],
+             "reward_percent_final": v["reward_percent_mean"][-1], "reward_percent_final_std": v["reward_percent_std"][-1]}
+            for k, v in merged["scenarios"].items()]
+
+
+def _info_gathering() -> Experiment:
+    from torchcomm.experiment.info_gathering import InfoGatheringConfig
+
+    return Experiment("info_gathering", InfoGatheringConfig, _run_info_gathering, merge_info_gathering,
+                      seeds="trials", chunk_config=_ig_chunk_config, summary_rows=_ig_summary)
+
+
+_BUILTIN["info_gathering"] = _info_gathering
 
 
 # ----------------------------------------------------------------------------- devices
@@ -531,7 +656,12 @@ def _split(exp: Experiment, point: int, cfg, chunk_trials: int | None) -> tuple:
     chunks = []
     for k, m in enumerate(sizes):
         seed = cfg.seed + (k * exp.seed_stride if exp.seeds == "stride" else sum(sizes[:k]))
-        c = dataclasses.replace(cfg, trials=m, seed=seed) if k or m != n else cfg
+        c = cfg
+        if k or m != n:
+            if exp.chunk_config is not None:
+                c = exp.chunk_config(cfg, m, seed, sum(sizes[:k]))
+            else:
+                c = dataclasses.replace(cfg, trials=m, seed=seed)
         chunks.append(Chunk(point, k, c, m, seed, _config.config_hash(c, 16)))
     return tuple(chunks)
 
