@@ -25,7 +25,9 @@ trial-weighted means, pooled sample standard deviations, rates recomputed; see
 count (``threads``, fixed per chunk on every backend), the merge reads the chunk records
 back from disk on every run (so a fresh and a resumed run merge the very same JSON), and
 floats survive the JSON round trip exactly: the merged numbers are the same on every backend
-and whether or not the sweep was interrupted.
+and whether or not the sweep was interrupted. The information-gathering experiment seeds
+world ``t`` with ``seed + t``, so its chunks take trial-range seeds (``seed + first trial``)
+and evaluate exactly the big run's worlds (:func:`merge_info_gathering`).
 
 **Records.** ``<out>/sweep.json`` (the plan and its hash) is written first; every finished
 chunk is then written to ``<out>/chunks/p<point>_c<chunk>.json`` atomically (temp file +
@@ -84,6 +86,7 @@ __all__ = [
     "parse_grid",
     "plan_sweep",
     "run_sweep",
+    "summary",
     "execute_chunk",
     "check_device",
     "merge_chain_game",
@@ -1092,15 +1095,17 @@ def run_sweep(plan: SweepPlan, out, *, backend: str = "local", address: str | No
             f"{len(records)} already recorded, {len(todo)} to run on {backend}")
         bar = _Progress(len(chunks), len(records), progress, log)
         t0, secs, trials_run = time.perf_counter(), [], 0
+        gen = _BACKEND_FNS[backend](plan, todo, out=out, address=address, num_cpus=num_cpus,
+                                    gpus_per_chunk=gpus_per_chunk, log=log)
         try:
-            for c, payload in _BACKEND_FNS[backend](plan, todo, out=out, address=address, num_cpus=num_cpus,
-                                                    gpus_per_chunk=gpus_per_chunk, log=log):
+            for c, payload in gen:
                 rec = _record(plan, c, payload, backend)
                 _log.write_json(out / "chunks" / f"{c.key}.json", rec)
                 secs.append(payload["seconds"])
                 trials_run += c.trials
                 bar.update(c, points[c.point], payload["seconds"], trials_run)
         finally:
+            gen.close()  # on an error or Ctrl-C: cancel pending Ray tasks, stop a Ray we started
             bar.close()
         wall = time.perf_counter() - t0
         records = _scan(out, plan, log)  # merge exactly what is on disk, on every run
