@@ -455,6 +455,10 @@ def test_info_gathering_chunks_hold_the_big_runs_worlds(tmp_path):
         m = merged["scenarios"][s]
         fin = torch.tensor(m["reward_percent_final_by_trial"], dtype=torch.float64)
         assert len(fin) == 3 and len(m["request_rates_by_trial"]) == 3
+        for row in m.get("reward_percent_by_trial", []):  # [counts][E]
+            assert len(row) == 3
+        if "reward_percent_by_trial" in m:
+            assert m["reward_percent_by_trial"][-1] == m["reward_percent_final_by_trial"]
         assert m["reward_percent_mean"][-1] == pytest.approx(float(fin.mean()))
         assert m["reward_percent_std"][-1] == pytest.approx(float(fin.std()))
     assert merged["claims"]["final_reward_percent"]["none"] == merged["scenarios"]["none"]["reward_percent_mean"][-1]

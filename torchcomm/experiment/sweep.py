@@ -383,8 +383,11 @@ def merge_info_gathering(results: list, trials: list, cfg) -> dict:
             row[f"{m}_std"] = _pooled_std_n1([p[f"{m}_mean"] for p in parts], [p[f"{m}_std"] for p in parts], trials)
         for key in ("request_rates", "delivered_rates", "requests_per_iteration"):
             row[key] = _wmean([p[key] for p in parts], trials)
-        for key in ("request_rates_by_trial", "reward_percent_final_by_trial"):
+        for key in ("request_rates_by_trial", "reward_percent_final_by_trial"):  # [E, ...]: trials first
             row[key] = [x for p in parts for x in p[key]]
+        if "reward_percent_by_trial" in parts[0]:  # [counts][E]: trials second
+            row["reward_percent_by_trial"] = [[x for p in parts for x in p["reward_percent_by_trial"][j]]
+                                              for j in range(len(parts[0]["reward_percent_by_trial"]))]
         row["example_paths"] = parts[holder]["example_paths"]
         row["time_s"] = _sum_tree([p["time_s"] for p in parts])
         extra = set(parts[0]) - set(row)
