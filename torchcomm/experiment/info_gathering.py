@@ -168,7 +168,7 @@ class InfoGatheringConfig:
     target_rate: float = 0.2
     planned_theta: float | None = None
     greedy_theta: float | None = None
-    calibration_trials: int = 4
+    calibration_trials: int = 8
     calibration_grid: int = 4
     calibration_rounds: int = 2
     theta_range: tuple[float, ...] = (1e-7, 1e-3)
@@ -243,6 +243,7 @@ class ScenarioResult:
     requests_per_iteration: list  # [I] mean requests per trial (all pairs)
     request_rates_by_trial: list  # [E][R][R]
     reward_percent_final_by_trial: list  # [E]
+    reward_percent_by_trial: list  # [len(counts)][E] at the reported counts (for paired comparisons)
     example_paths: list  # [R][H] argmax plans of the example trial at the end
     time_s: dict  # run_s, search_s, planner_s
 
@@ -523,6 +524,7 @@ def _scenario_result(cfg, name, theta, reward, res, planner, timing) -> Scenario
         requests_per_iteration=req.sum((-1, -2)).mean(1).tolist(),
         request_rates_by_trial=req.mean(0).tolist(),
         reward_percent_final_by_trial=pct[-1].tolist(),
+        reward_percent_by_trial=pct[idx].tolist(),
         example_paths=[[v for v in p if v >= 0] for p in plans.tolist()],
         time_s=timing)
 
@@ -557,6 +559,17 @@ def _claims(cfg, scen: dict, overlap: torch.Tensor) -> dict:
                                        "holds": fin["planned"] > fin["random"]}
     if "planned" in fin and "greedy" in fin:
         out["horizon_ge_greedy"] = {"diff_points": fin["planned"] - fin["greedy"], "holds": fin["planned"] >= fin["greedy"]}
+    # paired differences (same worlds, same search draws): mean and standard error per count
+    paired = {}
+    for a, b in (("all-to-all", "planned"), ("planned", "random"), ("planned", "greedy"), ("greedy", "random"),
+                 ("random", "none"), ("planned", "none"), ("all-to-all", "random")):
+        if a in scen and b in scen:
+            d = (torch.tensor(scen[a].reward_percent_by_trial, dtype=torch.float64)
+                 - torch.tensor(scen[b].reward_percent_by_trial, dtype=torch.float64))  # [counts, E]
+            E = d.shape[1]
+            se = d.std(1) / math.sqrt(E) if E > 1 else torch.zeros(d.shape[0], dtype=torch.float64)
+            paired[f"{a} - {b}"] = {"mean": d.mean(1).tolist(), "se": se.tolist()}
+    out["paired_differences_points"] = paired
     R = overlap.shape[-1]
     off = ~torch.eye(R, dtype=torch.bool)
     for name in ("planned", "greedy", "random"):
