@@ -136,7 +136,7 @@ class ChainGameConfig:
     channel_loss: float = 0.0
     report_theta: float = 1e-3
     device: str = "cpu"
-    dtype: str = "float32"
+    dtype: str = "float64"  # theta = 0 means "any sigma > 0": float64 keeps sigma ~1e-12 near convergence
 
     def __post_init__(self):
         for name, lo in (("robots", 2), ("actions", 1), ("iterations", 1), ("trials", 1), ("horizon", 1),
