@@ -463,3 +463,19 @@ def test_info_gathering_chunks_hold_the_big_runs_worlds(tmp_path):
         assert m["reward_percent_std"][-1] == pytest.approx(float(fin.std()))
     assert merged["claims"]["final_reward_percent"]["none"] == merged["scenarios"]["none"]["reward_percent_mean"][-1]
     assert res.summary_rows()[0]["scenario"] == "all-to-all"
+
+
+def test_cli_ray_backend_starts_and_stops_its_own_ray(tmp_path, finished):
+    """The whole CLI path: a local Ray on 127.0.0.1 started and shut down by the command."""
+    pytest.importorskip("ray", exc_type=ImportError)
+    plan, src = finished
+    before = set(Path("/tmp").glob("tcray-*"))
+    out = tmp_path / "cli_ray"
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    run = subprocess.run([sys.executable, str(SCRIPT)] + CLI_ARGS + ["--out", str(out), "--backend", "ray"],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "starting a local Ray on 127.0.0.1" in run.stderr
+    res = S.SweepResults.load(out)
+    assert res.backend == "ray" and res.numbers() == S.SweepResults.load(src).numbers()
+    assert set(Path("/tmp").glob("tcray-*")) <= before  # its temp folder is removed
