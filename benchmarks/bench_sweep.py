@@ -20,7 +20,6 @@ import dataclasses
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
