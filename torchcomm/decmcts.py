@@ -41,8 +41,7 @@ view dim; this subclass aligns them with the trial dim of ``cover``).
 
 Example:
     >>> import torch
-    >>> from torchcomm.comm import CommPolicy, Decision
-from torchcomm.mcts import Graph
+    >>> from torchcomm.mcts import Graph
     >>> succ = torch.tensor([[1, 2], [0, 2], [0, 1]])
     >>> g = Graph(succ, torch.ones(3, 2), torch.eye(3, dtype=torch.bool))
     >>> planner = DecMCTS(g, roots=torch.tensor([[0, 1]]), budget=2.0,
@@ -64,7 +63,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_positive, check_tensor
-from torchcomm.comm import CommPolicy, Decision
+from torchcomm.comm import CommPolicy
 from torchcomm.mcts import Graph, Tree, init_tree, path_cost, search, top_candidates
 from torchcomm.objectives import Coverage, exclusive_prod
 from torchcomm.update import q_update
