@@ -1004,12 +1004,16 @@ def _ray_temp_dir(out: Path) -> tuple:
 def _run_ray(plan: SweepPlan, todo: list, *, out: Path, address: str | None, num_cpus: int,
              gpus_per_chunk: float | None, log, **_) -> Iterator:
     ray = _import_ray(local=address is None)
-    device = getattr(plan.points[0].config, "device", "cpu") if plan.points else "cpu"
-    gpus = gpus_per_chunk if gpus_per_chunk is not None else (1.0 if str(device).startswith("cuda") else 0.0)
-    owned, tmp, tmp_owned = False, None, False
+
+    def gpus(c: Chunk) -> float:
+        if gpus_per_chunk is not None:
+            return float(gpus_per_chunk)
+        return 1.0 if str(getattr(c.config, "device", "cpu")).startswith("cuda") else 0.0
+
+    owned, tmp = False, None
     if not ray.is_initialized():
         if address is None:
-            tmp, tmp_owned = _ray_temp_dir(out)
+            tmp, _ = _ray_temp_dir(out)
             log(f"starting a local Ray on 127.0.0.1 ({num_cpus} CPUs, temp {tmp})")
             ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, _node_ip_address="127.0.0.1",
                      _temp_dir=tmp, object_store_memory=200 * 1024 ** 2, log_to_driver=False,
@@ -1021,12 +1025,15 @@ def _run_ray(plan: SweepPlan, todo: list, *, out: Path, address: str | None, num
     refs = {}
     try:
         have = ray.cluster_resources().get("GPU", 0.0)
-        if gpus > have:
-            raise SweepError(f"device {device!r}: each chunk asks for {gpus:g} GPU but the Ray cluster has {have:g}")
-        task = ray.remote(execute_chunk).options(num_cpus=1, num_gpus=gpus, max_retries=0)
+        need = max((gpus(c) for c in todo), default=0.0)
+        if need > have:  # such a task would wait for a GPU forever
+            dev = next(getattr(c.config, "device", "cpu") for c in todo if gpus(c) == need)
+            raise SweepError(f"device {dev!r}: each chunk asks for {need:g} GPU but the Ray cluster has {have:g}")
+        task = ray.remote(execute_chunk)
         # the Experiment itself travels (its functions by reference), so experiments registered
         # at run time in an importable module work on workers that never registered them
-        refs = {task.remote(plan.experiment, _config.to_dict(c.config), plan.threads): c for c in todo}
+        refs = {task.options(num_cpus=1, num_gpus=gpus(c), max_retries=0).remote(
+            plan.experiment, _config.to_dict(c.config), plan.threads): c for c in todo}
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
             for r in ready:
