@@ -94,3 +94,20 @@ def check_int(name: str, value, *, minimum: int = 1) -> int:
     if value < minimum:
         raise ValueError(f"{name}: expected an int >= {minimum}, got {value}")
     return value
+
+
+def broadcast_shapes(*shapes) -> torch.Size:
+    """``torch.broadcast_shapes`` without its first-call import of sympy (~1 s per process).
+
+    Raises ``RuntimeError`` like torch when the shapes do not broadcast.
+    """
+    n = max((len(s) for s in shapes), default=0)
+    out = [1] * n
+    for s in shapes:
+        for k, d in enumerate(tuple(s)):
+            i = n - len(s) + k
+            if d != 1:
+                if out[i] != 1 and out[i] != d:
+                    raise RuntimeError(f"shapes {[tuple(x) for x in shapes]} are not broadcastable")
+                out[i] = d
+    return torch.Size(out)

@@ -35,6 +35,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import (
+    broadcast_shapes,
     check_distribution,
     check_finite,
     check_int,
@@ -259,7 +260,7 @@ def uncertainty_table(
         check_tensor("noise", noise, floating=True)
         check_same_device(views=views, noise=noise)
         try:
-            ok = torch.broadcast_shapes(noise.shape, full) == torch.Size(full)
+            ok = broadcast_shapes(noise.shape, full) == torch.Size(full)
         except RuntimeError:
             ok = False
         if not ok:

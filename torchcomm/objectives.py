@@ -24,7 +24,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from torchcomm._checks import check_distribution, check_int, check_same_device, check_shape, check_tensor, check_finite
+from torchcomm._checks import broadcast_shapes, check_distribution, check_int, check_same_device, check_shape, check_tensor, check_finite
 
 __all__ = ["Objective", "Chain", "Coverage", "Sampled", "exclusive_prod"]
 
@@ -262,7 +262,7 @@ class Coverage(Objective):
         check_same_device(q=q, cover=cover, weights=self.weights)
         check_shape("cover", cover, [q.shape[-2], q.shape[-1], self.weights.shape[-1]])
         try:
-            torch.broadcast_shapes(q.shape[:-2], cover.shape[:-3])
+            broadcast_shapes(q.shape[:-2], cover.shape[:-3])
         except RuntimeError:
             raise ValueError(f"cover: leading dims {tuple(cover.shape[:-3])} do not broadcast with q's {tuple(q.shape[:-2])}") from None
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._checks import as_tensor, check_finite, check_tensor
+from ._checks import broadcast_shapes, as_tensor, check_finite, check_tensor
 
 __all__ = ["plan", "evaluate"]
 
@@ -57,7 +57,7 @@ def _check_theta(theta, sigma: Tensor) -> Tensor:
         raise ValueError(f"theta: expected a real number or tensor, got dtype {theta.dtype}")
     batch = sigma.shape[:-2]
     try:
-        ok = torch.broadcast_shapes(theta.shape, batch) == batch
+        ok = broadcast_shapes(theta.shape, batch) == batch
     except RuntimeError:
         ok = False
     if not ok:
@@ -198,7 +198,7 @@ def plan(sigma: Tensor, theta) -> tuple[Tensor, Tensor]:
 
 def _evaluate(sigma: Tensor, requests: Tensor) -> tuple[Tensor, Tensor]:
     T = sigma.shape[-2]
-    batch = torch.broadcast_shapes(sigma.shape[:-2], requests.shape[:-1])
+    batch = broadcast_shapes(sigma.shape[:-2], requests.shape[:-1])
     sigma = sigma.expand(*batch, T, T + 1)
     requests = requests.expand(*batch, T)
     tau = torch.zeros(batch, dtype=torch.int64, device=sigma.device)
@@ -244,7 +244,7 @@ def evaluate(sigma: Tensor, requests: Tensor) -> tuple[Tensor, Tensor]:
     if requests.device != sigma.device:
         raise ValueError(f"requests: expected device {sigma.device} (that of sigma), got {requests.device}")
     try:
-        torch.broadcast_shapes(sigma.shape[:-2], requests.shape[:-1])
+        broadcast_shapes(sigma.shape[:-2], requests.shape[:-1])
     except RuntimeError:
         raise ValueError(
             f"requests: expected leading dims broadcastable with sigma.shape[:-2] = "

@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import (
+    broadcast_shapes,
     as_tensor,
     check_distribution,
     check_finite,
@@ -86,7 +87,7 @@ def _check_update_args(q, cond, alpha, beta, mask, noise_scale=None):
     if cond.shape[-1] != q.shape[-1]:
         raise ValueError(f"cond: expected last dim K={q.shape[-1]} (that of q), got shape {tuple(cond.shape)}")
     try:
-        torch.broadcast_shapes(q.shape, cond.shape)
+        broadcast_shapes(q.shape, cond.shape)
     except RuntimeError:
         raise ValueError(f"cond: expected a shape broadcastable with q {tuple(q.shape)}, got {tuple(cond.shape)}") from None
     check_finite("cond", cond)
@@ -103,7 +104,7 @@ def _check_update_args(q, cond, alpha, beta, mask, noise_scale=None):
         if isinstance(v, Tensor):
             check_same_device(q=q, **{name: v})
             try:
-                torch.broadcast_shapes(q.shape[:-1], v.shape)
+                broadcast_shapes(q.shape[:-1], v.shape)
             except RuntimeError:
                 raise ValueError(f"{name}: expected a shape broadcastable to {tuple(q.shape[:-1])}, got {tuple(v.shape)}") from None
     if noise_scale is not None:
@@ -187,7 +188,7 @@ def noisy_q_update(
         ``[..., K]`` updated distributions.
     """
     _check_update_args(q, cond, alpha, beta, mask, noise_scale)
-    shape = torch.broadcast_shapes(q.shape, cond.shape)
+    shape = broadcast_shapes(q.shape, cond.shape)
     if noise is None:
         noise = torch.randn(shape, generator=generator, dtype=q.dtype, device=q.device)
     else:
