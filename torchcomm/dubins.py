@@ -92,13 +92,13 @@ def _check_inputs(start, goal, radius) -> tuple[Tensor, Tensor, Tensor]:
     _checks.check_positive("radius", radius)
     batch = start.shape[:-1]
     try:
-        torch.broadcast_shapes(radius.shape, batch)
+        _checks.broadcast_shapes(radius.shape, batch)
     except RuntimeError:
         raise ValueError(
             f"radius: expected a number or a tensor broadcastable to the batch shape {tuple(batch)}, "
             f"got shape {tuple(radius.shape)}"
         ) from None
-    if torch.broadcast_shapes(radius.shape, batch) != batch:
+    if _checks.broadcast_shapes(radius.shape, batch) != batch:
         raise ValueError(
             f"radius: expected a number or a tensor broadcastable to the batch shape {tuple(batch)}, "
             f"got shape {tuple(radius.shape)}"
