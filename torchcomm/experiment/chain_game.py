@@ -16,9 +16,10 @@ Choices (config fields, written with every run):
 - ``init = "random"``: every robot's ``q0`` is drawn uniformly on the simplex from the seed,
   so trials differ (``"uniform"`` makes every all-to-all trial identical). The same ``q0``
   are used for every θ and every reference policy (common random numbers).
-- Seeds: ``seed`` draws ``q0``; ``seed + 1`` drives the sweep's planner noise and channel;
-  ``seed + 2 + k`` the ``k``-th reference policy of :data:`REFERENCES` — so adding or
-  removing a reference does not change the other rows.
+- Seeds: every random stream has its own seed ``subseed(seed, purpose)`` (a hash of both):
+  ``"q0"`` draws ``q0``; ``"planned"`` drives the sweep's planner noise and channel; the
+  reference's name its policy — so adding or removing a reference does not change the other
+  rows, and runs with neighbouring base seeds (a sweep's ``--grid seed=0:8``) share no stream.
 - Channel perfect (every request answered), so request counts equal delivered counts.
 
 Measured per θ and per reference policy (:class:`PolicyResult`): ``E_q[g]`` per iteration
@@ -38,6 +39,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import os
 import platform
@@ -171,6 +173,15 @@ class ChainGameConfig:
     def scenario(self) -> str:
         """Short scenario label for run names, e.g. ``R4A4``."""
         return f"R{self.robots}A{self.actions}"
+
+
+def subseed(seed: int, purpose: str) -> int:
+    """A seed for one random stream of a run: a hash of the base seed and the stream's name.
+
+    Streams of runs with different base seeds never coincide (unlike ``seed + k``).
+    """
+    digest = hashlib.sha256(f"{seed}:{purpose}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & (2**63 - 1)
 
 
 def _theta_label(theta: float) -> str:
@@ -388,7 +399,7 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
     R, A, I, n = cfg.robots, cfg.actions, cfg.iterations, cfg.trials
     objective = make_chain(R, A)
     q0 = initial_distributions(n, R, A, kind=cfg.init, device=device, dtype=dtype,
-                               generator=torch.Generator(device=device).manual_seed(cfg.seed))
+                               generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, "q0")))
     beta = BetaSchedule(cfg.beta.beta0, cfg.beta.gamma, cfg.beta.beta_min)
     local_step = gradient_step(objective, cfg.alpha)
     channel = make_channel(cfg.channel, **({"loss": cfg.channel_loss} if cfg.channel == "bernoulli" else {}))
@@ -411,7 +422,7 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
                 bar.set_description(f"{EXPERIMENT} planned x{G} θ")
             res = run_team(objective, q0.repeat(G, 1, 1), policy, iterations=I, local_step=local_step,
                            beta_schedule=beta, horizon=cfg.horizon, channel=channel, callback=tick,
-                           generator=torch.Generator(device=device).manual_seed(cfg.seed + 1), progress=bar)
+                           generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, "planned")), progress=bar)
             timing["sweep_s"] = stamps[-1] - stamps[0]
             timing["sweep_iteration_s"] = [b - a for a, b in zip(stamps[:-1], stamps[1:])]
             u = res.utility.view(I, G, n)
@@ -430,7 +441,7 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
             res = run_team(objective, q0, policy, iterations=I, local_step=local_step, beta_schedule=beta,
                            horizon=cfg.horizon, channel=channel, progress=bar,
                            callback=lambda n, state, *_: conf.append(state.q.amax(-1)),
-                           generator=torch.Generator(device=device).manual_seed(cfg.seed + 2 + REFERENCES.index(ref)))
+                           generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, ref)))
             timing["references_s"][ref] = time.perf_counter() - t0
             label = f"random_p={cfg.random_p:g}" if ref == "random" else ref
             rows.append(_rows_from(label, ref, None, res.utility, res.requests, res.delivered, torch.stack(conf), R))
