@@ -138,7 +138,8 @@ class InfoGatheringConfig:
         calibration_trials: ``C`` calibration worlds (disjoint seeds).
         calibration_grid: ``G`` θ values per calibration round (one batched run).
         calibration_rounds: rounds of the G-ary search.
-        theta_range: initial bracket ``(lo, hi)`` of θ.
+        theta_range: initial bracket ``(lo, hi)`` of θ (the default brackets 20%; a target of
+            5% needs ``hi ~ 1e-1``; ``at_range_edge`` in the calibration record flags it).
         rate_tolerance: |calibrated rate - target| above this is flagged in the results.
         example_trial: trial drawn in ``paths.png``.
         device: torch device.
@@ -479,12 +480,16 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
     else:
         x, rate = 0.5 * (lo + hi), r_lo
     theta = math.exp(x)
+    # an end of the initial bracket never evaluated: the target lies outside theta_range
+    at_edge = r_lo is None or r_hi is None
+    if at_edge and log is not None:
+        log(f"calibration {name}: target {target} not bracketed inside theta_range {cfg.theta_range}; widen it")
     # verify: the calibrated θ on the calibration worlds alone (C trials, cheap)
     _, res, _, _ = _run(cfg, _Batch(worlds, 1, dtype, dev), name, theta, cfg.seed + 50000 + cfg.calibration_rounds, bar=bar)
     verified = float(_rates(res).mean())
     if log is not None:
         log(f"calibration {name}: θ = {theta:.3g}, interpolated rate {rate:.3f}, verified {verified:.3f}")
-    return {"theta": theta, "rate": rate, "verified_rate": verified, "history": history,
+    return {"theta": theta, "rate": rate, "verified_rate": verified, "at_range_edge": at_edge, "history": history,
             "calibration_seeds": [w.seed for w in worlds], "time_s": time.perf_counter() - t_start}
 
 
