@@ -140,3 +140,38 @@ def test_first_contact_requests_every_unheard_peer_once(worlds):
     off = ~torch.eye(3, dtype=torch.bool)
     assert res.requests[0][:, off].all()  # first contact: everyone asks everyone once
     assert not res.requests[1:].any()  # θ = inf: never again
+
+
+def test_plan_reward_matches_loop():
+    g = torch.Generator().manual_seed(5)
+    E, R, K, D = 3, 4, 5, 6
+    q = _rand_q((E, R, K), g)
+    cover = torch.rand(E, R, K, D, generator=g) < 0.3
+    w = torch.rand(E, D, generator=g, dtype=torch.float64)
+    got = plan_reward(q, cover, w)
+    for e in range(E):
+        covered = set()
+        for i in range(R):
+            k = int(q[e, i].argmax())
+            covered |= {d for d in range(D) if cover[e, i, k, d]}
+        ref = sum(float(w[e, d]) for d in covered) / float(w[e].sum())
+        assert abs(float(got[e]) - ref) < 1e-12
+
+
+def test_shared_draws_copies_identical_and_independent(worlds):
+    # the batch [w0, w1, w0, w1] with share_draws=2: copies of a world read the same numbers,
+    # so under the same policy they end identical (no leak between trials of the batch)
+    ws = worlds[:2] * 2
+    g, V, roots, W = _batch(ws)
+    obj = TrialCoverage(W)
+    pl = DecMCTS(g, roots, TINY.budget, obj, iterations=5, sims_per_iteration=4, max_depth=6, share_draws=2,
+                 generator=torch.Generator().manual_seed(2))
+    q0, ctx = pl.initial()
+    res = run_team(obj, q0, make_policy("all-to-all"), iterations=5, local_step=pl.local_step,
+                   beta_schedule=BetaSchedule(0.05, 0.9, 0.002), own_ctx=ctx)
+    q = res.final.q
+    torch.testing.assert_close(q[:2], q[2:])
+    p = pl.paths
+    assert torch.equal(torch.where(p[:2] >= 0, p[:2] + 2 * V, p[:2]), p[2:])
+    with pytest.raises(ValueError, match="share_draws"):
+        DecMCTS(g, roots, TINY.budget, obj, iterations=2, share_draws=3)
