@@ -78,6 +78,13 @@ def _off_diagonal(shape, device) -> Tensor:
     return ~torch.eye(R, dtype=torch.bool, device=device).expand(shape)
 
 
+def _probability(name: str, p) -> float:
+    check_positive(name, p, allow_zero=True)
+    if p > 1:
+        raise ValueError(f"{name}: expected a probability in [0, 1], got {p}")
+    return float(p)
+
+
 def _check_views(views) -> None:
     check_tensor("views", views, min_dim=3, floating=True)
     if views.shape[-3] != views.shape[-2]:
@@ -157,10 +164,7 @@ class RandomRequests(CommPolicy):
     name = "random"
 
     def __init__(self, p: float = 0.2):
-        check_positive("p", p, allow_zero=True)
-        if p > 1:
-            raise ValueError(f"p: expected a probability in [0, 1], got {p}")
-        self.p = float(p)
+        self.p = _probability("p", p)
 
     def __repr__(self) -> str:
         return f"RandomRequests(p={self.p})"
@@ -197,10 +201,7 @@ class BeliefPlanner(CommPolicy):
                  noise_scale: float = 0.1, mask: Tensor | None = None):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
-        if isinstance(theta, Tensor):
-            check_positive("theta", theta, allow_zero=True, allow_inf=True)
-        else:
-            check_positive("theta", theta, allow_zero=True, allow_inf=True)
+        check_positive("theta", theta, allow_zero=True, allow_inf=True)
         self.theta = theta
         self.num_particles = check_int("num_particles", num_particles, minimum=1)
         check_positive("alpha", alpha)
@@ -317,10 +318,7 @@ class BernoulliChannel(Channel):
     name = "bernoulli"
 
     def __init__(self, loss: float):
-        check_positive("loss", loss, allow_zero=True)
-        if loss > 1:
-            raise ValueError(f"loss: expected a probability in [0, 1], got {loss}")
-        self.loss = float(loss)
+        self.loss = _probability("loss", loss)
 
     def __repr__(self) -> str:
         return f"BernoulliChannel(loss={self.loss})"
