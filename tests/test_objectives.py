@@ -204,3 +204,25 @@ def test_public_methods_validate():
         cov.influence(q, cover)
     with pytest.raises(ValueError, match="q"):
         Chain(3, 2).influence(torch.full((3, 3, 3), 1 / 3))
+
+
+def test_per_trial_weights_align_with_the_trial_dim_of_cover():
+    # weights [E, D] must line up with cover's first dim, also inside team views
+    g = torch.Generator().manual_seed(11)
+    E, R, K, D = 3, 3, 2, 5  # E == R: a right-aligned broadcast would silently mix them up
+    w = torch.rand(E, D, generator=g, dtype=torch.float64)
+    views = rand_dist((E, R, R, K), g)
+    cover = torch.rand(E, R, R, K, D, generator=g) < 0.5
+    cov = Coverage(w)
+    out_c = cov.conditional(views, cover)
+    out_i = cov.influence(views, cover)
+    out_g = cov.expected_global(views, cover)
+    for e in range(E):
+        one = Coverage(w[e])
+        torch.testing.assert_close(out_c[e], one.conditional(views[e], cover[e]))
+        torch.testing.assert_close(out_i[e], one.influence(views[e], cover[e]))
+        torch.testing.assert_close(out_g[e], one.expected_global(views[e], cover[e]))
+    with pytest.raises(ValueError, match="cover"):
+        cov.conditional(views[0], cover[0, 0])  # no trial dim
+    with pytest.raises(ValueError, match="weights"):
+        Coverage(torch.ones(2, 2, 3))

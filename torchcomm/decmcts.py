@@ -74,7 +74,8 @@ REINIT = ("values", "uniform")
 
 
 class TrialCoverage(Coverage):
-    """:class:`~torchcomm.objectives.Coverage` with per-trial disk weights ``[E, D]``.
+    """:class:`~torchcomm.objectives.Coverage` that insists on per-trial disk weights ``[E, D]``
+    (``Coverage`` aligns them with the trial dim of ``cover``).
 
     The context ``cover`` of every call must have the trial dim ``E`` first:
     ``[E, R, K, D]`` (one robot's own candidates) or ``[E, R, R, K, D]`` (copies, observer
@@ -104,48 +105,6 @@ class TrialCoverage(Coverage):
     def __repr__(self) -> str:
         E, D = self.weights.shape
         return f"TrialCoverage(E={E}, D={D}, normalize={self.normalize})"
-
-    def _w(self, cover: Tensor) -> Tensor:
-        """Weights aligned with ``cover``'s batch: ``[E, 1, ..., D]`` (``cover.dim() - 3`` batch dims)."""
-        E, D = self.weights.shape
-        if cover.shape[0] != E and E != 1:
-            raise ValueError(f"cover: expected the trial dim E={E} first, got shape {tuple(cover.shape)}")
-        return self.weights.view(E, *([1] * (cover.dim() - 4)), D)
-
-    def value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
-        """``w_d prod_{j != i}(1 - p^j_d)``: ``[..., R, D]`` (see :class:`Coverage`)."""
-        self.check(q, cover)
-        return self._value_weights(q, cover)
-
-    def _value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
-        _, p = self._prep(q, cover)
-        return self._w(cover).unsqueeze(-2) * exclusive_prod(1 - p, -2)
-
-    # Kernels (the public methods of Objective validate, then call these).
-    def _conditional(self, q, cover, generator=None):
-        c, p = self._prep(q, cover)
-        vw = self._w(cover).unsqueeze(-2) * exclusive_prod(1 - p, -2)
-        return torch.einsum("...rkd,...rd->...rk", c, vw)
-
-    def _expected_global(self, q, cover, generator=None):
-        _, p = self._prep(q, cover)
-        return (self._w(cover) * (1 - (1 - p).prod(-2))).sum(-1)
-
-    def _influence(self, views, cover, generator=None):
-        R = views.shape[-2]
-        idx = torch.arange(R, device=views.device)
-        c, p = self._prep(views, cover)  # p: [..., R(i), R(j), D]
-        own_p = p[..., idx, idx, :]  # [..., R(i), D]
-        eye = torch.eye(R, dtype=torch.bool, device=views.device).unsqueeze(-1)
-        m2 = exclusive_prod(torch.where(eye, torch.ones_like(p), 1 - p), -2)  # prod over l not in {i, j}
-        w = self._w(cover).unsqueeze(-2)  # [E, 1.., 1(j), D], batch incl. the observer dim
-        a = w * own_p.unsqueeze(-2) * m2  # [..., R(i), R(j), D]
-        out = a.sum(-1, keepdim=True) - torch.einsum("...jkd,...jd->...jk", c, a)
-        c4 = c if c.dim() >= 4 else c.unsqueeze(-4)
-        c4 = c4.expand(*c4.shape[:-4], R, R, *c4.shape[-2:])
-        wm = (w * m2)[..., idx, idx, :]  # [..., R(i), D]
-        out[..., idx, idx, :] = torch.einsum("...kd,...d->...k", c4[..., idx, idx, :, :], wm)
-        return out
 
 
 def stack_graphs(succs: Sequence[Tensor], edge_lens: Sequence[Tensor], covers: Sequence[Tensor]) -> tuple[Graph, int]:

@@ -221,7 +221,9 @@ class Coverage(Objective):
     the product over ``j != i`` taken without division.
 
     Args:
-        weights: ``[..., D]`` non-negative disk weights (broadcast against the batch).
+        weights: ``[D]`` non-negative disk weights, or ``[E, D]`` per trial; per-trial weights
+            align with the *first* dim of ``cover`` (the trial dim, also in team views
+            ``[E, R, R, K, D]`` and with extra leading dims on ``q``).
         normalize: divide utilities by the total weight, so they lie in ``[0, 1]`` and
             ``expected_global`` is the fraction of the available reward (DESIGN §1.1
             choice).
@@ -239,6 +241,8 @@ class Coverage(Objective):
 
     def __init__(self, weights: Tensor, normalize: bool = True):
         check_tensor("weights", weights, min_dim=1, floating=True)
+        if weights.dim() > 2:
+            raise ValueError(f"weights: expected shape [D] or [E, D], got {tuple(weights.shape)}")
         check_finite("weights", weights)
         if bool((weights < 0).any()):
             raise ValueError(f"weights: expected non-negative weights, got min {float(weights.min()):.3g}")
@@ -261,10 +265,21 @@ class Coverage(Objective):
         check_tensor("cover", cover, min_dim=3)
         check_same_device(q=q, cover=cover, weights=self.weights)
         check_shape("cover", cover, [q.shape[-2], q.shape[-1], self.weights.shape[-1]])
+        E = self.weights.shape[0]
+        if self.weights.dim() == 2 and E != 1 and (cover.dim() < 4 or cover.shape[0] != E):
+            raise ValueError(f"cover: per-trial weights [E={E}, D] need cover with the trial dim first "
+                             f"([E, R, K, D] or [E, R, R, K, D]), got {tuple(cover.shape)}")
         try:
             broadcast_shapes(q.shape[:-2], cover.shape[:-3])
         except RuntimeError:
             raise ValueError(f"cover: leading dims {tuple(cover.shape[:-3])} do not broadcast with q's {tuple(q.shape[:-2])}") from None
+
+    def _w(self, cover: Tensor) -> Tensor:
+        # [D], or per-trial [E, D] viewed as [E, 1.., D] so E lines up with cover's first dim
+        w = self.weights
+        if w.dim() == 1:
+            return w
+        return w.view(w.shape[0], *([1] * (cover.dim() - 4)), w.shape[-1])
 
     def _prep(self, q, cover):
         c = cover.to(q.dtype)
@@ -295,18 +310,19 @@ class Coverage(Objective):
             ``[..., R, D]``.
         """
         self.check(q, cover)
+        return self._value_weights(q, cover)
+
+    def _value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
         _, p = self._prep(q, cover)
-        return self.weights.unsqueeze(-2) * exclusive_prod(1 - p, -2)
+        return self._w(cover).unsqueeze(-2) * exclusive_prod(1 - p, -2)
 
     def _conditional(self, q, cover, generator=None):
-        c, p = self._prep(q, cover)
-        vw = self.weights.unsqueeze(-2) * exclusive_prod(1 - p, -2)  # [..., R, D]
-        return torch.einsum("...rkd,...rd->...rk", c, vw)
+        return torch.einsum("...rkd,...rd->...rk", cover.to(q.dtype), self._value_weights(q, cover))
 
     def _expected_global(self, q, cover, generator=None):
         _, p = self._prep(q, cover)
         miss_all = (1 - p).prod(-2)  # [..., D]
-        return (self.weights * (1 - miss_all)).sum(-1)
+        return (self._w(cover) * (1 - miss_all)).sum(-1)
 
     def _influence(self, views, cover, generator=None):
         R = views.shape[-2]
@@ -319,14 +335,14 @@ class Coverage(Objective):
         eye = torch.eye(R, dtype=torch.bool, device=views.device).unsqueeze(-1)
         y = torch.where(eye, torch.ones_like(x), x)
         m2 = exclusive_prod(y, -2)  # [..., R(i), R(j), D]
-        w = self.weights.unsqueeze(-2).unsqueeze(-2)  # [..., 1, 1, D]
+        w = self._w(cover).unsqueeze(-2)  # [..., 1(j), D]
         # E[f^i | x^j = k] = sum_d w_d p^i_d (1 - cover[j, k, d]) prod_{l not in {i,j}} (1 - p^l_d)
         a = w * own_p.unsqueeze(-2) * m2  # [..., R, R, D]
         out = a.sum(-1, keepdim=True) - torch.einsum("...jkd,...jd->...jk", c, a)
         # diagonal: E[f^i | x^i = k] = sum_d w_d cover[i, k, d] prod_{l != i} (1 - p^l_d)
         c4 = c if c.dim() >= 4 else c.unsqueeze(-4)
         c4 = c4.expand(*c4.shape[:-4], R, R, *c4.shape[-2:])
-        diag = torch.einsum("...kd,...d->...k", c4[..., idx, idx, :, :], (w.squeeze(-2) * m2)[..., idx, idx, :])
+        diag = torch.einsum("...kd,...d->...k", c4[..., idx, idx, :, :], (w * m2)[..., idx, idx, :])
         out[..., idx, idx, :] = diag
         return out
 
