@@ -5,6 +5,7 @@ expectations, particle beliefs and the uncertainty table ``σ``, the request-sch
 communication policies and channels, the lock-step team runner, and batched Dec-MCTS.
 """
 
+from torchcomm import dubins, mcts
 from torchcomm.belief import Prediction, UncertaintyTable, point_belief, predict, uncertainty_table
 from torchcomm.comm import (
     AllToAll,
@@ -22,6 +23,7 @@ from torchcomm.comm import (
     make_channel,
     make_policy,
 )
+from torchcomm.decmcts import DecMCTS, FirstContact, TrialCoverage, plan_reward, stack_graphs
 from torchcomm.objectives import Chain, Coverage, Objective, Sampled, exclusive_prod
 from torchcomm.schedule import evaluate, plan
 from torchcomm.team import BetaSchedule, TeamResult, TeamState, apply_delivery, gradient_step, init_team, run_team
@@ -38,6 +40,9 @@ __all__ = [
     "Channel",
     "CommPolicy",
     "ContentionChannel",
+    "DecMCTS",
+    "FirstContact",
+    "TrialCoverage",
     "Coverage",
     "Decision",
     "FLOOR",
@@ -52,6 +57,10 @@ __all__ = [
     "TeamState",
     "UncertaintyTable",
     "apply_delivery",
+    "dubins",
+    "mcts",
+    "plan_reward",
+    "stack_graphs",
     "entropy",
     "evaluate",
     "exclusive_prod",
