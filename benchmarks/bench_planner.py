@@ -131,7 +131,7 @@ def main(argv=None):
     print(table)
     if not args.quick:
         cmd = "python benchmarks/bench_planner.py " + " ".join(argv if argv is not None else sys.argv[1:])
-        with open(args.out + ".table", "w") as f:
+        with open(args.out + ".table", "w") as f:  # merged into the results file by hand
             f.write(f"<!-- {time.strftime('%Y-%m-%d %H:%M')} | {machine} | `{cmd.strip()}` -->\n{table}\n")
         print(f"table written to {args.out}.table (merge into {args.out})")
 
