@@ -149,6 +149,7 @@ def predict(
 
 
 def _uncertainty_table(views, particles, objective, ctx, alpha, betas, noise_scale, T, mask, noise):
+    ctx = objective.prepare(*ctx, dtype=views.dtype) if hasattr(objective, "prepare") else ctx
     pred = _predict(views, objective, ctx, alpha, betas, T, mask)
     # Linear coefficients of E[f^i] in q^j at steps t = 1..T, centred per (i, j) (std is
     # shift-invariant on the simplex; a constant row becomes exactly 0).

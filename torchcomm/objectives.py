@@ -50,6 +50,14 @@ def exclusive_prod(x: Tensor, dim: int) -> Tensor:
     return prefix * suffix
 
 
+def _unexpand(x: Tensor) -> Tensor:
+    """A view of ``x`` with every broadcast (stride-0) dim narrowed to size 1."""
+    for d, (n, st) in enumerate(zip(x.shape, x.stride())):
+        if st == 0 and n > 1:
+            x = x.narrow(d, 0, 1)
+    return x
+
+
 class Objective:
     """Base class of team objectives.
 
@@ -110,6 +118,15 @@ class Objective:
         if views.dim() < 3 or views.shape[-3] != views.shape[-2]:
             raise ValueError(f"views: expected shape [..., R, R, K], got {tuple(views.shape)}")
         return self._influence(views, *ctx, generator=generator)
+
+    def prepare(self, *ctx, dtype: torch.dtype) -> tuple:
+        """Context in the form the kernels use fastest, computed once per team step.
+
+        The default only "un-expands" broadcast dims (stride 0, e.g. one coverage tensor
+        expanded over the observers) to size 1, so that the kernels broadcast them instead of
+        materialising copies. Subclasses may also convert dtypes.
+        """
+        return tuple(_unexpand(c) if isinstance(c, Tensor) else c for c in ctx)
 
     # -- kernels (no validation) ------------------------------------------------------
 
@@ -273,6 +290,11 @@ class Coverage(Objective):
             broadcast_shapes(q.shape[:-2], cover.shape[:-3])
         except RuntimeError:
             raise ValueError(f"cover: leading dims {tuple(cover.shape[:-3])} do not broadcast with q's {tuple(q.shape[:-2])}") from None
+
+    def prepare(self, cover, *, dtype):
+        """``cover`` un-expanded and converted to ``dtype`` once (the kernels convert bools on
+        every call otherwise)."""
+        return (_unexpand(cover).to(dtype),)
 
     def _w(self, cover: Tensor) -> Tensor:
         # [D], or per-trial [E, D] viewed as [E, 1.., D] so E lines up with cover's first dim
