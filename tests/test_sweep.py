@@ -479,3 +479,41 @@ def test_cli_ray_backend_starts_and_stops_its_own_ray(tmp_path, finished):
     res = S.SweepResults.load(out)
     assert res.backend == "ray" and res.numbers() == S.SweepResults.load(src).numbers()
     assert set(Path("/tmp").glob("tcray-*")) <= before  # its temp folder is removed
+
+
+def test_ray_sweep_killed_part_way_resumes_to_the_local_results(tmp_path):
+    """The issue's acceptance: a sweep started with the Ray backend is SIGKILLed part-way
+    (its whole process group, Ray's own processes included), re-run with the same command,
+    and the merged results equal an uninterrupted local-backend run's."""
+    pytest.importorskip("ray", exc_type=ImportError)
+    out = tmp_path / "killed_ray"
+    args = ["chain_game", "--out", str(out), "--grid", "theta=0,1e-2", "--set", "trials=12", "--set", "iterations=12",
+            "--set", "references=none", "--chunk-trials", "2", "--quiet", "--backend", "ray"]
+    cmd = [sys.executable, str(SCRIPT)] + args
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    chunks, deadline = out / "chunks", time.monotonic() + 240
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if chunks.exists() and any(p.suffix == ".json" for p in chunks.iterdir()):
+                break
+            time.sleep(0.005)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+        err = proc.stderr.read().decode()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL, err[-3000:]
+    before = {p.name: p.read_bytes() for p in chunks.glob("*.json")}
+    assert 1 <= len(before) < 12, sorted(before)
+    rerun = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=400)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    after = {p.name: p.read_bytes() for p in chunks.glob("*.json")}
+    assert len(after) == 12 and all(after[k] == v for k, v in before.items())  # done chunks not redone
+    plan = tiny_plan(chunk_trials=2, trials=12, iterations=12, thetas=ChainGameConfig().thetas)
+    whole = S.run_sweep(plan, tmp_path / "whole_local", backend="local", progress=False, log=False)
+    resumed = S.SweepResults.load(out)
+    assert resumed.backend == "ray"
+    assert resumed.sweep_hash == whole.sweep_hash
+    assert resumed.numbers() == whole.numbers()
+    assert resumed.timing["chunks_skipped"] == len(before)
