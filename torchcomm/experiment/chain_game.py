@@ -53,6 +53,7 @@ from torchcomm.comm import make_channel, make_policy
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.config import ConfigError
+from torchcomm.experiment.config import require as _require
 from torchcomm.team import BetaSchedule, gradient_step, run_team
 
 __all__ = [
@@ -86,11 +87,6 @@ class BetaConfig:
     beta0: float = 1.0
     gamma: float = 0.95
     beta_min: float = 0.05
-
-
-def _need(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ConfigError(msg)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,30 +140,30 @@ class ChainGameConfig:
         for name, lo in (("robots", 2), ("actions", 1), ("iterations", 1), ("trials", 1), ("horizon", 1),
                          ("particles", 1)):
             v = getattr(self, name)
-            _need(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
+            _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
                   f"{name}: expected an int >= {lo}, got {v!r}")
-        _need(isinstance(self.seed, int) and self.seed >= 0, f"seed: expected an int >= 0, got {self.seed!r}")
-        _need(all(isinstance(t, (int, float)) and not math.isnan(t) and t >= 0 for t in self.thetas),
+        _require(isinstance(self.seed, int) and self.seed >= 0, f"seed: expected an int >= 0, got {self.seed!r}")
+        _require(all(isinstance(t, (int, float)) and not math.isnan(t) and t >= 0 for t in self.thetas),
               f"thetas: expected numbers >= 0, got {self.thetas!r}")
-        _need(len(set(self.thetas)) == len(self.thetas), f"thetas: expected distinct values, got {self.thetas!r}")
-        _need(self.alpha > 0, f"alpha: expected > 0, got {self.alpha!r}")
-        _need(self.noise_scale >= 0, f"noise_scale: expected >= 0, got {self.noise_scale!r}")
+        _require(len(set(self.thetas)) == len(self.thetas), f"thetas: expected distinct values, got {self.thetas!r}")
+        _require(self.alpha > 0, f"alpha: expected > 0, got {self.alpha!r}")
+        _require(self.noise_scale >= 0, f"noise_scale: expected >= 0, got {self.noise_scale!r}")
         b = self.beta
-        _need(b.beta0 > 0 and b.beta_min > 0 and 0 < b.gamma <= 1,
+        _require(b.beta0 > 0 and b.beta_min > 0 and 0 < b.gamma <= 1,
               f"beta: expected beta0 > 0, beta_min > 0, gamma in (0, 1], got {b!r}")
         from sims.chain import INITS
 
-        _need(self.init in INITS, f"init: expected one of {INITS}, got {self.init!r}")
+        _require(self.init in INITS, f"init: expected one of {INITS}, got {self.init!r}")
         bad = [r for r in self.references if r not in REFERENCES]
-        _need(not bad, f"references: expected a subset of {REFERENCES}, got {self.references!r}")
-        _need(len(set(self.references)) == len(self.references), f"references: duplicates in {self.references!r}")
-        _need(self.thetas or self.references, "thetas and references: expected at least one policy to run")
-        _need(0 <= self.random_p <= 1, f"random_p: expected a probability in [0, 1], got {self.random_p!r}")
-        _need(self.channel in CHANNELS, f"channel: expected one of {CHANNELS}, got {self.channel!r}")
-        _need(0 <= self.channel_loss <= 1, f"channel_loss: expected a probability in [0, 1], got {self.channel_loss!r}")
-        _need(self.report_theta >= 0, f"report_theta: expected >= 0, got {self.report_theta!r}")
-        _need(self.dtype in DTYPES, f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
-        _need(isinstance(self.device, str) and self.device, f"device: expected a device string, got {self.device!r}")
+        _require(not bad, f"references: expected a subset of {REFERENCES}, got {self.references!r}")
+        _require(len(set(self.references)) == len(self.references), f"references: duplicates in {self.references!r}")
+        _require(self.thetas or self.references, "thetas and references: expected at least one policy to run")
+        _require(0 <= self.random_p <= 1, f"random_p: expected a probability in [0, 1], got {self.random_p!r}")
+        _require(self.channel in CHANNELS, f"channel: expected one of {CHANNELS}, got {self.channel!r}")
+        _require(0 <= self.channel_loss <= 1, f"channel_loss: expected a probability in [0, 1], got {self.channel_loss!r}")
+        _require(self.report_theta >= 0, f"report_theta: expected >= 0, got {self.report_theta!r}")
+        _require(self.dtype in DTYPES, f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
+        _require(isinstance(self.device, str) and self.device, f"device: expected a device string, got {self.device!r}")
 
     @property
     def scenario(self) -> str:

@@ -59,6 +59,12 @@ class ConfigError(ValueError):
     """A config key is unknown, or its value has the wrong type or is out of range."""
 
 
+def require(cond: bool, msg: str) -> None:
+    """Raise :class:`ConfigError` with ``msg`` unless ``cond`` (config validation)."""
+    if not cond:
+        raise ConfigError(msg)
+
+
 def _is_dataclass_type(tp) -> bool:
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 

@@ -62,6 +62,7 @@ from torchcomm.decmcts import DecMCTS, FirstContact, TrialCoverage, plan_reward,
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.config import ConfigError
+from torchcomm.experiment.config import require as _require
 from torchcomm.team import BetaSchedule, run_team
 from sims.info_world import WorldConfig
 
@@ -98,11 +99,6 @@ class BetaConfig:
     beta0: float = 0.05
     gamma: float = 0.9
     beta_min: float = 0.002
-
-
-def _need(cond: bool, msg: str) -> None:
-    if not cond:
-        raise ConfigError(msg)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,24 +181,24 @@ class InfoGatheringConfig:
                          ("horizon", 1), ("calibration_trials", 1), ("calibration_grid", 1),
                          ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0)):
             v = getattr(self, name)
-            _need(isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"{name}: expected an int >= {lo}, got {v!r}")
+            _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"{name}: expected an int >= {lo}, got {v!r}")
         bad = [s for s in self.scenarios if s not in SCENARIOS]
-        _need(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {SCENARIOS}, got {self.scenarios!r}")
-        _need(len(set(self.scenarios)) == len(self.scenarios), f"scenarios: duplicates in {self.scenarios!r}")
-        _need(self.reinit in ("values", "uniform"), f"reinit: expected 'values' or 'uniform', got {self.reinit!r}")
-        _need(0.5 < self.duct_gamma <= 1, f"duct_gamma: expected a number in (0.5, 1], got {self.duct_gamma!r}")
-        _need(self.c_p >= 0 and self.alpha > 0 and self.noise_scale >= 0,
+        _require(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {SCENARIOS}, got {self.scenarios!r}")
+        _require(len(set(self.scenarios)) == len(self.scenarios), f"scenarios: duplicates in {self.scenarios!r}")
+        _require(self.reinit in ("values", "uniform"), f"reinit: expected 'values' or 'uniform', got {self.reinit!r}")
+        _require(0.5 < self.duct_gamma <= 1, f"duct_gamma: expected a number in (0.5, 1], got {self.duct_gamma!r}")
+        _require(self.c_p >= 0 and self.alpha > 0 and self.noise_scale >= 0,
               f"c_p >= 0, alpha > 0, noise_scale >= 0 expected, got {self.c_p}, {self.alpha}, {self.noise_scale}")
         b = self.beta
-        _need(b.beta0 > 0 and b.beta_min > 0 and 0 < b.gamma <= 1, f"beta: expected beta0 > 0, beta_min > 0, gamma in (0, 1], got {b!r}")
-        _need(0 <= self.random_p <= 1 and 0 < self.target_rate < 1, f"random_p in [0, 1], target_rate in (0, 1) expected, got {self.random_p}, {self.target_rate}")
+        _require(b.beta0 > 0 and b.beta_min > 0 and 0 < b.gamma <= 1, f"beta: expected beta0 > 0, beta_min > 0, gamma in (0, 1], got {b!r}")
+        _require(0 <= self.random_p <= 1 and 0 < self.target_rate < 1, f"random_p in [0, 1], target_rate in (0, 1) expected, got {self.random_p}, {self.target_rate}")
         for name in ("planned_theta", "greedy_theta"):
             v = getattr(self, name)
-            _need(v is None or v >= 0, f"{name}: expected None or >= 0, got {v!r}")
-        _need(len(self.theta_range) == 2 and 0 < self.theta_range[0] < self.theta_range[1],
+            _require(v is None or v >= 0, f"{name}: expected None or >= 0, got {v!r}")
+        _require(len(self.theta_range) == 2 and 0 < self.theta_range[0] < self.theta_range[1],
               f"theta_range: expected (lo, hi) with 0 < lo < hi, got {self.theta_range!r}")
-        _need(self.example_trial < self.trials, f"example_trial: expected < trials ({self.trials}), got {self.example_trial}")
-        _need(self.dtype in ("float32", "float64"), f"dtype: expected float32 or float64, got {self.dtype!r}")
+        _require(self.example_trial < self.trials, f"example_trial: expected < trials ({self.trials}), got {self.example_trial}")
+        _require(self.dtype in ("float32", "float64"), f"dtype: expected float32 or float64, got {self.dtype!r}")
 
     @property
     def robots(self) -> int:
