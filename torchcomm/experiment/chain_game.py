@@ -660,10 +660,7 @@ def write_outputs(results: ChainGameResults, out, *, tensorboard: bool = True, f
         figs = {"utility": plot_utility(results), "requests": plot_requests(results),
                 "requests_per_iteration": plot_requests_per_iteration(results)}
     if figures:
-        for k, fig in figs.items():
-            tmp = out / f".{k}.tmp.png"
-            fig.savefig(tmp)
-            os.replace(tmp, out / f"{k}.png")
+        _log.write_figures(out, figs)
     if tensorboard:
         _write_tensorboard(results, out / "tb", figs)
     return out

@@ -786,10 +786,7 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
                 figs[f"requests_{s}"] = _log.matrix_figure(r.request_rates, fmt="{:.2f}",
                                                            title=f"{s}: request rate (requester x replier)")
     if figures:
-        for k, fig in figs.items():
-            tmp = out / f".{k}.tmp.png"
-            fig.savefig(tmp)
-            os.replace(tmp, out / f"{k}.png")
+        _log.write_figures(out, figs)
     if tensorboard:
         _write_tensorboard(results, out / "tb", figs)
     return out

@@ -128,6 +128,15 @@ def write_csv(path, rows: Sequence[Mapping], fieldnames: Sequence[str] | None = 
     return write_text(path, buf.getvalue())
 
 
+def write_figures(out, figs: Mapping) -> None:
+    """Save each ``name -> matplotlib figure`` as ``out/name.png``, atomically (temp file + rename)."""
+    out = Path(out)
+    for name, fig in figs.items():
+        tmp = out / f".{name}.tmp.png"
+        fig.savefig(tmp)
+        os.replace(tmp, out / f"{name}.png")
+
+
 def open_writer(logdir, **kwargs):
     """A :class:`torch.utils.tensorboard.SummaryWriter` on ``logdir`` (created)."""
     from torch.utils.tensorboard import SummaryWriter
