@@ -354,3 +354,26 @@ def test_inplace_matches_copy_and_copy_leaves_input_alone():
     assert out.edge_count.data_ptr() == mine.edge_count.data_ptr()
     for x, y in zip(grown, out):
         torch.testing.assert_close(x, y, rtol=0, atol=0)
+
+
+def test_prepared_graph_gives_the_same_search():
+    # prepare_graph validates and precomputes once; search must not change its results
+    from torchcomm.mcts import prepare_graph
+
+    gen = torch.Generator().manual_seed(21)
+    V, A, D, B = 30, 4, 6, 5
+    succ = torch.randint(0, V, (V, A), generator=gen)
+    succ[torch.rand(V, A, generator=gen) < 0.3] = -1
+    succ[:, 0] = (torch.arange(V) + 1) % V
+    edge_len = torch.where(succ >= 0, torch.rand(V, A, generator=gen) + 0.1, torch.tensor(float("inf")))
+    cover = torch.rand(V, D, generator=gen) < 0.3
+    g = Graph(succ, edge_len, cover)
+    w = torch.rand(B, D, generator=gen)
+    tree = init_tree(torch.arange(B), torch.full((B,), 2.0), num_nodes=40, max_depth=6, num_actions=A)
+    u = torch.rand(30, B, 7, generator=gen)
+    a = search(tree, g, w, 30, uniforms=u)
+    b = search(tree, prepare_graph(g, tree.cost.dtype), w, 30, uniforms=u)
+    for x, y in zip(a, b):
+        assert torch.equal(x, y)
+    with pytest.raises(ValueError, match="graph"):
+        search(tree, prepare_graph(g, torch.float64), w, 3, uniforms=u[:3])

@@ -64,7 +64,7 @@ from torch import Tensor
 
 from torchcomm._checks import check_int, check_positive, check_tensor
 from torchcomm.comm import CommPolicy
-from torchcomm.mcts import Graph, Tree, init_tree, path_cost, search, top_candidates
+from torchcomm.mcts import Graph, PreparedGraph, Tree, init_tree, path_cost, prepare_graph, search, top_candidates
 from torchcomm.objectives import Coverage, exclusive_prod
 from torchcomm.update import q_update
 
@@ -219,6 +219,7 @@ class DecMCTS:
         if E % self.share:
             raise ValueError(f"share_draws: expected a divisor of E={E}, got {share_draws}")
         self.graph, self.objective, self.generator = graph, objective, generator
+        self._prepared = None  # the graph's search tables, made on first use (the trees' dtype)
         dt = objective.weights.dtype
         bud = torch.as_tensor(budget, dtype=dt).expand(E, R).reshape(-1).clone()
         self.budget = bud
@@ -251,6 +252,13 @@ class DecMCTS:
         p = self.paths
         return p.gather(2, k[..., None, None].expand(*k.shape, 1, p.shape[-1])).squeeze(2)
 
+    @property
+    def prepared(self) -> PreparedGraph:
+        """The graph validated and precomputed once for :func:`~torchcomm.mcts.search`."""
+        if self._prepared is None:
+            self._prepared = prepare_graph(self.graph, self.state.tree.cost.dtype)
+        return self._prepared
+
     def own_value_weights(self, views: Tensor, copies: Tensor) -> Tensor:
         """``[E, R, D]``: row ``i`` of view ``i``'s value weights (the rollout rewards of robot ``i``)."""
         vw = self.objective._value_weights(views, copies)  # [E, R(view), R, D]
@@ -277,7 +285,7 @@ class DecMCTS:
             dt = self.state.tree.cost.dtype
             u = torch.rand(self.S, B // self.share, self.max_depth + 1, generator=self.generator, dtype=dt,
                            device=vw.device).repeat(1, self.share, 1)
-        tree = search(self.state.tree, self.graph, vw.reshape(B, -1), self.S, gamma=self.gamma, c_p=self.c_p,
+        tree = search(self.state.tree, self.prepared, vw.reshape(B, -1), self.S, gamma=self.gamma, c_p=self.c_p,
                       uniforms=u, generator=self.generator)
         t1 = time.perf_counter()
         q = state.q.reshape(B, K)

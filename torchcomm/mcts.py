@@ -49,7 +49,7 @@ from torch import Tensor
 
 from ._checks import check_int, check_positive, check_same_device, check_tensor
 
-__all__ = ["Graph", "Tree", "init_tree", "search", "edge_stats", "top_candidates", "path_cost"]
+__all__ = ["Graph", "PreparedGraph", "Tree", "init_tree", "prepare_graph", "search", "edge_stats", "top_candidates", "path_cost"]
 
 
 class Graph(NamedTuple):
@@ -192,7 +192,9 @@ def search(
 
     Args:
         tree: the trees to grow (not modified unless ``inplace``).
-        graph: the ``Graph`` (``A`` must equal the tree's ``A``).
+        graph: the ``Graph`` (``A`` must equal the tree's ``A``), or a
+            :class:`PreparedGraph` from :func:`prepare_graph` (validated and precomputed once:
+            cheaper when the same graph is searched again and again).
         value_weights: float ``[B, D]`` value of collecting each disk in each tree.
         num_simulations: ``S >= 1``.
         gamma: D-UCT discount in ``(0.5, 1]`` (1 = plain UCT).
@@ -226,7 +228,15 @@ def search(
     H = tree.rollout.shape[-1]
     max_depth = H - 1
     dt, dev = tree.cost.dtype, tree.cost.device
-    _check_graph(graph, A)
+    if isinstance(graph, PreparedGraph):
+        prep, graph = graph, graph.graph
+        if graph.succ.shape[1] != A:
+            raise ValueError(f"graph.succ: expected A = {A} actions (the tree's), got {graph.succ.shape[1]}")
+        if prep.len_nan.dtype != dt:
+            raise ValueError(f"graph: prepared for {prep.len_nan.dtype}, expected the tree's {dt}")
+    else:
+        _check_graph(graph, A)
+        prep = None
     check_same_device(tree=tree.cost, succ=graph.succ)
     V, D = graph.vertex_cover.shape
     if int(tree.vertex[:, 0].max()) >= V:
@@ -254,7 +264,9 @@ def search(
     t = tree if inplace else Tree(*(x.clone(memory_format=torch.contiguous_format) for x in tree))
     if inplace and not all(x.is_contiguous() for x in t):
         raise ValueError("tree: expected contiguous tensors with inplace=True (as init_tree makes them)")
-    ctx = _prepare(t, graph, value_weights.to(dt), gamma, c_p, expand == "first")
+    if prep is None:
+        prep = _prepare_graph(graph, dt)
+    ctx = _prepare(t, prep, value_weights.to(dt), gamma, c_p, expand == "first")
     if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see _pick)
         uniforms = uniforms.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)
     for s in range(S):
@@ -283,9 +295,35 @@ class _Ctx(NamedTuple):
 _NIB_SHIFT = torch.arange(4)  # bit k of a nibble <-> disk 4j + k
 
 
-def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: bool) -> _Ctx:
-    B = t.vertex.shape[0]
-    dt, dev = t.cost.dtype, t.cost.device
+class PreparedGraph(NamedTuple):
+    """A :class:`Graph` with the tables :func:`search` derives from it, computed once
+    (:func:`prepare_graph`); pass it to :func:`search` in place of the graph when the same
+    graph is searched many times (Dec-MCTS: every iteration)."""
+
+    graph: Graph
+    succ0: Tensor  # [V, A] successors with -1 -> 0 (only read where feasible)
+    len_nan: Tensor  # [V, A] edge lengths in the tree dtype, NaN where no edge
+    walk_len: Tensor  # [V + 1, A] len_nan with each row sorted (stable, missing last); row V = sink
+    walk_succ: Tensor  # [V + 1, A] successors in the same order; row V = sink
+    cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = sink
+
+
+def prepare_graph(graph: Graph, dtype: torch.dtype | None = None) -> PreparedGraph:
+    """Validate ``graph`` once and precompute what :func:`search` needs from it.
+
+    Args:
+        graph: the :class:`Graph`.
+        dtype: float dtype of the trees it will be searched with (default: torch's default).
+
+    Returns:
+        :class:`PreparedGraph`, accepted by :func:`search` wherever a ``Graph`` is.
+    """
+    _check_graph(graph)
+    return _prepare_graph(graph, dtype or torch.get_default_dtype())
+
+
+def _prepare_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:
+    dev = graph.succ.device
     V, D = graph.vertex_cover.shape
     D4 = max(1, -(-D // 32)) * 8  # nibble bytes, padded to whole int64 words
     # Rewards from nibble codes: covered disks are OR-ed as packed nibbles along the path,
@@ -293,11 +331,6 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
     cov = torch.zeros(V + 1, D4, 4, dtype=torch.uint8, device=dev)
     cov.view(V + 1, D4 * 4)[:V, :D] = graph.vertex_cover
     cover_nib = (cov[..., 0] | (cov[..., 1] << 1) | (cov[..., 2] << 2) | (cov[..., 3] << 3)).view(torch.int64)
-    shift = _NIB_SHIFT.to(dev)
-    wp = torch.zeros(B, D4 * 4, dtype=dt, device=dev)
-    wp[:, :D] = w
-    bits = ((torch.arange(16, device=dev)[:, None] >> shift) & 1).to(dt)  # [16, 4]
-    table = wp.view(B, D4, 4) @ bits.T  # [B, D4, 16]
     A = graph.succ.shape[1]
     succ0 = graph.succ.clamp(min=0)
     len_nan = torch.where(graph.succ >= 0, graph.edge_len.to(dt), torch.full((), math.nan, dtype=dt, device=dev))
@@ -307,13 +340,26 @@ def _prepare(t: Tree, graph: Graph, w: Tensor, gamma: float, c_p: float, first: 
     walk_succ[:V] = succ0.gather(1, order)
     walk_len = torch.full((V + 1, A), math.nan, dtype=dt, device=dev)
     walk_len[:V] = len_nan.gather(1, order)
+    return PreparedGraph(graph, succ0, len_nan, walk_len, walk_succ, cover_nib)
+
+
+def _prepare(t: Tree, prep: PreparedGraph, w: Tensor, gamma: float, c_p: float, first: bool) -> _Ctx:
+    B = t.vertex.shape[0]
+    dt, dev = t.cost.dtype, t.cost.device
+    D = prep.graph.vertex_cover.shape[1]
+    D4 = prep.cover_nib.shape[1] * 8
+    shift = _NIB_SHIFT.to(dev)
+    wp = torch.zeros(B, D4 * 4, dtype=dt, device=dev)
+    wp[:, :D] = w
+    bits = ((torch.arange(16, device=dev)[:, None] >> shift) & 1).to(dt)  # [16, 4]
+    table = wp.view(B, D4, 4) @ bits.T  # [B, D4, 16]
     return _Ctx(
-        succ0=succ0,
-        len_nan=len_nan,
-        walk_len=walk_len,
-        walk_len_flat=walk_len.reshape(-1),
-        walk_succ_flat=walk_succ.reshape(-1),
-        cover_nib=cover_nib,
+        succ0=prep.succ0,
+        len_nan=prep.len_nan,
+        walk_len=prep.walk_len,
+        walk_len_flat=prep.walk_len.reshape(-1),
+        walk_succ_flat=prep.walk_succ.reshape(-1),
+        cover_nib=prep.cover_nib,
         reward_table=table.contiguous(),
         table_base=torch.arange(B * D4, device=dev).view(B, D4) * 16,
         gamma=torch.tensor(float(gamma), dtype=dt, device=dev),
