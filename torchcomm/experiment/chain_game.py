@@ -284,12 +284,7 @@ class ChainGameResults:
     @classmethod
     def load(cls, path) -> "ChainGameResults":
         """Read ``results.json`` (a file, or a run folder holding one)."""
-        import json
-
-        path = Path(path)
-        if path.is_dir():
-            path = path / "results.json"
-        return cls.from_dict(json.loads(path.read_text()))
+        return cls.from_dict(_log.read_results(path))
 
     def summary_rows(self) -> list:
         """One flat dict per row (the CSV / printed table)."""

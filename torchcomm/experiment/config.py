@@ -282,7 +282,8 @@ def apply_overrides(cfg, items: Iterable[str]):
     return _build(type(cfg), parse_assignments(items), "", from_string=True, base=cfg)
 
 
-def _fmt(v) -> str:
+def format_value(v) -> str:
+    """A config value as written in a ``key=value`` override (parsed back by :func:`apply_overrides`)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if v is None:
@@ -302,7 +303,7 @@ def to_overrides(cfg, prefix: str = "") -> list[str]:
         if dataclasses.is_dataclass(v):
             out += to_overrides(v, f"{prefix}{f.name}.")
         else:
-            out.append(f"{prefix}{f.name}={_fmt(v)}")
+            out.append(f"{prefix}{f.name}={format_value(v)}")
     return out
 
 

@@ -283,10 +283,7 @@ class InfoGatheringResults:
     @classmethod
     def load(cls, path) -> "InfoGatheringResults":
         """Read ``results.json`` (a file, or a run folder holding one)."""
-        path = Path(path)
-        if path.is_dir():
-            path = path / "results.json"
-        return cls.from_dict(json.loads(path.read_text()))
+        return cls.from_dict(_log.read_results(path))
 
     def table(self) -> str:
         """Markdown table like the paper's: rows = robot-iteration counts, columns = scenarios."""

@@ -114,6 +114,14 @@ def write_json(path, obj: Any) -> Path:
     return write_text(path, _dumps(to_jsonable(obj), 2) + "\n")
 
 
+def read_results(path) -> Any:
+    """The JSON of ``results.json``: ``path`` is the file, or a run folder holding one."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "results.json"
+    return json.loads(path.read_text())
+
+
 def write_csv(path, rows: Sequence[Mapping], fieldnames: Sequence[str] | None = None) -> Path:
     """Write dict rows as CSV, atomically; the header is the union of keys in order."""
     if fieldnames is None:

@@ -554,20 +554,6 @@ class SweepPlan:
         return "\n".join(lines)
 
 
-def _value_str(v) -> str:
-    if isinstance(v, str):
-        return v
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if v is None:
-        return "none"
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, (list, tuple)):
-        return json.dumps(list(v))
-    return str(v)
-
-
 def _parse_values(key: str, text: str) -> tuple:
     s = text.strip()
     if not s:
@@ -579,7 +565,7 @@ def _parse_values(key: str, text: str) -> tuple:
             raise SweepError(f"--grid {key}: bad JSON list {s!r} ({e.msg})") from None
         if not isinstance(items, list):
             raise SweepError(f"--grid {key}: expected a JSON list, got {s!r}")
-        vals = tuple(_value_str(x) for x in items)
+        vals = tuple(_config.format_value(x) for x in items)
     elif m := _RANGE.match(s.replace(" ", "")):
         start, stop = int(m.group(1)), int(m.group(2))
         step = int(m.group(3)) if m.group(3) is not None else 1
@@ -639,7 +625,7 @@ def _normalize_grid(grid) -> list:
         if isinstance(values, str):
             vals = _parse_values(key, values)
         else:
-            vals = tuple(_value_str(v) for v in values)
+            vals = tuple(_config.format_value(v) for v in values)
             if not vals:
                 raise SweepError(f"grid {key}: empty list of values")
             if len(set(vals)) != len(vals):
@@ -894,10 +880,7 @@ class SweepResults:
     @classmethod
     def load(cls, path) -> "SweepResults":
         """Read ``results.json`` (a file, or a sweep folder holding one)."""
-        path = Path(path)
-        if path.is_dir():
-            path = path / "results.json"
-        return cls.from_dict(json.loads(path.read_text()))
+        return cls.from_dict(_log.read_results(path))
 
     def numbers(self) -> list:
         """``[(point name, merged results without wall-time entries)]``: what must be equal
