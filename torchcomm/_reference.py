@@ -78,3 +78,68 @@ def uncertainty_table_loop(views, particles, objective, ctx, alpha, betas, noise
                 continue
             out[i, j] = pair_table(i, j, views[i], particles[i, j], objective, ctx_i, alpha, betas, noise_scale, T, noise[i, j], mask_i)
     return out
+
+
+# -- frozen copy of the batched particle table as of commit 5e64522 (before the blocked /
+# fused rewrite of issue #11): the "same sigma as before on the same noise draws" reference,
+# and the "today's code" column of benchmarks/bench_planner.py. Do not optimise it.
+
+def _noisy_q_update_fused_frozen(q, cond, noise, alpha, beta, noise_scale, mask):
+    from torchcomm.update import FLOOR
+
+    k = alpha / beta
+    u = q.clamp_min(FLOOR).log_().mul_(-alpha)
+    u.add_(cond, alpha=k).add_(noise, alpha=k * noise_scale)
+    if mask is not None:
+        u.masked_fill_(~mask, 0.0)
+    u.sub_((q * u).sum(-1, keepdim=True)).add_(1.0).mul_(q).clamp_min_(FLOOR)
+    if mask is not None:
+        u.masked_fill_(~mask, 0.0)
+    return u.div_(u.sum(-1, keepdim=True))
+
+
+def _predict_frozen(views, objective, ctx, alpha, betas, T, mask):
+    preds = [views]
+    conds = []
+    v = views
+    for s in range(T):
+        c = objective._conditional(v, *ctx)
+        conds.append(c)
+        v = _q_update(v, c, alpha, betas[s], mask)
+        preds.append(v)
+    return torch.stack(preds), torch.stack(conds)
+
+
+def uncertainty_table_frozen(views, particles, objective, ctx, alpha, betas, noise_scale, T, mask, noise):
+    """Today's (5e64522) batched ``_uncertainty_table``: ``(sigma [..., R, R, T, T+1],
+    advanced [..., R, R, P, K])``. ``betas``: ``[>= T]`` tensor; ``noise`` broadcastable to
+    ``[..., R, R, T, P, K]``."""
+    ctx = objective.prepare(*ctx, dtype=views.dtype) if hasattr(objective, "prepare") else ctx
+    pviews, pcond = _predict_frozen(views, objective, ctx, alpha, betas, T, mask)
+    infl = objective._influence(pviews[1:], *ctx)
+    infl = infl - infl[..., :1]
+    P, K = particles.shape[-2:]
+    batch = particles.shape[:-2]
+    x = particles.new_empty((T, *batch, P, K))
+    x[0] = particles
+    sigma = particles.new_zeros((*batch, T, T + 1))
+    m = None if mask is None else mask.unsqueeze(-2)
+    advanced = None
+    for s in range(T):
+        if s >= 1:
+            x[s] = pviews[s].unsqueeze(-2)
+        active = x[: s + 1]
+        c = pcond[s].unsqueeze(-2)
+        eps = noise[..., s, :, :]
+        active.copy_(_noisy_q_update_fused_frozen(active, c, eps, alpha, float(betas[s]), noise_scale, m))
+        if s == 0:
+            advanced = x[0].clone()
+        v = torch.matmul(active - active[..., :1, :], infl[s].unsqueeze(-1)).squeeze(-1)
+        std = v.std(-1, correction=0)
+        t = s + 1
+        sigma[..., s, t] = std[0]
+        if s >= 1:
+            sigma[..., s, 1:t] = std[1:].flip(0).movedim(0, -1)
+    idx = torch.arange(views.shape[-2], device=views.device)
+    sigma[..., idx, idx, :, :] = 0.0
+    return sigma, advanced
