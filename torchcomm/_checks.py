@@ -27,8 +27,11 @@ def as_tensor(name: str, x, *, like: Tensor | None = None) -> Tensor:
 
 
 def check_tensor(name: str, x, *, min_dim: int = 0, floating: bool = False) -> Tensor:
+    """``x`` must be a tensor with data (not ``meta``), at least ``min_dim`` dims, floating if asked."""
     if not isinstance(x, Tensor):
         raise ValueError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+    if x.is_meta:
+        raise ValueError(f"{name}: expected a tensor with data (cpu, cuda, ...), got a meta tensor")
     if x.dim() < min_dim:
         raise ValueError(f"{name}: expected at least {min_dim} dims, got shape {tuple(x.shape)}")
     if floating and not x.is_floating_point():
@@ -66,6 +69,23 @@ def check_distribution(name: str, q: Tensor, *, mask: Tensor | None = None, atol
         raise ValueError(f"{name}: expected each [..., K] row to sum to 1, got sums off by up to {float(err):.3g}")
     if mask is not None and bool((q[~mask.expand_as(q)] != 0).any()):
         raise ValueError(f"{name}: expected exactly 0 probability on masked (invalid) candidates")
+
+
+def check_generator(name: str, generator, *, device: torch.device | None = None) -> None:
+    """``generator`` must be ``None`` or a :class:`torch.Generator` (on ``device``'s type if given)."""
+    if generator is None:
+        return
+    if not isinstance(generator, torch.Generator):
+        raise ValueError(f"{name}: expected a torch.Generator or None, got {type(generator).__name__}")
+    if device is not None and torch.device(generator.device).type != torch.device(device).type:
+        raise ValueError(f"{name}: expected a generator on {torch.device(device).type} (that of the inputs), "
+                         f"got one on {generator.device}")
+
+
+def check_callable(name: str, f) -> None:
+    """``f`` must be callable."""
+    if not callable(f):
+        raise ValueError(f"{name}: expected a callable, got {type(f).__name__} {f!r}")
 
 
 def check_shape(name: str, x: Tensor, expected: Sequence[int | None]) -> None:
