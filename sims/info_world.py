@@ -34,7 +34,8 @@ from torch import Tensor
 
 from torchcomm import dubins
 
-__all__ = ["WorldConfig", "World", "make_world", "save_world", "load_world", "plot_world", "free_points"]
+__all__ = ["WorldConfig", "World", "make_world", "save_world", "load_world", "plot_world", "free_points",
+           "PAPER_WORLD", "PAPER_SEED", "paper_world"]
 
 
 @dataclass(frozen=True)
@@ -384,6 +385,18 @@ def make_world(cfg: WorldConfig, seed: int) -> World:
         starts=torch.tensor(starts, dtype=torch.int64),
         budget=float(cfg.budget),
     )
+
+
+#: The one environment of the paper protocol (issue #8; in the spirit of the paper's Fig. 3).
+#: PLACEHOLDER until scripts/select_paper_world.py has chosen it (see docs/paper_world.md).
+PAPER_WORLD = WorldConfig(start_spread=0.15, budget=120.0)
+#: Seed of :data:`PAPER_WORLD` (placeholder, see above).
+PAPER_SEED = 0
+
+
+def paper_world() -> World:
+    """The paper protocol's one environment: ``make_world(PAPER_WORLD, PAPER_SEED)``."""
+    return make_world(PAPER_WORLD, PAPER_SEED)
 
 
 def _flat(succ: Tensor) -> tuple[Tensor, Tensor]:

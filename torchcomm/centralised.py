@@ -1,0 +1,277 @@
+"""Reference planners with full knowledge: ``centralised`` and ``independent`` (DESIGN.md §6).
+
+A communication policy can only matter as much as the team gains by coordinating. Two
+references bound every Dec-MCTS table:
+
+* :func:`centralised` — sequential greedy with full knowledge: robot 0 takes its best path,
+  robot 1 its best path given robot 0's coverage, ... (robot index order);
+* :func:`independent` — every robot's best path alone (full weights), as if nobody talked.
+
+The gap between them is the coordination potential. Both rest on :func:`best_paths`, a
+beam search for the best path of each of ``B`` trees, batched over trees: on the stacked
+graph of :func:`torchcomm.decmcts.stack_graphs` (trial ``e``'s vertex ``v`` is ``e*V + v``) or
+on one graph shared by every trial. The kernels are in :mod:`torchcomm.functional.centralised`.
+
+Shape letters (DESIGN.md §4): ``E`` trials, ``R`` robots, ``D`` reward disks, ``V`` vertices,
+``A`` max actions, ``H = max_depth + 1`` vertices of a path, ``B`` trees.
+
+A *path* is a vertex sequence from the root, each step an edge, total length ``<= budget``,
+at most ``max_depth`` edges; its value is the sum of ``value_weights[d]`` over the disks
+covered by any of its vertices (root included).
+
+Example:
+    >>> import torch
+    >>> from torchcomm.mcts import Graph
+    >>> succ = torch.tensor([[1, 2], [0, 2], [0, 1]])
+    >>> g = Graph(succ, torch.ones(3, 2), torch.eye(3, dtype=torch.bool))
+    >>> roots = torch.tensor([[0, 0]])                   # 1 trial, 2 robots at vertex 0
+    >>> w = torch.tensor([[1.0, 1.0, 2.0]])
+    >>> c = centralised(g, roots, 1.0, w, beam_width=4, max_depth=2)
+    >>> c.paths.tolist(), c.reward.tolist()
+    ([[[0, 2, -1], [0, 1, -1]]], [1.0])
+    >>> i = independent(g, roots, 1.0, w, beam_width=4, max_depth=2)
+    >>> i.reward.tolist(), i.solo.tolist()                # both take 0 -> 2
+    ([0.75], [[0.75, 0.75]])
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchcomm._checks import check_int, check_same_device, check_tensor
+from torchcomm.functional.centralised import beam_search, path_cover, sparse_cover
+from torchcomm.mcts import Graph
+
+__all__ = ["ReferencePlan", "best_paths", "centralised", "independent", "path_value"]
+
+
+class ReferencePlan(NamedTuple):
+    """Paths of a reference planner and what they collect.
+
+    Attributes:
+        paths: int64 ``[E, R, H]`` vertex sequences from each root, -1 padded.
+        reward: ``[E]`` fraction of the total weight covered by the union of the ``R`` paths.
+        solo: ``[E, R]`` fraction covered by each robot's path alone.
+    """
+
+    paths: Tensor  # [E, R, H] int64, -1 padded
+    reward: Tensor  # [E] fraction of the total weight, union of the R paths
+    solo: Tensor  # [E, R] fraction of the total weight, each path alone
+
+
+def _check_graph(graph) -> tuple[Tensor, Tensor, Tensor]:
+    if not isinstance(graph, tuple) or len(graph) != 3:
+        raise ValueError(f"graph: expected a Graph(succ, edge_len, vertex_cover), got {type(graph).__name__}")
+    succ, edge_len, cover = graph
+    check_tensor("graph.succ", succ)
+    check_tensor("graph.edge_len", edge_len, floating=True)
+    check_tensor("graph.vertex_cover", cover)
+    if succ.dim() != 2 or succ.dtype != torch.int64:
+        raise ValueError(f"graph.succ: expected int64 [V, A], got {succ.dtype} {tuple(succ.shape)}")
+    V, A = succ.shape
+    if V == 0 or A == 0:
+        raise ValueError(f"graph.succ: expected V >= 1 vertices and A >= 1 actions, got shape {(V, A)}")
+    if tuple(edge_len.shape) != (V, A):
+        raise ValueError(f"graph.edge_len: expected shape {(V, A)}, got {tuple(edge_len.shape)}")
+    if cover.dim() != 2 or cover.shape[0] != V or cover.dtype != torch.bool:
+        raise ValueError(f"graph.vertex_cover: expected bool [{V}, D], got {cover.dtype} {tuple(cover.shape)}")
+    check_same_device(succ=succ, edge_len=edge_len, vertex_cover=cover)
+    if int(succ.min()) < -1 or int(succ.max()) >= V:
+        raise ValueError(f"graph.succ: expected values in [-1, {V}), got [{int(succ.min())}, {int(succ.max())}]")
+    lens = edge_len[succ >= 0]
+    if lens.numel() and not bool((torch.isfinite(lens) & (lens >= 0)).all()):
+        raise ValueError("graph.edge_len: expected finite lengths >= 0 on existing edges, got negative/NaN/inf")
+    return succ, edge_len, cover
+
+
+def _check_roots(name: str, roots, V: int, dim: int) -> Tensor:
+    check_tensor(name, roots)
+    if roots.dim() != dim or roots.dtype != torch.int64:
+        letters = "[B]" if dim == 1 else "[E, R]"
+        raise ValueError(f"{name}: expected int64 {letters}, got {roots.dtype} {tuple(roots.shape)}")
+    if roots.numel() == 0:
+        raise ValueError(f"{name}: expected at least one root, got shape {tuple(roots.shape)}")
+    if int(roots.min()) < 0 or int(roots.max()) >= V:
+        raise ValueError(f"{name}: expected vertices in [0, {V}), got [{int(roots.min())}, {int(roots.max())}]")
+    return roots
+
+
+def _check_budget(budget, shape, like: Tensor) -> Tensor:
+    if isinstance(budget, bool) or not isinstance(budget, (int, float, Tensor)):
+        raise ValueError(f"budget: expected a number or a tensor of shape {tuple(shape)}, got {type(budget).__name__}")
+    dt = like.dtype
+    if isinstance(budget, Tensor):
+        if budget.device != like.device:
+            raise ValueError(f"budget: expected device {like.device} (that of graph.edge_len), got {budget.device}")
+        if budget.dim() == 0:
+            budget = budget.expand(shape)
+        if tuple(budget.shape) != tuple(shape):
+            raise ValueError(f"budget: expected shape {tuple(shape)} (or a number), got {tuple(budget.shape)}")
+        if budget.is_floating_point():
+            dt = torch.promote_types(dt, budget.dtype)
+        budget = budget.to(dt)
+    else:
+        budget = torch.full(tuple(shape), float(budget), dtype=dt, device=like.device)
+    if bool(torch.isnan(budget).any()) or bool((budget < 0).any()):
+        raise ValueError(f"budget: expected values >= 0 (inf allowed), got min {float(budget.min())}")
+    return budget
+
+
+def _check_weights(name: str, w, shape, device) -> Tensor:
+    check_tensor(name, w, floating=True)
+    if tuple(w.shape) != tuple(shape):
+        letters = "[B, D]" if name == "value_weights" else "[E, D]"
+        raise ValueError(f"{name}: expected shape {letters} = {tuple(shape)}, got {tuple(w.shape)}")
+    if w.device != device:
+        raise ValueError(f"{name}: expected device {device} (that of the graph), got {w.device}")
+    if not bool(torch.isfinite(w).all()) or bool((w < 0).any()):
+        raise ValueError(f"{name}: expected finite values >= 0, got min {float(w.min())}, NaN/inf present: "
+                         f"{not bool(torch.isfinite(w).all())}")
+    return w
+
+
+def _check_sizes(beam_width, max_depth) -> None:
+    check_int("beam_width", beam_width, minimum=1)
+    check_int("max_depth", max_depth, minimum=1)
+
+
+def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, beam_width: int,
+               max_depth: int, dedupe: bool = True) -> tuple[Tensor, Tensor]:
+    """Beam search for the best path of each tree.
+
+    Keeps the ``beam_width`` best partial paths per tree by value (ties: lower length, then
+    lower candidate index), expands each by every feasible edge, merges identical
+    ``(vertex, covered set)`` states (keeping the cheapest) and returns the best path seen at
+    any depth. With a beam at least as wide as the number of distinct states per depth it is
+    exact.
+
+    Args:
+        graph: the :class:`~torchcomm.mcts.Graph` (``succ [V, A]``, ``edge_len [V, A]``,
+            ``vertex_cover [V, D]``).
+        roots: int64 ``[B]`` root vertex of each tree.
+        budget: path-length budget, a number or ``[B]`` (``inf`` allowed).
+        value_weights: float ``[B, D]`` value of each disk in each tree (>= 0).
+        beam_width: ``W >= 1``.
+        max_depth: max edges of a path (``H = max_depth + 1``).
+        dedupe: merge identical states (same result, fewer duplicates in the beam).
+
+    Returns:
+        ``(paths, value)``: int64 ``[B, H]`` vertex sequences (-1 padded) and ``[B]`` their
+        values (dtype of ``value_weights``).
+
+    Raises:
+        ValueError: naming the argument, on bad shapes, dtypes, devices or values.
+    """
+    succ, edge_len, cover = _check_graph(graph)
+    V, D = cover.shape
+    roots = _check_roots("roots", roots, V, 1)
+    B = roots.shape[0]
+    _check_weights("value_weights", value_weights, (B, D), succ.device)
+    budget = _check_budget(budget, (B,), edge_len)
+    _check_sizes(beam_width, max_depth)
+    check_same_device(succ=succ, roots=roots)
+    return beam_search(succ, edge_len, sparse_cover(cover), roots, budget, value_weights,
+                       beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
+
+
+def path_value(vertex_cover: Tensor, paths: Tensor, weights: Tensor) -> Tensor:
+    """Fraction of the total weight covered by the union of paths.
+
+    Args:
+        vertex_cover: bool ``[V, D]``.
+        paths: int64 ``[E, R, H]`` (-1 padded).
+        weights: ``[E, D]`` raw disk weights.
+
+    Returns:
+        ``[E]`` union coverage fraction.
+    """
+    cov = path_cover(vertex_cover, paths).any(1).to(weights.dtype)
+    return (cov * weights).sum(-1) / weights.sum(-1)
+
+
+def _prepare(graph, roots, budget, weights, beam_width, max_depth):
+    succ, edge_len, cover = _check_graph(graph)
+    V, D = cover.shape
+    roots = _check_roots("roots", roots, V, 2)
+    E, R = roots.shape
+    weights = _check_weights("weights", weights, (E, D), succ.device)
+    total = weights.sum(-1)
+    if bool((total <= 0).any()):
+        raise ValueError(f"weights: expected a positive total weight in every trial, got {total.tolist()}")
+    budget = _check_budget(budget, (E, R), edge_len)
+    _check_sizes(beam_width, max_depth)
+    check_same_device(succ=succ, roots=roots)
+    return succ, edge_len, cover, sparse_cover(cover), roots, budget, weights, total
+
+
+def centralised(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_width: int, max_depth: int,
+                dedupe: bool = True) -> ReferencePlan:
+    """Sequential greedy with full knowledge (robot index order).
+
+    Robot 0 takes its best path (:func:`best_paths` with the full weights), robot 1 its best
+    path for the weights of the disks robot 0 left, and so on; all trials move together
+    (``R`` beam searches of ``E`` trees each).
+
+    Args:
+        graph: the (stacked or shared) :class:`~torchcomm.mcts.Graph`.
+        roots: int64 ``[E, R]`` start vertex of every robot.
+        budget: a number or ``[E, R]``.
+        weights: ``[E, D]`` raw disk weights (>= 0, positive total per trial).
+        beam_width: ``W``.
+        max_depth: max edges per path.
+        dedupe: see :func:`best_paths`.
+
+    Returns:
+        :class:`ReferencePlan`.
+    """
+    succ, edge_len, cover, cidx, roots, budget, weights, total = _prepare(graph, roots, budget, weights,
+                                                                         beam_width, max_depth)
+    E, R = roots.shape
+    covered = torch.zeros(E, cover.shape[1], dtype=torch.bool, device=succ.device)
+    paths = []
+    for r in range(R):
+        vw = torch.where(covered, torch.zeros_like(weights), weights)
+        p, _ = beam_search(succ, edge_len, cidx, roots[:, r], budget[:, r], vw,
+                           beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
+        covered = covered | path_cover(cover, p)
+        paths.append(p)
+    paths = torch.stack(paths, 1)
+    return _plan(cover, paths, weights, total)
+
+
+def independent(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_width: int, max_depth: int,
+                dedupe: bool = True) -> ReferencePlan:
+    """Every robot's best solo path (full weights); reward = union coverage of those paths.
+
+    All ``E * R`` trees move through one beam search.
+
+    Args:
+        graph: the (stacked or shared) :class:`~torchcomm.mcts.Graph`.
+        roots: int64 ``[E, R]``.
+        budget: a number or ``[E, R]``.
+        weights: ``[E, D]`` raw disk weights.
+        beam_width: ``W``.
+        max_depth: max edges per path.
+        dedupe: see :func:`best_paths`.
+
+    Returns:
+        :class:`ReferencePlan` (``solo`` = each robot's best solo value as a fraction).
+    """
+    succ, edge_len, cover, cidx, roots, budget, weights, total = _prepare(graph, roots, budget, weights,
+                                                                         beam_width, max_depth)
+    E, R = roots.shape
+    vw = weights[:, None, :].expand(E, R, weights.shape[1]).reshape(E * R, -1)
+    p, _ = beam_search(succ, edge_len, cidx, roots.reshape(-1), budget.reshape(-1), vw,
+                       beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
+    return _plan(cover, p.view(E, R, -1), weights, total)
+
+
+def _plan(cover: Tensor, paths: Tensor, weights: Tensor, total: Tensor) -> ReferencePlan:
+    pc = path_cover(cover, paths).to(weights.dtype)  # [E, R, D]
+    solo = (pc * weights[:, None, :]).sum(-1) / total[:, None]
+    union = (pc.amax(1) * weights).sum(-1) / total
+    return ReferencePlan(paths=paths, reward=union, solo=solo)
