@@ -11,6 +11,8 @@ leading dims ``...`` are typically ``[E, R, R]`` (trials x robots x peers) but c
 Public functions:
     plan: cheapest feasible schedule (ties by least accumulated sigma), batched.
     evaluate: walk given schedules through the table (accumulated and maximal sigma).
+    plan_budget: the least total accumulated sigma of one requester's ``J`` schedules with
+        at most ``budget`` requests per step (issue #12; exact or Lagrangian with a bound).
 """
 
 from __future__ import annotations
@@ -19,8 +21,11 @@ import torch
 from torch import Tensor
 
 from ._checks import broadcast_shapes, as_tensor, check_finite, check_tensor
+from .functional import budget as _FB
+from .functional import schedule as _F
+from .functional.budget import BudgetPlan
 
-__all__ = ["plan", "evaluate"]
+__all__ = ["plan", "evaluate", "plan_budget", "BudgetPlan", "BUDGET_METHODS"]
 
 
 # --------------------------------------------------------------------------- validation
@@ -73,78 +78,11 @@ def _check_theta(theta, sigma: Tensor) -> Tensor:
 
 # --------------------------------------------------------------------------- kernel
 
-
-def _lexmin(cost: Tensor, acc: Tensor, usable: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Lexicographic ``(cost, acc)`` argmin over the last dim among ``usable`` entries.
-
-    Unusable entries must already hold a cost larger than any usable one. Exact ties in both
-    keys go to the smallest index (smallest ``tau``).
-
-    Returns:
-        ``(index, cost, acc)`` of the minimum, each ``[...]``.
-    """
-    cmin = cost.min(-1).values
-    cand = (cost == cmin.unsqueeze(-1)) & usable
-    key = torch.where(cand, acc, torch.full_like(acc, float("inf")))
-    idx = key.argmin(-1)
-    # If every candidate's acc is inf (overflow, or no usable entry), argmin may land off
-    # the candidate set: fall back to the first candidate (or 0 when there is none).
-    first = cand.to(torch.int8).argmax(-1)
-    hit = cand.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
-    idx = torch.where(hit, idx, first)
-    return idx, cost.gather(-1, idx.unsqueeze(-1)).squeeze(-1), acc.gather(-1, idx.unsqueeze(-1)).squeeze(-1)
-
-
-def _plan(sigma: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:
-    """DP core of :func:`plan`, without validation (shapes and values are trusted).
-
-    Args:
-        sigma: ``[..., T, T+1]`` floating table.
-        theta: tensor broadcastable to ``sigma.shape[:-2]``.
-
-    Returns:
-        ``(requests [..., T] bool, cost [...] int64)``; infeasible rows get cost ``-1`` and
-        all requests True.
-    """
-    T = sigma.shape[-2]
-    batch = sigma.shape[:-2]
-    dev = sigma.device
-    thr = theta.unsqueeze(-1)  # [..., 1] against the tau dim
-    big = T + 1  # larger than any schedule's cost: marks unusable nodes
-    inf = torch.full((*batch, T + 1), float("inf"), dtype=sigma.dtype, device=dev)
-    bigs = torch.full((*batch, T + 1), big, dtype=torch.int64, device=dev)
-
-    # State over tau = 0..T at the current t (fixed width for static shapes); t = 0 is the root.
-    usable = torch.zeros((*batch, T + 1), dtype=torch.bool, device=dev)
-    usable[..., 0] = True
-    cost = torch.where(usable, torch.zeros_like(bigs), bigs)
-    acc = torch.where(usable, torch.zeros_like(inf), inf)
-
-    parents = []  # parents[t - 1][...]: tau' of the best predecessor of node (t, 0)
-    for t in range(1, T + 1):
-        row = sigma[..., t - 1, :]  # [..., T+1]; tau > t may be NaN, masked below
-        p_idx, p_cost, p_acc = _lexmin(cost, acc, usable)
-        parents.append(p_idx)
-        # tau = 0: request at step t-1 from the best node at t-1; tau >= 1: shift, no request.
-        new_usable = torch.cat([usable.any(-1, keepdim=True), usable[..., :-1]], -1)
-        new_cost = torch.cat([(p_cost + 1).unsqueeze(-1), cost[..., :-1]], -1)
-        new_acc = torch.cat([p_acc.unsqueeze(-1), acc[..., :-1]], -1) + row
-        usable = new_usable & (row <= thr)
-        cost = torch.where(usable, new_cost, bigs)
-        acc = torch.where(usable, new_acc, inf)
-
-    tau, best_cost, _ = _lexmin(cost, acc, usable)
-    feasible = usable.any(-1)
-
-    steps = []  # a_{t-1} for t = T..1
-    for t in range(T, 0, -1):
-        req = tau == 0
-        steps.append(req)
-        tau = torch.where(req, parents[t - 1], tau - 1)
-    requests = torch.stack(steps[::-1], -1)
-    requests = requests | ~feasible.unsqueeze(-1)
-    cost = torch.where(feasible, best_cost, torch.full_like(best_cost, -1))
-    return requests, cost
+# The unchecked kernels live in torchcomm.functional.schedule; the old private names stay
+# as aliases (others import them this session).
+_lexmin = _F.lexmin
+_plan = _F.plan
+_evaluate = _F.evaluate
 
 
 # --------------------------------------------------------------------------- public
@@ -196,22 +134,6 @@ def plan(sigma: Tensor, theta) -> tuple[Tensor, Tensor]:
     return _plan(sigma, theta)
 
 
-def _evaluate(sigma: Tensor, requests: Tensor) -> tuple[Tensor, Tensor]:
-    T = sigma.shape[-2]
-    batch = broadcast_shapes(sigma.shape[:-2], requests.shape[:-1])
-    sigma = sigma.expand(*batch, T, T + 1)
-    requests = requests.expand(*batch, T)
-    tau = torch.zeros(batch, dtype=torch.int64, device=sigma.device)
-    acc = torch.zeros(batch, dtype=sigma.dtype, device=sigma.device)
-    mx = torch.zeros(batch, dtype=sigma.dtype, device=sigma.device)
-    for t in range(1, T + 1):
-        tau = torch.where(requests[..., t - 1], torch.zeros_like(tau), tau + 1)
-        s = sigma[..., t - 1, :].gather(-1, tau.unsqueeze(-1)).squeeze(-1)
-        acc = acc + s  # same summation order as the DP, so equal schedules give equal sums
-        mx = torch.maximum(mx, s)
-    return acc, mx
-
-
 def evaluate(sigma: Tensor, requests: Tensor) -> tuple[Tensor, Tensor]:
     """Walk given request schedules through the uncertainty table.
 
@@ -251,3 +173,101 @@ def evaluate(sigma: Tensor, requests: Tensor) -> tuple[Tensor, Tensor]:
             f"{tuple(sigma.shape[:-2])}, got {tuple(requests.shape[:-1])}"
         ) from None
     return _evaluate(sigma, requests)
+
+
+# --------------------------------------------------------------------------- budgets
+
+BUDGET_METHODS = ("auto", "exact", "lagrangian")
+#: ``method="auto"`` solves exactly while the joint DP has at most this many transitions per
+#: step (``(2T+1)^J``: J = 3, T = 3 -> 343; J = 4, T = 4 -> 6561; J = 7, T = 4 -> 4.8e6).
+EXACT_LIMIT = 20000
+
+
+def _check_budget(budget, batch, T: int, device) -> Tensor:
+    """``budget`` as int64 ``[*batch, T]``: an int, or an integer tensor ``[...]`` / ``[..., T]``."""
+    if isinstance(budget, bool) or (isinstance(budget, Tensor) and budget.dtype == torch.bool):
+        raise ValueError("budget: expected an int or an integer tensor, got a bool")
+    if isinstance(budget, int):
+        b = torch.tensor(budget, dtype=torch.int64, device=device)
+    elif isinstance(budget, Tensor):
+        if budget.is_floating_point() or budget.is_complex():
+            raise ValueError(f"budget: expected an integer tensor (requests per step), got dtype {budget.dtype}")
+        if budget.device != device:
+            raise ValueError(f"budget: expected device {device} (that of sigma), got {budget.device}")
+        b = budget.to(torch.int64)
+    else:
+        raise ValueError(f"budget: expected an int or an integer tensor, got {type(budget).__name__}")
+    if b.numel() and bool((b < 0).any()):
+        raise ValueError(f"budget: expected requests per step >= 0, got min {int(b.min())}")
+    if b.dim() >= 1 and b.shape == batch:  # per requester [...]: the same every step
+        b = b.unsqueeze(-1)
+    try:
+        ok = broadcast_shapes(b.shape, (*batch, T)) == (*batch, T)
+    except RuntimeError:
+        ok = False
+    if not ok:
+        raise ValueError(f"budget: expected an int, a tensor of shape sigma.shape[:-3] = {tuple(batch)} or one "
+                         f"broadcastable to [..., T] = {(*batch, T)}, got shape {tuple(b.shape)}")
+    return b.expand(*batch, T)
+
+
+def plan_budget(sigma: Tensor, budget, *, method: str = "auto", iterations: int = 40) -> BudgetPlan:
+    """Plan one requester's requests to its ``J`` teammates under a per-step budget.
+
+    Minimises the total accumulated uncertainty ``sum_j sum_{t=1..T} sigma_j[t-1, tau_j(t)]``
+    (the ``acc_sigma`` of :func:`evaluate`, node semantics of :func:`plan`: a request at
+    step ``s`` is in use at ``s + 1``) subject to ``sum_j a_j[s] <= budget[s]`` at every
+    step; ties go to fewer requests. Batched over the leading dims (trials x requesters).
+
+    Methods:
+        ``"exact"``: DP over the joint state ``(tau_1..tau_J)``, ``(2T+1)^J`` transitions
+        per step (:func:`torchcomm.functional.budget.plan_budget_exact`).
+        ``"lagrangian"``: prices ``lambda_s >= 0`` on the budgets decouple the pairs into the
+        priced per-pair DP; subgradient ascent gives the dual lower bound, a column-wise
+        repair gives a feasible schedule every round (the best is kept).
+        ``"auto"``: exact while ``(2T+1)^J <= EXACT_LIMIT``, else Lagrangian.
+
+    Args:
+        sigma: ``[..., J, T, T+1]`` floating, the tables of :func:`plan` for one requester's
+            teammates (e.g. ``[E, R, R-1, T, T+1]``); entries ``tau > t`` ignored; used
+            entries finite and ``>= 0``.
+        budget: requests per step, ``>= 0``: an int, an integer tensor of shape
+            ``sigma.shape[:-3]`` (per requester) or one broadcastable to ``[..., T]``
+            (per requester and step).
+        method: one of :data:`BUDGET_METHODS`.
+        iterations: dual rounds of the Lagrangian method (``>= 1``).
+
+    Returns:
+        :class:`~torchcomm.functional.budget.BudgetPlan` ``(requests, total_sigma,
+        lower_bound)``: ``requests`` bool ``[..., J, T]`` (always within the budget),
+        ``total_sigma [...]`` its objective, ``lower_bound [...]`` a bound ``<=`` the
+        optimum (equal to ``total_sigma`` for the exact method; the gap is
+        ``total_sigma - lower_bound``).
+
+    Raises:
+        ValueError: on a malformed ``sigma``, ``budget``, ``method`` or ``iterations``.
+
+    Example:
+        >>> nan = float("nan")
+        >>> sigma = torch.tensor([[[0.0, 0.5, nan], [0.0, 0.5, 1.0]],   # teammate 0 drifts fast
+        ...                       [[0.0, 0.1, nan], [0.0, 0.1, 0.2]]])  # teammate 1 slowly
+        >>> out = plan_budget(sigma, 1)
+        >>> out.requests
+        tensor([[ True,  True],
+                [False, False]])
+        >>> round(float(out.total_sigma), 4), round(float(plan_budget(sigma, 0).total_sigma), 4)
+        (0.3, 1.8)
+    """
+    sigma = check_tensor("sigma", sigma, min_dim=3, floating=True)
+    sigma = _check_sigma(sigma)
+    if method not in BUDGET_METHODS:
+        raise ValueError(f"method: expected one of {BUDGET_METHODS}, got {method!r}")
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise ValueError(f"iterations: expected an int >= 1, got {iterations!r}")
+    J, T = sigma.shape[-3], sigma.shape[-2]
+    budget = _check_budget(budget, sigma.shape[:-3], T, sigma.device)
+    if method == "auto":
+        method = "exact" if _FB.exact_size(J, T) <= EXACT_LIMIT else "lagrangian"
+    if method == "exact":
+        return _FB.plan_budget_exact(sigma, budget)
+    return _FB.plan_budget_lagrangian(sigma, budget, iterations=iterations)
