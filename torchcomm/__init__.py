@@ -3,9 +3,13 @@
 Batched PyTorch kernels (DESIGN.md): the distribution update ``Q``, objectives with exact
 expectations, particle beliefs and the uncertainty table ``σ``, the request-schedule DP,
 communication policies and channels, the lock-step team runner, and batched Dec-MCTS.
+
+:mod:`torchcomm.functional` holds the same kernels unchecked, as plain composable functions
+(autograd, ``torch.func.vmap`` and ``torch.compile`` friendly); the names here are the
+checked API on top of them.
 """
 
-from torchcomm import dubins, mcts
+from torchcomm import dubins, functional, mcts
 from torchcomm.belief import Prediction, UncertaintyTable, point_belief, predict, uncertainty_table
 from torchcomm.comm import (
     AllToAll,
@@ -58,6 +62,7 @@ __all__ = [
     "UncertaintyTable",
     "apply_delivery",
     "dubins",
+    "functional",
     "mcts",
     "plan_reward",
     "stack_graphs",

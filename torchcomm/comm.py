@@ -39,7 +39,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchcomm._checks import check_int, check_positive, check_tensor
+from torchcomm._checks import check_generator, check_int, check_positive, check_tensor
 from torchcomm.belief import point_belief, uncertainty_table
 from torchcomm.schedule import plan
 
@@ -85,10 +85,19 @@ def _probability(name: str, p) -> float:
     return float(p)
 
 
-def _check_views(views) -> None:
+def _check_views(views, objective=None) -> None:
+    # Shapes only (no data read: cheap enough for every iteration); with ``objective``, also
+    # its robot / candidate counts when it declares them (Chain: num_robots, num_actions).
     check_tensor("views", views, min_dim=3, floating=True)
     if views.shape[-3] != views.shape[-2]:
         raise ValueError(f"views: expected shape [..., R, R, K], got {tuple(views.shape)}")
+    if objective is not None:
+        R, K = views.shape[-2], views.shape[-1]
+        for attr, n, letter in (("num_robots", R, "R"), ("num_actions", K, "K")):
+            want = getattr(objective, attr, None)
+            if isinstance(want, int) and want != n:
+                raise ValueError(f"views: expected {letter}={want} (the objective's {attr}), got {letter}={n} "
+                                 f"in shape {tuple(views.shape)}")
 
 
 class CommPolicy:
@@ -287,9 +296,14 @@ class Channel:
         return f"{type(self).__name__}()"
 
 
-def _check_requests(requests):
+def _check_requests(requests, generator=None):
+    # Shapes and types only (no data read): channels run every iteration.
     if not isinstance(requests, Tensor) or requests.dtype != torch.bool or requests.dim() < 2:
         raise ValueError(f"requests: expected a bool tensor [..., R, R], got {getattr(requests, 'dtype', type(requests).__name__)}")
+    check_tensor("requests", requests)
+    if requests.shape[-1] != requests.shape[-2]:
+        raise ValueError(f"requests: expected shape [..., R, R], got {tuple(requests.shape)}")
+    check_generator("generator", generator, device=requests.device)
 
 
 class PerfectChannel(Channel):
@@ -298,7 +312,7 @@ class PerfectChannel(Channel):
     name = "perfect"
 
     def deliver(self, requests, *, generator=None):
-        _check_requests(requests)
+        _check_requests(requests, generator)
         return requests.clone()
 
 
@@ -308,7 +322,7 @@ class NoChannel(Channel):
     name = "none"
 
     def deliver(self, requests, *, generator=None):
-        _check_requests(requests)
+        _check_requests(requests, generator)
         return torch.zeros_like(requests)
 
 
@@ -324,7 +338,7 @@ class BernoulliChannel(Channel):
         return f"BernoulliChannel(loss={self.loss})"
 
     def deliver(self, requests, *, generator=None):
-        _check_requests(requests)
+        _check_requests(requests, generator)
         u = torch.rand(requests.shape, generator=generator, device=requests.device)
         return requests & (u >= self.loss)
 
@@ -347,7 +361,7 @@ class ContentionChannel(Channel):
         return f"ContentionChannel(capacity={self.capacity})"
 
     def deliver(self, requests, *, generator=None):
-        _check_requests(requests)
+        _check_requests(requests, generator)
         n = requests.sum((-1, -2), keepdim=True).clamp_min(1)
         p = (self.capacity / n).clamp(max=1.0)
         u = torch.rand(requests.shape, generator=generator, device=requests.device)
@@ -361,7 +375,7 @@ def make_channel(name: str, **kwargs) -> Channel:
     """Build a channel by name: ``"perfect"``, ``"bernoulli"`` (``loss``), ``"contention"``
     (``capacity``), ``"none"``."""
     classes = {"perfect": PerfectChannel, "bernoulli": BernoulliChannel, "contention": ContentionChannel, "none": NoChannel}
-    if name not in classes:
+    if not isinstance(name, str) or name not in classes:
         raise ValueError(f"name: expected one of {CHANNELS}, got {name!r}")
     try:
         return classes[name](**kwargs)

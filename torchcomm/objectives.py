@@ -15,6 +15,12 @@ Every objective answers, for distributions ``q: [..., R, K]`` (robots independen
   makes the uncertainty ``σ`` cheap (DESIGN §1.4).
 
 ``f^i`` is the difference reward ``g(x^i ∪ x^(i)) − g(∅ ∪ x^(i))``.
+
+The closed forms live in :mod:`torchcomm.functional.objectives` as plain functions of
+tensors; the classes here check their input once and call them. ``kernel_*`` methods are the
+unchecked entry points for generic code (team runner, belief planner) that holds an
+``Objective`` of any kind; subclasses implement the ``_conditional`` / ``_expected_global``
+(and optionally ``_influence``) hooks behind them.
 """
 
 from __future__ import annotations
@@ -24,30 +30,21 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from torchcomm._checks import broadcast_shapes, check_distribution, check_int, check_same_device, check_shape, check_tensor, check_finite
+from torchcomm import functional as F
+from torchcomm._checks import (
+    broadcast_shapes,
+    check_callable,
+    check_distribution,
+    check_finite,
+    check_generator,
+    check_int,
+    check_same_device,
+    check_shape,
+    check_tensor,
+)
+from torchcomm.functional.objectives import exclusive_prod
 
 __all__ = ["Objective", "Chain", "Coverage", "Sampled", "exclusive_prod"]
-
-
-def exclusive_prod(x: Tensor, dim: int) -> Tensor:
-    """Product of all entries but one along ``dim``, without division (stable at 0).
-
-    Args:
-        x: any tensor.
-        dim: the dimension to take the products over.
-
-    Returns:
-        Tensor of ``x``'s shape: ``out[..., i, ...] = prod_{j != i} x[..., j, ...]``.
-
-    Example:
-        >>> exclusive_prod(torch.tensor([2.0, 0.0, 3.0]), 0)
-        tensor([0., 6., 0.])
-    """
-    ones = torch.ones_like(x.narrow(dim, 0, 1))
-    prefix = torch.cat([ones, x.narrow(dim, 0, x.shape[dim] - 1)], dim).cumprod(dim)
-    rev = x.flip(dim)
-    suffix = torch.cat([ones, rev.narrow(dim, 0, x.shape[dim] - 1)], dim).cumprod(dim).flip(dim)
-    return prefix * suffix
 
 
 def _unexpand(x: Tensor) -> Tensor:
@@ -61,10 +58,11 @@ def _unexpand(x: Tensor) -> Tensor:
 class Objective:
     """Base class of team objectives.
 
-    Subclasses implement the private kernels ``_conditional`` and ``_expected_global``
-    (and may override ``_influence`` with a closed form); the public methods validate their
-    input at the boundary (``ValueError`` with expected vs got) and call them. The kernels
-    of :mod:`torchcomm.belief` and :mod:`torchcomm.team` call the private ones directly.
+    Subclasses implement the kernel hooks ``_conditional`` and ``_expected_global`` (and may
+    override ``_influence`` with a closed form); the public methods validate their input at
+    the boundary (``ValueError`` with expected vs got) and call them. Code that validated
+    once and then loops (the team runner, the belief planner) calls the unchecked
+    ``kernel_*`` methods.
 
     ``*ctx`` are the objective's extra per-call tensors (e.g. coverage matrices), passed
     through unchanged; they broadcast against ``q``'s leading dims.
@@ -78,6 +76,17 @@ class Objective:
         check_tensor("q", q, min_dim=2, floating=True)
         check_distribution("q", q)
 
+    def check_views(self, views: Tensor, *ctx) -> None:
+        """Validate team views ``[..., R, R, K]`` (and context broadcastable against them)."""
+        check_tensor("views", views, min_dim=3, floating=True)
+        if views.shape[-3] != views.shape[-2]:
+            raise ValueError(f"views: expected shape [..., R, R, K], got {tuple(views.shape)}")
+        try:
+            self.check(views, *ctx)
+        except ValueError as e:
+            msg = str(e)
+            raise ValueError("views" + msg[1:] if msg.startswith("q:") else msg) from None
+
     def conditional(self, q: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
         """``E[f^i | x^i = k]`` for every robot and candidate.
 
@@ -90,16 +99,19 @@ class Objective:
             ``[..., R, K]``.
         """
         self.check(q, *ctx)
+        check_generator("generator", generator, device=q.device)
         return self._conditional(q, *ctx, generator=generator)
 
     def expected_local(self, q: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
         """``E[f^i] = sum_k q^i[k] E[f^i | x^i = k]``: ``[..., R, K] -> [..., R]``."""
         self.check(q, *ctx)
+        check_generator("generator", generator, device=q.device)
         return self._expected_local(q, *ctx, generator=generator)
 
     def expected_global(self, q: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
         """``E[g]``: ``[..., R, K] -> [...]``."""
         self.check(q, *ctx)
+        check_generator("generator", generator, device=q.device)
         return self._expected_global(q, *ctx, generator=generator)
 
     def influence(self, views: Tensor, *ctx, generator: torch.Generator | None = None) -> Tensor:
@@ -117,6 +129,7 @@ class Objective:
         self.check(views, *ctx)
         if views.dim() < 3 or views.shape[-3] != views.shape[-2]:
             raise ValueError(f"views: expected shape [..., R, R, K], got {tuple(views.shape)}")
+        check_generator("generator", generator, device=views.device)
         return self._influence(views, *ctx, generator=generator)
 
     def prepare(self, *ctx, dtype: torch.dtype) -> tuple:
@@ -128,7 +141,25 @@ class Objective:
         """
         return tuple(_unexpand(c) if isinstance(c, Tensor) else c for c in ctx)
 
-    # -- kernels (no validation) ------------------------------------------------------
+    # -- unchecked entry points (validate once with check / check_views, then loop) -----
+
+    def kernel_conditional(self, q: Tensor, *ctx, generator=None) -> Tensor:
+        """Unchecked :meth:`conditional`: ``[..., R, K] -> [..., R, K]``."""
+        return self._conditional(q, *ctx, generator=generator)
+
+    def kernel_expected_local(self, q: Tensor, *ctx, generator=None) -> Tensor:
+        """Unchecked :meth:`expected_local`: ``[..., R, K] -> [..., R]``."""
+        return self._expected_local(q, *ctx, generator=generator)
+
+    def kernel_expected_global(self, q: Tensor, *ctx, generator=None) -> Tensor:
+        """Unchecked :meth:`expected_global`: ``[..., R, K] -> [...]``."""
+        return self._expected_global(q, *ctx, generator=generator)
+
+    def kernel_influence(self, views: Tensor, *ctx, generator=None) -> Tensor:
+        """Unchecked :meth:`influence`: ``[..., R, R, K] -> [..., R, R, K]``."""
+        return self._influence(views, *ctx, generator=generator)
+
+    # -- kernel hooks (no validation; subclasses implement these) ----------------------
 
     def _conditional(self, q: Tensor, *ctx, generator=None) -> Tensor:
         raise NotImplementedError
@@ -183,49 +214,21 @@ class Chain(Objective):
     @staticmethod
     def _down(q: Tensor) -> Tensor:
         # out[..., i, a] = q[..., i-1, a-1] (0 off the ends)
-        out = torch.zeros_like(q)
-        out[..., 1:, 1:] = q[..., :-1, :-1]
-        return out
+        return torch.nn.functional.pad(q[..., :-1, :-1], (1, 0, 1, 0))
 
     @staticmethod
     def _up(q: Tensor) -> Tensor:
         # out[..., i, a] = q[..., i+1, a+1] (0 off the ends)
-        out = torch.zeros_like(q)
-        out[..., :-1, :-1] = q[..., 1:, 1:]
-        return out
+        return torch.nn.functional.pad(q[..., 1:, 1:], (0, 1, 0, 1))
 
     def _conditional(self, q, *ctx, generator=None):
-        return self._down(q) + self._up(q)
+        return F.chain_conditional(q)
 
     def _expected_global(self, q, *ctx, generator=None):
-        return (q[..., :-1, :-1] * q[..., 1:, 1:]).sum((-1, -2))
+        return F.chain_expected_global(q)
 
     def _influence(self, views, *ctx, generator=None):
-        R = views.shape[-2]
-        idx = torch.arange(R, device=views.device)
-        own = views[..., idx, idx, :]  # [..., R, K]: q^i under view i
-        nxt = torch.zeros_like(own)  # view i's copy of q^{i+1} (0 for the last robot)
-        nxt[..., :-1, :] = views[..., idx[:-1], idx[1:], :]
-        prv = torch.zeros_like(own)  # view i's copy of q^{i-1} (0 for the first robot)
-        prv[..., 1:, :] = views[..., idx[1:], idx[:-1], :]
-
-        def up(x):  # up(x)[..., a] = x[..., a + 1]
-            return torch.nn.functional.pad(x[..., 1:], (0, 1))
-
-        def down(x):  # down(x)[..., a] = x[..., a - 1]
-            return torch.nn.functional.pad(x[..., :-1], (1, 0))
-
-        cond = down(prv) + up(nxt)  # [..., R, K]: E[f^i | x^i = k]
-        # f^i does not depend on non-neighbours: there E[f^i | x^j = k] = E[f^i].
-        out = (own * cond).sum(-1)[..., :, None, None].expand_as(views).clone()
-        out[..., idx, idx, :] = cond
-        # E[f^i | x^{i-1} = b] = q^i[b+1] + E[1(x^{i+1} = x^i + 1)]
-        with_next = (own * up(nxt)).sum(-1, keepdim=True)
-        out[..., idx[1:], idx[:-1], :] = (up(own) + with_next)[..., 1:, :]
-        # E[f^i | x^{i+1} = b] = q^i[b-1] + E[1(x^i = x^{i-1} + 1)]
-        with_prev = (own * down(prv)).sum(-1, keepdim=True)
-        out[..., idx[:-1], idx[1:], :] = (down(own) + with_prev)[..., :-1, :]
-        return out
+        return F.chain_influence(views)
 
 
 class Coverage(Objective):
@@ -290,6 +293,10 @@ class Coverage(Objective):
             broadcast_shapes(q.shape[:-2], cover.shape[:-3])
         except RuntimeError:
             raise ValueError(f"cover: leading dims {tuple(cover.shape[:-3])} do not broadcast with q's {tuple(q.shape[:-2])}") from None
+        if q.dtype != self.weights.dtype:
+            raise ValueError(f"q: expected dtype {self.weights.dtype} (that of the weights), got {q.dtype}; "
+                             f"build Coverage with weights.to({q.dtype}) or convert q")
+        _check_cover(cover)
 
     def prepare(self, cover, *, dtype):
         """``cover`` un-expanded and converted to ``dtype`` once (the kernels convert bools on
@@ -303,11 +310,6 @@ class Coverage(Objective):
             return w
         return w.view(w.shape[0], *([1] * (cover.dim() - 4)), w.shape[-1])
 
-    def _prep(self, q, cover):
-        c = cover.to(q.dtype)
-        p = torch.einsum("...rk,...rkd->...rd", q, c)  # [..., R, D]
-        return c, p
-
     def miss_others(self, q: Tensor, cover: Tensor) -> Tensor:
         """``prod_{j != i} (1 - p^j_d)``: probability no other robot covers disk d.
 
@@ -319,8 +321,7 @@ class Coverage(Objective):
             ``[..., R, D]``.
         """
         self.check(q, cover)
-        _, p = self._prep(q, cover)
-        return exclusive_prod(1 - p, -2)
+        return F.coverage_miss_others(q, cover)
 
     def value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
         """Per-disk value of covering it, for robot ``i``: ``w_d prod_{j != i}(1 - p^j_d)``.
@@ -334,39 +335,34 @@ class Coverage(Objective):
         self.check(q, cover)
         return self._value_weights(q, cover)
 
+    def kernel_value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
+        """Unchecked :meth:`value_weights`: ``[..., R, K], [..., R, K, D] -> [..., R, D]``."""
+        return self._value_weights(q, cover)
+
     def _value_weights(self, q: Tensor, cover: Tensor) -> Tensor:
-        _, p = self._prep(q, cover)
-        return self._w(cover).unsqueeze(-2) * exclusive_prod(1 - p, -2)
+        return F.coverage_value_weights(q, cover, self._w(cover))
 
     def _conditional(self, q, cover, generator=None):
-        return torch.einsum("...rkd,...rd->...rk", cover.to(q.dtype), self._value_weights(q, cover))
+        return F.coverage_conditional(q, cover, self._w(cover))
 
     def _expected_global(self, q, cover, generator=None):
-        _, p = self._prep(q, cover)
-        miss_all = (1 - p).prod(-2)  # [..., D]
-        return (self._w(cover) * (1 - miss_all)).sum(-1)
+        return F.coverage_expected_global(q, cover, self._w(cover))
 
     def _influence(self, views, cover, generator=None):
-        R = views.shape[-2]
-        idx = torch.arange(R, device=views.device)
-        c, p = self._prep(views, cover)  # c: [..., R?, R, K, D] broadcast; p: [..., R, R, D]
-        x = 1 - p
-        own_p = p[..., idx, idx, :]  # [..., R, D]: p^i under view i
-        # y: view i's miss probabilities with robot i's own entry set to 1, so that the
-        # exclusive product at j gives prod_{l not in {i, j}} (1 - p^l).
-        eye = torch.eye(R, dtype=torch.bool, device=views.device).unsqueeze(-1)
-        y = torch.where(eye, torch.ones_like(x), x)
-        m2 = exclusive_prod(y, -2)  # [..., R(i), R(j), D]
-        w = self._w(cover).unsqueeze(-2)  # [..., 1(j), D]
-        # E[f^i | x^j = k] = sum_d w_d p^i_d (1 - cover[j, k, d]) prod_{l not in {i,j}} (1 - p^l_d)
-        a = w * own_p.unsqueeze(-2) * m2  # [..., R, R, D]
-        out = a.sum(-1, keepdim=True) - torch.einsum("...jkd,...jd->...jk", c, a)
-        # diagonal: E[f^i | x^i = k] = sum_d w_d cover[i, k, d] prod_{l != i} (1 - p^l_d)
-        c4 = c if c.dim() >= 4 else c.unsqueeze(-4)
-        c4 = c4.expand(*c4.shape[:-4], R, R, *c4.shape[-2:])
-        diag = torch.einsum("...kd,...d->...k", c4[..., idx, idx, :, :], (w * m2)[..., idx, idx, :])
-        out[..., idx, idx, :] = diag
-        return out
+        return F.coverage_influence(views, cover, self._w(cover))
+
+
+def _check_cover(cover: Tensor) -> None:
+    # bool, or real values in [0, 1] (a probability of covering); NaN fails both bounds
+    if cover.dtype == torch.bool:
+        return
+    if cover.is_complex():
+        raise ValueError(f"cover: expected bool or real values in [0, 1], got dtype {cover.dtype}")
+    bad = ~((cover >= 0) & (cover <= 1))
+    if bool(bad.any()):
+        v = cover[bad].flatten()[0]
+        raise ValueError(f"cover: expected bool or values in [0, 1], got {int(bad.sum())} entries outside "
+                         f"(e.g. {float(v):.3g})")
 
 
 class Sampled(Objective):

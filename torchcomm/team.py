@@ -14,6 +14,10 @@ DESIGN.md §4 layer 3, batched over trials. Shape letters: ``E`` trials, ``R`` r
 
 Metrics per iteration: ``E_q[g]`` under the robots' actual distributions, requests and
 deliveries.
+
+:func:`run_team` validates its arguments once, before the loop; inside the loop it calls the
+objective's unchecked ``kernel_*`` methods and the kernels of :mod:`torchcomm.functional`.
+Every tensor it creates is on ``q0``'s device.
 """
 
 from __future__ import annotations
@@ -24,9 +28,9 @@ from typing import Callable, NamedTuple, Sequence
 import torch
 from torch import Tensor
 
-from torchcomm._checks import check_distribution, check_int, check_positive, check_tensor
+from torchcomm._checks import check_callable, check_distribution, check_generator, check_int, check_positive, check_tensor
 from torchcomm.comm import Channel, CommPolicy, PerfectChannel
-from torchcomm.update import _q_update
+from torchcomm.functional.update import q_update
 
 __all__ = ["BetaSchedule", "TeamState", "TeamResult", "init_team", "apply_delivery", "gradient_step", "run_team"]
 
@@ -53,10 +57,11 @@ class BetaSchedule:
             raise ValueError(f"gamma: expected a cooling factor in (0, 1], got {self.gamma}")
 
     def __call__(self, n: int, steps: int = 1, *, dtype=None, device=None) -> Tensor:
-        """Temperatures of iterations ``n .. n + steps - 1``: ``[steps]``."""
-        k = torch.arange(n, n + steps, dtype=torch.float64)
+        """Temperatures of iterations ``n .. n + steps - 1``: ``[steps]`` (computed in float64
+        on ``device``, then cast to ``dtype``)."""
+        k = torch.arange(n, n + steps, dtype=torch.float64, device=device)
         b = (self.beta0 * self.gamma ** k).clamp_min(self.beta_min)
-        return b.to(dtype=dtype or torch.get_default_dtype(), device=device)
+        return b.to(dtype=dtype or torch.get_default_dtype())
 
 
 class TeamState(NamedTuple):
@@ -79,9 +84,14 @@ class TeamResult(NamedTuple):
 
     @property
     def comm_rate(self) -> float:
-        """Delivered replies / (R (R - 1) iterations), averaged over trials."""
+        """Delivered replies / (R (R - 1) iterations), averaged over trials.
+
+        ``0.0`` when no message was possible (no iteration, no trial, or a single robot
+        ``R = 1``): nothing was sent.
+        """
         I, E, R, _ = self.delivered.shape
-        return float(self.delivered.sum()) / (E * R * (R - 1) * I) if I else 0.0
+        possible = E * R * (R - 1) * I
+        return float(self.delivered.sum()) / possible if possible else 0.0
 
 
 def _copy_ctx(c: Tensor) -> Tensor:
@@ -105,6 +115,9 @@ def init_team(q0: Tensor, policy: CommPolicy, own_ctx: Sequence[Tensor] = ()) ->
         raise ValueError(f"q0: expected shape [E, R, K], got {tuple(q0.shape)}")
     check_distribution("q0", q0)
     for k, c in enumerate(own_ctx):
+        check_tensor(f"own_ctx[{k}]", c, min_dim=2)
+        if c.device != q0.device:
+            raise ValueError(f"own_ctx[{k}]: expected device {q0.device} (that of q0), got {c.device}")
         if c.shape[:2] != q0.shape[:2]:
             raise ValueError(f"own_ctx[{k}]: expected leading dims [E, R] = {tuple(q0.shape[:2])}, got {tuple(c.shape)}")
     views = _copy_ctx(q0)
@@ -128,18 +141,34 @@ def apply_delivery(copies: Tensor, own: Tensor, delivered: Tensor) -> Tensor:
     return torch.where(take, fresh, copies)
 
 
+def _kernel(objective, name: str):
+    # The objective's unchecked kernel method (``kernel_<name>``; ``_<name>`` for objectives
+    # written against the older interface).
+    f = getattr(objective, f"kernel_{name}", None) or getattr(objective, f"_{name}", None)
+    if not callable(f):
+        raise ValueError(f"objective: expected an Objective (with kernel_{name}), got {type(objective).__name__}")
+    return f
+
+
 def gradient_step(objective, alpha: float) -> Callable:
     """The chain game's local planning step: ``q^i <- Q(q^i, E_i[f^i | x^i])`` under own view.
 
+    Args:
+        objective: the team objective (an :class:`~torchcomm.objectives.Objective`).
+        alpha: step size of ``Q`` (``> 0``).
+
     Returns:
-        ``local_step(n, state, beta) -> (q [E, R, K], own_ctx)`` for :func:`run_team`.
+        ``local_step(n, state, beta) -> (q [E, R, K], own_ctx)`` for :func:`run_team`
+        (unchecked: :func:`run_team` validated the state it is given).
     """
+    check_positive("alpha", alpha)
+    conditional = _kernel(objective, "conditional")
 
     def local_step(n: int, state: TeamState, beta: Tensor):
         R = state.q.shape[1]
         idx = torch.arange(R, device=state.q.device)
-        cond = objective._conditional(state.views, *state.copies)[:, idx, idx, :]  # [E, R, K]
-        return _q_update(state.q, cond, alpha, beta, None), state.own_ctx
+        cond = conditional(state.views, *state.copies)[:, idx, idx, :]  # [E, R, K]
+        return q_update(state.q, cond, alpha, beta, None), state.own_ctx
 
     return local_step
 
@@ -152,7 +181,7 @@ def run_team(
     iterations: int,
     local_step: Callable,
     beta_schedule: BetaSchedule,
-    horizon: int = 1,
+    horizon: int | None = None,
     channel: Channel | None = None,
     own_ctx: Sequence[Tensor] = (),
     generator: torch.Generator | None = None,
@@ -168,22 +197,59 @@ def run_team(
         iterations: number of iterations ``I >= 1``.
         local_step: ``(n, state, beta) -> (q, own_ctx)``: every robot's planning step
             (e.g. :func:`gradient_step`, or Dec-MCTS).
-        beta_schedule: temperature per iteration.
-        horizon: how many future temperatures the policy is given (its ``T``).
-        channel: delivery model (default perfect).
+        beta_schedule: ``beta_schedule(n, steps, dtype=, device=) -> [steps]`` temperatures
+            (e.g. :class:`BetaSchedule`).
+        horizon: how many future temperatures the policy is given (its ``T``, ``>= 1``);
+            default: ``policy.horizon`` when the policy has one, else 1. An explicit value
+            must be at least ``policy.horizon``.
+        channel: delivery model, a :class:`~torchcomm.comm.Channel` (default perfect; for a
+            channel by name use :func:`~torchcomm.comm.make_channel`).
         own_ctx: each robot's objective context (e.g. coverage ``[E, R, K, D]``).
-        generator: random generator for the policy and channel.
+        generator: random generator for the policy and channel (on ``q0``'s device).
         callback: called as ``callback(n, state, utility [E], requests, delivered)`` after
             each iteration (logging).
         progress: optional tqdm-like object with ``update(1)``.
 
     Returns:
         :class:`TeamResult`.
+
+    Raises:
+        ValueError: naming the argument, for any invalid input (checked once, before the
+            first iteration).
     """
     check_int("iterations", iterations, minimum=1)
-    channel = channel or PerfectChannel()
+    check_callable("local_step", local_step)
+    check_callable("beta_schedule", beta_schedule)
+    for name in ("init", "decide", "observe"):
+        if not callable(getattr(policy, name, None)):
+            raise ValueError(f"policy: expected a CommPolicy (with init/decide/observe), got {type(policy).__name__}")
+    policy_horizon = getattr(policy, "horizon", None)
+    if horizon is None:
+        horizon = 1 if policy_horizon is None else check_int("policy.horizon", policy_horizon, minimum=1)
+    else:
+        check_int("horizon", horizon, minimum=1)
+        if policy_horizon is not None and horizon < policy_horizon:
+            raise ValueError(f"horizon: expected at least the policy's horizon {policy_horizon}, got {horizon}")
+    if channel is None:
+        channel = PerfectChannel()
+    elif isinstance(channel, str):
+        raise ValueError(f"channel: expected a Channel, got the string {channel!r} "
+                         f"(build one by name with torchcomm.make_channel({channel!r}, ...))")
+    elif not callable(getattr(channel, "deliver", None)):
+        raise ValueError(f"channel: expected a Channel (with deliver), got {type(channel).__name__}")
+    if callback is not None:
+        check_callable("callback", callback)
+    if progress is not None and not callable(getattr(progress, "update", None)):
+        raise ValueError(f"progress: expected an object with update(n) (e.g. tqdm), got {type(progress).__name__}")
+    check_tensor("q0", q0, min_dim=3, floating=True)
+    check_generator("generator", generator, device=q0.device)
+    if not callable(getattr(objective, "check", None)):
+        raise ValueError(f"objective: expected an Objective, got {type(objective).__name__}")
+    expected_global = _kernel(objective, "expected_global")
     state = init_team(q0, policy, own_ctx)
     objective.check(q0, *own_ctx)
+    if callable(getattr(objective, "check_views", None)):
+        objective.check_views(state.views, *state.copies)
     utils, reqs, dels = [], [], []
     for n in range(iterations):
         betas = beta_schedule(n, horizon, dtype=q0.dtype, device=q0.device)
@@ -194,7 +260,7 @@ def run_team(
         copies = tuple(apply_delivery(c, o, delivered) for c, o in zip(state.copies, ctx))
         comm = policy.observe(state.comm, decision, delivered, views)
         state = TeamState(q, views, tuple(ctx), copies, comm)
-        u = objective._expected_global(q, *ctx)
+        u = expected_global(q, *ctx)
         utils.append(u)
         reqs.append(decision.requests)
         dels.append(delivered)

@@ -10,6 +10,10 @@ Eq. 2, for a distribution ``q`` over candidates with conditional expected utilit
 With ``u = (alpha / beta) c - alpha ln q`` this is the replicator form
 ``q' = q (1 + u - <u>_q)``, which is how it is computed (one log, two reductions).
 The bracket has zero mean under ``q``, so ``sum q' = 1`` before clamping.
+
+This module is the checked layer: each public function validates its input once and calls
+the unchecked kernel of :mod:`torchcomm.functional.update`, which loops (planners, the team
+runner) call directly.
 """
 
 from __future__ import annotations
@@ -19,19 +23,18 @@ from torch import Tensor
 
 from torchcomm._checks import (
     broadcast_shapes,
-    as_tensor,
     check_distribution,
     check_finite,
+    check_generator,
     check_positive,
     check_same_device,
     check_shape,
     check_tensor,
 )
+from torchcomm.functional import update as _F
+from torchcomm.functional.update import FLOOR
 
 __all__ = ["FLOOR", "entropy", "q_update", "noisy_q_update", "uniform"]
-
-#: Smallest probability a valid candidate keeps after an update (DESIGN §1.1 choice).
-FLOOR = 1e-12
 
 
 def entropy(q: Tensor) -> Tensor:
@@ -43,7 +46,8 @@ def entropy(q: Tensor) -> Tensor:
     Returns:
         ``[...]`` entropies (nats).
     """
-    return -torch.special.xlogy(q, q).sum(-1)
+    check_tensor("q", q, min_dim=1, floating=True)
+    return _F.entropy(q)
 
 
 def uniform(mask: Tensor, dtype: torch.dtype | None = None) -> Tensor:
@@ -56,34 +60,36 @@ def uniform(mask: Tensor, dtype: torch.dtype | None = None) -> Tensor:
     Returns:
         ``[..., K]`` with ``1 / (number valid)`` on valid entries and exactly 0 elsewhere.
     """
-    m = mask.to(dtype or torch.get_default_dtype())
-    return m / m.sum(-1, keepdim=True).clamp_min(1)
+    if not isinstance(mask, Tensor) or mask.dtype != torch.bool or mask.dim() < 1:
+        raise ValueError(f"mask: expected a bool tensor [..., K], got {getattr(mask, 'dtype', type(mask).__name__)}")
+    check_tensor("mask", mask)
+    if dtype is not None and not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        raise ValueError(f"dtype: expected a floating-point torch.dtype, got {dtype!r}")
+    return _F.uniform(mask, dtype)
 
 
-def _q_update(q: Tensor, cond: Tensor, alpha, beta, mask: Tensor | None) -> Tensor:
-    # Kernel: no checks. q, cond broadcastable [..., K]; alpha, beta broadcastable [...].
-    alpha = torch.as_tensor(alpha, dtype=q.dtype, device=q.device)
-    beta = torch.as_tensor(beta, dtype=q.dtype, device=q.device)
-    if alpha.dim():
-        alpha = alpha.unsqueeze(-1)
-    if beta.dim():
-        beta = beta.unsqueeze(-1)
-    logq = torch.log(q.clamp_min(FLOOR))
-    u = (alpha / beta) * cond - alpha * logq
-    if mask is not None:
-        u = u.masked_fill(~mask, 0.0)
-    mean_u = (q * u).sum(-1, keepdim=True)
-    new = q * (1.0 + u - mean_u)
-    new = new.clamp_min(FLOOR)
-    if mask is not None:
-        new = new.masked_fill(~mask, 0.0)
-    return new / new.sum(-1, keepdim=True)
+#: Kept for modules that imported the kernels under their old private names
+#: (``torchcomm.functional.update`` is the public home).
+_q_update = _F.q_update
+
+
+def _noisy_q_update_fused(q: Tensor, cond: Tensor, noise: Tensor, alpha: float, beta: float, noise_scale: float,
+                          mask: Tensor | None) -> Tensor:
+    # Old argument order of torchcomm.functional.noisy_q_update_nograd.
+    return _F.noisy_q_update_nograd(q, cond, alpha, beta, noise_scale, noise, mask)
+
+
+def _noisy_q_update(q, cond, alpha, beta, noise, mask):
+    # ``noise`` already scaled (old private helper).
+    return _F.q_update(q, cond + noise, alpha, beta, mask)
 
 
 def _check_update_args(q, cond, alpha, beta, mask, noise_scale=None):
     check_tensor("q", q, min_dim=1, floating=True)
     check_tensor("cond", cond, min_dim=1, floating=True)
     check_same_device(q=q, cond=cond, mask=mask)
+    if cond.dtype != q.dtype:
+        raise ValueError(f"cond: expected dtype {q.dtype} (that of q), got {cond.dtype}")
     if cond.shape[-1] != q.shape[-1]:
         raise ValueError(f"cond: expected last dim K={q.shape[-1]} (that of q), got shape {tuple(cond.shape)}")
     try:
@@ -134,26 +140,7 @@ def q_update(q: Tensor, cond: Tensor, alpha, beta, mask: Tensor | None = None) -
         tensor([0.5250, 0.4750])
     """
     _check_update_args(q, cond, alpha, beta, mask)
-    return _q_update(q, cond, alpha, beta, mask)
-
-
-def _noisy_q_update_fused(q: Tensor, cond: Tensor, noise: Tensor, alpha: float, beta: float, noise_scale: float,
-                          mask: Tensor | None) -> Tensor:
-    # Kernel for large particle sets: Eq. 2 with cond + noise_scale * noise, in-place on its
-    # own temporaries (about half the memory traffic of _q_update). alpha, beta: scalars.
-    k = alpha / beta
-    u = q.clamp_min(FLOOR).log_().mul_(-alpha)
-    u.add_(cond, alpha=k).add_(noise, alpha=k * noise_scale)
-    if mask is not None:
-        u.masked_fill_(~mask, 0.0)
-    u.sub_((q * u).sum(-1, keepdim=True)).add_(1.0).mul_(q).clamp_min_(FLOOR)
-    if mask is not None:
-        u.masked_fill_(~mask, 0.0)
-    return u.div_(u.sum(-1, keepdim=True))
-
-
-def _noisy_q_update(q, cond, alpha, beta, noise, mask):
-    return _q_update(q, cond + noise, alpha, beta, mask)
+    return _F.q_update(q, cond, alpha, beta, mask)
 
 
 def noisy_q_update(
@@ -182,19 +169,27 @@ def noisy_q_update(
         mask: optional ``bool [..., K]`` of valid candidates.
         noise: optional standard-normal draws of the broadcast shape of ``q`` and
             ``cond``; drawn with ``generator`` when omitted.
-        generator: random generator for the draws.
+        generator: random generator for the draws (a ``torch.Generator`` on ``q``'s device).
 
     Returns:
         ``[..., K]`` updated distributions.
     """
     _check_update_args(q, cond, alpha, beta, mask, noise_scale)
+    check_generator("generator", generator, device=q.device)
     shape = broadcast_shapes(q.shape, cond.shape)
     if noise is None:
-        noise = torch.randn(shape, generator=generator, dtype=q.dtype, device=q.device)
+        noise = _F.sample_noise(shape, q, generator=generator)
     else:
         check_tensor("noise", noise, floating=True)
+        check_same_device(q=q, noise=noise)
         if tuple(noise.shape) != tuple(shape):
             raise ValueError(f"noise: expected shape {tuple(shape)}, got {tuple(noise.shape)}")
         check_finite("noise", noise)
-    scale = as_tensor("noise_scale", noise_scale, like=q)
-    return _noisy_q_update(q, cond, alpha, beta, scale * noise, mask)
+    if isinstance(noise_scale, Tensor):
+        check_same_device(q=q, noise_scale=noise_scale)
+        try:
+            broadcast_shapes(q.shape[:-1], noise_scale.shape)
+        except RuntimeError:
+            raise ValueError(f"noise_scale: expected a shape broadcastable to {tuple(q.shape[:-1])}, "
+                             f"got {tuple(noise_scale.shape)}") from None
+    return _F.noisy_q_update(q, cond, alpha, beta, noise_scale, noise, mask)
