@@ -13,35 +13,42 @@ a list-valued field takes one value per point (``thetas=1e-4,1e-3``; the chain g
 takes ``theta``). Base config: defaults < --config FILE.json < --trials/--seed/--device <
 --set key=value. Each chunk of ``--chunk-trials`` trials gets seed ``seed + k * 1e6`` and
 is recorded atomically in ``OUT/chunks/``; merged numbers go to ``OUT/results.json`` and
-``OUT/results.csv``. Exit status: 0 done, 1 a chunk failed, 2 bad input (nothing written),
-130 interrupted (re-run to resume).
+``OUT/results.csv``. Exit status: 0 done, 1 a chunk failed, 2 bad input or a run folder
+that is not this sweep's (one line on stderr; nothing written), 130 interrupted (re-run to
+resume). ``--print-config`` prints the resolved base config.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 
 if __package__ in (None, ""):  # run as a file: make the repository importable without install
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import argparse  # noqa: E402
+import json  # noqa: E402
+
+from torchcomm.experiment import cli  # noqa: E402
 from torchcomm.experiment import config as C  # noqa: E402
 from torchcomm.experiment import sweep as S  # noqa: E402
+from torchcomm.experiment.errors import RunError  # noqa: E402
+
+PROG = "sweep.py"
+#: shortcut flag -> config key (every other key: --set KEY=VALUE)
+SHORTCUTS = {"trials": "trials", "seed": "seed", "device": "device"}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sweep.py", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+def build_parser():
+    p = cli.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0], allow_abbrev=False,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiment", choices=S.experiments(), help="the experiment to sweep")
     p.add_argument("--out", type=Path, default=None,
                    help="run folder (default runs/<experiment>_sweep_<sweep hash>: the same command resumes)")
     p.add_argument("--grid", action="append", default=[], metavar="KEY=VALUES",
                    help="a grid axis: KEY=a,b,c | KEY=start:stop[:step] | KEY=[json list]; repeatable")
-    p.add_argument("--config", type=Path, default=None, help="JSON base config (a run's config.json works)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a base config key (dotted for nested); repeatable")
+    cli.add_config_options(p, config_help="JSON base config (a run's config.json works)",
+                           set_help="override a base config key (dotted for nested); repeatable")
     p.add_argument("--trials", help="trials per grid point (shortcut for --set trials=N)")
     p.add_argument("--seed", help="base seed (shortcut for --set seed=N)")
     p.add_argument("--device", help="torch device of every chunk: cpu, cuda, cuda:N")
@@ -64,14 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve(args):
     """(experiment, base config, plan) from the parsed arguments; raises ConfigError / SweepError."""
     exp = S.get_experiment(args.experiment)
-    base = exp.config_cls()
-    if args.config is not None:
-        base = C.load_config(exp.config_cls, args.config)
     keys = set(C.flat_keys(exp.config_cls))
     if args.device is not None and "device" not in keys:
         raise C.ConfigError(f"--device: experiment {exp.name} has no device field")
-    shortcuts = [f"{k}={getattr(args, k)}" for k in ("trials", "seed", "device") if getattr(args, k) is not None]
-    base = C.apply_overrides(base, shortcuts + list(args.overrides))
+    base = cli.resolve_config(exp.config_cls, args, flags={k: v for k, v in SHORTCUTS.items() if v in keys})
     for name in ("chunk_trials", "threads", "ray_cpus"):
         v = getattr(args, name)
         if v is not None and v < 1:
@@ -86,26 +89,27 @@ def resolve(args):
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
+    args = build_parser().parse_args(argv)  # argparse errors: one line, exit 2
+    with cli.exit_on_error(PROG):
         exp, base, plan = resolve(args)
-    except (C.ConfigError, S.SweepError, OSError, json.JSONDecodeError) as e:
-        parser.error(str(e))  # exits with status 2
-    if args.dry_run:
-        print(plan.describe())
-        return 0
-    out = args.out or Path("runs") / f"{exp.name}_sweep_{plan.hash}"
+        if args.print_config:
+            print(json.dumps(C.to_dict(base), indent=2))
+            return 0
+        if args.dry_run:
+            print(plan.describe())
+            return 0
+        out = args.out or Path("runs") / f"{exp.name}_sweep_{plan.hash}"
+        cli.check_out(out)  # a file or an unwritable place: refused before anything starts
     log = False if args.quiet else None
     progress = False if (args.no_progress or args.quiet) else None
     try:
         res = S.run_sweep(plan, out, backend=args.backend, address=args.address, num_cpus=args.ray_cpus,
                           gpus_per_chunk=args.gpus_per_chunk, progress=progress, log=log)
-    except (C.ConfigError, S.SweepError) as e:
-        print(f"sweep.py: error: {e}", file=sys.stderr)
+    except (C.ConfigError, RunError) as e:
+        print(f"{PROG}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"sweep.py: interrupted; finished chunks are recorded in {out}/chunks; "
+        print(f"{PROG}: interrupted; finished chunks are recorded in {out}/chunks; "
               "run the same command again to resume", file=sys.stderr)
         return 130
     rows = res.summary_rows()

@@ -128,7 +128,8 @@ def test_run_name_and_hash():
     assert re.fullmatch(r"chain_game_R4A4_[0-9a-f]{8}_20260102-030405", name), name
     assert C.config_hash(cfg) == C.config_hash(ChainGameConfig())
     assert C.config_hash(cfg) != C.config_hash(dataclasses.replace(cfg, trials=3))
-    assert C.flat_keys(ChainGameConfig)[:3] == ["actions", "alpha", "beta.beta0"]
+    keys = C.flat_keys(ChainGameConfig)  # sorted, nested keys dotted, the section itself not a key
+    assert keys == sorted(keys) and {"alpha", "beta.beta0", "beta.gamma"} <= set(keys) and "beta" not in keys
 
 
 def test_writers_atomic(tmp_path):

@@ -1,21 +1,41 @@
-"""Experiment infrastructure: configs (dataclass <-> CLI <-> JSON), TensorBoard and results
-writers, and the experiments themselves (:mod:`torchcomm.experiment.chain_game`).
+"""Experiment infrastructure: configs (dataclass <-> CLI <-> JSON), the run-folder runtime,
+TensorBoard and results writers, the generic sweep, and the experiments themselves.
 
 DESIGN.md §4 layer 5; imports the library and ``sims``, never the other way round.
+
+Modules, one job each:
+
+- :mod:`~torchcomm.experiment.config` — config dataclasses <-> ``key=value`` overrides <-> JSON, hashes, run names.
+- :mod:`~torchcomm.experiment.cli` — the command line generated from a config dataclass; every error exit 2.
+- :mod:`~torchcomm.experiment.runtime` — :class:`RunFolder`: lock, ownership check, config first, results last; ``subseed``.
+- :mod:`~torchcomm.experiment.records` — checksummed checkpoint records and strict JSON reading.
+- :mod:`~torchcomm.experiment.errors` — the runtime's error types (all ``ValueError``).
+- :mod:`~torchcomm.experiment.devices` — ``check_device``.
+- :mod:`~torchcomm.experiment.logging` — atomic JSON / CSV / text / figure writers, TensorBoard helpers.
+- :mod:`~torchcomm.experiment.registry` — experiments by name (the sweep knows none).
+- :mod:`~torchcomm.experiment.plan`, :mod:`~torchcomm.experiment.stats`,
+  :mod:`~torchcomm.experiment.chunk_records`, :mod:`~torchcomm.experiment.backends`,
+  :mod:`~torchcomm.experiment.progress`, :mod:`~torchcomm.experiment.sweep` — the sweep:
+  plan, merge statistics, chunk records, local/Ray backends, progress, run and results.
+- :mod:`~torchcomm.experiment.chain_game`, :mod:`~torchcomm.experiment.info_gathering` — the
+  experiments (their sweep adapters: ``_chain_game_sweep``, ``_info_gathering_sweep``).
 """
 
 from torchcomm.experiment.config import (
     ConfigError,
     apply_overrides,
     config_hash,
+    format_value,
     from_dict,
     load_config,
     parse_assignments,
+    require,
     run_name,
     save_config,
     to_dict,
     to_overrides,
 )
+from torchcomm.experiment.errors import RecordError, RunError, RunFolderError, SweepError
 from torchcomm.experiment.logging import (
     flatten,
     log_curve,
@@ -23,29 +43,43 @@ from torchcomm.experiment.logging import (
     log_hparams,
     matrix_figure,
     open_writer,
+    read_results,
     write_csv,
+    write_figures,
     write_json,
     write_text,
 )
+from torchcomm.experiment.runtime import RunFolder, open_run, subseed
 
 __all__ = [
     "ConfigError",
+    "RecordError",
+    "RunError",
+    "RunFolder",
+    "RunFolderError",
+    "SweepError",
     "apply_overrides",
     "config_hash",
     "flatten",
+    "format_value",
     "from_dict",
     "load_config",
     "log_curve",
     "log_figure",
     "log_hparams",
     "matrix_figure",
+    "open_run",
     "open_writer",
     "parse_assignments",
+    "read_results",
+    "require",
     "run_name",
     "save_config",
+    "subseed",
     "to_dict",
     "to_overrides",
     "write_csv",
+    "write_figures",
     "write_json",
     "write_text",
 ]

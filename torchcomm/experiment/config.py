@@ -52,6 +52,8 @@ __all__ = [
     "run_name",
     "save_config",
     "load_config",
+    "require",
+    "format_value",
 ]
 
 
@@ -327,8 +329,15 @@ def save_config(cfg, path, **extra) -> Path:
 
 
 def load_config(cls, path):
-    """Read a config written by :func:`save_config` (or a bare config mapping)."""
-    data = json.loads(Path(path).read_text())
+    """Read a config written by :func:`save_config` (or a bare config mapping).
+
+    Raises:
+        ConfigError: the file is missing, unreadable or truncated (the message names it),
+            or its values do not fit ``cls``.
+    """
+    from torchcomm.experiment.records import read_json
+
+    data = read_json(path, what="config file", error=ConfigError)
     if isinstance(data, dict) and "config" in data and isinstance(data["config"], dict):
         data = data["config"]
     return from_dict(cls, data)

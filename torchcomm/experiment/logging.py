@@ -31,6 +31,8 @@ __all__ = [
     "write_text",
     "write_json",
     "write_csv",
+    "write_figures",
+    "read_results",
     "to_jsonable",
 ]
 
@@ -115,11 +117,18 @@ def write_json(path, obj: Any) -> Path:
 
 
 def read_results(path) -> Any:
-    """The JSON of ``results.json``: ``path`` is the file, or a run folder holding one."""
+    """The JSON of ``results.json``: ``path`` is the file, or a run folder holding one.
+
+    Raises:
+        torchcomm.experiment.errors.RecordError: (a ``ValueError``) the file is missing,
+            unreadable or truncated; the message names it.
+    """
+    from torchcomm.experiment.records import read_json
+
     path = Path(path)
     if path.is_dir():
         path = path / "results.json"
-    return json.loads(path.read_text())
+    return read_json(path, what="results file")
 
 
 def write_csv(path, rows: Sequence[Mapping], fieldnames: Sequence[str] | None = None) -> Path:
@@ -189,12 +198,14 @@ def log_hparams(writer, hparams: Mapping, metrics: Mapping[str, float], step: in
 
     flat = {k: _hparam_value(v) for k, v in flatten(hparams).items()}
     exp, ssi, sei = hparams_summary(flat, {k: float(v) for k, v in metrics.items()})
-    fw = writer._get_file_writer()
+    for k, v in metrics.items():
+        writer.add_scalar(k, float(v), step)
+    fw = writer.file_writer  # public attribute (no private TensorBoard API); None once the writer is closed
+    if fw is None:
+        raise ValueError("log_hparams: writer: expected an open SummaryWriter, got a closed one")
     fw.add_summary(exp)
     fw.add_summary(ssi)
     fw.add_summary(sei)
-    for k, v in metrics.items():
-        writer.add_scalar(k, float(v), step)
     return flat
 
 

@@ -1,0 +1,131 @@
+"""The experiment registry: how the sweep (and any generic runner) finds an experiment by
+name without importing any experiment itself.
+
+An experiment registers itself from its own module with
+``register(Experiment(name, ConfigClass, run, merge, ...))``. The built-in experiments are
+found by name through :data:`BUILTIN` (name -> the module that registers it), imported on
+first use. Today those modules are the adapters ``torchcomm.experiment._chain_game_sweep``
+and ``_info_gathering_sweep``; when the registration moves into the experiment's own
+package, only the module path in :data:`BUILTIN` changes.
+
+Example:
+    >>> "chain_game" in experiments()
+    True
+    >>> get_experiment("nope")
+    Traceback (most recent call last):
+    ...
+    torchcomm.experiment.errors.SweepError: unknown experiment 'nope' (known: chain_game, info_gathering)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from typing import Any, Callable, Mapping
+
+from torchcomm.experiment import config as _config
+from torchcomm.experiment.errors import SweepError
+
+__all__ = ["SEED_STRIDE", "BUILTIN", "Experiment", "register", "get_experiment", "experiments", "unregister"]
+
+#: Default seed step between the chunks of a point: the chain game uses seeds ``seed ..
+#: seed + 4`` inside one run, and grids over ``seed`` use small steps, so a large step keeps
+#: every chunk's generators apart from every other chunk's and point's.
+SEED_STRIDE = 1_000_000
+
+#: name -> module whose import registers that experiment (imported on first use).
+BUILTIN = {
+    "chain_game": "torchcomm.experiment._chain_game_sweep",
+    "info_gathering": "torchcomm.experiment._info_gathering_sweep",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """How a generic runner drives one experiment.
+
+    Attributes:
+        name: registry name (``chain_game``).
+        config_cls: the frozen config dataclass; needs integer ``seed`` and ``trials`` fields
+            (and a ``device`` field for ``--device``).
+        run: ``cfg -> results``; ``results.to_dict()`` must be JSON-able and deterministic
+            given ``cfg`` and the torch thread count (timing entries excepted).
+        merge: ``(chunk result dicts in chunk order, their trial counts, point config) ->
+            merged dict``; default :func:`torchcomm.experiment.stats.merge_stacked`.
+        aliases: grid keys that stand for config keys (``{"theta": "thetas"}``).
+        seed_stride: seed step between chunks of a point (``seeds="stride"``).
+        seeds: ``"stride"`` — chunk ``k`` runs ``seed + k * seed_stride`` (for experiments
+            that draw all trials from one generator); ``"trials"`` — chunk ``k`` runs
+            ``seed + (trials of the chunks before it)``, for experiments whose trial ``t``
+            is seeded ``seed + t`` (the chunks then hold exactly the big run's trials).
+        chunk_config: optional ``(point config, trials, seed, first trial) -> chunk config``
+            when more than ``trials`` and ``seed`` change (fields that index trials, like the
+            info-gathering ``example_trial``).
+        summary_rows: optional ``merged dict -> [flat dict]`` for ``results.csv``.
+        volatile: keys of a result dict that vary from run to run (wall times) and are left
+            out of ``SweepResults.numbers``.
+    """
+
+    name: str
+    config_cls: type
+    run: Callable[[Any], Any]
+    merge: Callable[[list, list, Any], dict] | None = None
+    aliases: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    seed_stride: int = SEED_STRIDE
+    seeds: str = "stride"
+    chunk_config: Callable[[Any, int, int, int], Any] | None = None
+    summary_rows: Callable[[dict], list] | None = None
+    volatile: tuple = ("timing", "environment")
+
+    def __post_init__(self):
+        keys = set(_config.flat_keys(self.config_cls))
+        if self.seeds not in ("stride", "trials"):
+            raise SweepError(f"experiment {self.name!r}: seeds: expected 'stride' or 'trials', got {self.seeds!r}")
+        missing = [k for k in ("seed", "trials") if k not in keys]
+        if missing:
+            raise SweepError(f"experiment {self.name!r}: config {self.config_cls.__name__} lacks the "
+                             f"fields {missing} a sweep splits trials by")
+
+
+_REGISTRY: dict = {}
+
+
+def register(experiment: Experiment, *, replace: bool = False) -> Experiment:
+    """Add an experiment to the registry; registering an equal experiment again is a no-op.
+
+    Raises:
+        SweepError: another experiment has that name (pass ``replace=True`` to overwrite).
+    """
+    if not isinstance(experiment, Experiment):
+        raise SweepError(f"register: expected an Experiment, got {type(experiment).__name__}")
+    old = _REGISTRY.get(experiment.name)
+    if old is not None and old != experiment and not replace:
+        raise SweepError(f"experiment {experiment.name!r} is already registered")
+    _REGISTRY[experiment.name] = experiment
+    return experiment
+
+
+def unregister(name: str) -> None:
+    """Remove ``name`` from the registry (a built-in comes back on its next use)."""
+    _REGISTRY.pop(name, None)
+
+
+def get_experiment(name: "str | Experiment") -> Experiment:
+    """The registered experiment ``name`` (built-ins are imported on first use)."""
+    if isinstance(name, Experiment):
+        return name
+    if name not in _REGISTRY and name in BUILTIN:
+        try:
+            importlib.import_module(BUILTIN[name])
+        except ImportError as e:
+            raise SweepError(f"experiment {name!r} is not available here: {e}") from None
+        if name not in _REGISTRY:
+            raise SweepError(f"experiment {name!r}: importing {BUILTIN[name]} did not register it")
+    if name not in _REGISTRY:
+        raise SweepError(f"unknown experiment {name!r} (known: {', '.join(experiments())})")
+    return _REGISTRY[name]
+
+
+def experiments() -> list:
+    """Names of the registered and built-in experiments, sorted."""
+    return sorted(set(_REGISTRY) | set(BUILTIN))

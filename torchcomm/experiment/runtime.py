@@ -1,0 +1,353 @@
+"""One run-folder runtime for every experiment: lock, ownership check, config first,
+checksummed checkpoints, results last; and the one seeding scheme.
+
+A run folder belongs to one experiment and one config. :class:`RunFolder` (or
+:func:`open_run`) enforces that:
+
+1. **Before anything is written** the folder is checked: a file, an unwritable place, a
+   non-empty folder that holds no ``config.json``, or a ``config.json`` of another
+   experiment or another config is refused with a
+   :class:`~torchcomm.experiment.errors.RunFolderError` (a ``ValueError``; the CLI layer
+   exits 2 with its message).
+2. A ``filelock`` lock (``<out>/.lock``, non-blocking) keeps a second process out; the
+   check is repeated under the lock.
+3. ``config.json`` is written first (``{"format", "experiment", "config_hash", "run_name",
+   "config"}``), a stale ``results.json`` of an earlier run of the same config is removed —
+   so a killed run never looks finished — and ``results.json`` is written last
+   (:meth:`RunFolder.write_results`), atomically.
+4. Checkpoints go to ``<out>/partial/<key>.json`` as :mod:`~torchcomm.experiment.records`
+   records (experiment, config hash and SHA-256 of the payload): an edited, truncated or
+   foreign one raises a :class:`~torchcomm.experiment.errors.RecordError` naming the file,
+   never merged.
+
+Seeds: every random stream of a run takes ``subseed(seed, stream)``, a hash of the base
+seed and the stream's name, so streams of neighbouring base seeds never coincide.
+
+Example:
+    >>> import dataclasses, tempfile, pathlib
+    >>> @dataclasses.dataclass(frozen=True)
+    ... class Toy:
+    ...     trials: int = 2
+    ...     seed: int = 0
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     with open_run(pathlib.Path(d) / "run", "toy", Toy()) as run:
+    ...         _ = run.write_record("part_0", {"sum": 1.5})
+    ...         _ = run.write_results({"sum": run.records()["part_0"]["sum"]})
+    ...     print(sorted(p.name for p in run.path.iterdir()))
+    ...     try:
+    ...         open_run(run.path, "toy", Toy(trials=3)).open()
+    ...     except RunFolderError as e:
+    ...         print(str(e).split(":")[0].replace(d, "D"))
+    ['.lock', 'config.json', 'partial', 'results.json']
+    --out D/run holds another config of toy (trials
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Iterable
+
+from torchcomm.experiment import config as _config
+from torchcomm.experiment import logging as _log
+from torchcomm.experiment import records as _records
+from torchcomm.experiment.errors import RecordError, RunError, RunFolderError
+
+__all__ = ["RUN_FORMAT", "CONFIG_FILE", "RESULTS_FILE", "LOCK_FILE", "PARTIAL_DIR", "RunError", "RunFolderError",
+           "RecordError", "subseed", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "open_run",
+           "read_run_config", "config_diff"]
+
+RUN_FORMAT = "torchcomm.run/1"
+CONFIG_FILE = "config.json"
+RESULTS_FILE = "results.json"
+LOCK_FILE = ".lock"
+PARTIAL_DIR = "partial"
+#: names inside a run folder that do not make it "non-empty" (the runtime's own)
+IGNORED = (LOCK_FILE, ".sweep.lock", ".ray")
+
+
+def subseed(seed: int, stream: str) -> int:
+    """The seed of one random stream of a run: a hash of the base seed and the stream's name.
+
+    Streams of runs with different base seeds never coincide (unlike ``seed + k``), and
+    adding a stream does not move the others. Identical to the former
+    ``torchcomm.experiment.chain_game.subseed``.
+
+    Args:
+        seed: the run's base seed.
+        stream: the stream's name (``"q0"``, ``"planned"``, ``"world/3"``).
+
+    Returns:
+        an int in ``[0, 2**63)`` (a valid ``torch.Generator.manual_seed``).
+
+    Example:
+        >>> subseed(0, "q0") == subseed(0, "q0") != subseed(1, "q0")
+        True
+        >>> 0 <= subseed(7, "planned") < 2**63
+        True
+    """
+    digest = hashlib.sha256(f"{seed}:{stream}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & (2**63 - 1)
+
+
+@contextlib.contextmanager
+def folder_lock(folder, *, name: str = LOCK_FILE, error: type = RunFolderError):
+    """Hold an exclusive ``filelock`` lock on ``folder/name`` (non-blocking) for the block.
+
+    Raises:
+        error: another process holds it (the message names the folder and the lock file).
+    """
+    import filelock
+
+    folder = Path(folder)
+    lock = filelock.FileLock(str(folder / name), timeout=0)
+    try:
+        lock.acquire()
+    except filelock.Timeout:
+        raise error(f"another process is running on {folder} (lock {folder / name}); wait for it or use "
+                    "another --out") from None
+    try:
+        yield lock
+    finally:
+        lock.release()  # a killed process releases it too (the OS drops its lock)
+
+
+def check_writable(path, *, flag: str = "--out", error: type = RunFolderError) -> Path:
+    """Refuse a run-folder path that is a file or cannot be written; leaves nothing behind.
+
+    The nearest existing folder on the path is probed by creating and removing a temporary
+    entry (permission bits alone do not tell, e.g. for root or read-only mounts).
+
+    Raises:
+        error: ``path`` (or a parent) is a file, or the folder cannot be created / written.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise error(f"{flag} {path} is a file, not a folder")
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise error(f"{flag} {path}: {probe} is a file, so the folder cannot be created")
+    try:
+        tmp = tempfile.mkdtemp(prefix=".tc-probe-", dir=probe)
+        os.rmdir(tmp)
+    except OSError as e:
+        what = "is not writable" if probe == path else f"cannot be created ({probe} is not writable)"
+        raise error(f"{flag} {path} {what}: {e.strerror or e}") from None
+    return path
+
+
+def config_diff(old: dict, new: dict, limit: int = 6) -> str:
+    """``"key: old -> new; ..."`` over the flattened dotted keys of two config dicts."""
+    ob, nb = _log.flatten(old or {}), _log.flatten(new or {})
+    parts = [f"{k}: {ob.get(k)!r} -> {nb.get(k)!r}" for k in sorted(set(ob) | set(nb)) if ob.get(k) != nb.get(k)]
+    more = f"; ... ({len(parts) - limit} more)" if len(parts) > limit else ""
+    return "; ".join(parts[:limit]) + more if parts else "the configs differ"
+
+
+def read_run_config(path, *, error: type = RunFolderError) -> dict:
+    """The parsed ``config.json`` of a run folder (or the file itself); errors name the file."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CONFIG_FILE
+    data = _records.read_json(path, what="config file", error=error)
+    if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
+        raise error(f"config file {path} holds no run config (expected an object with a 'config' mapping)")
+    return data
+
+
+def check_run_folder(path, experiment: str, config, *, flag: str = "--out", ignored: Iterable[str] = IGNORED) -> bool:
+    """Check, writing nothing, that ``path`` may hold a run of ``experiment`` with ``config``.
+
+    Returns:
+        ``True`` if the folder is new or empty, ``False`` if it holds this very run (resume).
+
+    Raises:
+        RunFolderError: a file, unwritable, non-empty without ``config.json``, or a
+            ``config.json`` of another experiment or another config (message with the diff).
+    """
+    path = Path(path)
+    check_writable(path, flag=flag)
+    manifest = path / CONFIG_FILE
+    if manifest.exists():
+        old = read_run_config(manifest)
+        if old.get("experiment") != experiment:
+            raise RunFolderError(f"{flag} {path} holds a run of {old.get('experiment')!r}, not {experiment!r} "
+                                 f"({manifest}); use another {flag}; nothing was written")
+        want = _records.normalize(_config.to_dict(config))
+        if old["config"] != want:
+            raise RunFolderError(f"{flag} {path} holds another config of {experiment} ({config_diff(old['config'], want)}); "
+                                 f"use another {flag}, or delete the folder to start over; nothing was written")
+        return False
+    if path.exists():
+        other = sorted(p.name for p in path.iterdir() if p.name not in tuple(ignored))
+        if other:
+            raise RunFolderError(f"{flag} {path} is not empty and holds no {CONFIG_FILE} (found {', '.join(other[:5])}"
+                                 f"{', ...' if len(other) > 5 else ''}); use a new or empty folder; nothing was written")
+    return True
+
+
+class RunFolder:
+    """The run folder of one experiment and one config (see the module docstring).
+
+    Args:
+        path: the folder (created on :meth:`open`).
+        experiment: the experiment's name (``"chain_game"``).
+        config: the run's config dataclass instance.
+        run_name: written into ``config.json`` (default ``<experiment>_<config hash>``).
+        flag: how messages name the folder (``"--out"``).
+        keep_results: keep an existing ``results.json`` on open (default: remove it, so
+            the folder looks unfinished until :meth:`write_results`).
+
+    Use as a context manager (``with RunFolder(...) as run:``) or :meth:`open` /
+    :meth:`close`. ``run.new`` tells whether the folder was new (else a resume).
+    """
+
+    def __init__(self, path, experiment: str, config, *, run_name: str | None = None, flag: str = "--out",
+                 keep_results: bool = False):
+        if not isinstance(experiment, str) or not experiment:
+            raise RunError(f"experiment: expected a non-empty name, got {experiment!r}")
+        self.path = Path(path)
+        self.experiment = experiment
+        self.config = config
+        self.config_hash = _config.config_hash(config, 16)
+        self.run_name = run_name or f"{experiment}_{self.config_hash[:8]}"
+        self.flag = flag
+        self.keep_results = keep_results
+        self.new: bool | None = None
+        self._lock = None
+
+    # -- lifecycle
+
+    def check(self) -> bool:
+        """:func:`check_run_folder` for this run (writes nothing)."""
+        return check_run_folder(self.path, self.experiment, self.config, flag=self.flag)
+
+    def open(self) -> "RunFolder":
+        """Check, create, lock, check again, write ``config.json`` (new folder) and remove a
+        stale ``results.json``. Idempotent while open."""
+        if self._lock is not None:
+            return self
+        self.check()
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise RunFolderError(f"{self.flag} {self.path} cannot be created: {e.strerror or e}") from None
+        stack = contextlib.ExitStack()
+        stack.enter_context(folder_lock(self.path))
+        try:
+            self.new = self.check()
+            if self.new:
+                _log.write_json(self.path / CONFIG_FILE, {
+                    "format": RUN_FORMAT, "experiment": self.experiment, "config_hash": self.config_hash,
+                    "run_name": self.run_name, "config": _config.to_dict(self.config)})
+            elif not self.keep_results:
+                (self.path / RESULTS_FILE).unlink(missing_ok=True)
+            _records.remove_leftovers(self.path)
+        except BaseException:
+            stack.close()
+            raise
+        self._lock = stack
+        return self
+
+    def close(self) -> None:
+        """Release the lock."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def __enter__(self) -> "RunFolder":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _need_open(self):
+        if self._lock is None:
+            raise RunError(f"run folder {self.path} is not open (use `with RunFolder(...)` or .open())")
+
+    # -- checkpoints
+
+    @property
+    def partial(self) -> Path:
+        """``<path>/partial``: the checkpoint records."""
+        return self.path / PARTIAL_DIR
+
+    def record_path(self, key: str) -> Path:
+        if not isinstance(key, str) or not key or "/" in key or key.startswith("."):
+            raise RunError(f"record key: expected a file-name stem, got {key!r}")
+        return self.partial / f"{key}.json"
+
+    def write_record(self, key: str, payload: Any, **meta) -> Path:
+        """Checkpoint ``payload`` as ``partial/<key>.json`` (atomic, checksummed)."""
+        self._need_open()
+        return _records.write_record(self.record_path(key), payload, experiment=self.experiment,
+                                     config_hash=self.config_hash, key=key, **meta)
+
+    def read_record(self, key: str) -> Any:
+        """The checked payload of ``partial/<key>.json``, or ``None`` if there is none.
+
+        Raises:
+            RecordError: the file is truncated, edited or of another experiment / config.
+        """
+        path = self.record_path(key)
+        if not path.exists():
+            return None
+        return _records.read_record(path, experiment=self.experiment, config_hash=self.config_hash, key=key)
+
+    def records(self) -> dict:
+        """Every checkpoint as ``{key: payload}`` (sorted by key), each checked; leftovers of
+        killed writes are removed.
+
+        Raises:
+            RecordError: any record (or any other file in ``partial/``) that does not check.
+        """
+        _records.remove_leftovers(self.partial)
+        out = {}
+        if self.partial.is_dir():
+            for p in sorted(self.partial.iterdir()):
+                if p.suffix != ".json":
+                    raise RecordError(f"{p} is not a checkpoint record of this run; remove it or use another "
+                                      f"{self.flag}")
+                out[p.stem] = _records.read_record(p, experiment=self.experiment, config_hash=self.config_hash,
+                                                   key=p.stem)
+        return out
+
+    # -- outputs
+
+    def file(self, name: str) -> Path:
+        """``<path>/<name>`` (for the experiment's own writers: figures, TensorBoard)."""
+        return self.path / name
+
+    def write_json(self, name: str, obj: Any) -> Path:
+        self._need_open()
+        return _log.write_json(self.path / name, obj)
+
+    def write_text(self, name: str, text: str) -> Path:
+        self._need_open()
+        return _log.write_text(self.path / name, text)
+
+    def write_csv(self, name: str, rows) -> Path:
+        self._need_open()
+        return _log.write_csv(self.path / name, rows)
+
+    def write_results(self, obj: Any, name: str = RESULTS_FILE) -> Path:
+        """Write the results file — call it last: its presence marks the run finished."""
+        self._need_open()
+        return _log.write_json(self.path / name, obj)
+
+    @property
+    def finished(self) -> bool:
+        """Whether ``results.json`` exists."""
+        return (self.path / RESULTS_FILE).exists()
+
+
+def open_run(path, experiment: str, config, **kwargs) -> RunFolder:
+    """A :class:`RunFolder` (not yet open; use it in a ``with`` statement)."""
+    return RunFolder(path, experiment, config, **kwargs)
