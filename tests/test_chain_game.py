@@ -199,3 +199,42 @@ def test_runs_on_cuda(tmp_path):
     for r in res.sweep:
         assert all(r.requests[i][j] == 0.0 for i in range(R) for j in range(R) if abs(i - j) > 1)
     assert res.row(policy="all-to-all").comm_rate == 1.0
+
+
+# ----------------------------------------------------------------------------- sigma calibration (issue #9)
+
+
+def test_default_results_have_no_calibration_and_measuring_changes_nothing(run, tmp_path):
+    out, res = run
+    assert res.sigma_calibration is None
+    assert "sigma_calibration" not in json.loads((out / "results.json").read_text())
+    meas = run_chain_game(ChainGameConfig(calibration=True, **TINY), out=tmp_path / "m", progress=False)
+    assert meas.rows == res.rows  # the measuring wrapper changes no decision and no random draw
+    sc = meas.sigma_calibration
+    assert sc["planner"] == "today (particles)" and sc["theta"] == 1e-3
+    assert set(sc["rows"]) == {"planned_theta=0", "planned_theta=0.001", "planned_theta=0.1"}
+    for key in ("z_std", "coverage_1sigma", "n", "by_tau", "share_sigma0_e_nonzero"):
+        assert key in sc, key
+    # every delivered reply but the last iteration's is measured (perfect channel: requests)
+    row = meas.row(theta=1e-3)
+    delivered_but_last = sum(row.requests_per_iteration[:-1]) * TINY["trials"]
+    assert sc["rows"][row.name]["n"] == round(delivered_but_last)
+    assert sum(b["n"] for b in sc["by_tau"]) == sc["n"]
+    loaded = ChainGameResults.load(tmp_path / "m")
+    assert loaded == meas and (tmp_path / "m" / "calibration.png").is_file()
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(tmp_path / "m" / "tb" / "planned_theta=0.001"), size_guidance={"scalars": 0})
+    ea.Reload()
+    assert ea.Scalars("calibration/n")[0].value == sc["rows"]["planned_theta=0.001"]["n"]
+    assert "calibration/coverage_1sigma_by_tau" in ea.Tags()["scalars"]
+
+
+def test_calibrated_planner_runs_and_keeps_non_neighbours_silent(tmp_path):
+    res = run_chain_game(ChainGameConfig(calibrated=True, **TINY), progress=False)
+    R = res.config.robots
+    assert res.sigma_calibration["planner"] == "calibrated" and res.sigma_calibration["n"] > 0
+    for r in res.sweep:
+        assert all(r.requests[i][j] == 0.0 for i in range(R) for j in range(R) if abs(i - j) > 1), r.name
+    with pytest.raises(ValueError, match="belief"):
+        ChainGameConfig(calibrated=True, belief="gaussian")

@@ -21,6 +21,15 @@ Choices (config fields, written with every run):
   reference's name its policy — so adding or removing a reference does not change the other
   rows, and runs with neighbouring base seeds (a sweep's ``--grid seed=0:8``) share no stream.
 - Channel perfect (every request answered), so request counts equal delivered counts.
+- ``belief = "particles"`` (today's particle table); another value (e.g. ``"gaussian"``) is
+  passed to the planner as ``belief=`` and only then.
+- ``calibration = False``: with ``True`` the planned policy is wrapped in
+  :class:`torchcomm.staleness.MeasuredPolicy` (no decision changes) and ``results.json`` gains
+  ``sigma_calibration`` (``z = e / σ`` at every delivered reply, per θ and per staleness τ).
+- ``calibrated = False``: with ``True`` the θ sweep runs
+  :class:`torchcomm.staleness.CalibratedPlanner` (issue #9: noise scale fitted online per pair;
+  the chain game has no candidate sets, so no change model and no prior apply) and is always
+  measured.
 
 Measured per θ and per reference policy (:class:`PolicyResult`): ``E_q[g]`` per iteration
 (mean and sample std over trials), the communication rate ``delivered / (R (R-1) I)``
@@ -68,6 +77,7 @@ __all__ = [
     "plot_utility",
     "plot_requests",
     "plot_requests_per_iteration",
+    "plot_calibration",
     "requests_markdown",
     "claims",
     "check_device",
@@ -112,6 +122,9 @@ class ChainGameConfig:
         channel_loss: loss probability of the Bernoulli channel.
         report_theta: the θ whose request matrix heads ``requests.md`` / ``requests.png``
             (the nearest swept θ is used).
+        belief: ``"particles"`` (today's) or another belief of the planner (passed as ``belief=``).
+        calibration: measure the calibration of σ (``sigma_calibration`` in results.json).
+        calibrated: run :class:`torchcomm.staleness.CalibratedPlanner` instead of today's planner.
         device: torch device of the batch (``"cpu"``, ``"cuda"``).
         dtype: ``"float32"`` or ``"float64"``.
     """
@@ -133,6 +146,9 @@ class ChainGameConfig:
     channel: str = "perfect"
     channel_loss: float = 0.0
     report_theta: float = 1e-3
+    belief: str = "particles"
+    calibration: bool = False
+    calibrated: bool = False
     device: str = "cpu"
     dtype: str = "float64"  # theta = 0 means "any sigma > 0": float64 keeps sigma ~1e-12 near convergence
 
@@ -162,6 +178,9 @@ class ChainGameConfig:
         _require(self.channel in CHANNELS, f"channel: expected one of {CHANNELS}, got {self.channel!r}")
         _require(0 <= self.channel_loss <= 1, f"channel_loss: expected a probability in [0, 1], got {self.channel_loss!r}")
         _require(self.report_theta >= 0, f"report_theta: expected >= 0, got {self.report_theta!r}")
+        _require(isinstance(self.belief, str) and self.belief, f"belief: expected a belief name, got {self.belief!r}")
+        _require(not (self.calibrated and self.belief != "particles"),
+                 f"belief: the calibrated planner uses the particle table, got belief={self.belief!r} with calibrated=True")
         _require(self.dtype in DTYPES, f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
         _require(isinstance(self.device, str) and self.device, f"device: expected a device string, got {self.device!r}")
 
@@ -226,6 +245,9 @@ class ChainGameResults:
     environment: dict  # torch version, device, threads, cpu count, platform
 
     experiment: str = EXPERIMENT
+    #: calibration of σ (``config.calibration`` or ``config.calibrated``): the report θ's
+    #: summary (``z_std``, ``coverage_1sigma``, ``n``, ``by_tau``, ...) plus ``rows`` per θ; else None
+    sigma_calibration: dict | None = None
 
     def row(self, theta: float | None = None, policy: str | None = None) -> PolicyResult:
         """The row of θ (planned) or of a reference ``policy``."""
@@ -261,7 +283,7 @@ class ChainGameResults:
         return best if dist(best) < math.inf else sweep[0]
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "experiment": self.experiment,
             "run_name": self.run_name,
             "config": _config.to_dict(self.config),
@@ -269,6 +291,9 @@ class ChainGameResults:
             "environment": self.environment,
             "results": [dataclasses.asdict(r) for r in self.rows],
         }
+        if self.sigma_calibration is not None:  # absent by default: results.json as before
+            d["sigma_calibration"] = self.sigma_calibration
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ChainGameResults":
@@ -279,6 +304,7 @@ class ChainGameResults:
             timing=d["timing"],
             environment=d["environment"],
             experiment=d.get("experiment", EXPERIMENT),
+            sigma_calibration=d.get("sigma_calibration"),
         )
 
     @classmethod
@@ -356,6 +382,40 @@ def _rows_from(name, policy, theta, utility, requests, delivered, confidence, R)
     )
 
 
+def _planned_policy(cfg: ChainGameConfig, objective, theta):
+    """The sweep's policy: today's planner (measured if ``cfg.calibration``) or the calibrated one."""
+    from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy
+
+    if cfg.calibrated:
+        return CalibratedPlanner(objective, cfg.horizon, theta, num_particles=cfg.particles, alpha=cfg.alpha,
+                                 noise_scale=cfg.noise_scale)
+    kw = dict(objective=objective, horizon=cfg.horizon, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
+              noise_scale=cfg.noise_scale)
+    if cfg.belief != "particles":
+        kw["belief"] = cfg.belief
+    policy = make_policy("planned", **kw)
+    return MeasuredPolicy(policy, objective, cfg.alpha) if cfg.calibration else policy
+
+
+def _calibration(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict:
+    """``sigma_calibration``: per θ row (trials ``k*n .. (k+1)*n - 1`` of the batch) and the report θ's."""
+    from torchcomm.staleness import calibration_summary
+
+    G = len(rows)
+    per = {}
+    for k, r in enumerate(rows):
+        sel = torch.zeros(G * n, 1, 1, dtype=torch.bool)
+        sel[k * n:(k + 1) * n] = True
+        per[r.name] = calibration_summary(stats, select=sel.to(stats.n.device))
+    nearest = min(rows, key=lambda r: abs(math.log(r.theta) - math.log(cfg.report_theta))
+                  if r.theta > 0 and cfg.report_theta > 0 else (0.0 if r.theta == cfg.report_theta else math.inf))
+    planner = "calibrated" if cfg.calibrated else f"today ({cfg.belief})"
+    return {"planner": planner, "theta": nearest.theta, **per[nearest.name], "rows": per,
+            "definition": "e = E_i[f^i | fresh q^j] - E_i[f^i | i's noiseless one-step prediction of q^j]; "
+                          "z = e / sigma[i, j, t=1, tau=1] of the table decided the step the reply was requested; "
+                          "tau = iterations since the copy in use was fresh"}
+
+
 def _environment(cfg: ChainGameConfig) -> dict:
     return {"torch": torch.__version__, "device": cfg.device, "threads": torch.get_num_threads(),
             "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
@@ -397,12 +457,12 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
     runs = (1 if cfg.thetas else 0) + len(cfg.references)
     bar, owned = _progress(progress, total=I * runs)
     rows, timing = [], {"sweep_s": None, "sweep_iteration_s": [], "references_s": {}}
+    calib = None
     try:
         if cfg.thetas:
             G = len(cfg.thetas)
             theta = torch.tensor(cfg.thetas, dtype=dtype, device=device).repeat_interleave(n).view(G * n, 1, 1)
-            policy = make_policy("planned", objective=objective, horizon=cfg.horizon, theta=theta,
-                                 num_particles=cfg.particles, alpha=cfg.alpha, noise_scale=cfg.noise_scale)
+            policy = _planned_policy(cfg, objective, theta)
             stamps, conf = [time.perf_counter()], []
 
             def tick(n, state, *_):
@@ -423,6 +483,8 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
             for k, t in enumerate(cfg.thetas):
                 rows.append(_rows_from(f"planned_theta={_theta_label(t)}", "planned", float(t),
                                        u[:, k], rq[:, k], dl[:, k], cf[:, k], R))
+            if hasattr(policy, "stats"):
+                calib = _calibration(cfg, policy.stats(res.final.comm), rows[-G:], n)
         for ref in cfg.references:
             kw = {"p": cfg.random_p} if ref == "random" else {}
             policy = make_policy(ref, **kw)
@@ -444,7 +506,7 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
     for r in rows:
         if base is not None and base.comm_rate > 0:
             r.comm_rate_rel_theta0 = r.comm_rate / base.comm_rate
-    results = ChainGameResults(name, cfg, rows, timing, _environment(cfg))
+    results = ChainGameResults(name, cfg, rows, timing, _environment(cfg), sigma_calibration=calib)
     if out is not None:
         write_outputs(results, out)
     return results
@@ -589,6 +651,38 @@ def plot_requests(results: ChainGameResults, row: PolicyResult | None = None):
     return _log.matrix_figure(row.requests, title=f"requests per trial, {_label(row)}")
 
 
+def plot_calibration(summaries: dict, *, title: str = ""):
+    """Calibration by staleness τ: std of ``z = e / σ`` and the share ``|e| <= σ``, one line per
+    summary (``{label: calibration_summary(...)}``), with the target bands of issue #9: a ``Figure``."""
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4), dpi=100)
+    a1, a2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    for k, (label, sm) in enumerate(summaries.items()):
+        color = colormaps["viridis"](k / max(1, len(summaries) - 1) * 0.9)
+        bt = [b for b in sm["by_tau"] if b["n"] > 0]
+        zs = [(b["tau"], b["z_std"]) for b in bt if b["z_std"] is not None]
+        if zs:
+            a1.plot(*zip(*zs), marker="o", color=color, label=f"{label} (all: {sm['z_std']:.2f})" if sm["z_std"] else label)
+        a2.plot([b["tau"] for b in bt], [b["coverage_1sigma"] for b in bt], marker="o", color=color,
+                label=f"{label} (all: {sm['coverage_1sigma']:.2f})")
+    a1.axhspan(0.8, 1.25, color="tab:green", alpha=0.15)
+    a2.axhspan(0.6, 0.76, color="tab:green", alpha=0.15)
+    a1.set_yscale("log")
+    a1.set_xlabel("staleness τ of the reply (iterations)")
+    a1.set_ylabel("std of z = e / σ (σ > 0)")
+    a2.set_xlabel("staleness τ of the reply (iterations)")
+    a2.set_ylabel("share of replies with |e| ≤ σ")
+    a2.set_ylim(0, 1)
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=6)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def plot_requests_per_iteration(results: ChainGameResults):
     """Mean requests per trial at each iteration, per θ: a ``Figure``."""
     from matplotlib import colormaps
@@ -654,6 +748,11 @@ def write_outputs(results: ChainGameResults, out, *, tensorboard: bool = True, f
     if figures or tensorboard:
         figs = {"utility": plot_utility(results), "requests": plot_requests(results),
                 "requests_per_iteration": plot_requests_per_iteration(results)}
+        if results.sigma_calibration is not None:
+            sc = results.sigma_calibration
+            figs["calibration"] = plot_calibration(
+                {name: v for name, v in sc["rows"].items() if v["n"] > 0},
+                title=f"Chain game, {sc['planner']}: z = e / σ at delivered replies")
     if figures:
         _log.write_figures(out, figs)
     if tensorboard:
@@ -683,6 +782,15 @@ def _write_tensorboard(results: ChainGameResults, logdir: Path, figs: dict) -> N
                 w.add_scalar("time/run_s", run_s, 0)
             fig = _log.matrix_figure(r.requests, title=f"requests per trial, {_label(r)}")
             _log.log_figure(w, "requests/matrix", fig)
+            sc = (results.sigma_calibration or {}).get("rows", {}).get(r.name)
+            if sc is not None:
+                for key in ("z_std", "z_rms", "coverage_1sigma", "share_sigma0_e_nonzero", "n"):
+                    if sc.get(key) is not None:
+                        w.add_scalar(f"calibration/{key}", sc[key], 0)
+                for b in sc["by_tau"]:
+                    if b["z_std"] is not None:
+                        w.add_scalar("calibration/z_std_by_tau", b["z_std"], b["tau"])
+                    w.add_scalar("calibration/coverage_1sigma_by_tau", b["coverage_1sigma"], b["tau"])
             metrics = {"utility/final": r.utility_final, "utility/auc": r.utility_auc, "comm/rate_overall": r.comm_rate}
             if r.comm_rate_rel_theta0 is not None:
                 metrics["comm/rate_rel_theta0"] = r.comm_rate_rel_theta0
