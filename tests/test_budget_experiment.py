@@ -1,0 +1,252 @@
+"""Smoke tests of the bandwidth-budget experiment (torchcomm.experiment.budget, scripts/budget.py)
+and of the budget policies and channels (torchcomm.budgeted)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchcomm.budgeted import (
+    BroadcastChannel,
+    BudgetedPlanner,
+    RandomBudget,
+    RoundRobin,
+    TopSigma,
+    make_budget_channel,
+    make_budget_policy,
+    messages,
+    step_budgets,
+)
+from torchcomm.experiment import logging as L
+from torchcomm.experiment.budget import (
+    BudgetConfig,
+    BudgetResults,
+    ChainBudgetConfig,
+    GapConfig,
+    InfoBudgetConfig,
+    paired,
+    run_budget,
+)
+from torchcomm.experiment.config import ConfigError
+from torchcomm.objectives import Chain
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --------------------------------------------------------------------------- budgets and policies
+
+
+def test_step_budgets_alternate_and_sum():
+    for b in (0.0, 0.25, 0.5, 1.0, 1.1, 1.5, 2.0, 2.5, 3.0):
+        per = step_budgets(torch.tensor(b, dtype=torch.float64), torch.tensor(0), 40)
+        assert torch.equal(per, step_budgets(torch.tensor(b, dtype=torch.float32), torch.tensor(0), 40))
+        assert per.sum().item() == math.ceil(40 * b - 1e-9), b
+        assert (per >= 0).all() and (per.max() - per.min()) <= 1
+        # each prefix allows ceil(N b) requests (N = 1..40)
+        assert all(int(per[:N].sum()) == math.ceil(N * b - 1e-9) for N in range(1, 41))
+    assert step_budgets(torch.tensor(1.5), torch.tensor(0), 4).tolist() == [2, 1, 2, 1]
+    assert step_budgets(torch.tensor(1.5), torch.tensor(1), 3).tolist() == [1, 2, 1]
+
+
+def _views(E=3, R=4, K=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    q = torch.rand(E, R, K, generator=g, dtype=torch.float64)
+    q = q / q.sum(-1, keepdim=True)
+    return q.unsqueeze(1).expand(E, R, R, K).clone()
+
+
+@pytest.mark.parametrize("name", ["budgeted", "top-b", "random-b", "round-robin"])
+@pytest.mark.parametrize("b", [0.5, 1.0, 2.0])
+def test_policies_respect_budget(name, b):
+    R = 4
+    kw = {"budget": b}
+    if name in ("budgeted", "top-b"):
+        kw.update(objective=Chain(R, 4), num_particles=6, alpha=0.5, noise_scale=0.1)
+    if name == "budgeted":
+        kw["horizon"] = 3
+    pol = make_budget_policy(name, **kw)
+    views = _views(R=R)
+    st = pol.init(views)
+    g = torch.Generator().manual_seed(1)
+    for n in range(6):
+        d = pol.decide(st, views, betas=torch.full((3,), 0.5, dtype=torch.float64), generator=g)
+        allowed = step_budgets(torch.tensor(b), torch.tensor(n), 1)[0]
+        assert d.requests.shape == (3, R, R)
+        assert not d.requests.diagonal(dim1=-2, dim2=-1).any()
+        assert (d.requests.sum(-1) <= allowed).all()
+        if name in ("random-b", "round-robin"):  # always spend the budget
+            assert (d.requests.sum(-1) == min(int(allowed), R - 1)).all()
+        st = pol.observe(st, d, d.requests, views)
+    assert int(st.n) == 6
+
+
+def test_round_robin_cycles_over_teammates():
+    R = 4
+    pol = RoundRobin(1)
+    views = _views(E=1, R=R)
+    st = pol.init(views)
+    asked = []
+    for _ in range(2 * (R - 1)):
+        d = pol.decide(st, views)
+        asked.append(d.requests[0].int().argmax(-1).tolist())
+        st = pol.observe(st, d, d.requests, views)
+    for i in range(R):
+        seq = [a[i] for a in asked]
+        assert seq[: R - 1] == [(i + 1 + k) % R for k in range(R - 1)] and seq[R - 1:] == seq[: R - 1]
+
+
+def test_budgeted_chain_never_asks_non_neighbours():
+    """σ of non-neighbours is exactly 0 in the chain: budgeted and top-b never ask them."""
+    R = 5
+    obj = Chain(R, 4)
+    views = _views(E=2, R=R, K=4)
+    for pol in (BudgetedPlanner(obj, 3, 2, num_particles=8), TopSigma(obj, 2, num_particles=8)):
+        st = pol.init(views)
+        g = torch.Generator().manual_seed(3)
+        for _ in range(4):
+            d = pol.decide(st, views, betas=0.5, generator=g)
+            i, j = torch.meshgrid(torch.arange(R), torch.arange(R), indexing="ij")
+            assert not d.requests[:, (i - j).abs() > 1].any()
+            st = pol.observe(st, d, torch.zeros_like(d.requests), views)
+
+
+def test_budgeted_matches_kernel_on_its_tables():
+    from torchcomm.schedule import plan_budget
+
+    R, obj = 4, Chain(4, 4)
+    pol = BudgetedPlanner(obj, 3, 1.0, num_particles=8)
+    views = _views(E=2, R=R)
+    st = pol.init(views)
+    d = pol.decide(st, views, betas=0.5, generator=torch.Generator().manual_seed(0))
+    for e in range(2):
+        for i in range(R):
+            others = [j for j in range(R) if j != i]
+            out = plan_budget(d.inner.sigma[e, i, others], 1)
+            assert torch.equal(d.schedule[e, i, others], out.requests)
+            assert not d.schedule[e, i, i].any()
+
+
+def test_first_contact_within_budget():
+    R, obj = 4, Chain(4, 4)
+    views = _views(E=1, R=R)
+    pol = BudgetedPlanner(obj, 2, 1, num_particles=4, first_contact=True)
+    st = pol.init(views)
+    d = pol.decide(st, views, betas=0.5, generator=torch.Generator().manual_seed(0))
+    assert (d.requests.sum(-1) == 1).all()  # everyone unheard: one (the budget) each
+    # robot 0 has heard from everyone: no unheard bonus for it
+    st = st._replace(heard=torch.ones(1, R, R, dtype=torch.bool))
+    d2 = pol.decide(st, views, betas=0.5, generator=torch.Generator().manual_seed(0))
+    assert (d2.requests.sum(-1) <= 1).all()
+
+
+def test_bad_budget_policy_args():
+    with pytest.raises(ValueError, match="budget"):
+        RandomBudget(-1)
+    with pytest.raises(ValueError, match="budget"):
+        RandomBudget(float("inf"))
+    with pytest.raises(ValueError, match="name"):
+        make_budget_policy("top-k", budget=1)
+    with pytest.raises(ValueError, match="policy"):
+        make_budget_policy("random-b", budget=1, horizon=3)
+    with pytest.raises(ValueError, match="budget"):
+        RandomBudget(torch.ones(5)).init(_views(E=3, R=4))
+
+
+# --------------------------------------------------------------------------- channels
+
+
+def test_broadcast_channel_and_messages():
+    req = torch.zeros(1, 3, 3, dtype=torch.bool)
+    req[0, 0, 2] = req[0, 1, 2] = req[0, 2, 0] = True  # robot 2 asked twice, robot 0 once
+    d = BroadcastChannel().deliver(req)
+    assert torch.equal(d, req)
+    assert messages(d, True).tolist() == [2] and messages(d, False).tolist() == [3]
+
+
+def test_broadcast_contention_statistics():
+    """Each message gets through with probability capacity / n, all its requesters together."""
+    E, R = 4000, 4
+    req = ~torch.eye(R, dtype=torch.bool).expand(E, R, R)  # n = 4 messages per trial
+    d = BroadcastChannel(capacity=1.0).deliver(req, generator=torch.Generator().manual_seed(0))
+    col = d.any(-2)  # replier j's message arrived
+    assert torch.equal(d, req & col.unsqueeze(-2))  # all or none of its requesters
+    p = col.double().mean().item()
+    assert abs(p - 0.25) < 4 * (0.25 * 0.75 / (E * R)) ** 0.5
+    assert torch.equal(make_budget_channel("broadcast").deliver(req), req)
+    with pytest.raises(ValueError, match="capacity"):
+        make_budget_channel("contention")
+    with pytest.raises(ValueError, match="name"):
+        make_budget_channel("wifi")
+
+
+# --------------------------------------------------------------------------- the experiment
+
+
+def tiny_config(**kw) -> BudgetConfig:
+    from torchcomm.experiment.info_gathering import TINY_WORLD
+
+    base = dict(budgets=(0.5, 1.0), gap=GapConfig(sizes=((3, 2), (5, 3)), tables=6, dual_iterations=5),
+                chain=ChainBudgetConfig(trials=3, iterations=5, channels=("perfect", "broadcast-contention"),
+                                        theta_grid=(1e-3, 1e-1), calibration_trials=2, references=("none",)),
+                info=InfoBudgetConfig(world=TINY_WORLD, trials=2, iterations=3, sims_per_iteration=3, horizon=2,
+                                      channels=("contention",), capacity=2.0, theta_grid=(1e-4, 1e-2),
+                                      calibration_trials=1, references=(), dual_iterations=3))
+    base.update(kw)
+    return BudgetConfig(**base)
+
+
+def test_run_budget_smoke(tmp_path):
+    cfg = tiny_config()
+    res = run_budget(cfg, out=tmp_path, progress=False)
+    on_disk = L.read_results(tmp_path)
+    assert on_disk == json.loads(json.dumps(res.to_dict()))  # results object == results.json
+    assert BudgetResults.load(tmp_path).rows == on_disk["rows"]
+    for f in ("config.json", "results.csv", "tables.md", "budget_chain.png", "budget_info.png"):
+        assert (tmp_path / f).exists(), f
+    assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
+    pols = {r["policy"] for r in res.rows}
+    assert pols == {"budgeted", "top-b", "random-b", "round-robin", "planned", "none"}
+    for r in res.rows:
+        if r["budget"] is not None and r["policy"] != "planned":  # planned runs at budgeted's traffic, unbudgeted
+            I = len(r["utility_curve_mean"])
+            assert r["requests_per_robot"] <= math.ceil(I * r["budget"]) / I + 1e-9
+        if r["policy"] in ("random-b", "round-robin", "top-b", "planned"):
+            assert r["diff_vs_budgeted_final"]["n"] == r["trials"]
+        if r["channel"] == "broadcast-contention":
+            assert r["messages"] <= r["replies_per_robot"] + 1e-12
+    budgeted = [r for r in res.rows if r["policy"] == "budgeted" and r["experiment"] == "info"]
+    assert budgeted and budgeted[0]["gap"]["problems"] > 0
+    assert any(g["source"] == "chain-recorded" for g in res.kernel_gap)
+    assert all(g["excess_over_exact"] is None or g["excess_over_exact"]["bound_valid"] for g in res.kernel_gap)
+
+
+def test_paired_difference():
+    d = paired([1.0, 2.0, 3.0], [0.0, 2.0, 2.0])
+    assert abs(d["mean"] - 2 / 3) < 1e-12 and d["n"] == 3
+    assert abs(d["se"] - torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64).std().item() / 3 ** 0.5) < 1e-12
+
+
+def test_config_errors():
+    with pytest.raises(ConfigError, match="policies"):
+        BudgetConfig(policies=("random-b",))
+    with pytest.raises(ConfigError, match="budgets"):
+        BudgetConfig(budgets=(-1.0,))
+    with pytest.raises(ConfigError, match="channels"):
+        BudgetConfig(chain=ChainBudgetConfig(channels=("wifi",)))
+
+
+def test_script_print_config_and_bad_key():
+    script = str(ROOT / "scripts" / "budget.py")
+    out = subprocess.run([sys.executable, script, "--print-config", "--set", "chain.trials=7"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["chain"]["trials"] == 7
+    bad = subprocess.run([sys.executable, script, "--print-config", "--set", "chain.trails=7"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2 and "trails" in bad.stderr
