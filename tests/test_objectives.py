@@ -226,3 +226,55 @@ def test_per_trial_weights_align_with_the_trial_dim_of_cover():
         cov.conditional(views[0], cover[0, 0])  # no trial dim
     with pytest.raises(ValueError, match="weights"):
         Coverage(torch.ones(2, 2, 3))
+
+
+@pytest.mark.parametrize("bad", [float("nan"), 5.0, -0.5])
+def test_cover_outside_unit_interval_is_rejected(bad):
+    cov = Coverage(torch.ones(3))
+    q = torch.full((2, 2), 0.5)
+    cover = torch.rand(2, 2, 3)
+    cover[1, 0, 2] = bad
+    for method in (cov.conditional, cov.expected_global, cov.expected_local, cov.value_weights, cov.miss_others):
+        with pytest.raises(ValueError, match="cover: expected bool or values in \\[0, 1\\]"):
+            method(q, cover)
+    cov.conditional(q, cover.clamp(0, 1).nan_to_num(0.5))  # soft covers in [0, 1] are fine
+    cov.conditional(q, (cover > 0.5).long().clamp(0, 1))  # and 0/1 integers
+
+
+def test_dtype_meta_generator_and_view_shape_mismatches():
+    q = torch.full((2, 2), 0.5)
+    cover = torch.ones(2, 2, 3, dtype=torch.bool)
+    with pytest.raises(ValueError, match="q: expected dtype torch.float64 .*got torch.float32"):
+        Coverage(torch.ones(3, dtype=torch.float64)).conditional(q, cover)
+    with pytest.raises(ValueError, match="q: .*meta"):
+        Chain(2, 2).conditional(q.to("meta"))
+    with pytest.raises(ValueError, match="cover: .*meta"):
+        Coverage(torch.ones(3)).conditional(q, cover.to("meta"))
+    with pytest.raises(ValueError, match="generator"):
+        Chain(2, 2).expected_global(q, generator=123)
+    with pytest.raises(ValueError, match="generator"):
+        Sampled(lambda x: x.sum(-1).double()).conditional(q, generator="0")
+    chain = Chain(3, 4)
+    chain.check_views(torch.full((3, 3, 4), 0.25))
+    with pytest.raises(ValueError, match="views"):
+        chain.check_views(torch.full((3, 3, 5), 0.2))  # K = 5, the objective has 4 actions
+    with pytest.raises(ValueError, match="views"):
+        chain.check_views(torch.full((2, 2, 4), 0.25))  # R = 2, the objective has 3 robots
+    with pytest.raises(ValueError, match="views"):
+        chain.check_views(torch.full((3, 2, 4), 0.25))  # not [R, R, K]
+
+
+def test_kernel_methods_are_the_unchecked_public_kernels():
+    from torchcomm import functional as F
+
+    g = torch.Generator().manual_seed(11)
+    q = rand_dist((2, 3, 4), g)
+    views = rand_dist((2, 3, 3, 4), g)
+    cover = torch.rand(2, 3, 3, 4, 5, generator=g) < 0.5
+    w = torch.rand(2, 5, generator=g, dtype=torch.float64)
+    cov = Coverage(w, normalize=False)  # per-trial weights: aligned with cover's trial dim
+    assert torch.equal(cov.kernel_influence(views, cover), F.coverage_influence(views, cover, w[:, None, :]))
+    assert torch.equal(cov.kernel_conditional(views, cover), F.coverage_conditional(views, cover, w[:, None, :]))
+    assert torch.equal(cov.kernel_value_weights(views, cover), F.coverage_value_weights(views, cover, w[:, None, :]))
+    assert torch.equal(Chain(3, 4).kernel_expected_global(q), F.chain_expected_global(q))
+    assert torch.equal(Chain(3, 4).kernel_expected_local(q), F.chain_expected_local(q))

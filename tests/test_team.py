@@ -5,8 +5,8 @@ import itertools
 import pytest
 import torch
 
-from torchcomm.comm import AllToAll, BeliefPlanner, BernoulliChannel, NoComm, RandomRequests
-from torchcomm.objectives import Chain
+from torchcomm.comm import AllToAll, BeliefPlanner, BernoulliChannel, CommPolicy, NoComm, RandomRequests, make_channel
+from torchcomm.objectives import Chain, Coverage
 from torchcomm.team import BetaSchedule, apply_delivery, gradient_step, init_team, run_team
 
 
@@ -88,3 +88,110 @@ def test_init_team_bad_input():
         init_team(torch.ones(2, 3, 3), AllToAll())
     with pytest.raises(ValueError, match="iterations"):
         _run(AllToAll(), iterations=0)
+
+
+class _Recording(CommPolicy):
+    """All-to-all that records the temperatures it is given."""
+
+    def __init__(self, horizon=None):
+        if horizon is not None:
+            self.horizon = horizon
+        self.betas = []
+
+    def decide(self, state, views, *ctx, betas=1.0, generator=None):
+        self.betas.append(betas)
+        return AllToAll().decide(state, views)
+
+
+def test_run_team_takes_the_horizon_from_the_policy():
+    for h, expected in ((None, 1), (3, 3)):
+        pol = _Recording(h)
+        _run(pol, iterations=2)  # _run passes horizon=getattr(policy, "horizon", 1) explicitly ...
+        assert [b.shape[0] for b in pol.betas] == [expected] * 2
+        pol = _Recording(h)
+        ch = Chain(4, 4)
+        run_team(ch, torch.full((2, 4, 4), 0.25, dtype=torch.float64), pol, iterations=2,
+                 local_step=gradient_step(ch, 0.5), beta_schedule=BetaSchedule())  # ... and by default
+        assert [b.shape[0] for b in pol.betas] == [expected] * 2
+    pol = _Recording(2)
+    ch = Chain(4, 4)
+    kw = dict(iterations=1, local_step=gradient_step(ch, 0.5), beta_schedule=BetaSchedule())
+    run_team(ch, torch.full((2, 4, 4), 0.25), pol, horizon=5, **kw)  # an explicit longer horizon works
+    assert pol.betas[-1].shape[0] == 5
+    with pytest.raises(ValueError, match="horizon"):
+        run_team(ch, torch.full((2, 4, 4), 0.25), pol, horizon=1, **kw)  # shorter than the policy's
+
+
+def test_same_numbers_with_explicit_or_policy_horizon():
+    ch = Chain(4, 4)
+    mk = lambda: BeliefPlanner(ch, 3, theta=1e-3, num_particles=5, alpha=0.5, noise_scale=0.1)  # noqa: E731
+    q0 = rand_dist((3, 4, 4), torch.Generator().manual_seed(1))
+    kw = dict(iterations=5, local_step=gradient_step(ch, 0.5), beta_schedule=BetaSchedule(1.0, 0.95, 0.05))
+    a = run_team(ch, q0, mk(), horizon=3, generator=torch.Generator().manual_seed(2), **kw)
+    b = run_team(ch, q0, mk(), generator=torch.Generator().manual_seed(2), **kw)
+    assert torch.equal(a.utility, b.utility) and torch.equal(a.delivered, b.delivered)
+
+
+def test_comm_rate_without_possible_messages_is_zero():
+    # R = 1: a single robot has nobody to ask; E = 0: no trial. Defined as 0.0, never a ZeroDivisionError.
+    cov = Coverage(torch.ones(3, dtype=torch.float64))
+    q0 = torch.full((2, 1, 2), 0.5, dtype=torch.float64)
+    cover = torch.ones(2, 1, 2, 3, dtype=torch.bool)
+
+    def step(n, state, beta):
+        return state.q, state.own_ctx
+
+    res = run_team(cov, q0, AllToAll(), iterations=2, local_step=step, beta_schedule=BetaSchedule(), own_ctx=(cover,))
+    assert res.comm_rate == 0.0 and res.delivered.shape == (2, 2, 1, 1)
+    empty = res._replace(delivered=torch.zeros(2, 0, 3, 3, dtype=torch.bool))
+    assert empty.comm_rate == 0.0
+
+
+def test_run_team_bad_input_names_the_argument():
+    ch = Chain(4, 4)
+    q0 = torch.full((2, 4, 4), 0.25, dtype=torch.float64)
+    kw = dict(iterations=2, local_step=gradient_step(ch, 0.5), beta_schedule=BetaSchedule())
+
+    def bad(match, **over):
+        with pytest.raises(ValueError, match=match):
+            run_team(over.pop("objective", ch), over.pop("q0", q0), over.pop("policy", AllToAll()), **{**kw, **over})
+
+    bad("horizon", horizon=0)
+    bad("horizon", horizon=1.5)
+    bad("channel", channel="perfect")
+    bad("channel", channel=object())
+    bad("beta_schedule", beta_schedule=0.9)
+    bad("local_step", local_step=None)
+    bad("generator", generator=42)
+    bad("generator", generator="seed")
+    bad("callback", callback="print")
+    bad("progress", progress=3)
+    bad("policy", policy="all-to-all")
+    bad("q0", q0=q0.to("meta"))
+    bad("q", q0=torch.full((2, 4, 5), 0.2, dtype=torch.float64))  # K = 5 for a 4-action chain
+    bad("q", q0=torch.full((2, 3, 4), 0.25, dtype=torch.float64))  # R = 3 for a 4-robot chain
+    with pytest.raises(ValueError, match="alpha"):
+        gradient_step(ch, 0.0)
+    with pytest.raises(ValueError, match="name"):
+        make_channel(["perfect"])
+    # Coverage: a cover outside [0, 1] and float32 q with float64 weights are caught before the loop
+    cov = Coverage(torch.ones(3, dtype=torch.float64))
+    cover = torch.rand(2, 4, 4, 3, dtype=torch.float64)
+    cover[0, 0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="cover"):
+        run_team(cov, q0, AllToAll(), own_ctx=(cover,), **kw)
+    with pytest.raises(ValueError, match="dtype"):
+        run_team(cov, q0.float(), AllToAll(), own_ctx=(cover.nan_to_num(0.5).float(),), **kw)
+
+
+def test_channel_input_checks():
+    req = torch.rand(2, 3, 3) < 0.5
+    for ch in (BernoulliChannel(0.5), make_channel("perfect"), make_channel("none"), make_channel("contention", capacity=2)):
+        with pytest.raises(ValueError, match="generator"):
+            ch.deliver(req, generator=7)
+        with pytest.raises(ValueError, match="requests"):
+            ch.deliver(req[..., :2])  # not [..., R, R]
+        with pytest.raises(ValueError, match="requests"):
+            ch.deliver(req.to("meta"))
+        with pytest.raises(ValueError, match="requests"):
+            ch.deliver(req.long())

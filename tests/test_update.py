@@ -158,3 +158,32 @@ def test_q_update_device(device):
     q = torch.full((2, 3), 1 / 3, device=device)
     out = q_update(q, torch.rand(2, 3, device=device), 0.1, 0.5)
     assert out.device.type == device.type
+
+
+def test_update_rejects_meta_generators_and_dtype_mismatch():
+    q, c = torch.tensor([0.5, 0.5]), torch.tensor([1.0, 0.0])
+    with pytest.raises(ValueError, match="q: .*meta"):
+        q_update(q.to("meta"), c.to("meta"), 0.1, 1.0)
+    with pytest.raises(ValueError, match="cond: expected dtype torch.float32"):
+        q_update(q, c.double(), 0.1, 1.0)
+    for bad in (0, "seed", torch.tensor(1)):
+        with pytest.raises(ValueError, match="generator"):
+            noisy_q_update(q, c, 0.1, 1.0, 0.1, generator=bad)
+    with pytest.raises(ValueError, match="noise_scale"):
+        noisy_q_update(q.expand(3, 2), c, 0.1, 1.0, torch.full((2,), 0.1))  # not broadcastable to [3]
+    with pytest.raises(ValueError, match="mask"):
+        uniform(torch.tensor([1, 0]))
+
+
+def test_private_aliases_are_the_public_kernels():
+    # belief.py / _reference.py import these old names; they must keep computing the same thing
+    from torchcomm import functional as F
+    from torchcomm.update import _noisy_q_update, _noisy_q_update_fused, _q_update
+
+    g = torch.Generator().manual_seed(4)
+    q = rand_dist((2, 5, 3), g)
+    c = torch.rand(2, 1, 3, generator=g, dtype=torch.float64)
+    n = torch.randn(2, 5, 3, generator=g, dtype=torch.float64)
+    assert _q_update is F.q_update
+    assert torch.equal(_noisy_q_update_fused(q, c, n, 0.3, 0.5, 0.2, None), F.noisy_q_update_nograd(q, c, 0.3, 0.5, 0.2, n))
+    assert torch.equal(_noisy_q_update(q, c, 0.3, 0.5, 0.2 * n, None), F.q_update(q, c + 0.2 * n, 0.3, 0.5))
