@@ -268,12 +268,76 @@ def spearman(x, y):
     return float(torch.corrcoef(torch.stack([rx, ry]))[0, 1])
 
 
+def figure(out: Path, title: str = "") -> Path:
+    """``out/calibration.png`` from ``out/results.json``: z std and coverage by τ per planned scenario."""
+    from torchcomm.experiment.chain_game import plot_calibration
+
+    res = json.loads((out / "results.json").read_text())
+    summ = {k: v["sigma_calibration"] for k, v in res["scenarios"].items()
+            if v.get("sigma_calibration") and v["sigma_calibration"]["n"] > 0}
+    fig = plot_calibration(summ, title=title or f"Dec-MCTS ({out.name}): z = e / σ at delivered replies")
+    fig.savefig(out / "calibration.png")
+    return out / "calibration.png"
+
+
+def _f(x, fmt="{:.3f}"):
+    return "—" if x is None else fmt.format(x)
+
+
+def markdown(out: Path) -> str:
+    """The tables of ``docs/belief_calibration.md`` from ``out/results.json``."""
+    res = json.loads((out / "results.json").read_text())
+    counts = res["counts"]
+    show = sorted({min(1, len(counts) - 1), min(3, len(counts) - 1), len(counts) - 1})
+    lines = ["| scenario | θ | comm rate | reward @ " + " / ".join(str(counts[i]) for i in show)
+             + " | z_std | z_rms | coverage ±1σ | share σ=0 | σ=0, e≠0 | n | first actions ≠ greedy | "
+             "rate: top-quartile overlap / zero overlap (n pairs), Spearman | requests 1st / 2nd half |",
+             "|---" * 12 + "|"]
+    for name, sc in res["scenarios"].items():
+        c = sc.get("sigma_calibration") or {}
+        rw = sc["reward_mean"]
+        lines.append(
+            f"| {name} | {_f(sc['theta'], '{:.3g}')} | {100 * sc['comm_rate']:.1f}% | "
+            f"{' / '.join(f'{rw[i]:.2f}' for i in show)} | {_f(c.get('z_std'), '{:.2f}')} | {_f(c.get('z_rms'), '{:.2f}')} | "
+            f"{_f(c.get('coverage_1sigma'), '{:.2f}')} | {_f(c.get('share_sigma0'), '{:.2f}')} | "
+            f"{_f(c.get('share_sigma0_e_nonzero'), '{:.2f}')} | {c.get('n', '—')} | "
+            f"{_f(sc['first_action_diff_rate'], '{:.2%}')} | {sc['request_rate_top_quartile_overlap']:.3f} / "
+            f"{_f(sc['request_rate_zero_overlap'])} ({sc['n_zero_overlap_pairs']}), "
+            f"{_f(sc['request_rate_overlap_spearman'], '{:.2f}')} | "
+            f"{sc['requests_first_half']:.1f} / {sc['requests_second_half']:.1f} |")
+    lines += ["", "Paired differences (percentage points of the total reward, mean ± SE over the evaluation worlds):", "",
+              "| pair | " + " | ".join(str(c) for c in counts) + " |", "|---" * (len(counts) + 1) + "|"]
+    for k, v in res["paired_differences"].items():
+        lines.append(f"| {k} | " + " | ".join(f"{d['mean']:+.2f} ± {d['se']:.2f}" for d in v) + " |")
+    lines += ["", "Calibration by staleness τ (z_std / coverage / n):", "",
+              "| scenario | " + " | ".join(f"τ={t}" for t in range(1, 9)) + " |", "|---" * 9 + "|"]
+    for name, sc in res["scenarios"].items():
+        c = sc.get("sigma_calibration")
+        if not c:
+            continue
+        bt = {b["tau"]: b for b in c["by_tau"]}
+        cells = []
+        for t in range(1, 9):
+            b = bt.get(t)
+            cells.append("—" if b is None else f"{_f(b['z_std'], '{:.2f}')} / {b['coverage_1sigma']:.2f} / {b['n']}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--trials", type=int, default=None)
     ap.add_argument("--set", dest="sets", action="append", default=[])
+    ap.add_argument("--figure-only", action="store_true", help="redraw calibration.png from out/results.json")
+    ap.add_argument("--markdown", action="store_true", help="print the report tables from out/results.json")
     args = ap.parse_args(argv)
+    if args.figure_only:
+        print(figure(args.out))
+        return 0
+    if args.markdown:
+        print(markdown(args.out))
+        return 0
     torch.set_num_threads(1)
     cfg = Config()
     if args.trials:
@@ -346,6 +410,7 @@ def main(argv=None):
     out["load_end"] = open("/proc/loadavg").read().strip()
     (args.out / "results.json").write_text(json.dumps(out, indent=1))
     log(f"done in {out['time_s']:.0f} s; load {out['load_end']}")
+    figure(args.out)
     for k, v in pairs.items():
         log(f"{k}: " + ", ".join(f"{c}:{d['mean']:+.2f}±{d['se']:.2f}" for c, d in zip(counts, v)))
     return 0
