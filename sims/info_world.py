@@ -67,6 +67,10 @@ class WorldConfig:
     budget: float = 60.0  # path length per robot: about 5 edges, far past a neighbour's start
     start_spread: float = 0.6  # starts drawn in the central square of this fraction of the map
     min_reachable: int = 50  # a start must reach at least this many vertices within the budget
+    start_x: float = 0.5  # centre of the start square, as a fraction of the width ...
+    start_y: float = 0.5  # ... and of the height (0.5, 0.5: the map centre)
+    isolated_robots: int = 0  # the last this-many robots start anywhere on the map ...
+    isolation_distance: float = 0.0  # ... at least this far from the start square's centre
 
     def __post_init__(self) -> None:
         for name in ("width", "height", "obstacle_min", "obstacle_max", "connection_radius",
@@ -85,6 +89,20 @@ class WorldConfig:
             raise ValueError(f"weight_min: expected <= weight_max ({self.weight_max}), got {self.weight_min}")
         if self.start_spread > 1:
             raise ValueError(f"start_spread: expected a fraction in (0, 1], got {self.start_spread}")
+        for name in ("start_x", "start_y"):
+            v = getattr(self, name)
+            _positive(name, v, allow_zero=True)
+            if v > 1:
+                raise ValueError(f"{name}: expected a fraction in [0, 1], got {v}")
+        _int("isolated_robots", self.isolated_robots, 0)
+        if self.isolated_robots > self.num_robots:
+            raise ValueError(f"isolated_robots: expected <= num_robots ({self.num_robots}), got {self.isolated_robots}")
+        _positive("isolation_distance", self.isolation_distance, allow_zero=True)
+        cx, cy = self.start_x * self.width, self.start_y * self.height
+        far = max(math.hypot(x - cx, y - cy) for x in (0, self.width) for y in (0, self.height))
+        if self.isolated_robots and self.isolation_distance >= far:
+            raise ValueError(f"isolation_distance: expected < {far:.4g} (the farthest corner from the start "
+                             f"square's centre), got {self.isolation_distance}")
         if self.num_robots > self.num_vertices:
             raise ValueError(f"num_robots: expected <= num_vertices ({self.num_vertices}), got {self.num_robots}")
         if self.min_reachable > self.num_vertices:
@@ -284,8 +302,10 @@ def make_world(cfg: WorldConfig, seed: int) -> World:
     ``collision_step / 2`` from obstacles and walls, so the whole curve is collision-free;
     vertices from which every walk dead-ends are re-drawn until every vertex has an
     out-edge; disks are re-drawn until each contains a vertex; starts are distinct vertices
-    near random points of the central region that reach ``min_reachable`` vertices within
-    the budget.
+    near random points of the start square (side ``start_spread`` of the map, centred at
+    ``(start_x, start_y)``; the last ``isolated_robots`` robots anywhere at least
+    ``isolation_distance`` from its centre) that reach ``min_reachable`` vertices within the
+    budget.
 
     Args:
         cfg: the world's choices.
@@ -347,15 +367,26 @@ def make_world(cfg: WorldConfig, seed: int) -> World:
         raise ValueError("disk_radius: could not place disks visible from a vertex; use a larger radius")
     weights = cfg.weight_min + torch.rand(D, generator=g, dtype=f64) * (cfg.weight_max - cfg.weight_min)
 
-    # Starts: nearest unused vertex to a random point of the central square, if it reaches
-    # enough of the graph within the budget.
-    lo = (1 - cfg.start_spread) / 2
+    # Starts: nearest unused vertex to a random point of the start square, if it reaches
+    # enough of the graph within the budget. The last `isolated_robots` robots draw their
+    # point anywhere on the map, at least `isolation_distance` from the square's centre.
+    # (The centred square keeps today's arithmetic, so default worlds stay bit-identical.)
+    def corner(c):
+        return (1 - cfg.start_spread) / 2 if c == 0.5 else c - cfg.start_spread / 2
+
+    lo = torch.tensor([corner(cfg.start_x), corner(cfg.start_y)], dtype=f64)
+    centre = torch.tensor([cfg.start_x, cfg.start_y], dtype=f64) * scale
     starts: list[int] = []
     used = torch.zeros(V, dtype=torch.bool)
     for _ in range(100 * cfg.num_robots):
         if len(starts) == cfg.num_robots:
             break
-        p = (lo + cfg.start_spread * torch.rand(2, generator=g, dtype=f64)) * scale
+        if len(starts) >= cfg.num_robots - cfg.isolated_robots:
+            p = torch.rand(2, generator=g, dtype=f64) * scale
+            if float((p - centre).norm()) < cfg.isolation_distance:
+                continue
+        else:
+            p = (lo + cfg.start_spread * torch.rand(2, generator=g, dtype=f64)) * scale
         dist = (vertices[:, :2] - p).norm(dim=-1)
         dist[used] = math.inf
         v = int(dist.argmin())

@@ -318,3 +318,42 @@ def test_bad_input_names_the_argument():
     for name, call in cases:
         with pytest.raises(ValueError, match=f"^{name}:"):
             call()
+
+
+def test_dedupe_table_collisions_never_drop_a_distinct_state():
+    from torchcomm.functional.centralised import _dedupe
+
+    n = 6
+    M = 1 << (2 * n - 1).bit_length()
+    # states 0, 1, 2 share a bucket (same low bits), 3 == 0 (a true duplicate, dearer), 4 == 1
+    # (cheaper than 1), 5 dead
+    base = 5
+    state = torch.tensor([[base, base + M, base + 2 * M, base, base + M, base]])
+    cost = torch.tensor([[1.0, 2.0, 3.0, 1.5, 0.5, 0.1]])
+    live = torch.tensor([[True, True, True, True, True, False]])
+    keep = _dedupe(state, cost, live)
+    # 4 wins the shared bucket, so 1 (its dearer duplicate) is dropped; 0, 2 and 3 share the
+    # bucket but not 4's state: all kept (3 duplicates 0, a wasted slot, never a lost state)
+    assert keep.tolist() == [[True, False, True, True, True, True]]
+    # without the collision the dearer duplicate goes
+    keep = _dedupe(torch.tensor([[base, base, base + 1]]), torch.tensor([[1.0, 0.5, 0.1]]),
+                   torch.tensor([[True, True, True]]))
+    assert keep.tolist() == [[False, True, True]]
+    # equal cost: the lower index wins
+    keep = _dedupe(torch.tensor([[7, 7]]), torch.tensor([[1.0, 1.0]]), torch.tensor([[True, True]]))
+    assert keep.tolist() == [[True, False]]
+
+
+def test_deterministic_repeat_and_dtype_of_lengths(tiny_world):
+    w = tiny_world
+    graph = Graph(w.succ, w.edge_len, w.vertex_cover)
+    roots = w.starts
+    vw = w.weights.expand(3, -1).contiguous()
+    a = best_paths(graph, roots, 25.0, vw, beam_width=8, max_depth=6)
+    b = best_paths(graph, roots, 25.0, vw, beam_width=8, max_depth=6)
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    g64 = Graph(w.succ, w.edge_len.double(), w.vertex_cover)
+    c = best_paths(g64, roots, 25.0, vw.double(), beam_width=8, max_depth=6)
+    assert c[1].dtype == torch.float64
+    for b_ in range(3):
+        check_path(graph, c[0][b_].tolist(), int(roots[b_]), 25.0, 6)

@@ -43,7 +43,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_same_device, check_tensor
-from torchcomm.functional.centralised import beam_search, path_cover, sparse_cover
+from torchcomm.functional.centralised import beam_graph, beam_search, path_cover
 from torchcomm.mcts import Graph
 
 __all__ = ["ReferencePlan", "best_paths", "centralised", "independent", "path_value"]
@@ -174,7 +174,7 @@ def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, be
     budget = _check_budget(budget, (B,), edge_len)
     _check_sizes(beam_width, max_depth)
     check_same_device(succ=succ, roots=roots)
-    return beam_search(succ, edge_len, sparse_cover(cover), roots, budget, value_weights,
+    return beam_search(beam_graph(succ, edge_len, cover, budget.dtype), roots, budget, value_weights,
                        beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
 
 
@@ -205,7 +205,7 @@ def _prepare(graph, roots, budget, weights, beam_width, max_depth):
     budget = _check_budget(budget, (E, R), edge_len)
     _check_sizes(beam_width, max_depth)
     check_same_device(succ=succ, roots=roots)
-    return succ, edge_len, cover, sparse_cover(cover), roots, budget, weights, total
+    return cover, beam_graph(succ, edge_len, cover, budget.dtype), roots, budget, weights, total
 
 
 def centralised(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_width: int, max_depth: int,
@@ -228,14 +228,13 @@ def centralised(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_wi
     Returns:
         :class:`ReferencePlan`.
     """
-    succ, edge_len, cover, cidx, roots, budget, weights, total = _prepare(graph, roots, budget, weights,
-                                                                         beam_width, max_depth)
+    cover, bg, roots, budget, weights, total = _prepare(graph, roots, budget, weights, beam_width, max_depth)
     E, R = roots.shape
-    covered = torch.zeros(E, cover.shape[1], dtype=torch.bool, device=succ.device)
+    covered = torch.zeros(E, cover.shape[1], dtype=torch.bool, device=cover.device)
     paths = []
     for r in range(R):
         vw = torch.where(covered, torch.zeros_like(weights), weights)
-        p, _ = beam_search(succ, edge_len, cidx, roots[:, r], budget[:, r], vw,
+        p, _ = beam_search(bg, roots[:, r], budget[:, r], vw,
                            beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
         covered = covered | path_cover(cover, p)
         paths.append(p)
@@ -261,11 +260,10 @@ def independent(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_wi
     Returns:
         :class:`ReferencePlan` (``solo`` = each robot's best solo value as a fraction).
     """
-    succ, edge_len, cover, cidx, roots, budget, weights, total = _prepare(graph, roots, budget, weights,
-                                                                         beam_width, max_depth)
+    cover, bg, roots, budget, weights, total = _prepare(graph, roots, budget, weights, beam_width, max_depth)
     E, R = roots.shape
     vw = weights[:, None, :].expand(E, R, weights.shape[1]).reshape(E * R, -1)
-    p, _ = beam_search(succ, edge_len, cidx, roots.reshape(-1), budget.reshape(-1), vw,
+    p, _ = beam_search(bg, roots.reshape(-1), budget.reshape(-1), vw,
                        beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
     return _plan(cover, p.view(E, R, -1), weights, total)
 

@@ -34,7 +34,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["Beam", "sparse_cover", "hash_codes", "beam_init", "beam_step", "beam_search", "path_cover"]
+__all__ = ["Beam", "BeamGraph", "sparse_cover", "hash_codes", "beam_graph", "beam_init", "beam_step", "beam_search",
+           "path_cover"]
 
 NO_VERTEX = -1  # padding of vertex sequences and missing successors
 
@@ -88,36 +89,65 @@ def hash_codes(n: int, *, salt: int, device=None) -> Tensor:
     return z.to(device)
 
 
-def _xor_codes(z: Tensor, idx: Tensor, mask: Tensor | None = None) -> Tensor:
-    """XOR over the last dim of ``z[idx]`` (where ``mask``), C is small: a static loop."""
-    codes = z[idx]
-    if mask is not None:
-        codes = torch.where(mask, codes, torch.zeros_like(codes))
+def _xor_last(codes: Tensor) -> Tensor:
+    """XOR over the last dim (small: a static loop)."""
     out = codes[..., 0]
     for c in range(1, codes.shape[-1]):
         out = out ^ codes[..., c]
     return out
 
 
-def beam_init(roots: Tensor, value_weights: Tensor, cover_idx: Tensor, z: Tensor, *, beam_width: int,
-              max_depth: int, cost_dtype: torch.dtype) -> Beam:
+def _xor_codes(z: Tensor, idx: Tensor) -> Tensor:
+    """XOR over the last dim of ``z[idx]``."""
+    return _xor_last(z[idx])
+
+
+class BeamGraph(NamedTuple):
+    """The tables one beam search reads, derived once from a graph (:func:`beam_graph`)."""
+
+    succ0: Tensor  # [V, A] int64 successor, 0 where there is no edge (never feasible there)
+    step: Tensor  # [V, A] float edge length in the cost dtype, NaN where no edge (NaN <= b is False)
+    cover_idx: Tensor  # [V, C] int64 disks each vertex covers, D = padding (sparse_cover)
+    edge_disks: Tensor  # [V, C, A] int64 disks the successor of each action covers, D where none
+    z: Tensor  # [D + 1] int64 disk codes, z[D] = 0
+    zv: Tensor  # [V + 1] int64 vertex codes
+
+
+def beam_graph(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, cost_dtype: torch.dtype) -> BeamGraph:
+    """Precompute the :class:`BeamGraph` of ``(succ [V, A], edge_len [V, A], vertex_cover [V, D])``."""
+    V, D = vertex_cover.shape
+    cidx = sparse_cover(vertex_cover)
+    succ0 = succ.clamp(min=0)
+    nan = torch.full((), math.nan, dtype=cost_dtype, device=succ.device)
+    step = torch.where(succ >= 0, edge_len.to(cost_dtype), nan)
+    edge_disks = torch.where((succ >= 0)[..., None], cidx[succ0], torch.full_like(cidx[succ0], D))
+    edge_disks = edge_disks.transpose(1, 2).contiguous()  # [V, C, A]: the loops over C read whole rows
+    return BeamGraph(succ0, step, cidx, edge_disks, hash_codes(D, salt=0, device=succ.device),
+                     hash_codes(V, salt=1, device=succ.device))
+
+
+def _ordered(x: Tensor) -> Tensor:
+    """int64 with the order of float32 ``x`` (monotone; -0.0 < 0.0)."""
+    i = x.to(torch.float32).view(torch.int32).to(torch.int64)
+    return torch.where(i >= 0, i, i ^ 0x7FFFFFFF)
+
+
+def beam_init(roots: Tensor, value_weights: Tensor, bg: BeamGraph, *, beam_width: int, max_depth: int) -> Beam:
     """The beam holding only each tree's root path (entry 0; the others empty).
 
     Args:
         roots: int64 ``[B]`` root vertices.
         value_weights: float ``[B, D]``.
-        cover_idx: int64 ``[V, C]`` from :func:`sparse_cover`.
-        z: int64 ``[D + 1]`` disk codes from :func:`hash_codes`.
+        bg: :class:`BeamGraph` (its ``step`` dtype is the dtype of the path lengths).
         beam_width: ``W``.
         max_depth: max edges (``H = max_depth + 1``).
-        cost_dtype: dtype of the path lengths.
 
     Returns:
         The initial :class:`Beam`.
     """
     B, D = value_weights.shape
     W, H, dev = beam_width, max_depth + 1, roots.device
-    rc = cover_idx[roots]  # [B, C]
+    rc = bg.cover_idx[roots]  # [B, C]
     vw = torch.cat([value_weights, value_weights.new_zeros(B, 1)], 1)
     v0 = vw.gather(1, rc).sum(1)
     covered = torch.zeros(B, W, D + 1, dtype=torch.bool, device=dev)
@@ -127,10 +157,10 @@ def beam_init(roots: Tensor, value_weights: Tensor, cover_idx: Tensor, z: Tensor
     paths = torch.full((B, W, H), NO_VERTEX, dtype=torch.int64, device=dev)
     paths[:, 0, 0] = roots
     key = torch.zeros(B, W, dtype=torch.int64, device=dev)
-    key[:, 0] = _xor_codes(z, rc)
+    key[:, 0] = _xor_codes(bg.z, rc)
     return Beam(
         vertex=roots[:, None].expand(B, W).clone(),
-        cost=torch.zeros(B, W, dtype=cost_dtype, device=dev),
+        cost=torch.zeros(B, W, dtype=bg.step.dtype, device=dev),
         value=value,
         key=key,
         covered=covered,
@@ -140,18 +170,42 @@ def beam_init(roots: Tensor, value_weights: Tensor, cover_idx: Tensor, z: Tensor
     )
 
 
-def beam_step(beam: Beam, succ: Tensor, edge_len: Tensor, cover_idx: Tensor, z: Tensor, zv: Tensor, budget: Tensor,
-              value_weights: Tensor, depth: int, *, dedupe: bool = True) -> Beam:
+_INT64_MAX = 2**63 - 1
+
+
+def _dedupe(state: Tensor, ncost: Tensor, live: Tensor) -> Tensor:
+    """``bool [B, n]``: False for a live candidate whose state a cheaper one (ties: lower index)
+    also reaches.
+
+    A hash table per tree (``M >= 2n`` buckets, ``scatter_reduce(amin)`` of ``(cost, index)``)
+    picks a winner per bucket; a candidate is dropped only when the winner of its bucket has
+    the same state, so a bucket collision of two states never drops anything (it only keeps
+    a duplicate).
+    """
+    B, n = state.shape
+    M = 1 << max(1, (2 * n - 1).bit_length())
+    idx = torch.arange(n, device=state.device)
+    rkey = torch.where(live, _ordered(ncost) * n + idx, torch.full_like(state, _INT64_MAX))
+    bucket = (state & (M - 1)) + torch.arange(B, device=state.device)[:, None] * M
+    table = torch.full((B * M,), _INT64_MAX, dtype=torch.int64, device=state.device)
+    table = table.scatter_reduce(0, bucket.reshape(-1), rkey.reshape(-1), reduce="amin", include_self=True)
+    win = table[bucket]  # [B, n]
+    win_idx = torch.where(win == _INT64_MAX, idx.expand(B, n), win % n)
+    same = state.gather(1, win_idx) == state
+    return ~live | (win == rkey) | ~same
+
+
+def beam_step(beam: Beam, bg: BeamGraph, budget: Tensor, value_weights: Tensor, depth: int, *,
+              dedupe: bool = True) -> Beam:
     """Extend every beam entry by every feasible edge and keep the ``W`` best (depth ``depth + 1``).
+
+    Candidates are ranked by value (descending, compared in float32), then length (ascending,
+    float32); exact ties are broken by ``torch.topk``, deterministically for a given input.
 
     Args:
         beam: the beam at depth ``depth`` (paths of ``depth`` edges).
-        succ: int64 ``[V, A]``, ``-1`` = no edge.
-        edge_len: float ``[V, A]`` (read only where ``succ >= 0``).
-        cover_idx: int64 ``[V, C]`` (:func:`sparse_cover`).
-        z: int64 ``[D + 1]`` disk codes (:func:`hash_codes`).
-        zv: int64 ``[V + 1]`` vertex codes (:func:`hash_codes`).
-        budget: ``[B]`` path-length budgets (dtype of ``beam.cost``).
+        bg: :class:`BeamGraph`.
+        budget: ``[B]`` path-length budgets.
         value_weights: float ``[B, D]``.
         depth: current depth ``t`` (the new vertex goes to column ``t + 1`` of the paths).
         dedupe: merge identical ``(vertex, covered set)`` candidates, keeping the cheapest.
@@ -160,47 +214,43 @@ def beam_step(beam: Beam, succ: Tensor, edge_len: Tensor, cover_idx: Tensor, z: 
         The beam at depth ``depth + 1`` with the best path updated.
     """
     B, W = beam.vertex.shape
-    A = succ.shape[1]
-    C = cover_idx.shape[1]
-    vw = torch.cat([value_weights, value_weights.new_zeros(B, 1)], 1)  # [B, D + 1]
+    A = bg.succ0.shape[1]
+    C = bg.cover_idx.shape[1]
     alive = beam.value > -math.inf  # [B, W]
-    nxt = succ[beam.vertex]  # [B, W, A]
-    step = edge_len[beam.vertex].to(beam.cost.dtype)
-    ncost = beam.cost[..., None] + torch.where(nxt >= 0, step, torch.zeros_like(step))
-    feas = (nxt >= 0) & (ncost <= budget[:, None, None]) & alive[..., None]
-    nxt0 = nxt.clamp(min=0)
-    disks = cover_idx[nxt0]  # [B, W, A, C]
-    already = beam.covered.gather(2, disks.reshape(B, W, A * C)).reshape(B, W, A, C)
-    new = ~already
-    gain = (vw.gather(1, disks.reshape(B, W * A * C)).reshape(B, W, A, C) * new).sum(-1)
-    inf = torch.full((), math.inf, dtype=beam.value.dtype, device=beam.value.device)
-    nvalue = torch.where(feas, beam.value[..., None] + gain, -inf).reshape(B, W * A)
-    ncost = torch.where(feas, ncost, torch.full((), math.inf, dtype=ncost.dtype, device=ncost.device)).reshape(B, W * A)
-    nkey = (beam.key[..., None] ^ _xor_codes(z, disks, new)).reshape(B, W * A)
-    nxt0 = nxt0.reshape(B, W * A)
-    by_cost = torch.sort(ncost, dim=1, stable=True).indices  # ties: lower candidate index
+    nxt = bg.succ0[beam.vertex]  # [B, W, A]
+    ncost = beam.cost[..., None] + bg.step[beam.vertex]  # NaN where no edge
+    feas = (ncost <= budget[:, None, None]) & alive[..., None]
+    disks = bg.edge_disks[beam.vertex].reshape(B, W, C * A)
+    vw = torch.cat([value_weights, value_weights.new_zeros(B, 1)], 1)  # [B, D + 1]
+    left = torch.where(beam.covered, torch.zeros((), dtype=vw.dtype, device=vw.device), vw[:, None, :])
+    gain = left.gather(2, disks).reshape(B, W, C, A).sum(-2)
+    neg = torch.full((), -math.inf, dtype=beam.value.dtype, device=beam.value.device)
+    nvalue = torch.where(feas, beam.value[..., None] + gain, neg).reshape(B, W * A)
+    codes = torch.where(beam.covered, torch.zeros((), dtype=torch.int64, device=vw.device), bg.z)
+    inc = codes.gather(2, disks).reshape(B, W, C, A)
+    for c in range(C):
+        beam_key = inc[:, :, c] if c == 0 else beam_key ^ inc[:, :, c]
+    nkey = (beam.key[..., None] ^ beam_key).reshape(B, W * A)
+    nxt = nxt.reshape(B, W * A)
+    ncost = ncost.reshape(B, W * A)
+    live = nvalue > -math.inf
     if dedupe:
-        state = nkey ^ zv[nxt0]
-        s = state.gather(1, by_cost)
-        o = torch.sort(s, dim=1, stable=True).indices  # groups of equal states, cheapest first
-        order = by_cost.gather(1, o)
-        ss = s.gather(1, o)
-        first = torch.ones_like(ss, dtype=torch.bool)
-        first[:, 1:] = ss[:, 1:] != ss[:, :-1]
-        keep = torch.zeros_like(first).scatter(1, order, first)
-        nvalue = torch.where(keep, nvalue, -inf)
-    o = torch.sort(-nvalue.gather(1, by_cost), dim=1, stable=True).indices
-    sel = by_cost.gather(1, o)[:, :W]  # [B, W] best by value, then cost, then index
+        keep = _dedupe(nkey ^ bg.zv[nxt], ncost, live)
+        nvalue = torch.where(keep, nvalue, neg)
+        live = live & keep
+    rank = -_ordered(nvalue) * (1 << 32) + torch.where(live, _ordered(ncost), torch.zeros_like(nxt))
+    sel = torch.topk(rank, W, dim=1, largest=False, sorted=True).indices  # [B, W]
     parent = torch.div(sel, A, rounding_mode="floor")
-    vertex = nxt0.gather(1, sel)
+    vertex = nxt.gather(1, sel)
     value = nvalue.gather(1, sel)
     paths = beam.paths.gather(1, parent[..., None].expand(B, W, beam.paths.shape[2]))
     ok = value > -math.inf
     col = torch.where(ok, vertex, torch.full_like(vertex, NO_VERTEX))
     paths = torch.cat([paths[..., : depth + 1], col[..., None], paths[..., depth + 2 :]], -1)
     covered = beam.covered.gather(1, parent[..., None].expand(B, W, beam.covered.shape[2]))
-    covered = covered.scatter(2, cover_idx[vertex], True)
-    better = value[:, 0] > beam.best_value  # the beam is sorted: entry 0 is this depth's best
+    covered = covered.scatter(2, bg.cover_idx[vertex], True)
+    top, at = value.max(1)  # exact (the ranking compares float32)
+    better = top > beam.best_value
     return Beam(
         vertex=vertex,
         cost=ncost.gather(1, sel),
@@ -208,21 +258,20 @@ def beam_step(beam: Beam, succ: Tensor, edge_len: Tensor, cover_idx: Tensor, z: 
         key=nkey.gather(1, sel),
         covered=covered,
         paths=paths,
-        best_value=torch.where(better, value[:, 0], beam.best_value),
-        best_path=torch.where(better[:, None], paths[:, 0], beam.best_path),
+        best_value=torch.where(better, top, beam.best_value),
+        best_path=torch.where(better[:, None], paths.gather(1, at[:, None, None].expand(B, 1, paths.shape[2]))[:, 0],
+                              beam.best_path),
     )
 
 
-def beam_search(succ: Tensor, edge_len: Tensor, cover_idx: Tensor, roots: Tensor, budget: Tensor,
-                value_weights: Tensor, *, beam_width: int, max_depth: int, dedupe: bool = True) -> tuple[Tensor, Tensor]:
+def beam_search(bg: BeamGraph, roots: Tensor, budget: Tensor, value_weights: Tensor, *, beam_width: int,
+                max_depth: int, dedupe: bool = True) -> tuple[Tensor, Tensor]:
     """Best path of every tree by beam search (unchecked; see :func:`torchcomm.centralised.best_paths`).
 
     Args:
-        succ: int64 ``[V, A]``.
-        edge_len: float ``[V, A]``.
-        cover_idx: int64 ``[V, C]`` (:func:`sparse_cover` of the graph's ``vertex_cover``).
+        bg: :class:`BeamGraph` of the graph (:func:`beam_graph`).
         roots: int64 ``[B]``.
-        budget: float ``[B]`` (its dtype is the dtype of the path lengths).
+        budget: ``[B]`` budgets (dtype of ``bg.step``).
         value_weights: float ``[B, D]``.
         beam_width: ``W``.
         max_depth: max edges of a path.
@@ -231,12 +280,9 @@ def beam_search(succ: Tensor, edge_len: Tensor, cover_idx: Tensor, roots: Tensor
     Returns:
         ``(paths, value)``: int64 ``[B, H]`` (-1 padded) and ``[B]``.
     """
-    z = hash_codes(value_weights.shape[1], salt=0, device=roots.device)
-    zv = hash_codes(succ.shape[0], salt=1, device=roots.device)
-    beam = beam_init(roots, value_weights, cover_idx, z, beam_width=beam_width, max_depth=max_depth,
-                     cost_dtype=budget.dtype)
+    beam = beam_init(roots, value_weights, bg, beam_width=beam_width, max_depth=max_depth)
     for t in range(max_depth):
-        beam = beam_step(beam, succ, edge_len, cover_idx, z, zv, budget, value_weights, t, dedupe=dedupe)
+        beam = beam_step(beam, bg, budget, value_weights, t, dedupe=dedupe)
     return beam.best_path, beam.best_value
 
 
