@@ -175,3 +175,68 @@ def test_shared_draws_copies_identical_and_independent(worlds):
     assert torch.equal(torch.where(p[:2] >= 0, p[:2] + 2 * V, p[:2]), p[2:])
     with pytest.raises(ValueError, match="share_draws"):
         DecMCTS(g, roots, TINY.budget, obj, iterations=2, share_draws=3)
+
+
+def test_roots_out_of_range_rejected_naming_roots(worlds):
+    g, V, roots, W = _batch(worlds[:1])
+    obj = TrialCoverage(W)
+    for bad in (roots + g.succ.shape[0], roots - roots - 1):
+        with pytest.raises(ValueError, match="roots"):
+            DecMCTS(g, bad, TINY.budget, obj, iterations=2)
+    with pytest.raises(ValueError, match="candidates"):
+        DecMCTS(g, roots, TINY.budget, obj, iterations=2, candidates="best")
+    with pytest.raises(ValueError, match="search_options"):
+        DecMCTS(g, roots, TINY.budget, obj, iterations=2, search_options={"gamma": 0.8})
+
+
+def _run_planner(worlds, iterations=5, policy="all-to-all", **kw):
+    g, V, roots, W = _batch(worlds)
+    obj = TrialCoverage(W)
+    pl = DecMCTS(g, roots, TINY.budget, obj, iterations=iterations, sims_per_iteration=6, max_depth=6,
+                 generator=torch.Generator().manual_seed(4), **kw)
+    q0, ctx = pl.initial()
+    res = run_team(obj, q0, make_policy(policy), iterations=iterations, local_step=pl.local_step,
+                   beta_schedule=BetaSchedule(0.05, 0.9, 0.002), own_ctx=ctx)
+    return pl, res, g, W
+
+
+def test_value_candidates_are_the_best_rollouts_under_the_view(worlds):
+    # candidates="value": X̂^i = the K node rollouts of highest exact value under i's view,
+    # checked against a plain loop over every node of every tree (no-comm: the view of
+    # robot i is its own copy only, so its value weights are the raw weights)
+    pl, res, g, W = _run_planner(worlds[:2], policy="none", candidates="value", num_candidates=4)
+    tree = pl.state.tree
+    E, R, K = pl.E, pl.R, pl.K
+    vw = pl.own_value_weights(res.final.views, res.final.copies[0])  # [E, R, D]
+    for e in range(E):
+        for i in range(R):
+            b = e * R + i
+            vals = []
+            for n in range(int(tree.num_nodes[b])):
+                seq = [v for v in tree.rollout[b, n].tolist() if v >= 0]
+                disks = set()
+                for v in seq:
+                    disks |= set(g.vertex_cover[v].nonzero().flatten().tolist())
+                vals.append(sum(float(vw[e, i, d]) for d in disks))
+            ref = sorted(vals, reverse=True)[:K]
+            cover = pl.state.cover[b].double()
+            got = sorted((cover * vw[e, i]).sum(-1).tolist(), reverse=True)
+            assert got == pytest.approx(ref, abs=1e-6)
+            # each candidate's cover is the union of its path's vertex covers
+            for k in range(K):
+                seq = [v for v in pl.state.paths[b, k].tolist() if v >= 0]
+                union = g.vertex_cover[seq].any(0)
+                assert torch.equal(union, pl.state.cover[b, k])
+    assert (pl.candidate_costs() <= TINY.budget + 1e-4).all()
+
+
+def test_search_options_pass_through_and_defaults_unchanged(worlds):
+    # the named options and search_options reach the same search; default = today's search
+    a, ra, _, _ = _run_planner(worlds[:2], rollout="greedy", rollout_epsilon=0.2)
+    b, rb, _, _ = _run_planner(worlds[:2], search_options={"rollout": "greedy", "rollout_epsilon": 0.2,
+                                                           "rollout_temperature": 1.0})
+    torch.testing.assert_close(ra.final.q, rb.final.q)
+    assert torch.equal(a.paths, b.paths)
+    c, rc, _, _ = _run_planner(worlds[:2])
+    d, rd, _, _ = _run_planner(worlds[:2], rollout="uniform", normalise_uct=False, candidates="mean")
+    assert torch.equal(c.paths, d.paths) and c.search_options == {}

@@ -10,6 +10,8 @@ import torch
 
 from torchcomm.experiment import config as C
 from torchcomm.experiment.info_gathering import (
+    ALL_SCENARIOS,
+    REFERENCES,
     SCENARIOS,
     TINY_WORLD,
     InfoGatheringConfig,
@@ -42,7 +44,7 @@ def test_counts_map_to_lock_step_iterations():
 
 def test_calibration_hits_target_rate():
     # 20 lock-step iterations: the first-contact requests alone are 5% of the traffic
-    cfg = InfoGatheringConfig(**{**TINY, "calibration_grid": 4, "robot_iterations": 60})
+    cfg = InfoGatheringConfig(**{**TINY, "calibration_grid": 4, "robot_iterations": 60, "protocol": "worlds"})
     worlds = _worlds(cfg, [cfg.seed + 100000 + c for c in range(3)], None)
     cal = calibrate(cfg, "greedy", worlds)
     assert cfg.theta_range[0] < cal["theta"] < cfg.theta_range[1]
@@ -59,18 +61,23 @@ def test_calibration_hits_target_rate():
 def test_calibration_seeds_disjoint_and_results_schema(tiny_run):
     cfg, res, out = tiny_run
     d = json.loads((out / "results.json").read_text())
-    assert set(d["scenarios"]) == set(SCENARIOS)
+    assert set(d["scenarios"]) == set(ALL_SCENARIOS) and cfg.protocol == "paper"
     R = cfg.robots
     for name, s in d["scenarios"].items():
         assert len(s["reward_percent_mean"]) == len(s["reward_percent_std"]) == len(cfg.counts)
         assert all(0.0 <= x <= 100.0 for x in s["reward_percent_mean"])
+        if name in REFERENCES:
+            assert s["comm_rate"] is None and s["theta"] is None
+            continue
         assert 0.0 <= s["comm_rate"] <= 1.0
         assert len(s["request_rates"]) == R and all(len(r) == R for r in s["request_rates"])
         assert all(s["request_rates"][i][i] == 0.0 for i in range(R))
         assert ("theta" in s) and ((s["theta"] is not None) == (name in ("planned", "greedy")))
     assert d["scenarios"]["all-to-all"]["comm_rate"] == 1.0 and d["scenarios"]["none"]["comm_rate"] == 0.0
-    for p in ("planned", "greedy"):
-        assert set(d["calibration"][p]["calibration_seeds"]).isdisjoint(range(cfg.seed, cfg.seed + cfg.trials))
+    for p in ("planned", "greedy"):  # paper protocol: the same world, other planner seeds
+        cal = d["calibration"][p]
+        assert cal["calibration_seeds"] == [cfg.paper_seed] and cal["trials"] == cfg.calibration_trials
+        assert cfg.seed + 1 not in cal["calibration_planner_seeds"] and cal["evaluation_planner_seed"] == cfg.seed + 1
     assert d["counts"] == [6, 12] and d["count_iterations"] == [2, 4]
     assert "breakdown_s" in d["timing"] and "tree_search" in d["timing"]["breakdown_s"]
     again = InfoGatheringResults.load(out)
@@ -150,3 +157,78 @@ def test_notebook_executes(tmp_path):
     outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
     assert "claims evaluated" in outputs
     assert (tmp_path / "nb" / "results.json").is_file()
+
+
+def test_paper_protocol_references_match_direct_calls(tiny_run):
+    # one world (paper_seed) shared by every trial; the reference rows are flat and equal the
+    # centralised module called directly on that world; overlap is that world's, per trial
+    from sims.info_world import make_world
+    from torchcomm.centralised import centralised, independent
+    from torchcomm.mcts import Graph
+
+    cfg, res, out = tiny_run
+    w = make_world(cfg.world, cfg.paper_seed)
+    g = Graph(w.succ, w.edge_len, w.vertex_cover)
+    for name, fn in (("centralised", centralised), ("independent", independent)):
+        ref = fn(g, w.starts[None], w.budget, w.weights[None], beam_width=cfg.reference_beam_width,
+                 max_depth=cfg.depth)
+        row = res.scenarios[name]
+        assert row.reward_percent_final_by_trial == pytest.approx([100 * float(ref.reward)] * cfg.trials, abs=1e-4)
+        assert len(set(row.reward_percent_curve_mean)) == 1
+        assert row.example_paths == [[v for v in p if v >= 0] for p in ref.paths[0].tolist()]
+    ov = torch.tensor(res.overlap)
+    assert ov.shape == (cfg.trials, cfg.robots, cfg.robots) and torch.equal(ov[0], ov[-1])
+    st = res.claims["strength"]
+    c = torch.tensor(res.scenarios["centralised"].reward_percent_final_by_trial)
+    a = torch.tensor(res.scenarios["all-to-all"].reward_percent_final_by_trial)
+    assert st["all-to-all_over_centralised"]["mean"] == pytest.approx(float((a / c).mean()))
+    assert "none_solo_ratio" in st and 0 < st["none_solo_ratio"]["mean"] <= 1.5
+    assert res.claims["references"]["beam_width"] == cfg.reference_beam_width
+    assert set(res.claims["references"]["convergence"]) == set(REFERENCES)
+    assert "centralised" in res.table().splitlines()[0] and "| comm rate |" in res.table()
+
+
+def test_worlds_protocol_per_trial_worlds_and_solo_ratio():
+    # one world per trial (seeds seed + t); the references are per world; none's solo ratio
+    # is recomputed from the per-robot plans by a loop over robots and trials
+    from sims.info_world import make_world
+    from torchcomm.centralised import independent
+    from torchcomm.experiment import info_gathering as ig
+    from torchcomm.mcts import Graph
+
+    cfg = InfoGatheringConfig(**{**TINY, "protocol": "worlds", "trials": 2, "reference_check": False,
+                                 "scenarios": ("none", "independent")})
+    batch = _Batch(_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"))
+    assert not batch.shared and batch.offset == [0, batch.graph.succ.shape[0] // 2]
+    reward, res, planner, _ = _run(cfg, batch, "none", None, 7)
+    solo = ig._plan_solo(planner, res.final.q, batch.weights)
+    refs = ig._references(cfg, batch)
+    for e, seed in enumerate(cfg.world_seeds()):
+        w = make_world(cfg.world, seed)
+        ref = independent(Graph(w.succ, w.edge_len, w.vertex_cover), w.starts[None], w.budget, w.weights[None],
+                          beam_width=cfg.reference_beam_width, max_depth=cfg.depth)
+        assert refs["solo_fraction"][e] == pytest.approx(ref.solo[0].tolist(), abs=1e-6)
+        plans = planner.plans(res.final.q)[e]
+        for i in range(cfg.robots):  # loop reference of one robot's plan value alone
+            vs = [v - batch.offset[e] for v in plans[i].tolist() if v >= 0]
+            disks = set()
+            for v in vs:
+                disks |= set(w.vertex_cover[v].nonzero().flatten().tolist())
+            val = sum(float(w.weights[d]) for d in disks) / float(w.weights.sum())
+            assert float(solo[e, i]) == pytest.approx(val, abs=1e-6)
+    scen = {"independent": ig.ScenarioResult.from_dict(refs["scenarios"]["independent"])}
+    st = ig._strength(cfg, scen, {"none": solo.tolist()}, refs["solo_fraction"])
+    ratio = (solo / torch.tensor(refs["solo_fraction"], dtype=torch.float64)).mean()
+    assert st["none_solo_ratio"]["mean"] == pytest.approx(float(ratio))
+
+
+def test_protocol_config_checks():
+    with pytest.raises(C.ConfigError, match="protocol"):
+        C.apply_overrides(InfoGatheringConfig(), ["protocol=fig3"])
+    with pytest.raises(C.ConfigError, match="scenarios"):
+        C.apply_overrides(InfoGatheringConfig(), ["scenarios=all-to-all,oracle"])
+    cfg = InfoGatheringConfig()
+    assert cfg.protocol == "paper" and cfg.scenarios == ALL_SCENARIOS and cfg.world_seeds() == [cfg.paper_seed]
+    w = C.apply_overrides(cfg, ["protocol=worlds", "trials=3"])
+    assert w.world_seeds() == [0, 1, 2] and w.scenario.endswith("_worlds")
+    assert cfg.depth == 20 and C.apply_overrides(cfg, ["world.budget=60"]).depth == 10

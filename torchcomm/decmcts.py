@@ -71,6 +71,7 @@ from torchcomm.update import q_update
 __all__ = ["TrialCoverage", "DecMCTS", "FirstContact", "stack_graphs", "plan_reward"]
 
 REINIT = ("values", "uniform")
+CANDIDATES = ("mean", "value")
 
 
 class TrialCoverage(Coverage):
@@ -187,6 +188,18 @@ class DecMCTS:
             numbers (common random numbers: differences between copies come from their
             communication only).
         generator: random generator of the searches.
+        rollout: rollout policy of :func:`~torchcomm.mcts.search` (``"uniform"``, the
+            default and the paper's; ``"softmax"`` / ``"greedy"``: biased towards the disks
+            the path has not covered yet, weighted by the robot's own value weights, i.e.
+            what is still uncovered *under its view* of the team).
+        rollout_temperature: of ``rollout="softmax"``.
+        rollout_epsilon: of ``rollout="greedy"``.
+        normalise_uct: D-UCT means rescaled by each tree's reward range (``c_p`` then does
+            not depend on how much a robot can still collect).
+        search_options: further keyword arguments of :func:`~torchcomm.mcts.search`.
+        candidates: how ``X̂^i`` is re-selected: ``"mean"`` (default, DESIGN §2: the top ``K``
+            nodes by discounted mean) or ``"value"`` (the top ``K`` node rollouts by their
+            exact value under the robot's *current* view, i.e. the best sequences seen).
 
     Attributes:
         timing: seconds spent in ``search``, in candidate selection, and in the Q update.
@@ -195,10 +208,31 @@ class DecMCTS:
     def __init__(self, graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *, iterations: int,
                  sims_per_iteration: int = 16, num_candidates: int = 10, alpha: float = 0.5,
                  reselect_every: int = 1, reinit: str = "values", max_depth: int = 12, gamma: float = 0.9,
-                 c_p: float = 0.1, share_draws: int = 1, generator: torch.Generator | None = None):
+                 c_p: float = 0.1, share_draws: int = 1, generator: torch.Generator | None = None,
+                 rollout: str = "uniform", rollout_temperature: float = 1.0, rollout_epsilon: float = 0.1,
+                 normalise_uct: bool = False, search_options: dict | None = None, candidates: str = "mean"):
         check_tensor("roots", roots)
         if roots.dim() != 2 or roots.dtype != torch.int64:
             raise ValueError(f"roots: expected int64 [E, R], got {roots.dtype} {tuple(roots.shape)}")
+        V = graph.succ.shape[0]
+        if roots.numel() and (int(roots.min()) < 0 or int(roots.max()) >= V):
+            raise ValueError(f"roots: expected vertices of the graph in [0, {V}), got [{int(roots.min())}, "
+                             f"{int(roots.max())}]")
+        if candidates not in CANDIDATES:
+            raise ValueError(f"candidates: expected one of {CANDIDATES}, got {candidates!r}")
+        if search_options is not None and not isinstance(search_options, dict):
+            raise ValueError(f"search_options: expected a dict of search keyword arguments, got {type(search_options).__name__}")
+        opts = dict(search_options or {})
+        # only what differs from search's defaults is passed (older searches lack the options)
+        if rollout != "uniform":
+            opts.update(rollout=rollout, rollout_temperature=rollout_temperature, rollout_epsilon=rollout_epsilon)
+        if normalise_uct:
+            opts["normalise_uct"] = True
+        clash = {"gamma", "c_p", "uniforms", "generator", "inplace"} & set(opts)
+        if clash:
+            raise ValueError(f"search_options: {sorted(clash)} are DecMCTS's own arguments, not search options")
+        self.search_options = opts
+        self.candidates = candidates
         if not isinstance(objective, TrialCoverage):
             raise ValueError(f"objective: expected a TrialCoverage, got {type(objective).__name__}")
         E, R = roots.shape
@@ -285,13 +319,17 @@ class DecMCTS:
             dt = self.state.tree.cost.dtype
             u = torch.rand(self.S, B // self.share, self.max_depth + 1, generator=self.generator, dtype=dt,
                            device=vw.device).repeat(1, self.share, 1)
+        # inplace: the trees persist across iterations and the old ones are dropped (no copy)
         tree = search(self.state.tree, self.prepared, vw.reshape(B, -1), self.S, gamma=self.gamma, c_p=self.c_p,
-                      uniforms=u, generator=self.generator)
+                      uniforms=u, generator=self.generator, inplace=True, **self.search_options)
         t1 = time.perf_counter()
         q = state.q.reshape(B, K)
         paths, cover = self.state.paths, self.state.cover
         if (n + 1) % self.reselect_every == 0:
-            new_paths, new_cover, valid = top_candidates(tree, self.graph, K)
+            if self.candidates == "value":
+                new_paths, new_cover, valid = self._best_rollouts(tree, vw.reshape(B, -1))
+            else:
+                new_paths, new_cover, valid = top_candidates(tree, self.graph, K)
             # pad with duplicates of the best candidate (always valid: the root is ranked last)
             new_paths = torch.where(valid[..., None], new_paths, new_paths[:, :1])
             new_cover = torch.where(valid[..., None], new_cover, new_cover[:, :1])
@@ -319,6 +357,49 @@ class DecMCTS:
         self.timing["select_s"] += t2 - t1
         self.timing["update_s"] += t3 - t2
         return q.view(E, R, K), (cover.view(E, R, K, -1),)
+
+    def _best_rollouts(self, tree: Tree, vw: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The ``K`` distinct-node rollouts of highest exact value under ``vw [B, D]``.
+
+        The covers of the nodes' rollouts are kept incrementally (``[B, N, D]`` bool,
+        filled for the nodes created since the last call), so each call costs one
+        ``[B, N, D] x [B, D]`` product.
+
+        Returns:
+            ``(paths [B, K, H], cover [B, K, D], valid [B, K])`` as
+            :func:`~torchcomm.mcts.top_candidates` (the root's stay-at-start path competes
+            like any node).
+        """
+        B, N, H = tree.rollout.shape
+        D = self.graph.vertex_cover.shape[1]
+        if getattr(self, "_node_cover", None) is None:
+            self._node_cover = torch.zeros(B, N, D, dtype=torch.bool, device=tree.rollout.device)
+            self._covered_upto = 0
+        hi = int(tree.num_nodes.max())
+        lo = self._covered_upto  # every tree has all its nodes below lo covered
+        if hi > lo:
+            seq = tree.rollout[:, lo:hi]  # [B, n, H] (unused nodes: all -1, empty cover)
+            c = self.graph.vertex_cover[seq.clamp(min=0)] & (seq >= 0)[..., None]
+            self._node_cover[:, lo:hi] = c.any(-2)
+            # trees grow at different rates (a terminal leaf expands nothing): redo from the slowest
+            self._covered_upto = int(tree.num_nodes.min())
+        used = torch.arange(hi, device=vw.device)[None, :] < tree.num_nodes[:, None]  # [B, hi]
+        val = torch.cat([torch.einsum("bnd,bd->bn", self._node_cover[:, a:min(a + 512, hi)].to(vw.dtype), vw)
+                         for a in range(0, hi, 512)], 1)  # chunks: no [B, N, D] float copy
+        key = torch.where(used, val, torch.full_like(val, -math.inf))
+        N = hi
+        K = self.K
+        kk = min(K, N)
+        top = key.topk(kk, dim=1)  # ties: any order (values equal)
+        idx = top.indices
+        valid = torch.isfinite(top.values)
+        if kk < K:
+            idx = torch.cat([idx, idx[:, :1].expand(B, K - kk)], 1)
+            valid = torch.cat([valid, torch.zeros(B, K - kk, dtype=torch.bool, device=valid.device)], 1)
+        paths = tree.rollout.gather(1, idx[..., None].expand(B, K, H))
+        cover = self._node_cover.gather(1, idx[..., None].expand(B, K, D))
+        paths = torch.where(valid[..., None], paths, torch.full_like(paths, -1))
+        return paths, cover & valid[..., None], valid
 
     def candidate_costs(self) -> Tensor:
         """``[E, R, K]`` path length of every candidate (each must be ``<=`` its budget)."""

@@ -4,12 +4,23 @@
 Dec-MCTS (:class:`torchcomm.decmcts.DecMCTS`); a communication policy decides who asks whom
 for a fresh copy of ``(X̂^j, q^j)``. Five scenarios: ``all-to-all``, ``random`` (each pair
 with ``p = 0.2``), ``planned`` (``T = 4``), ``greedy`` (``T = 1``) — both with ``θ``
-calibrated to a target communication rate — and ``none``.
+calibrated to a target communication rate — and ``none``. Two **references** bound them
+(:data:`REFERENCES`, :mod:`torchcomm.centralised`, beyond the paper): ``centralised``
+(sequential greedy with full knowledge, a beam search per robot) and ``independent`` (every
+robot's best solo path); their gap is the coordination potential.
 
-**Batching.** All ``trials`` worlds are stacked into one disjoint graph
-(:func:`torchcomm.decmcts.stack_graphs`: vertex ids offset by ``e * V``), so one scenario is
-one :func:`torchcomm.team.run_team` call over ``E = trials`` with ``B = E * R`` trees. The
-calibration runs ``G`` values of θ × ``C`` calibration worlds as one batch of ``G * C``
+**Protocols.** ``protocol="paper"`` (default, the paper's Fig. 3): one environment,
+``make_world(cfg.world, cfg.paper_seed)`` (``sims.info_world.PAPER_WORLD`` / ``PAPER_SEED``),
+and ``trials`` trials that differ only by their planner draws (scenarios are compared by
+paired per-trial differences: trial ``t`` of every scenario reads the same tree-search
+stream). ``protocol="worlds"``: one generated world per trial (seeds ``seed + t``), a
+generalisation table.
+
+**Batching.** The ``trials`` of the worlds protocol are stacked into one disjoint graph
+(:func:`torchcomm.decmcts.stack_graphs`: vertex ids offset by ``e * V``); the paper
+protocol's trials all index the one world's graph. Either way one scenario is one
+:func:`torchcomm.team.run_team` call over ``E = trials`` with ``B = E * R`` trees. The
+calibration runs ``G`` values of θ × ``C`` calibration trials as one batch of ``G * C``
 trials with a per-trial ``θ`` tensor ``[G*C, 1, 1]``.
 
 **Iteration counts.** The paper counts iterations summed over the robots. One lock-step
@@ -24,25 +35,28 @@ team has done at least ``c`` robot-iterations (``R = 8``: ``n = 7, 13, 19, 25, 3
 plans (:func:`torchcomm.decmcts.plan_reward`), in % of the world's total weight.
 
 **θ calibration** (:func:`calibrate`): a batched G-ary search in ``log θ`` on calibration
-worlds whose seeds (``seed + 100000 + c``) are disjoint from the evaluation seeds
-(``seed + t``). Each round evaluates ``G`` log-spaced θ strictly inside the current
+trials disjoint from the evaluation: for the worlds protocol, worlds with seeds
+``seed + 100000 + c`` (evaluation: ``seed + t``); for the paper protocol, ``C`` trials of
+the same environment whose planner seeds (``seed + 50000 + round``) differ from the
+evaluation's (``seed + 1``). Each round evaluates ``G`` log-spaced θ strictly inside the current
 bracket (one batched run), keeps the adjacent pair whose rates straddle the target, and the
 final θ interpolates the rate linearly in ``log θ`` inside the last bracket; it is then
 verified by one more run on the ``C`` calibration worlds (``verified_rate``). Within a round,
 the ``G`` copies of a world share their tree-search random numbers (``share_draws``), so the
 rates of neighbouring θ differ by their communication, not by search luck.
 
-**Seeds** (common random numbers): evaluation world ``t`` uses seed ``seed + t``; the tree
-searches of every scenario use ``seed + 1``; the policy/channel of scenario ``k`` (index in
+**Seeds** (common random numbers): evaluation world ``t`` uses seed ``seed + t`` (paper:
+the one world ``paper_seed``); the tree searches of every scenario use ``seed + 1`` (trial
+``t`` reads rows ``t`` of that stream); the policy/channel of scenario ``k`` (index in
 :data:`SCENARIOS`) use ``seed + 2 + k``. Calibration runs use ``seed + 50000 + round``.
 
 Example:
     >>> from sims.info_world import WorldConfig
     >>> cfg = InfoGatheringConfig(world=TINY_WORLD, trials=2, robot_iterations=8, report_every=4,
-    ...                           sims_per_iteration=4, scenarios=("all-to-all", "none"))
+    ...                           sims_per_iteration=4, scenarios=("all-to-all", "none", "centralised"))
     >>> res = run_info_gathering(cfg, progress=False)
     >>> sorted(res.scenarios), res.counts
-    (['all-to-all', 'none'], [4, 8])
+    (['all-to-all', 'centralised', 'none'], [4, 8])
 """
 
 from __future__ import annotations
@@ -59,6 +73,7 @@ import torch
 
 from torchcomm.comm import make_policy
 from torchcomm.decmcts import DecMCTS, FirstContact, TrialCoverage, plan_reward, stack_graphs
+from torchcomm.mcts import Graph
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.config import ConfigError
@@ -66,9 +81,17 @@ from torchcomm.experiment.config import require as _require
 from torchcomm.team import BetaSchedule, run_team
 from sims.info_world import WorldConfig
 
+try:  # the paper protocol's environment (sims/info_world.py)
+    from sims.info_world import PAPER_SEED, PAPER_WORLD
+except ImportError:  # pragma: no cover - until the world module ships it
+    PAPER_WORLD, PAPER_SEED = WorldConfig(start_spread=0.15, budget=120.0), 0
+
 __all__ = [
     "EXPERIMENT",
     "SCENARIOS",
+    "REFERENCES",
+    "ALL_SCENARIOS",
+    "PROTOCOLS",
     "TINY_WORLD",
     "BetaConfig",
     "InfoGatheringConfig",
@@ -82,6 +105,11 @@ __all__ = [
 
 EXPERIMENT = "info_gathering"
 SCENARIOS = ("all-to-all", "random", "planned", "greedy", "none")
+#: Centralised references (not communication policies): rows of every table beside the five.
+REFERENCES = ("centralised", "independent")
+ALL_SCENARIOS = SCENARIOS + REFERENCES
+#: ``paper``: one fixed environment, trials = planner seeds; ``worlds``: one generated world per trial.
+PROTOCOLS = ("paper", "worlds")
 #: A small world for tests and quick looks (``--set`` overrides build on the full defaults).
 TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15,
                          num_robots=3, budget=25.0, min_reachable=8)
@@ -106,10 +134,17 @@ class InfoGatheringConfig:
     """Config of the information-gathering experiment (defaults: the full DESIGN §3 B run).
 
     Attributes:
-        world: the world generator's choices (``world.num_robots`` is ``R``).
-        trials: evaluation trials (worlds with seeds ``seed .. seed + trials - 1``).
+        protocol: ``"paper"`` (default): one fixed environment ``make_world(world, paper_seed)``
+            and ``trials`` planner seeds (the paper's Fig. 3 protocol; scenarios compared by
+            paired per-seed differences); ``"worlds"``: one generated world per trial
+            (seeds ``seed .. seed + trials - 1``), a generalisation table.
+        world: the world generator's choices (``world.num_robots`` is ``R``); the default is
+            the paper environment's config (``sims.info_world.PAPER_WORLD``).
+        paper_seed: the seed of the paper protocol's one environment (``PAPER_SEED``).
+        trials: evaluation trials (planner seeds, or worlds for ``protocol="worlds"``).
         seed: base seed (see the module docstring for how it is split).
-        scenarios: which of :data:`SCENARIOS` to run.
+        scenarios: which of :data:`ALL_SCENARIOS` to run (the five policies and the two
+            centralised references of :data:`REFERENCES`).
         robot_iterations: iterations summed over the robots (``R`` per lock-step iteration).
         report_every: report the reward every this many robot-iterations.
         sims_per_iteration: MCTS simulations per robot per lock-step iteration.
@@ -118,8 +153,8 @@ class InfoGatheringConfig:
             ``sims_per_iteration`` simulations).
         reinit: re-initialisation of ``q`` on a changed candidate set, ``"values"``
             (Boltzmann of the conditional utilities at β) or ``"uniform"``.
-        max_depth: max edges per path (budget 60 with edges of median length ~12 never
-            needs more than ~9).
+        max_depth: max edges per path; ``None``: ``ceil(budget / (0.6 * connection_radius))``
+            (budget 60 -> 10, 120 -> 20: 95% of the PRM's edges are longer than 6).
         duct_gamma: D-UCT discount γ.
         c_p: D-UCT exploration constant (rewards are fractions of the total weight).
         alpha: step size of Eq. 2 (robots and the planner's model of them).
@@ -138,22 +173,33 @@ class InfoGatheringConfig:
             5% needs ``hi ~ 1e-1``; ``at_range_edge`` in the calibration record flags it).
         rate_tolerance: |calibrated rate - target| above this is flagged in the results.
         example_trial: trial drawn in ``paths.png``.
+        belief: the planned/greedy policies' belief model (``"particles"``, the paper's;
+            passed on only when not the default).
+        reference_beam_width: beam width of the ``centralised`` / ``independent`` references
+            (``torchcomm.centralised``; converged when doubling it moves the reward < 0.3 points).
+        reference_check: also run the references at twice the beam width and record the
+            difference (``results.json["references"]["convergence"]``).
+        rollout / rollout_temperature / rollout_epsilon / normalise_uct / candidates:
+            Dec-MCTS search-strength options of :class:`~torchcomm.decmcts.DecMCTS` (see there;
+            the ablation is in ``docs/results_info_gathering.md``).
         device: torch device.
         dtype: ``"float32"`` or ``"float64"``.
         cache_worlds: keep generated worlds in ``out/worlds`` (resumed runs reuse them).
     """
 
-    world: WorldConfig = WorldConfig()
+    protocol: str = "paper"
+    world: WorldConfig = PAPER_WORLD
+    paper_seed: int = PAPER_SEED
     trials: int = 50
     seed: int = 0
-    scenarios: tuple[str, ...] = SCENARIOS
+    scenarios: tuple[str, ...] = ALL_SCENARIOS
     robot_iterations: int = 400
     report_every: int = 50
     sims_per_iteration: int = 16
     num_candidates: int = 10
     reselect_every: int = 1
     reinit: str = "values"
-    max_depth: int = 10
+    max_depth: int | None = None
     duct_gamma: float = 0.9
     c_p: float = 0.1
     alpha: float = 0.5
@@ -174,18 +220,38 @@ class InfoGatheringConfig:
     device: str = "cpu"
     dtype: str = "float32"
     cache_worlds: bool = True
+    belief: str = "particles"
+    reference_beam_width: int = 32
+    reference_check: bool = True
+    rollout: str = "uniform"
+    rollout_temperature: float = 1.0
+    rollout_epsilon: float = 0.1
+    normalise_uct: bool = False
+    candidates: str = "mean"
 
     def __post_init__(self):
         for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1), ("sims_per_iteration", 1),
-                         ("num_candidates", 1), ("reselect_every", 1), ("max_depth", 1), ("particles", 1),
+                         ("num_candidates", 1), ("reselect_every", 1), ("particles", 1),
                          ("horizon", 1), ("calibration_trials", 1), ("calibration_grid", 1),
-                         ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0)):
+                         ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0), ("paper_seed", 0),
+                         ("reference_beam_width", 1)):
             v = getattr(self, name)
             _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"{name}: expected an int >= {lo}, got {v!r}")
-        bad = [s for s in self.scenarios if s not in SCENARIOS]
-        _require(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {SCENARIOS}, got {self.scenarios!r}")
+        v = self.max_depth
+        _require(v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 1),
+                 f"max_depth: expected None or an int >= 1, got {v!r}")
+        _require(self.protocol in PROTOCOLS, f"protocol: expected one of {PROTOCOLS}, got {self.protocol!r}")
+        _require(isinstance(self.belief, str) and bool(self.belief), f"belief: expected a name, got {self.belief!r}")
+        bad = [s for s in self.scenarios if s not in ALL_SCENARIOS]
+        _require(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {ALL_SCENARIOS}, got {self.scenarios!r}")
         _require(len(set(self.scenarios)) == len(self.scenarios), f"scenarios: duplicates in {self.scenarios!r}")
         _require(self.reinit in ("values", "uniform"), f"reinit: expected 'values' or 'uniform', got {self.reinit!r}")
+        _require(self.rollout in ("uniform", "softmax", "greedy"),
+                 f"rollout: expected 'uniform', 'softmax' or 'greedy', got {self.rollout!r}")
+        _require(self.candidates in ("mean", "value"), f"candidates: expected 'mean' or 'value', got {self.candidates!r}")
+        _require(self.rollout_temperature > 0 and 0 <= self.rollout_epsilon <= 1,
+                 f"rollout_temperature > 0 and rollout_epsilon in [0, 1] expected, got {self.rollout_temperature}, "
+                 f"{self.rollout_epsilon}")
         _require(0.5 < self.duct_gamma <= 1, f"duct_gamma: expected a number in (0.5, 1], got {self.duct_gamma!r}")
         _require(self.c_p >= 0 and self.alpha > 0 and self.noise_scale >= 0,
               f"c_p >= 0, alpha > 0, noise_scale >= 0 expected, got {self.c_p}, {self.alpha}, {self.noise_scale}")
@@ -221,7 +287,36 @@ class InfoGatheringConfig:
 
     @property
     def scenario(self) -> str:
-        return f"R{self.robots}V{self.world.num_vertices}"
+        return f"R{self.robots}V{self.world.num_vertices}" + ("" if self.protocol == "paper" else "_worlds")
+
+    @property
+    def depth(self) -> int:
+        """The max edges per path in use (``max_depth``, or its default from the budget)."""
+        if self.max_depth is not None:
+            return self.max_depth
+        return max(1, math.ceil(self.world.budget / (0.6 * self.world.connection_radius)))
+
+    @property
+    def policies(self) -> tuple:
+        """The communication scenarios of :attr:`scenarios` (those in :data:`SCENARIOS`)."""
+        return tuple(s for s in SCENARIOS if s in self.scenarios)
+
+    @property
+    def references(self) -> tuple:
+        """The reference scenarios of :attr:`scenarios` (those in :data:`REFERENCES`)."""
+        return tuple(s for s in REFERENCES if s in self.scenarios)
+
+    def world_seeds(self) -> list:
+        """Evaluation world seeds: ``[paper_seed]`` (paper) or ``seed .. seed + trials - 1``."""
+        if self.protocol == "paper":
+            return [self.paper_seed]
+        return [self.seed + k for k in range(self.trials)]
+
+    def calibration_seeds(self) -> list:
+        """Calibration world seeds: the paper world (its planner seeds differ), else disjoint worlds."""
+        if self.protocol == "paper":
+            return [self.paper_seed]
+        return [self.seed + CALIBRATION_OFFSET + c for c in range(self.calibration_trials)]
 
 
 @dataclasses.dataclass
@@ -287,14 +382,15 @@ class InfoGatheringResults:
 
     def table(self) -> str:
         """Markdown table like the paper's: rows = robot-iteration counts, columns = scenarios."""
-        names = [s for s in SCENARIOS if s in self.scenarios]
+        names = [s for s in ALL_SCENARIOS if s in self.scenarios]
         head = "| robot-iterations (lock-step n) | " + " | ".join(names) + " |"
         lines = [head, "|" + "---|" * (len(names) + 1)]
         for j, (c, n) in enumerate(zip(self.counts, self.count_iterations)):
             cells = [f"{self.scenarios[s].reward_percent_mean[j]:.1f} ± {self.scenarios[s].reward_percent_std[j]:.1f}"
                      for s in names]
             lines.append(f"| {c} ({n}) | " + " | ".join(cells) + " |")
-        rates = [f"{100 * self.scenarios[s].comm_rate:.1f}%" for s in names]
+        rates = ["—" if self.scenarios[s].comm_rate is None else f"{100 * self.scenarios[s].comm_rate:.1f}%"
+                 for s in names]
         lines.append("| comm rate | " + " | ".join(rates) + " |")
         thetas = ["" if self.scenarios[s].theta is None else f"{self.scenarios[s].theta:.3g}" for s in names]
         lines.append("| θ | " + " | ".join(thetas) + " |")
@@ -305,11 +401,12 @@ class InfoGatheringResults:
 
 
 def _worlds(cfg: InfoGatheringConfig, seeds, cache: Path | None):
+    """The worlds of ``seeds`` (generated from ``cfg.world``, cached under ``cache``)."""
     from sims.info_world import load_world, make_world, save_world
 
     out = []
     for s in seeds:
-        path = None if cache is None else cache / f"world_{s}.pt"
+        path = None if cache is None else cache / f"world_{s}_{_config.config_hash(cfg.world)}.pt"
         if path is not None and path.exists():
             w = load_world(path)
             if w.config == cfg.world:
@@ -326,16 +423,31 @@ def _worlds(cfg: InfoGatheringConfig, seeds, cache: Path | None):
 
 
 class _Batch:
-    """Stacked worlds: graph, roots ``[E, R]``, weights ``[E, D]``."""
+    """The trials of one run: graph, roots ``[E, R]``, weights ``[E, D]``, budget ``[E, R]``.
 
-    def __init__(self, worlds, repeat: int, dtype, device):
+    Different worlds are stacked into one disjoint graph (trial ``e``'s vertex ``v`` is
+    ``offset[e] + v``); ``E`` trials of one world (``shared``: the paper protocol, or copies of
+    one calibration world) all index that world's own graph (``offset = 0``): no stacking.
+    """
+
+    def __init__(self, worlds, repeat: int, dtype, device, *, trials: int | None = None):
         ws = [w for _ in range(repeat) for w in worlds]
-        g, V = stack_graphs([w.succ for w in ws], [w.edge_len.to(dtype) for w in ws], [w.vertex_cover for w in ws])
+        if trials is not None:  # one world, `trials` trials of it
+            ws = ws * trials
+        self.shared = all(w is ws[0] for w in ws)
+        if self.shared:
+            w = ws[0]
+            g = Graph(w.succ, w.edge_len.to(dtype), w.vertex_cover)
+            self.offset = [0] * len(ws)
+        else:
+            g, V = stack_graphs([w.succ for w in ws], [w.edge_len.to(dtype) for w in ws], [w.vertex_cover for w in ws])
+            self.offset = [e * V for e in range(len(ws))]
         self.graph = type(g)(*(x.to(device) for x in g))
-        self.roots = torch.stack([w.starts + e * V for e, w in enumerate(ws)]).to(device)
+        self.roots = torch.stack([w.starts + o for o, w in zip(self.offset, ws)]).to(device)
         self.weights = torch.stack([w.weights for w in ws]).to(dtype=dtype, device=device)
         self.budget = torch.tensor([[w.budget] * w.starts.numel() for w in ws], dtype=dtype, device=device)
         self.E = len(ws)
+        self.worlds = ws
 
 
 def reachable_overlap(worlds) -> torch.Tensor:
@@ -366,6 +478,8 @@ def _policy(name: str, cfg: InfoGatheringConfig, objective, theta):
     if name in ("planned", "greedy"):
         kw = dict(objective=objective, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
                   noise_scale=cfg.noise_scale)
+        if cfg.belief != "particles":  # the option is new: pass it only when asked for
+            kw["belief"] = cfg.belief
         if name == "planned":
             kw["horizon"] = cfg.horizon
         return FirstContact(make_policy(name, **kw))
@@ -395,6 +509,18 @@ class _Timed:
         return self.policy.observe(*a, **k)
 
 
+def _search_options(cfg: InfoGatheringConfig) -> dict:
+    """The Dec-MCTS search-strength keyword arguments of ``cfg`` (only those it sets)."""
+    out = {}
+    if cfg.rollout != "uniform":
+        out.update(rollout=cfg.rollout, rollout_temperature=cfg.rollout_temperature, rollout_epsilon=cfg.rollout_epsilon)
+    if cfg.normalise_uct:
+        out["normalise_uct"] = True
+    if cfg.candidates != "mean":
+        out["candidates"] = cfg.candidates
+    return out
+
+
 def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed: int, bar=None, share: int = 1):
     """One scenario over a batch of trials: (reward [I, E] fraction, TeamResult, planner, timing)."""
     dev = batch.weights.device
@@ -402,8 +528,8 @@ def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed:
     planner = DecMCTS(batch.graph, batch.roots, batch.budget, objective, iterations=cfg.iterations,
                       sims_per_iteration=cfg.sims_per_iteration, num_candidates=cfg.num_candidates,
                       alpha=cfg.alpha, reselect_every=cfg.reselect_every, reinit=cfg.reinit,
-                      max_depth=cfg.max_depth, gamma=cfg.duct_gamma, c_p=cfg.c_p, share_draws=share,
-                      generator=torch.Generator(device=dev).manual_seed(cfg.seed + 1))
+                      max_depth=cfg.depth, gamma=cfg.duct_gamma, c_p=cfg.c_p, share_draws=share,
+                      generator=torch.Generator(device=dev).manual_seed(cfg.seed + 1), **_search_options(cfg))
     policy = _Timed(_policy(name, cfg, objective, theta))
     T = cfg.horizon if name == "planned" else 1
     q0, ctx = planner.initial()
@@ -436,9 +562,12 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
     estimate at ``theta``.
     """
     t_start = time.perf_counter()
-    G, C = cfg.calibration_grid, len(worlds)
     dtype, dev = getattr(torch, cfg.dtype), torch.device(cfg.device)
-    batch = _Batch(worlds, G, dtype, dev)
+    # the paper protocol calibrates on its one environment, C trials with planner seeds disjoint
+    # from the evaluation's; the worlds protocol on C worlds disjoint from the evaluation worlds
+    per = cfg.calibration_trials if cfg.protocol == "paper" else None
+    G, C = cfg.calibration_grid, len(worlds) * (per or 1)
+    batch = _Batch(worlds, G, dtype, dev, trials=per)
     lo, hi = math.log(cfg.theta_range[0]), math.log(cfg.theta_range[1])
     history = []
     target = cfg.target_rate
@@ -478,12 +607,16 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
     if at_edge and log is not None:
         log(f"calibration {name}: target {target} not bracketed inside theta_range {cfg.theta_range}; widen it")
     # verify: the calibrated θ on the calibration worlds alone (C trials, cheap)
-    _, res, _, _ = _run(cfg, _Batch(worlds, 1, dtype, dev), name, theta, cfg.seed + 50000 + cfg.calibration_rounds, bar=bar)
+    _, res, _, _ = _run(cfg, _Batch(worlds, 1, dtype, dev, trials=per), name, theta,
+                        cfg.seed + 50000 + cfg.calibration_rounds, bar=bar)
     verified = float(_rates(res).mean())
     if log is not None:
         log(f"calibration {name}: θ = {theta:.3g}, interpolated rate {rate:.3f}, verified {verified:.3f}")
     return {"theta": theta, "rate": rate, "verified_rate": verified, "at_range_edge": at_edge, "history": history,
-            "calibration_seeds": [w.seed for w in worlds], "time_s": time.perf_counter() - t_start}
+            "calibration_seeds": [w.seed for w in worlds],
+            "calibration_planner_seeds": [cfg.seed + 50000 + r for r in range(cfg.calibration_rounds + 1)],
+            "evaluation_planner_seed": cfg.seed + 1, "protocol": cfg.protocol, "trials": C,
+            "time_s": time.perf_counter() - t_start}
 
 
 def _environment(cfg) -> dict:
@@ -503,7 +636,77 @@ def _progress(progress, total: int):
     return progress, False
 
 
-def _scenario_result(cfg, name, theta, reward, res, planner, timing) -> ScenarioResult:
+def _plan_solo(planner: DecMCTS, q: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``[E, R]`` fraction of the total weight robot ``i``'s argmax plan covers alone."""
+    k = q.argmax(-1)  # [E, R]
+    cover = planner.state.cover.view(planner.E, planner.R, planner.K, -1)
+    c = cover.gather(2, k[..., None, None].expand(*k.shape, 1, cover.shape[-1])).squeeze(2).to(weights.dtype)
+    return ((c * weights[:, None, :]).sum(-1) / weights.sum(-1, keepdim=True)).double().cpu()
+
+
+def _references(cfg: InfoGatheringConfig, batch: _Batch, *, log=None) -> dict:
+    """The ``centralised`` / ``independent`` rows (:mod:`torchcomm.centralised`) of ``batch``.
+
+    A reference plans once with full knowledge: its reward is the same after every iteration
+    (a flat row), its communication rate is not defined (``None``). With ``reference_check``
+    the references are recomputed at twice the beam width (``convergence``: the reward
+    change in points; converged when < 0.3).
+
+    Returns:
+        ``{"scenarios": {name: ScenarioResult dict}, "solo_fraction": [E][R] (independent's
+        best solo values), "beam_width", "max_depth", "convergence": {...}}``.
+    """
+    from torchcomm import centralised as C
+
+    # the paper protocol's trials share one world: plan it once and repeat the rows
+    one = batch.shared
+    E = 1 if one else batch.E
+    roots, budget, weights = batch.roots[:E], batch.budget[:E], batch.weights[:E]
+    out = {"scenarios": {}, "beam_width": cfg.reference_beam_width, "max_depth": cfg.depth}
+    fns = {"centralised": C.centralised, "independent": C.independent}
+    conv = {}
+    I = cfg.iterations
+    idx = [n - 1 for n in cfg.count_iterations]
+    R = cfg.robots
+    for name in cfg.references:
+        t = time.perf_counter()
+        plan = fns[name](batch.graph, roots, budget, weights, beam_width=cfg.reference_beam_width, max_depth=cfg.depth)
+        dt = time.perf_counter() - t
+        pct = (100 * plan.reward.double().cpu()).expand(batch.E) if one else 100 * plan.reward.double().cpu()
+        if cfg.reference_check:
+            t2 = time.perf_counter()
+            p2 = fns[name](batch.graph, roots, budget, weights, beam_width=2 * cfg.reference_beam_width,
+                           max_depth=cfg.depth)
+            d = 100 * (p2.reward.double().cpu() - plan.reward.double().cpu())
+            conv[name] = {"beam_width_2x": 2 * cfg.reference_beam_width, "mean_change_points": float(d.mean()),
+                          "max_abs_change_points": float(d.abs().max()),
+                          "reward_percent_2x_mean": float(100 * p2.reward.double().mean()),
+                          "converged": bool(abs(float(d.mean())) < 0.3), "time_s": time.perf_counter() - t2}
+        if name == "independent":
+            so = plan.solo.double().cpu()
+            out["solo_fraction"] = (so.expand(batch.E, -1) if one else so).tolist()
+        ex = plan.paths[0 if one else cfg.example_trial].cpu()
+        off = batch.offset[cfg.example_trial]
+        ex = torch.where(ex >= 0, ex - off, ex)
+        m, sd = float(pct.mean()), float(pct.std()) if batch.E > 1 else 0.0
+        zeros = [[0.0] * R for _ in range(R)]
+        out["scenarios"][name] = dataclasses.asdict(ScenarioResult(
+            name=name, theta=None, comm_rate=None,
+            reward_percent_mean=[m] * len(idx), reward_percent_std=[sd] * len(idx),
+            reward_percent_curve_mean=[m] * I, reward_percent_curve_std=[sd] * I,
+            request_rates=zeros, delivered_rates=zeros, requests_per_iteration=[0.0] * I,
+            request_rates_by_trial=[zeros] * batch.E, reward_percent_final_by_trial=pct.tolist(),
+            reward_percent_by_trial=[pct.tolist()] * len(idx),
+            example_paths=[[v for v in p if v >= 0] for p in ex.tolist()],
+            time_s={"run_s": dt, "search_s": 0.0, "select_update_s": 0.0, "planner_s": 0.0}))
+        if log is not None:
+            log(f"{name}: {m:.1f}% (beam width {cfg.reference_beam_width}) in {dt:.1f} s"
+                + (f"; 2x beam: {conv[name]['mean_change_points']:+.2f} points" if name in conv else ""))
+    out["convergence"] = conv
+    return out
+
+
+def _scenario_result(cfg, name, theta, reward, res, planner, timing, batch=None) -> ScenarioResult:
     pct = 100 * reward.double().cpu()  # [I, E]
     I, E = pct.shape
     std = pct.std(1) if E > 1 else torch.zeros(I, dtype=torch.float64)
@@ -511,8 +714,11 @@ def _scenario_result(cfg, name, theta, reward, res, planner, timing) -> Scenario
     req = res.requests.double().cpu()
     dl = res.delivered.double().cpu()
     plans = planner.plans(res.final.q)[cfg.example_trial]
-    V = planner.graph.succ.shape[0] // planner.E
-    plans = torch.where(plans >= 0, plans - cfg.example_trial * V, plans)
+    if batch is not None:
+        off = batch.offset[cfg.example_trial]
+    else:
+        off = cfg.example_trial * (planner.graph.succ.shape[0] // planner.E)
+    plans = torch.where(plans >= 0, plans - off, plans)
     return ScenarioResult(
         name=name, theta=None if theta is None else float(theta),
         comm_rate=float(res.comm_rate),
@@ -540,10 +746,66 @@ def _corr(x: torch.Tensor, y: torch.Tensor) -> dict:
     return {"pearson": pear, "spearman": spear, "n": int(x.numel())}
 
 
-def _claims(cfg, scen: dict, overlap: torch.Tensor) -> dict:
-    """The DESIGN §3 B claims, each with its numbers and a true/false verdict."""
+def _ratio(a: list, b: list) -> dict:
+    """Mean and SE over trials of the per-trial ratio ``a / b`` (trials with ``b = 0`` skipped)."""
+    x = torch.tensor(a, dtype=torch.float64)
+    y = torch.tensor(b, dtype=torch.float64)
+    ok = y > 0
+    r = x[ok] / y[ok]
+    n = int(r.numel())
+    return {"mean": float(r.mean()) if n else None,
+            "se": float(r.std() / math.sqrt(n)) if n > 1 else 0.0, "n": n}
+
+
+def _strength(cfg, scen: dict, solo=None, reference_solo=None) -> dict:
+    """The issue #8 strength measures of the Dec-MCTS team against the references."""
+    out = {}
+    if "centralised" in scen and "independent" in scen:
+        c = torch.tensor(scen["centralised"].reward_percent_final_by_trial, dtype=torch.float64)
+        i = torch.tensor(scen["independent"].reward_percent_final_by_trial, dtype=torch.float64)
+        out["coordination_potential_points"] = {"mean": float((c - i).mean()),
+                                                "centralised": float(c.mean()), "independent": float(i.mean())}
+    if "centralised" in scen:
+        for s in cfg.policies:
+            if s in scen:
+                r = _ratio(scen[s].reward_percent_final_by_trial, scen["centralised"].reward_percent_final_by_trial)
+                out[f"{s}_over_centralised"] = r
+        if "all-to-all_over_centralised" in out:
+            r = out["all-to-all_over_centralised"]
+            out["all_to_all_target"] = {"ratio": r["mean"], "target": 0.97,
+                                        "holds": r["mean"] is not None and r["mean"] >= 0.97}
+    if solo and reference_solo is not None:
+        ref = torch.tensor(reference_solo, dtype=torch.float64)  # [E, R]
+        for s, v in solo.items():
+            x = torch.tensor(v, dtype=torch.float64)
+            ok = ref > 0
+            r = x[ok] / ref[ok]
+            out[f"{s}_solo_ratio"] = {"mean": float(r.mean()), "min": float(r.min()), "n": int(r.numel())}
+        if "none" in solo:
+            r = out["none_solo_ratio"]["mean"]
+            out["none_solo_target"] = {"ratio": r, "target": 0.95, "holds": r >= 0.95}
+    if "all-to-all" in scen and len(cfg.counts) > 1:
+        by = torch.tensor(scen["all-to-all"].reward_percent_by_trial, dtype=torch.float64)  # [counts, E]
+        d = by[-1] - by[0]
+        E = d.numel()
+        se = float(d.std() / math.sqrt(E)) if E > 1 else 0.0
+        out["all_to_all_curve_rises"] = {"first_count": cfg.counts[0], "first_percent": float(by[0].mean()),
+                                         "final_percent": float(by[-1].mean()), "rise_points": float(d.mean()),
+                                         "rise_se": se, "holds": float(d.mean()) > max(1.0, 3 * se)}
+    return out
+
+
+def _claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, reference_solo=None) -> dict:
+    """The DESIGN §3 B claims, each with its numbers and a true/false verdict.
+
+    The comparisons among policies use the five communication scenarios only; the references
+    enter the ``strength`` measures (``solo``: ``{scenario: [E][R]}`` fraction each robot's
+    plan covers alone; ``reference_solo``: ``[E][R]`` each robot's best solo path).
+    """
+    out = {"final_reward_percent": {k: v.reward_percent_mean[-1] for k, v in scen.items()}}
+    out["strength"] = _strength(cfg, scen, solo, reference_solo)
+    scen = {k: v for k, v in scen.items() if k in SCENARIOS}
     fin = {k: v.reward_percent_mean[-1] for k, v in scen.items()}
-    out = {"final_reward_percent": fin}
     if len(fin) > 1:
         out["all_to_all_best"] = {"holds": "all-to-all" in fin and fin["all-to-all"] >= max(fin.values())}
         out["none_worst"] = {"holds": "none" in fin and fin["none"] <= min(fin.values())}
@@ -640,15 +902,17 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
             _log.write_json(partial / f"{key}.json", {"config_hash": h, "data": data})
 
     t = time.perf_counter()
-    eval_seeds = [cfg.seed + k for k in range(cfg.trials)]
+    eval_seeds = cfg.world_seeds()
     worlds = _worlds(cfg, eval_seeds, cache)
     timing["worlds_s"] += time.perf_counter() - t
-    calib_seeds = [cfg.seed + CALIBRATION_OFFSET + c for c in range(cfg.calibration_trials)]
-    assert not set(calib_seeds) & set(eval_seeds)
+    calib_seeds = cfg.calibration_seeds()
+    # paper: the same environment, planner seeds seed + 50000 + round (evaluation: seed + 1)
+    assert cfg.protocol == "paper" or not set(calib_seeds) & set(eval_seeds)
     need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None]
-    n_runs = len(cfg.scenarios) + len(need_cal) * (cfg.calibration_rounds + 1)
+    n_runs = len(cfg.policies) + len(need_cal) * (cfg.calibration_rounds + 1)
     bar, owned = _progress(progress, total=cfg.iterations * n_runs)
-    calibration, scen = {}, {}
+    calibration, scen, solo = {}, {}, {}
+    references = {}
     try:
         if need_cal:
             t = time.perf_counter()
@@ -665,11 +929,24 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
                     bar.update(cfg.iterations * (cfg.calibration_rounds + 1))
                 calibration[s] = got
                 timing["calibration_s"][s] = got["time_s"]
-        batch = _Batch(worlds, 1, dtype, dev)
+        batch = _Batch(worlds, 1, dtype, dev, trials=cfg.trials if cfg.protocol == "paper" else None)
+        if cfg.references:
+            got = load_partial("references")
+            if got is None:
+                if bar is not None and hasattr(bar, "set_description"):
+                    bar.set_description(f"{EXPERIMENT} references")
+                got = _references(cfg, batch, log=log)
+                save_partial("references", got)
+            references = got
+            for s in cfg.references:
+                scen[s] = ScenarioResult.from_dict(got["scenarios"][s])
+                timing["scenarios_s"][s] = scen[s].time_s
         for k, s in enumerate(SCENARIOS):
             if s not in cfg.scenarios:
                 continue
             got = load_partial(f"scenario_{s}")
+            if got is not None and "plan_solo_fraction" not in got:
+                got = None
             if got is None:
                 theta = None
                 if s in ("planned", "greedy"):
@@ -678,13 +955,16 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
                 if bar is not None and hasattr(bar, "set_description"):
                     bar.set_description(f"{EXPERIMENT} {s}")
                 reward, res, planner, tm = _run(cfg, batch, s, theta, cfg.seed + 2 + k, bar=bar)
-                got = dataclasses.asdict(_scenario_result(cfg, s, theta, reward, res, planner, tm))
+                got = dataclasses.asdict(_scenario_result(cfg, s, theta, reward, res, planner, tm, batch))
+                got["plan_solo_fraction"] = _plan_solo(planner, res.final.q, batch.weights).tolist()
                 save_partial(f"scenario_{s}", got)
                 if log is not None:
                     log(f"{s}: final {got['reward_percent_mean'][-1]:.1f}% rate {100 * got['comm_rate']:.1f}% "
                         f"in {tm['run_s']:.0f} s")
             elif bar is not None:
                 bar.update(cfg.iterations)
+            got = dict(got)
+            solo[s] = got.pop("plan_solo_fraction")
             scen[s] = ScenarioResult.from_dict(got)
             timing["scenarios_s"][s] = scen[s].time_s
     finally:
@@ -695,8 +975,13 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
         calibration[s]["within_tolerance"] = abs(scen[s].comm_rate - cfg.target_rate) <= cfg.rate_tolerance
     t = time.perf_counter()
     overlap = reachable_overlap(worlds)
+    if overlap.shape[0] != cfg.trials:  # paper protocol: every trial has the one world's overlaps
+        overlap = overlap.expand(cfg.trials, -1, -1)
     timing["overlap_s"] = time.perf_counter() - t
-    claims = _claims(cfg, scen, overlap)
+    ref_solo = references.get("solo_fraction") if references else None
+    claims = _claims(cfg, scen, overlap, solo=solo, reference_solo=ref_solo)
+    if references:
+        claims["references"] = {k: v for k, v in references.items() if k != "scenarios"}
     sc = timing["scenarios_s"].values()
     timing["breakdown_s"] = {
         "worlds": timing["worlds_s"],
@@ -705,6 +990,7 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
         "candidates_and_q_update": sum(v["select_update_s"] for v in sc),
         "comm_planner": sum(v["planner_s"] for v in sc),
         "scenario_runs": sum(v["run_s"] for v in sc),
+        "references": sum(timing["scenarios_s"][s]["run_s"] for s in cfg.references),
     }
     timing["total_s"] = time.perf_counter() - t_start
     results = InfoGatheringResults(name, cfg, cfg.counts, cfg.count_iterations, scen, calibration,
@@ -724,13 +1010,16 @@ def plot_reward(results: InfoGatheringResults):
     fig = Figure(figsize=(6.5, 4.2), dpi=100)
     ax = fig.add_subplot()
     R = results.config.robots
-    for s in SCENARIOS:
+    for s in ALL_SCENARIOS:
         if s not in results.scenarios:
             continue
         r = results.scenarios[s]
         x = [R * (n + 1) for n in range(len(r.reward_percent_curve_mean))]
         m = torch.tensor(r.reward_percent_curve_mean)
         sd = torch.tensor(r.reward_percent_curve_std)
+        if s in REFERENCES:
+            ax.plot(x, m, "--", color="k" if s == "centralised" else "0.5", lw=1, label=f"{s} (reference)")
+            continue
         ax.plot(x, m, label=f"{s} ({100 * r.comm_rate:.0f}%)")
         ax.fill_between(x, m - sd, m + sd, alpha=0.12)
     ax.set_xlabel("robot-iterations (summed over the team)")
@@ -747,7 +1036,7 @@ def plot_paths(results: InfoGatheringResults, world):
 
     from sims.info_world import plot_world
 
-    names = [s for s in ("all-to-all", "none") if s in results.scenarios] or list(results.scenarios)[:1]
+    names = [s for s in ("all-to-all", "none", "centralised") if s in results.scenarios] or list(results.scenarios)[:1]
     fig = Figure(figsize=(6.5 * len(names), 6.5), dpi=90)
     for k, s in enumerate(names):
         ax = fig.add_subplot(1, len(names), k + 1)
@@ -779,7 +1068,7 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
             worlds = {cfg.example_trial: make_world(cfg.world, cfg.seed + cfg.example_trial)}
         figs["paths"] = plot_paths(results, worlds[cfg.example_trial])
         for s, r in results.scenarios.items():
-            if s != "none":
+            if s != "none" and s not in REFERENCES:
                 figs[f"requests_{s}"] = _log.matrix_figure(r.request_rates, fmt="{:.2f}",
                                                            title=f"{s}: request rate (requester x replier)")
     if figures:
@@ -799,17 +1088,19 @@ def _write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) 
             for n, (m, sd) in enumerate(zip(r.reward_percent_curve_mean, r.reward_percent_curve_std)):
                 w.add_scalar("reward/percent", m, R * (n + 1))
                 w.add_scalar("reward/percent_std", sd, R * (n + 1))
-                # step = robot-iterations; perfect channel: delivered = requested
-                w.add_scalar("comm/rate", r.requests_per_iteration[n] / (R * (R - 1)), R * (n + 1))
+                if r.comm_rate is not None:  # step = robot-iterations; perfect channel: delivered = requested
+                    w.add_scalar("comm/rate", r.requests_per_iteration[n] / (R * (R - 1)), R * (n + 1))
             for i in range(R):
                 for j in range(R):
-                    if i != j:
+                    if i != j and r.comm_rate is not None:
                         w.add_scalar(f"comm/requests/{i}_{j}", r.request_rates[i][j], 0)
             for k, v in r.time_s.items():
                 w.add_scalar(f"time/{k}", v, 0)
             if f"requests_{s}" in figs:
                 _log.log_figure(w, "requests/matrix", figs[f"requests_{s}"])
-            metrics = {"reward/final_percent": r.reward_percent_mean[-1], "comm/rate_overall": r.comm_rate}
+            metrics = {"reward/final_percent": r.reward_percent_mean[-1]}
+            if r.comm_rate is not None:
+                metrics["comm/rate_overall"] = r.comm_rate
             _log.log_hparams(w, {**hp, "policy": s, "theta": -1.0 if r.theta is None else r.theta,
                                  "run_name": results.run_name}, metrics)
         finally:

@@ -1,0 +1,108 @@
+"""Search-strength ablation of the information-gathering Dec-MCTS (issue #8), rerunnable.
+
+Each variant is a list of ``--set``-style overrides on a reduced base (default: the paper
+protocol, 10 trials, scenarios all-to-all, none, centralised, independent). Prints one row
+per variant: final reward of all-to-all and none, all-to-all / centralised (mean per-trial
+ratio), none's per-robot plan value / best solo path (mean over robots and trials), reward at
+the first reported count, and the wall time; writes the rows as JSON to ``--out``.
+
+Usage:
+    nice -n 10 python scripts/info_ablation.py --out runs/ablation.json
+    python scripts/info_ablation.py --trials 4 --variant base --variant "softmax:rollout=softmax"
+    python scripts/info_ablation.py --set protocol=worlds --out runs/ablation_worlds.json
+
+A variant is ``name`` (one of :data:`VARIANTS`) or ``name:key=value,key=value``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from torchcomm.experiment import config as C  # noqa: E402
+from torchcomm.experiment.info_gathering import InfoGatheringConfig, run_info_gathering  # noqa: E402
+
+#: The default variants: each adds one lever to the one before (cumulative), or varies one.
+VARIANTS = {
+    "baseline": [],
+    "sims64": ["sims_per_iteration=64"],
+    "softmax": ["rollout=softmax"],
+    "greedy_eps": ["rollout=greedy"],
+    "normalise": ["normalise_uct=true"],
+    "value_cands": ["candidates=value"],
+}
+
+
+def parse_variant(text: str) -> tuple[str, list]:
+    if ":" in text:
+        name, rest = text.split(":", 1)
+        return name, [x for x in rest.split(",") if x]
+    if text not in VARIANTS:
+        raise SystemExit(f"unknown variant {text!r}; known: {', '.join(VARIANTS)} (or name:key=value,...)")
+    return text, VARIANTS[text]
+
+
+def run_variant(base: InfoGatheringConfig, overrides: list) -> dict:
+    cfg = C.apply_overrides(base, overrides)
+    t = time.perf_counter()
+    res = run_info_gathering(cfg, progress=False)
+    wall = time.perf_counter() - t
+    st = res.claims["strength"]
+    sc = res.scenarios
+    row = {"overrides": overrides, "wall_s": wall,
+           "search_s": sum(v.time_s["search_s"] for v in sc.values())}
+    for s in ("all-to-all", "none", "centralised", "independent"):
+        if s in sc:
+            row[s] = sc[s].reward_percent_mean[-1]
+            row[f"{s}_first"] = sc[s].reward_percent_mean[0]
+    row["a2a_over_centralised"] = st.get("all-to-all_over_centralised", {}).get("mean")
+    row["none_solo_ratio"] = st.get("none_solo_ratio", {}).get("mean")
+    row["a2a_solo_ratio"] = st.get("all-to-all_solo_ratio", {}).get("mean")
+    return row
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--scenarios", default="all-to-all,none,centralised,independent")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override of the base of every variant")
+    p.add_argument("--variant", action="append", default=None, help="name or name:key=value,... (repeatable)")
+    p.add_argument("--out", type=Path, default=None, help="JSON file for the rows")
+    args = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    base = C.apply_overrides(InfoGatheringConfig(), [f"trials={args.trials}", f"scenarios={args.scenarios}",
+                                                     "reference_check=false"] + args.overrides)
+    variants = [parse_variant(v) for v in (args.variant or list(VARIANTS))]
+    rows = {}
+    print(f"base: protocol={base.protocol} trials={base.trials} sims={base.sims_per_iteration} "
+          f"depth={base.depth} beam={base.reference_beam_width} overrides={args.overrides}", flush=True)
+    print("| variant | all-to-all | none | a2a/centralised | none solo ratio | a2a @first | centralised | "
+          "independent | wall s | search s |", flush=True)
+    print("|---|---|---|---|---|---|---|---|---|---|", flush=True)
+    for name, ov in variants:
+        r = run_variant(base, ov)
+        rows[name] = r
+
+        def f(x, fmt="{:.1f}"):
+            return "—" if x is None else fmt.format(x)
+
+        print(f"| {name} | {f(r.get('all-to-all'))} | {f(r.get('none'))} | {f(r['a2a_over_centralised'], '{:.3f}')} | "
+              f"{f(r['none_solo_ratio'], '{:.3f}')} | {f(r.get('all-to-all_first'))} | {f(r.get('centralised'))} | "
+              f"{f(r.get('independent'))} | {r['wall_s']:.0f} | {r['search_s']:.0f} |", flush=True)
+        if args.out is not None:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps({"base": C.to_dict(base), "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
