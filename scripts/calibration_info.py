@@ -46,8 +46,8 @@ from torchcomm.schedule import plan  # noqa: E402
 from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy, calibration_summary  # noqa: E402
 from torchcomm.team import BetaSchedule, run_team  # noqa: E402
 
-SCENARIOS = ("random", "today", "today_greedy", "calibrated", "calibrated_greedy", "calibrated_no_change",
-             "calibrated_no_fit", "calibrated_no_prior")
+SCENARIOS = ("random", "today", "calibrated", "calibrated_greedy", "today_greedy", "calibrated_no_fit",
+             "calibrated_no_change", "calibrated_no_prior")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -400,15 +400,16 @@ def main(argv=None):
         log(f"{name}: θ={theta} rate={sc['comm_rate']:.3f} reward@400={sc['reward_mean'][-1]:.2f} "
             f"z_std={c.get('z_std')} cov={c.get('coverage_1sigma')} s0e={c.get('share_sigma0_e_nonzero')} "
             f"n={c.get('n')} fa_diff={sc['first_action_diff_rate']} ({sc['run_s']:.0f} s)")
-    pairs = {}
-    for a, b in (("today", "random"), ("calibrated", "random"), ("today", "today_greedy"),
-                 ("calibrated", "calibrated_greedy"), ("calibrated", "today")):
-        if a in rewards and b in rewards:
-            pairs[f"{a}-{b}"] = [paired(rewards[a][i], rewards[b][i]) for i in idx]
-    out["paired_differences"] = pairs
-    out["time_s"] = time.perf_counter() - t0
-    out["load_end"] = open("/proc/loadavg").read().strip()
-    (args.out / "results.json").write_text(json.dumps(out, indent=1))
+        pairs = {}
+        for a, b in (("today", "random"), ("calibrated", "random"), ("today", "today_greedy"),
+                     ("calibrated", "calibrated_greedy"), ("calibrated", "today"), ("calibrated_no_fit", "random")):
+            if a in rewards and b in rewards:
+                pairs[f"{a}-{b}"] = [paired(rewards[a][i], rewards[b][i]) for i in idx]
+        out["paired_differences"] = pairs
+        out["time_s"] = time.perf_counter() - t0
+        out["load_end"] = open("/proc/loadavg").read().strip()
+        out["complete"] = k == len(cfg.scenarios) - 1
+        (args.out / "results.json").write_text(json.dumps(out, indent=1))  # after every scenario
     log(f"done in {out['time_s']:.0f} s; load {out['load_end']}")
     figure(args.out)
     for k, v in pairs.items():
