@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchcomm.update import _q_update
+from torchcomm.functional.update import q_update as _q_update
 
 
 def predict_view(view: Tensor, objective, ctx, alpha, betas, T, mask=None):
@@ -72,7 +72,7 @@ def uncertainty_table_loop(views, particles, objective, ctx, alpha, betas, noise
     out = torch.zeros(R, R, T, T + 1, dtype=views.dtype, device=views.device)
     for i in range(R):
         ctx_i = tuple(c[i] if c.dim() >= 4 else c for c in ctx)
-        mask_i = None if mask is None else (mask[i] if mask.dim() == 3 else mask)
+        mask_i = None if mask is None else (mask[i] if mask.dim() == 3 else mask.expand(R, views.shape[-1]))
         for j in range(R):
             if i == j:
                 continue
@@ -143,3 +143,54 @@ def uncertainty_table_frozen(views, particles, objective, ctx, alpha, betas, noi
     idx = torch.arange(views.shape[-2], device=views.device)
     sigma[..., idx, idx, :, :] = 0.0
     return sigma, advanced
+
+
+# -- the Gaussian belief, one pair and one DAG node at a time (DESIGN §6) -------------------
+
+def gaussian_pair_table(i, j, view, cov, objective, ctx, alpha, betas, noise_scale, T, mask=None):
+    """Gaussian ``sigma [T, T+1]`` of robot ``i`` about robot ``j`` (one trial), written from
+    DESIGN §6 with nothing of the batched kernel: Jacobians by ``torch.func.jacrev`` of Eq. 2,
+    the covariance propagated forward node by node, ``sigma = sqrt(infl^T Sigma infl)``.
+
+    Args:
+        view: ``[R, K]`` robot ``i``'s view; cov: ``[K, K]`` its belief covariance about ``j``;
+        ctx: objective context for this view.
+    """
+    preds, conds = predict_view(view, objective, ctx, alpha, betas, T, mask)
+    mj = None if mask is None else mask[j]
+    Js, Gs = [], []
+    for s in range(T):
+        q, c = preds[s, j], conds[s, j]
+        Js.append(torch.func.jacrev(lambda x: _q_update(x, c, alpha, betas[s], mj))(q))
+        Gs.append(torch.func.jacrev(lambda y: _q_update(q, y, alpha, betas[s], mj))(c))
+    sigma = torch.zeros(T, T + 1, dtype=view.dtype, device=view.device)
+    for t in range(1, T + 1):
+        # E[f^i] with q^j free and everyone else at the prediction: its gradient in q^j
+        v = preds[t].clone()
+
+        def local(qj):
+            w = torch.cat([v[:j], qj.unsqueeze(0), v[j + 1:]], 0)
+            return objective._expected_local(w, *ctx)[i]
+
+        infl = torch.func.grad(local)(v[j])
+        for tau in range(1, t + 1):
+            start = 0 if tau == t else t - tau
+            S = cov.clone() if tau == t else torch.zeros_like(cov)
+            for s in range(start, t):
+                S = Js[s] @ S @ Js[s].T + noise_scale ** 2 * Gs[s] @ Gs[s].T
+            sigma[t - 1, tau] = (infl @ S @ infl).clamp_min(0).sqrt()
+    return sigma
+
+
+def gaussian_table_loop(views, cov, objective, ctx, alpha, betas, noise_scale, T, mask=None):
+    """Per-pair loop over one trial: ``views [R, R, K]``, ``cov [R, R, K, K]``, ``ctx`` per view
+    (``[R, R, ...]``) or shared. Returns ``sigma [R, R, T, T+1]``."""
+    R = views.shape[0]
+    out = torch.zeros(R, R, T, T + 1, dtype=views.dtype, device=views.device)
+    for i in range(R):
+        ctx_i = tuple(c[i] if c.dim() >= 4 else c for c in ctx)
+        mask_i = None if mask is None else (mask[i] if mask.dim() == 3 else mask.expand(R, views.shape[-1]))
+        for j in range(R):
+            if i != j:
+                out[i, j] = gaussian_pair_table(i, j, views[i], cov[i, j], objective, ctx_i, alpha, betas, noise_scale, T, mask_i)
+    return out

@@ -29,8 +29,6 @@ Choices (DESIGN §1.3 leaves them open):
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import torch
 from torch import Tensor
 
@@ -43,23 +41,10 @@ from torchcomm._checks import (
     check_same_device,
     check_tensor,
 )
-from torchcomm.update import _noisy_q_update_fused, _q_update
+from torchcomm.functional import belief as _fb
+from torchcomm.functional.belief import Prediction, UncertaintyTable
 
 __all__ = ["Prediction", "point_belief", "predict", "uncertainty_table", "UncertaintyTable"]
-
-
-class Prediction(NamedTuple):
-    """Noiseless predictions of the team, per observer."""
-
-    views: Tensor  # [T+1, ..., R, R, K]  views[s]: every robot's predicted view at step s
-    cond: Tensor  # [T, ..., R, R, K]  cond[s, ..., i, j]: E[f^j | x^j = k] under view i at step s
-
-
-class UncertaintyTable(NamedTuple):
-    """Output of :func:`uncertainty_table`."""
-
-    sigma: Tensor  # [..., R, R, T, T+1]  uncertainty table per pair (tau > t entries are 0)
-    advanced: Tensor  # [..., R, R, P, K]  the beliefs after one noisy step (no reply)
 
 
 def point_belief(views: Tensor, num_particles: int) -> Tensor:
@@ -84,15 +69,8 @@ def _betas(betas, T: int, like: Tensor) -> Tensor:
 
 
 def _predict(views, objective, ctx, alpha, betas, T, mask):
-    preds = [views]
-    conds = []
-    v = views
-    for s in range(T):
-        c = objective._conditional(v, *ctx)  # [..., R(i), R(j), K]: E[f^j | x^j] under view i
-        conds.append(c)
-        v = _q_update(v, c, alpha, betas[s], mask)
-        preds.append(v)
-    return Prediction(torch.stack(preds), torch.stack(conds))
+    # kept as an alias of the public functional kernel
+    return _fb.predict(views, objective, ctx, alpha, betas, T, mask)
 
 
 def _check_views(views, objective, ctx, mask):
@@ -106,6 +84,17 @@ def _check_views(views, objective, ctx, mask):
     for k, c in enumerate(ctx):
         if isinstance(c, Tensor):
             check_same_device(views=views, **{f"ctx[{k}]": c})
+    check = getattr(objective, "check", None)
+    if check is not None:
+        # the objective's own boundary check on the views (as q [..., R, K] with the observer
+        # dim leading) and its context; its "q" is our "views"
+        try:
+            check(views, *ctx)
+        except ValueError as e:
+            msg = str(e)
+            if msg.startswith("q:"):
+                msg = "views:" + msg[2:]
+            raise ValueError(f"{msg} (checked by the objective {objective!r})") from None
 
 
 def _check_common(alpha, betas, horizon, like):
@@ -148,43 +137,18 @@ def predict(
     return _predict(views, objective, ctx, alpha, _betas(betas, horizon, views), horizon, mask)
 
 
-def _uncertainty_table(views, particles, objective, ctx, alpha, betas, noise_scale, T, mask, noise):
+def _needs_grad(*xs) -> bool:
+    return torch.is_grad_enabled() and any(isinstance(x, Tensor) and x.requires_grad for x in xs)
+
+
+def _uncertainty_table(views, particles, objective, ctx, alpha, betas, noise_scale, T, mask, noise, compile=False):
     ctx = objective.prepare(*ctx, dtype=views.dtype) if hasattr(objective, "prepare") else ctx
-    pred = _predict(views, objective, ctx, alpha, betas, T, mask)
-    # Linear coefficients of E[f^i] in q^j at steps t = 1..T, centred per (i, j) (std is
-    # shift-invariant on the simplex; a constant row becomes exactly 0).
-    infl = objective._influence(pred.views[1:], *ctx)  # [T, ..., R, R, K]
-    infl = infl - infl[..., :1]
-    P, K = particles.shape[-2:]
-    batch = particles.shape[:-2]  # (..., R, R)
-    # Slot 0: trajectory from the current belief; slot u >= 1: from the point prediction at u.
-    x = particles.new_empty((T, *batch, P, K))
-    x[0] = particles
-    sigma = particles.new_zeros((*batch, T, T + 1))
-    m = None if mask is None else mask.unsqueeze(-2)
-    advanced = None
-    for s in range(T):
-        if s >= 1:
-            x[s] = pred.views[s].unsqueeze(-2)
-        active = x[: s + 1]
-        c = pred.cond[s].unsqueeze(-2)  # [..., R, R, 1, K]
-        eps = noise[..., s, :, :]  # broadcast [..., R|1, R, P, K]
-        active.copy_(_noisy_q_update_fused(active, c, eps, alpha, float(betas[s]), noise_scale, m))
-        if s == 0:
-            advanced = x[0].clone()
-        # Project the particles' differences from particle 0: identical particles give exactly
-        # 0, and differences far below the dominant entries' rounding (float32 near
-        # convergence) are not lost before the projection.
-        v = torch.matmul(active - active[..., :1, :], infl[s].unsqueeze(-1)).squeeze(-1)  # [s+1, ..., R, R, P]
-        std = v.std(-1, correction=0)  # [s+1, ..., R, R]
-        t = s + 1
-        # slot 0 -> tau = t; slot u -> tau = t - u (u = 1..s); tau = 0 stays exactly 0
-        sigma[..., s, t] = std[0]
-        if s >= 1:
-            sigma[..., s, 1:t] = std[1:].flip(0).movedim(0, -1)
-    idx = torch.arange(views.shape[-2], device=views.device)
-    sigma[..., idx, idx, :, :] = 0.0
-    return UncertaintyTable(sigma, advanced)
+    if _needs_grad(views, particles, noise, *ctx):
+        # differentiable path (pure ops, the whole team at once)
+        return _fb.uncertainty_table(views, particles, objective, ctx, alpha, betas, noise_scale, T, mask, noise)
+    # fast path: blocks of observers sized to stay in cache, optionally compiled
+    return _fb.uncertainty_table_blocked(views, particles, objective, ctx, alpha, betas, float(noise_scale), T, mask,
+                                         noise, compile=compile)
 
 
 def uncertainty_table(
@@ -199,6 +163,7 @@ def uncertainty_table(
     mask: Tensor | None = None,
     noise: Tensor | None = None,
     generator: torch.Generator | None = None,
+    compile: bool = False,
 ) -> UncertaintyTable:
     """The uncertainty table ``σ`` of every pair, and the beliefs advanced one noisy step.
 
@@ -223,10 +188,18 @@ def uncertainty_table(
             (leading observer dim of size 1 = shared by observers); drawn as
             ``[..., 1, R, T, P, K]`` with ``generator`` when omitted.
         generator: random generator for the noise.
+        compile: compile the blocked particle kernel with ``torch.compile`` (cached per
+            block shape; the first call per shape takes tens of seconds). Same σ as eager
+            to float rounding.
 
     Returns:
         :class:`UncertaintyTable`: ``sigma [..., R, R, T, T+1]`` (diagonal pairs and entries
         ``tau > t`` are 0) and ``advanced [..., R, R, P, K]``.
+
+    Differentiable with respect to ``views``, ``particles`` and the context for a fixed
+    noise draw: when autograd records, a pure all-at-once kernel runs
+    (:func:`torchcomm.functional.belief.uncertainty_table`); otherwise the blocked fast path
+    (:func:`torchcomm.functional.belief.uncertainty_table_blocked`), same numbers.
 
     Example:
         >>> from torchcomm.objectives import Chain
@@ -267,4 +240,5 @@ def uncertainty_table(
         if not ok:
             raise ValueError(f"noise: expected a shape broadcastable to {full}, got {tuple(noise.shape)}")
         check_finite("noise", noise)
-    return _uncertainty_table(views, particles, objective, ctx, alpha, _betas(betas, T, views), noise_scale, T, mask, noise)
+    return _uncertainty_table(views, particles, objective, ctx, alpha, _betas(betas, T, views), noise_scale, T, mask, noise,
+                              compile=compile)

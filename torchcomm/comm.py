@@ -41,6 +41,7 @@ from torch import Tensor
 
 from torchcomm._checks import check_generator, check_int, check_positive, check_tensor
 from torchcomm.belief import point_belief, uncertainty_table
+from torchcomm.gaussian import gaussian_table, point_covariance
 from torchcomm.schedule import plan
 
 __all__ = [
@@ -188,26 +189,36 @@ class RandomRequests(CommPolicy):
 class BeliefPlanner(CommPolicy):
     """Planning-aware communication, ``planned(T, θ)`` (DESIGN §1.3–1.4).
 
-    Holds robot ``i``'s particle belief about every teammate ``j`` (``[..., R, R, P, K]``):
-    a point at the copy right after a reply, advanced one noisy step per iteration without
-    one. Each iteration it computes the uncertainty table of every pair, plans the
-    cheapest request schedule keeping ``σ <= θ`` over the horizon, and requests where the
+    Holds robot ``i``'s belief about every teammate ``j``: a point at the copy right after a
+    reply, advanced one noisy step per iteration without one. With ``belief="particles"``
+    (the default, the paper's method) it is ``P`` particles ``[..., R, R, P, K]``; with
+    ``belief="gaussian"`` it is the covariance ``[..., R, R, K, K]`` of Eq. 2 linearised along
+    the noiseless prediction (DESIGN §6, :mod:`torchcomm.gaussian`: deterministic, no
+    sampling noise). Each iteration it computes the uncertainty table of every pair, plans
+    the cheapest request schedule keeping ``σ <= θ`` over the horizon, and requests where the
     schedule's first action is a request (receding horizon).
 
     Args:
         objective: the team objective (deterministic expectations).
         horizon: ``T >= 1`` (``T = 1`` is Greedy).
         theta: uncertainty bound ``θ >= 0`` (number or tensor broadcastable to ``[..., R, R]``).
-        num_particles: ``P >= 1`` particles per belief / noisy node.
+        num_particles: ``P >= 1`` particles per belief / noisy node (particles only).
         alpha: step size of the teammates' update ``Q``.
         noise_scale: std ``s >= 0`` of the noise on the conditional utilities.
         mask: optional ``bool`` valid-candidate mask broadcastable to the views.
+        belief: ``"particles"`` (default) or ``"gaussian"``.
+        compile: ``torch.compile`` the blocked particle kernel (particles only; the first
+            call per shape takes tens of seconds).
     """
 
     name = "planned"
+    BELIEFS = ("particles", "gaussian")
 
     def __init__(self, objective, horizon: int, theta, num_particles: int = 10, alpha: float = 0.5,
-                 noise_scale: float = 0.1, mask: Tensor | None = None):
+                 noise_scale: float = 0.1, mask: Tensor | None = None, belief: str = "particles",
+                 compile: bool = False):
+        if objective is None or not (hasattr(objective, "_conditional") and hasattr(objective, "_influence")):
+            raise ValueError(f"objective: expected an Objective (e.g. torchcomm.objectives.Coverage), got {objective!r}")
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -218,20 +229,32 @@ class BeliefPlanner(CommPolicy):
         self.alpha = float(alpha)
         self.noise_scale = float(noise_scale)
         self.mask = mask
+        if belief not in self.BELIEFS:
+            raise ValueError(f"belief: expected one of {self.BELIEFS}, got {belief!r}")
+        self.belief = belief
+        self.compile = bool(compile)
 
     def __repr__(self) -> str:
+        extra = "" if self.belief == "particles" else f", belief={self.belief!r}"
         return (f"BeliefPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
-                f"alpha={self.alpha}, noise_scale={self.noise_scale})")
+                f"alpha={self.alpha}, noise_scale={self.noise_scale}{extra})")
 
     def init(self, views):
-        """Beliefs that are points at the current copies: ``[..., R, R, P, K]``."""
+        """Beliefs that are points at the current copies: particles ``[..., R, R, P, K]`` or
+        zero covariances ``[..., R, R, K, K]``."""
         _check_views(views)
+        if self.belief == "gaussian":
+            return point_covariance(views)
         return point_belief(views, self.num_particles)
 
     def decide(self, state, views, *ctx, betas=1.0, generator=None):
-        table = uncertainty_table(views, state, self.objective, *ctx, alpha=self.alpha, betas=betas,
-                                  noise_scale=self.noise_scale, horizon=self.horizon, mask=self.mask,
-                                  generator=generator)
+        if self.belief == "gaussian":
+            table = gaussian_table(views, state, self.objective, *ctx, alpha=self.alpha, betas=betas,
+                                   noise_scale=self.noise_scale, horizon=self.horizon, mask=self.mask)
+        else:
+            table = uncertainty_table(views, state, self.objective, *ctx, alpha=self.alpha, betas=betas,
+                                      noise_scale=self.noise_scale, horizon=self.horizon, mask=self.mask,
+                                      generator=generator, compile=self.compile)
         schedule, cost = plan(table.sigma, self.theta)
         requests = schedule[..., 0] & _off_diagonal(views.shape[:-1], views.device)
         return Decision(requests, table.sigma, schedule, cost, table.advanced)
@@ -239,12 +262,15 @@ class BeliefPlanner(CommPolicy):
     def observe(self, state, decision, delivered, views):
         if delivered.shape != views.shape[:-1]:
             raise ValueError(f"delivered: expected shape {tuple(views.shape[:-1])}, got {tuple(delivered.shape)}")
+        if self.belief == "gaussian":
+            return torch.where(delivered[..., None, None], torch.zeros_like(decision.advanced), decision.advanced)
         point = views.unsqueeze(-2).expand_as(decision.advanced)
         return torch.where(delivered[..., None, None], point, decision.advanced)
 
 
 def greedy(objective, theta, **kwargs) -> BeliefPlanner:
-    """The Greedy variant of the paper: :class:`BeliefPlanner` with horizon ``T = 1``."""
+    """The Greedy variant of the paper: :class:`BeliefPlanner` with horizon ``T = 1``
+    (same keyword arguments, ``belief="gaussian"`` included)."""
     p = BeliefPlanner(objective, 1, theta, **kwargs)
     p.name = "greedy"
     return p

@@ -52,6 +52,22 @@ from torchcomm.functional.budget import (
     plan_priced,
     schedule_totals,
 )
+from torchcomm.functional.belief import (
+    Prediction,
+    UncertaintyTable,
+    particle_sigma,
+    predict,
+    uncertainty_table,
+    uncertainty_table_blocked,
+)
+from torchcomm.functional.gaussian import (
+    Linearisation,
+    advance_covariance,
+    gaussian_sigma,
+    gaussian_table,
+    jacobians,
+    linearise,
+)
 
 __all__ = [
     # update (DESIGN §1.1, §1.3)
@@ -85,4 +101,18 @@ __all__ = [
     "improve_columns",
     "plan_budget_exact",
     "plan_budget_lagrangian",
+    # particle beliefs and sigma (DESIGN §1.3-1.4, issue #11)
+    "Prediction",
+    "UncertaintyTable",
+    "predict",
+    "particle_sigma",
+    "uncertainty_table",
+    "uncertainty_table_blocked",
+    # the Gaussian belief (DESIGN §6, issue #11)
+    "Linearisation",
+    "linearise",
+    "jacobians",
+    "advance_covariance",
+    "gaussian_sigma",
+    "gaussian_table",
 ]

@@ -1,0 +1,292 @@
+"""Unchecked particle-belief kernels: noiseless predictions and the uncertainty table ``σ``.
+
+DESIGN.md §1.3–1.4, all robot pairs at once. Shape letters: ``R`` robots, ``K`` candidates,
+``P`` particles, ``T`` horizon; ``...`` is any batch (trials). No validation here (the
+checked API is :func:`torchcomm.belief.uncertainty_table`); every kernel is pure (no in-place
+write on an input, no ``.item()``, no data-dependent Python branch), so it is safe under
+autograd, :func:`torch.func.vmap` and ``torch.compile(fullgraph=True)``.
+
+- :func:`predict` — every observer's noiseless prediction of the team, ``T`` steps.
+- :func:`particle_sigma` — the σ table from the predictions and particles (the core: the
+  ``T``-step particle loop, the projection on the influence vectors and the std per node).
+- :func:`uncertainty_table` — :func:`predict` + influence + :func:`particle_sigma`.
+- :func:`uncertainty_table_blocked` — the same numbers computed block by block over the
+  observers so that a block's particles stay in cache (issue #11), with the core optionally
+  ``torch.compile``-d once per block shape.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchcomm.functional.update import FLOOR, q_update as _q_update
+
+__all__ = [
+    "Prediction",
+    "UncertaintyTable",
+    "predict",
+    "particle_sigma",
+    "uncertainty_table",
+    "uncertainty_table_blocked",
+    "noisy_step",
+    "safe_sqrt",
+]
+
+
+class Prediction(NamedTuple):
+    """Noiseless predictions of the team, per observer."""
+
+    views: Tensor  # [T+1, ..., R, R, K]  views[s]: every robot's predicted view at step s
+    cond: Tensor  # [T, ..., R, R, K]  cond[s, ..., i, j]: E[f^j | x^j = k] under view i at step s
+
+
+class UncertaintyTable(NamedTuple):
+    """Output of the uncertainty-table kernels."""
+
+    sigma: Tensor  # [..., R, R, T, T+1]  uncertainty table per pair (tau > t entries are 0)
+    advanced: Tensor  # [..., R, R, P, K] beliefs after one noisy step (no reply); Gaussian: [..., R, R, K, K]
+
+
+def _betas(betas, T: int, like: Tensor) -> Tensor:
+    """``betas`` (number or ``[>= T]``) as a ``[T]`` tensor of ``like``'s dtype/device."""
+    b = torch.as_tensor(betas, dtype=like.dtype, device=like.device)
+    if b.dim() == 0:
+        b = b.expand(T)
+    return b[:T]
+
+
+def predict(views: Tensor, objective, ctx: tuple, alpha, betas: Tensor, T: int, mask: Tensor | None = None) -> Prediction:
+    """Noiseless predictions: every observer applies ``Q`` to all robots of its view.
+
+    Args:
+        views: ``[..., R, R, K]`` team views.
+        objective: an objective (its kernel ``_conditional`` is called).
+        ctx: the objective's context tuple (prepared).
+        alpha: step size of ``Q``.
+        betas: ``[>= T]`` temperatures.
+        T: horizon.
+        mask: optional ``bool`` candidate mask broadcastable to ``views``.
+
+    Returns:
+        :class:`Prediction` (``views [T+1, ..., R, R, K]``, ``cond [T, ..., R, R, K]``).
+    """
+    preds = [views]
+    conds = []
+    v = views
+    for s in range(T):
+        c = objective._conditional(v, *ctx)  # [..., R(i), R(j), K]: E[f^j | x^j] under view i
+        conds.append(c)
+        v = _q_update(v, c, alpha, betas[s], mask)
+        preds.append(v)
+    return Prediction(torch.stack(preds), torch.stack(conds))
+
+
+def noisy_step(x: Tensor, cond: Tensor, noise: Tensor, k: Tensor, ks: Tensor, alpha: float,
+               mask: Tensor | None = None) -> Tensor:
+    """Eq. 2 with noisy conditional utilities, ``cond + noise_scale * noise``, pure.
+
+    Args:
+        x: ``[..., P, K]`` particles.
+        cond: ``[..., 1, K]`` noiseless conditional utilities (broadcast over particles).
+        noise: standard-normal draws broadcastable to ``x``.
+        k: ``alpha / beta`` (0-dim tensor or broadcastable to ``x[..., :1]``).
+        ks: ``alpha / beta * noise_scale``.
+        alpha: step size.
+        mask: optional ``bool`` valid-candidate mask broadcastable to ``x``.
+
+    Returns:
+        ``[..., P, K]`` updated particles (valid entries ``>= FLOOR``, rows sum to 1).
+    """
+    u = k * cond + ks * noise - alpha * torch.log(x.clamp_min(FLOOR))
+    if mask is not None:
+        u = torch.where(mask, u, 0.0)
+    n = x * (1.0 + u - (x * u).sum(-1, keepdim=True))
+    n = n.clamp_min(FLOOR)
+    if mask is not None:
+        n = torch.where(mask, n, 0.0)
+    return n / n.sum(-1, keepdim=True)
+
+
+def safe_sqrt(v: Tensor) -> Tensor:
+    """``sqrt(max(v, 0))`` with a zero (not NaN) gradient where ``v <= 0``."""
+    pos = v > 0
+    return torch.where(pos, torch.sqrt(torch.where(pos, v, 1.0)), 0.0)
+
+
+def _assemble(rows: list[Tensor], T: int) -> Tensor:
+    """``rows[s]: [s+1, ...]`` (slot ``u`` of step ``s``) -> ``sigma [..., T, T+1]``.
+
+    Slot 0 (from the current belief) is ``tau = t = s+1``, slot ``u >= 1`` is ``tau = t - u``;
+    ``tau = 0`` and ``tau > t`` are 0.
+    """
+    out = []
+    for s, std in enumerate(rows):
+        z = std.new_zeros((1, *std.shape[1:]))
+        parts = [z, std.flip(0)]
+        if T - s - 1 > 0:
+            parts.append(std.new_zeros((T - s - 1, *std.shape[1:])))
+        out.append(torch.cat(parts, 0))  # [T+1, ...]
+    return torch.stack(out, 0).movedim(0, -1).movedim(0, -1)  # [..., T, T+1]
+
+
+def particle_sigma(particles: Tensor, pviews: Tensor, cond: Tensor, infl: Tensor, noise_kp: Tensor, alpha: float,
+                   betas: Tensor, noise_scale, mask: Tensor | None = None) -> UncertaintyTable:
+    """The particle σ table from precomputed predictions (the ``T``-step particle loop).
+
+    Works candidate-major (``[..., K, P]``): the two sums over candidates of Eq. 2 and the
+    projection become elementwise across the particles, which vectorise along ``P``.
+
+    Args:
+        particles: ``[..., R, R, P, K]`` current beliefs (slot 0).
+        pviews: ``[T+1, ..., R, R, K]`` noiseless predictions (slot ``u`` starts at ``pviews[u]``).
+        cond: ``[T, ..., R, R, K]`` conditional utilities of the predictions.
+        infl: ``[T, ..., R, R, K]`` influence vectors at steps ``t = 1..T`` (centred or not:
+            σ is shift-invariant).
+        noise_kp: standard-normal draws broadcastable to ``[..., R, R, T, K, P]`` (candidate-major:
+            ``noise.transpose(-1, -2)`` of the usual ``[..., R, R, T, P, K]`` draws).
+        alpha: step size; betas: ``[>= T]`` temperatures; noise_scale: ``s >= 0``.
+        mask: optional ``bool`` valid-candidate mask broadcastable to ``[..., R, R, K]``.
+
+    Returns:
+        :class:`UncertaintyTable` ``(sigma [..., R, R, T, T+1], advanced [..., R, R, P, K])``;
+        the diagonal pairs are *not* zeroed here.
+    """
+    T = cond.shape[0]
+    m = None if mask is None else mask.unsqueeze(-1)  # [..., K, 1]
+    xp = particles.transpose(-1, -2)  # [..., R, R, K, P]
+    x = xp.unsqueeze(0)  # [slots, ..., R, R, K, P]
+    rows = []
+    advanced = xp
+    for s in range(T):
+        if s >= 1:
+            start = pviews[s].unsqueeze(-1).expand(xp.shape).unsqueeze(0)
+            x = torch.cat([x, start], 0)
+        k = alpha / betas[s]
+        u = k * cond[s].unsqueeze(-1) + (k * noise_scale) * noise_kp[..., s, :, :] - alpha * torch.log(x.clamp_min(FLOOR))
+        if m is not None:
+            u = torch.where(m, u, 0.0)
+        n = x * (1.0 + u - (x * u).sum(-2, keepdim=True))
+        n = n.clamp_min(FLOOR)
+        if m is not None:
+            n = torch.where(m, n, 0.0)
+        x = n / n.sum(-2, keepdim=True)
+        if s == 0:
+            advanced = x[0]
+        # project the differences from particle 0 (identical particles give exactly 0)
+        v = ((x - x[..., :1]) * infl[s].unsqueeze(-1)).sum(-2)  # [s+1, ..., R, R, P]
+        mean = v.mean(-1, keepdim=True)
+        rows.append(safe_sqrt(((v - mean) ** 2).mean(-1)))  # population std [s+1, ..., R, R]
+    return UncertaintyTable(_assemble(rows, T), advanced.transpose(-1, -2))
+
+
+def _influence_centred(objective, pviews: Tensor, ctx: tuple) -> Tensor:
+    infl = objective._influence(pviews[1:], *ctx)  # [T, ..., R, R, K]
+    return infl - infl[..., :1]
+
+
+def _zero_diagonal(sigma: Tensor) -> Tensor:
+    R = sigma.shape[-3]
+    off = ~torch.eye(R, dtype=torch.bool, device=sigma.device)
+    return torch.where(off[:, :, None, None], sigma, 0.0)
+
+
+def uncertainty_table(views: Tensor, particles: Tensor, objective, ctx: tuple, alpha: float, betas: Tensor,
+                      noise_scale, T: int, mask: Tensor | None, noise: Tensor) -> UncertaintyTable:
+    """The particle uncertainty table of every pair (pure, differentiable).
+
+    Args:
+        views: ``[..., R, R, K]``; particles: ``[..., R, R, P, K]``.
+        objective: a deterministic objective; ctx: its (prepared) context tuple.
+        alpha: step size; betas: ``[>= T]``; noise_scale: ``s >= 0``; T: horizon.
+        mask: optional ``bool`` candidate mask; noise: draws broadcastable to
+            ``[..., R, R, T, P, K]``.
+
+    Returns:
+        :class:`UncertaintyTable` (``sigma [..., R, R, T, T+1]`` with zero diagonal pairs,
+        ``advanced [..., R, R, P, K]``).
+    """
+    pred = predict(views, objective, ctx, alpha, betas, T, mask)
+    infl = _influence_centred(objective, pred.views, ctx)
+    out = particle_sigma(particles, pred.views, pred.cond, infl, noise.transpose(-1, -2), alpha, betas, noise_scale, mask)
+    return UncertaintyTable(_zero_diagonal(out.sigma), out.advanced)
+
+
+_COMPILED: dict = {}
+
+
+def _core(particles, pviews, cond, infl, noise_kp, betas, alpha: float, noise_scale: float, mask):
+    out = particle_sigma(particles, pviews, cond, infl, noise_kp, alpha, betas, noise_scale, mask)
+    return out.sigma, out.advanced
+
+
+def _compiled_core():
+    if "core" not in _COMPILED:
+        # dynamic=False: one specialised graph per block shape (the blocks share one shape)
+        _COMPILED["core"] = torch.compile(_core, dynamic=False, fullgraph=True)
+    return _COMPILED["core"]
+
+
+def block_size(batch: int, R: int, P: int, K: int, T: int, target: int = 1 << 18) -> int:
+    """Observers per block: the largest divisor ``b`` of ``R`` whose particle working set
+    ``batch * b * R * P * K * T`` stays within ``target`` entries (1 MiB of float32 by default:
+    a core's share of L2 here), at least 1."""
+    per = max(1, batch * R * P * K * T)
+    best = 1
+    for b in range(1, R + 1):
+        if R % b == 0 and b * per <= target:
+            best = b
+    return best
+
+
+def uncertainty_table_blocked(views: Tensor, particles: Tensor, objective, ctx: tuple, alpha: float, betas: Tensor,
+                              noise_scale: float, T: int, mask: Tensor | None, noise: Tensor, *,
+                              compile: bool = False, block: int | None = None,
+                              target: int = 1 << 18) -> UncertaintyTable:
+    """:func:`uncertainty_table`, computed in blocks of observers (the issue #11 fast path).
+
+    The predictions and influence vectors are computed once for the whole team; the
+    ``T``-step particle loop, the projection and the std then run one block of ``b``
+    observers at a time (``[slots, ..., b, R, P, K]``, sized to stay in cache), optionally
+    with the block kernel compiled by ``torch.compile`` (cached per block shape). Same
+    numbers as :func:`uncertainty_table` (to float rounding when compiled). Use it without
+    gradients (the blocks are written into preallocated outputs).
+
+    Args:
+        as :func:`uncertainty_table`, plus
+        compile: compile the block kernel (first call per shape costs ~10-30 s).
+        block: observers per block (default: :func:`block_size` with ``target``).
+        target: working-set size in entries for the default block.
+
+    Returns:
+        :class:`UncertaintyTable` as :func:`uncertainty_table`.
+    """
+    pred = predict(views, objective, ctx, alpha, betas, T, mask)
+    infl = _influence_centred(objective, pred.views, ctx)
+    R = views.shape[-2]
+    P, K = particles.shape[-2:]
+    lead = particles.shape[:-4]
+    nb = 1
+    for n in lead:
+        nb *= n
+    b = block or block_size(nb, R, P, K, T, target)
+    betas = betas[:T].contiguous()
+    fn = _compiled_core() if compile else _core
+    sigma = particles.new_empty((*particles.shape[:-2], T, T + 1))
+    advanced = torch.empty_like(particles)
+    dim_i = particles.dim() - 4  # the observer dim
+    noise_i = noise.dim() - 5  # noise [..., R|1, R, T, P, K]
+    per_observer_noise = noise.shape[noise_i] != 1
+    noise = noise.transpose(-1, -2).contiguous()  # candidate-major draws, once
+    m = None if mask is None else mask
+    per_observer_mask = m is not None and m.dim() >= 3 and m.shape[-3] != 1
+    for i0 in range(0, R, b):
+        nz = noise.narrow(noise_i, i0, b) if per_observer_noise else noise
+        mb = m.narrow(m.dim() - 3, i0, b) if per_observer_mask else m
+        s_b, a_b = fn(particles.narrow(dim_i, i0, b), pred.views.narrow(dim_i + 1, i0, b), pred.cond.narrow(dim_i + 1, i0, b),
+                      infl.narrow(dim_i + 1, i0, b), nz, betas, alpha, float(noise_scale), mb)
+        sigma.narrow(dim_i, i0, b).copy_(s_b)
+        advanced.narrow(dim_i, i0, b).copy_(a_b)
+    return UncertaintyTable(_zero_diagonal(sigma), advanced)

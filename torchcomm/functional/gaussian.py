@@ -1,0 +1,187 @@
+"""Unchecked Gaussian-belief kernels: Eq. 2 linearised along the noiseless prediction.
+
+DESIGN.md §6 ("A Gaussian belief beside the particles"); the equations are written out in
+``docs/gaussian_belief.md``. Shape letters: ``R`` robots, ``K`` candidates, ``T`` horizon;
+``...`` is any batch. Robot ``i``'s belief about ``q^j`` is a Gaussian whose mean is the
+noiseless prediction and whose state is the covariance ``C: [..., R, R, K, K]`` (0 right
+after a reply). No particles, no sampling: deterministic and differentiable, pure (safe
+under autograd, :func:`torch.func.vmap` and ``torch.compile``).
+
+Eq. 2 (replicator form, :mod:`torchcomm.update`): ``u = (alpha/beta) c - alpha ln q``
+(0 where masked), ``m = <q, u>``, ``n = q (1 + u - m)``, ``n~ = max(n, FLOOR)`` (0 where
+masked), ``q' = n~ / S`` with ``S = sum n~``. Its Jacobians at ``(q, c)``, exact wherever the
+floors are not hit exactly (the same one-sided derivative autograd takes):
+
+    A = diag(1 + u - m - alpha h) - q (u - alpha h)^T     dn/dq   (h = valid & q >= FLOOR)
+    B = (alpha/beta) (diag(q) - q q^T)                    dn/dc
+    N = (I - q' 1^T) diag(a) / S                          dq'/dn  (a = valid & n >= FLOOR)
+    J = N A,   G = N B
+
+A floored entry (``n < FLOOR``) is held at the floor, so its row of ``J`` and ``G`` is 0:
+the linearisation treats the floor as inactive (identity) where it does not bind and as a
+constant where it does.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from torchcomm.functional.belief import UncertaintyTable, _influence_centred, _zero_diagonal, predict, safe_sqrt
+from torchcomm.functional.update import FLOOR
+
+__all__ = ["Linearisation", "linearise", "jacobians", "advance_covariance", "gaussian_sigma", "gaussian_table"]
+
+
+class Linearisation(NamedTuple):
+    """The factors of Eq. 2's Jacobians at one point (see the module docstring)."""
+
+    q: Tensor  # [..., K]  the point q
+    new: Tensor  # [..., K]  q' = Q(q, c)
+    diag: Tensor  # [..., K]  1 + u - m - alpha h (the diagonal of A)
+    b: Tensor  # [..., K]  u - alpha h (A = diag(diag) - q b^T)
+    act: Tensor  # [..., K]  a / S: the active entries of the floor, over the normaliser
+    k: Tensor  # [...] or 0-dim: alpha / beta
+
+
+def linearise(q: Tensor, cond: Tensor, alpha, beta, mask: Tensor | None = None) -> Linearisation:
+    """Eq. 2 at ``(q, cond)`` and the factors of its Jacobians.
+
+    Args:
+        q: ``[..., K]`` distributions (the linearisation point).
+        cond: ``[..., K]`` conditional utilities (broadcastable with ``q``).
+        alpha: step size (number or tensor broadcastable to ``q.shape[:-1]``).
+        beta: temperature (number or tensor broadcastable to ``q.shape[:-1]``).
+        mask: optional ``bool [..., K]`` valid-candidate mask.
+
+    Returns:
+        :class:`Linearisation`; ``new`` equals ``torchcomm.update.q_update(q, cond, alpha, beta, mask)``.
+    """
+    alpha = torch.as_tensor(alpha, dtype=q.dtype, device=q.device)
+    beta = torch.as_tensor(beta, dtype=q.dtype, device=q.device)
+    a_ = alpha.unsqueeze(-1) if alpha.dim() else alpha
+    b_ = beta.unsqueeze(-1) if beta.dim() else beta
+    k = a_ / b_
+    u = k * cond - a_ * torch.log(q.clamp_min(FLOOR))
+    valid = torch.ones_like(q, dtype=torch.bool) if mask is None else mask.expand(q.shape)
+    u = torch.where(valid, u, 0.0)
+    m = (q * u).sum(-1, keepdim=True)
+    n = q * (1.0 + u - m)
+    nf = torch.where(valid, n.clamp_min(FLOOR), 0.0)
+    S = nf.sum(-1, keepdim=True)
+    new = nf / S
+    h = (valid & (q >= FLOOR)).to(q.dtype)
+    act = (valid & (n >= FLOOR)).to(q.dtype) / S
+    return Linearisation(q, new, 1.0 + u - m - a_ * h, u - a_ * h, act, k)
+
+
+def _nt(lin: Linearisation, w: Tensor) -> Tensor:
+    # diag(a) N^T w / ... : N^T w = diag(a/S) (w - 1 (q'^T w))
+    return lin.act * (w - (lin.new * w).sum(-1, keepdim=True))
+
+
+def jt_vec(lin: Linearisation, w: Tensor) -> Tensor:
+    """``J^T w`` in ``O(K)``: ``w [..., K] -> [..., K]``."""
+    x = _nt(lin, w)
+    return lin.diag * x - lin.b * (lin.q * x).sum(-1, keepdim=True)
+
+
+def gt_vec(lin: Linearisation, w: Tensor) -> Tensor:
+    """``G^T w`` in ``O(K)``: ``w [..., K] -> [..., K]``."""
+    x = _nt(lin, w)
+    return lin.k * lin.q * (x - (lin.q * x).sum(-1, keepdim=True))
+
+
+def jacobians(lin: Linearisation) -> tuple[Tensor, Tensor]:
+    """The full Jacobians ``(J, G)``, each ``[..., K, K]`` (``J[..., k, l] = dq'_k / dq_l``)."""
+    K = lin.q.shape[-1]
+    eye = torch.eye(K, dtype=lin.q.dtype, device=lin.q.device)
+    N = lin.act.unsqueeze(-2) * (eye - lin.new.unsqueeze(-1))  # [..., K, K]: (I - q' 1^T) diag(a/S)
+    A = torch.diag_embed(lin.diag) - lin.q.unsqueeze(-1) * lin.b.unsqueeze(-2)
+    k = lin.k.unsqueeze(-1) if lin.k.dim() else lin.k
+    B = k * (torch.diag_embed(lin.q) - lin.q.unsqueeze(-1) * lin.q.unsqueeze(-2))
+    return N @ A, N @ B
+
+
+def advance_covariance(cov: Tensor, lin: Linearisation, noise_scale) -> Tensor:
+    """One step of the covariance: ``C' = J C J^T + s^2 G G^T``.
+
+    Args:
+        cov: ``[..., K, K]`` covariance of ``q`` about the linearisation point.
+        lin: :class:`Linearisation` at the point.
+        noise_scale: ``s >= 0``.
+
+    Returns:
+        ``[..., K, K]``.
+    """
+    J, G = jacobians(lin)
+    return J @ cov @ J.transpose(-1, -2) + (noise_scale ** 2) * (G @ G.transpose(-1, -2))
+
+
+def gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_scale) -> Tensor:
+    """The Gaussian σ table from the linearisations along the prediction.
+
+    Node ``(t, tau)``: the belief is a point (``C = 0``) at step ``r = t - tau`` and takes
+    ``tau`` linearised noisy steps, so ``sigma^2 = sum_{s=r}^{t-1} s^2 |G_s^T w_{t,s+1}|^2`` with
+    the adjoint ``w_{t,t} = infl_t``, ``w_{t,s} = J_s^T w_{t,s+1}``; ``tau = t`` adds the
+    current belief's ``w_{t,0}^T C w_{t,0}``. Equal to ``infl_t^T Sigma_t infl_t`` with
+    ``Sigma`` propagated forward, in ``O(T^2 K)`` per pair instead of ``O(T^2 K^3)``.
+
+    Args:
+        cov: ``[..., R, R, K, K]`` current belief covariance.
+        lins: ``T`` linearisations along the prediction, fields ``[..., R, R, K]``.
+        infl: ``[T, ..., R, R, K]`` influence vectors at steps ``t = 1..T``.
+        noise_scale: ``s >= 0``.
+
+    Returns:
+        ``sigma [..., R, R, T, T+1]`` (``tau = 0`` and ``tau > t`` are 0; diagonal not zeroed).
+    """
+    T = infl.shape[0]
+    s2 = noise_scale ** 2
+    W = infl  # W[t-1] = w_{t, s+1} as s goes down (rows t <= s are not started yet)
+    contrib = []  # contrib[s]: [T - s, ..., R, R] for t = s+1..T
+    for s in range(T - 1, -1, -1):
+        Ws = W[s:]
+        g = gt_vec(lins[s], Ws)
+        contrib.append(s2 * (g * g).sum(-1))
+        W = torch.cat([W[:s], jt_vec(lins[s], Ws)], 0)
+    contrib = contrib[::-1]
+    # C[t-1, s] (s < t), zero for s >= t
+    rest = infl.shape[1:-1]
+    C = torch.stack([torch.cat([infl.new_zeros((s, *rest)), contrib[s]], 0) for s in range(T)], 1)  # [T, T(s), ...]
+    rev = C.flip(1).cumsum(1).flip(1)  # rev[t-1, r] = sum_{s >= r} C[t-1, s]
+    state = (W.unsqueeze(-2) @ cov.unsqueeze(0) @ W.unsqueeze(-1)).squeeze(-1).squeeze(-1)  # [T, ...]: w_{t,0}^T C w_{t,0}
+    # sigma^2(t, tau) = rev[t-1, t - tau] for 1 <= tau <= t, plus the state term at tau = t
+    t_idx = torch.arange(1, T + 1, device=infl.device).view(T, 1)
+    tau = torch.arange(T + 1, device=infl.device).view(1, T + 1)
+    r = (t_idx - tau).clamp(0, T - 1)  # [T, T+1]
+    usable = (tau >= 1) & (tau <= t_idx)
+    idx = r.view(T, T + 1, *([1] * len(rest))).expand(T, T + 1, *rest)
+    var = torch.gather(rev, 1, idx)  # [T, T+1, ...]
+    var = var + torch.where(tau == t_idx, 1.0, 0.0).to(var.dtype).view(T, T + 1, *([1] * len(rest))) * state.unsqueeze(1)
+    var = torch.where(usable.view(T, T + 1, *([1] * len(rest))), var, 0.0)
+    return safe_sqrt(var.movedim(0, -1).movedim(0, -1))  # [..., R, R, T, T+1]
+
+
+def gaussian_table(views: Tensor, cov: Tensor, objective, ctx: tuple, alpha: float, betas: Tensor, noise_scale,
+                   T: int, mask: Tensor | None = None) -> UncertaintyTable:
+    """The Gaussian uncertainty table of every pair and the covariance advanced one step.
+
+    Args:
+        views: ``[..., R, R, K]`` team views (the belief means).
+        cov: ``[..., R, R, K, K]`` belief covariances (0 right after a reply).
+        objective: a deterministic objective; ctx: its (prepared) context tuple.
+        alpha: step size; betas: ``[>= T]`` temperatures; noise_scale: ``s >= 0``; T: horizon.
+        mask: optional ``bool`` valid-candidate mask broadcastable to ``views``.
+
+    Returns:
+        :class:`~torchcomm.functional.belief.UncertaintyTable` with ``sigma [..., R, R, T, T+1]``
+        (diagonal pairs 0) and ``advanced [..., R, R, K, K]`` (the covariance one step on).
+    """
+    pred = predict(views, objective, ctx, alpha, betas, T, mask)
+    infl = _influence_centred(objective, pred.views, ctx)
+    lins = [linearise(pred.views[s], pred.cond[s], alpha, betas[s], mask) for s in range(T)]
+    sigma = gaussian_sigma(cov, lins, infl, noise_scale)
+    return UncertaintyTable(_zero_diagonal(sigma), advance_covariance(cov, lins[0], noise_scale))
