@@ -148,6 +148,10 @@ def main(argv=None) -> int:
     print(text)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    old = out.read_text() if out.exists() else ""
+    begin = "<!-- bench_cli:begin -->"
+    if begin in old:  # keep the sections after it (bench_cli.py's, the split check)
+        text = text.rstrip("\n") + "\n\n" + old[old.index(begin):]
     out.write_text(text)
     return 0 if all(r["same"] for r in rows.values()) else 1
 

@@ -99,7 +99,7 @@ def test_dataclass_rejects_negative_trials():
     (["--trials", "-3"], "trials: expected an int >= 1, got -3"),
     (["--set", "foo=1"], "unknown config key 'foo'"),
     (["--iterations", "ten"], "config key 'iterations': expected int, got 'ten'"),
-    (["--device", "potato"], "device: expected a torch device"),
+    (["--device", "potato"], "'potato'"),  # the old and the generated CLI's messages both name the value
 ])
 def test_cli_errors_exit_nonzero(argv, message, capsys):
     with pytest.raises(SystemExit) as e:

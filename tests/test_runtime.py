@@ -219,6 +219,16 @@ def test_read_json_names_the_file(tmp_path):
         read_results(tmp_path)
 
 
+def test_truncated_binary_file_names_the_file(tmp_path):
+    import torch
+
+    p = tmp_path / "world_3.pt"
+    torch.save({"x": torch.zeros(64)}, p)
+    p.write_bytes(p.read_bytes()[:100])  # a killed copy
+    with pytest.raises(RecordError, match=r"world file .*world_3.pt cannot be read \(RuntimeError"):
+        REC.read_file(p, lambda q: torch.load(q, weights_only=True), what="world file")
+
+
 def test_checksum_is_of_the_written_json():
     rec = REC.make_record({"t": (1, 2), "nan": float("nan")}, experiment="e", config_hash="h", key="k")
     assert rec["payload"] == {"t": [1, 2], "nan": None}

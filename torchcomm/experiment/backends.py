@@ -13,8 +13,10 @@ import contextlib
 import json
 import os
 import shutil
+import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Iterator
 
@@ -57,17 +59,20 @@ def _run_local(plan: SweepPlan, todo: list, **_) -> Iterator:
 
 
 def _import_ray(local: bool):
+    """Import Ray; for a local Ray first set ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (with it
+    off, Ray binds its services to 127.0.0.1; Ray reads it at import). No private Ray API:
+    if Ray was imported earlier without the variable, a warning says so instead."""
     if local:
-        # Loopback only: with this off, Ray binds its services to 127.0.0.1 (it is read at import).
+        late = "ray" in sys.modules and os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER") is None
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+        if late:
+            warnings.warn("ray was imported before RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 was set: the local Ray may "
+                          "listen beyond 127.0.0.1; set the variable before importing ray", RuntimeWarning,
+                          stacklevel=2)
     try:
         import ray
     except ImportError:
         raise SweepError("backend 'ray' needs Ray: pip install -e '.[ray]'") from None
-    if local and os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER") == "0":
-        import ray._private.ray_constants as rc
-
-        rc.ENABLE_RAY_CLUSTER = False  # ray was imported before the variable was set
     return ray
 
 

@@ -20,12 +20,14 @@ Values are parsed by :func:`torchcomm.experiment.config.apply_overrides` (the sa
 contract (a ``ValueError`` of the runtime — a damaged checkpoint, a locked folder — exits 2
 with its one-line message).
 
-Why argparse and not tyro (measured in ``benchmarks/bench_cli.py``, results in
-``docs/results_sweep.md``): tyro 1.0.17 generates the same per-field flags and good help,
-but an empty ``--thetas`` silently yields ``()``, the documented ``--thetas 0,1e-3,1e-2``
-is rejected, its errors are boxed multi-line panels rather than one line, it has no
-``--set key=value``, and building its parser costs ~0.1 s per call. Each is fixable only
-by wrapping it in about as much code as this module.
+Why argparse and not tyro (measured by ``benchmarks/bench_cli.py``, results in
+``docs/results_sweep.md``): tyro 1.0.17 generates the same per-field flags (nested keys
+dotted) and good help from the docstrings, but on the chain-game config an empty
+``--thetas`` silently yields ``thetas=()``, the documented ``--thetas 0,1e-3,1e-2`` is
+rejected, its errors are boxed panels of 5-11 lines rather than one line, it has no
+``--set key=value``, and it costs ~0.4 s of imports (argparse: ~15 ms). Each is fixable only
+by wrapping tyro in about as much code as this module; the device check and ``--set`` would
+be ours either way.
 
 Example:
     >>> import dataclasses

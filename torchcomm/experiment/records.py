@@ -35,7 +35,7 @@ from typing import Any
 
 from torchcomm.experiment.errors import RecordError
 
-__all__ = ["FORMAT", "read_json", "canonical_json", "checksum", "normalize", "make_record", "check_record",
+__all__ = ["FORMAT", "read_json", "read_file", "canonical_json", "checksum", "normalize", "make_record", "check_record",
            "write_record", "read_record", "remove_leftovers"]
 
 #: Version tag of a record envelope.
@@ -80,6 +80,26 @@ def read_json(path, *, what: str = "file", error: type = RecordError) -> Any:
     except json.JSONDecodeError as e:
         raise error(f"{what} {path} is corrupted or truncated (not valid JSON: {e.msg} at line {e.lineno} "
                     f"column {e.colno})") from None
+
+
+def read_file(path, loader, *, what: str = "file", error: type = RecordError,
+              hint: str = "delete it to recompute it, or use another --out") -> Any:
+    """``loader(path)`` for a non-JSON file (a ``torch.save`` world, a checkpoint); any
+    failure to read or decode it is ``error`` naming the file.
+
+    Example:
+        >>> try:
+        ...     read_file("/nonexistent/world_3.pt", open, what="world file")
+        ... except RecordError as e:
+        ...     print(e)
+        world file /nonexistent/world_3.pt cannot be read (FileNotFoundError: No such file or directory); delete it to recompute it, or use another --out
+    """
+    path = Path(path)
+    try:
+        return loader(path)
+    except (OSError, EOFError, RuntimeError, ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+        detail = getattr(e, "strerror", None) or (str(e).splitlines() or [""])[0]
+        raise error(f"{what} {path} cannot be read ({type(e).__name__}: {detail}); {hint}") from None
 
 
 def normalize(obj: Any) -> Any:
