@@ -17,7 +17,7 @@ import torch
 from torch.overrides import TorchFunctionMode
 
 from torchcomm import functional as F
-from torchcomm.comm import AllToAll, BernoulliChannel, RandomRequests
+from torchcomm.comm import AllToAll, BeliefPlanner, BernoulliChannel, RandomRequests
 from torchcomm.objectives import Chain, Coverage
 from torchcomm.team import BetaSchedule, gradient_step, run_team
 from torchcomm.update import noisy_q_update, q_update
@@ -347,9 +347,11 @@ def test_team_and_kernels_create_tensors_on_the_inputs_device(kind):
             idx = torch.arange(R, device=state.q.device)
             c = obj.kernel_conditional(state.views, *state.copies)[:, idx, idx, :]
             return F.q_update(state.q, c, 0.5, beta), state.own_ctx
+    policies = [(AllToAll(), None), (RandomRequests(0.5), BernoulliChannel(0.3)),
+                (BeliefPlanner(obj, 2, theta=1e-3, num_particles=4), None)]
     mode = RequireDevice()
     with mode:
-        for policy, channel in ((AllToAll(), None), (RandomRequests(0.5), BernoulliChannel(0.3))):
+        for policy, channel in policies:
             res = run_team(obj, q0, policy, iterations=3, local_step=step, beta_schedule=BetaSchedule(),
                            channel=channel, own_ctx=ctx, generator=g)
             assert res.utility.shape == (3, E)
