@@ -190,3 +190,122 @@ def test_device(device):
     views = torch.full((4, 4, 4), 0.25, device=device)
     o = uncertainty_table(views, point_belief(views, 5), Chain(4, 4), alpha=0.3, betas=0.3, noise_scale=0.1, horizon=2, generator=g)
     assert o.sigma.device.type == device.type
+
+
+# -- issue #11: the blocked fast path gives today's sigma on the same draws; issue #10 items --
+
+from torchcomm import functional as F  # noqa: E402
+from torchcomm._reference import uncertainty_table_frozen  # noqa: E402
+from torchcomm.comm import make_policy  # noqa: E402
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("batch", [(1,), (3,), (2, 3)])
+def test_same_sigma_as_before_on_same_draws(dtype, batch):
+    g = torch.Generator().manual_seed(hash(("frozen", str(dtype), batch)) % 2**31)
+    R, K, D, P, T = 6, 4, 8, 7, 4
+    cov = Coverage(torch.rand(D, generator=g, dtype=dtype))
+    cover = torch.rand(*batch, R, R, K, D, generator=g) < 0.4
+    views = rand_dist((*batch, R, R, K), g, dtype)
+    particles = rand_dist((*batch, R, R, P, K), g, dtype)
+    betas = torch.tensor([0.5, 0.4, 0.3, 0.25], dtype=dtype)
+    for shared in (True, False):  # noise shared by observers (the policy's draws) or per pair
+        noise = torch.randn(*batch, 1 if shared else R, R, T, P, K, generator=g, dtype=dtype)
+        ref_s, ref_a = uncertainty_table_frozen(views, particles, cov, (cover,), 0.3, betas, 0.2, T, None, noise)
+        tol = dict(rtol=1e-4, atol=1e-6) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-13)
+        for block in (None, 1, 2, 3, R):
+            ctx = cov.prepare(cover, dtype=dtype)
+            out = F.uncertainty_table_blocked(views, particles, cov, ctx, 0.3, betas, 0.2, T, None, noise, block=block)
+            torch.testing.assert_close(out.sigma, ref_s, **tol)
+            torch.testing.assert_close(out.advanced, ref_a, **tol)
+        # the checked API (fast path, no grad) and the pure kernel agree with it too
+        chk = uncertainty_table(views, particles, cov, cover, alpha=0.3, betas=betas, noise_scale=0.2, horizon=T, noise=noise)
+        torch.testing.assert_close(chk.sigma, ref_s, **tol)
+        pure = F.uncertainty_table(views, particles, cov, cov.prepare(cover, dtype=dtype), 0.3, betas, 0.2, T, None, noise)
+        torch.testing.assert_close(pure.sigma, ref_s, **tol)
+
+
+def test_same_sigma_as_before_masked():
+    g = torch.Generator().manual_seed(11)
+    obj, ctx, views, R, K = chain_case(g, torch.float64, (2,))
+    mask = torch.tensor([True, True, False, True])
+    views = torch.where(mask, views, 0.0)
+    views = views / views.sum(-1, keepdim=True)
+    parts = point_belief(views, 6)
+    T = 3
+    noise = torch.randn(2, 1, R, T, 6, K, generator=g, dtype=torch.float64)
+    betas = torch.full((T,), 0.3, dtype=torch.float64)
+    ref_s, ref_a = uncertainty_table_frozen(views, parts, obj, (), 0.5, betas, 0.3, T, mask, noise)
+    out = uncertainty_table(views, parts, obj, alpha=0.5, betas=0.3, noise_scale=0.3, horizon=T, mask=mask, noise=noise)
+    torch.testing.assert_close(out.sigma, ref_s)
+    torch.testing.assert_close(out.advanced, ref_a)
+    assert bool((out.advanced[..., 2] == 0).all())
+
+
+def test_sigma_gradcheck_for_a_fixed_draw():
+    g = torch.Generator().manual_seed(12)
+    R, K, D, P, T = 3, 3, 4, 4, 2
+    obj = Coverage(torch.rand(D, generator=g, dtype=torch.float64))
+    logits = torch.randn(R, R, K, generator=g, dtype=torch.float64, requires_grad=True)
+    plog = torch.randn(R, R, P, K, generator=g, dtype=torch.float64, requires_grad=True)
+    cover = torch.rand(R, R, K, D, generator=g, dtype=torch.float64, requires_grad=True)
+    noise = torch.randn(1, R, T, P, K, generator=g, dtype=torch.float64)
+
+    def f(lg, pl, cv):
+        out = uncertainty_table(torch.softmax(lg, -1), torch.softmax(pl, -1), obj, cv, alpha=0.3, betas=0.4,
+                                noise_scale=0.2, horizon=T, noise=noise)
+        return out.sigma, out.advanced
+
+    assert torch.autograd.gradcheck(f, (logits, plog, cover))
+    # with grad the pure kernel runs; its values are the fast path's
+    with torch.no_grad():
+        fast = f(logits, plog, cover)[0]
+    torch.testing.assert_close(f(logits, plog, cover)[0].detach(), fast)
+
+
+def test_vmap_matches_batched():
+    g = torch.Generator().manual_seed(13)
+    obj, ctx, views, R, K = coverage_case(g, torch.float64, (3,))
+    cover = obj.prepare(*ctx, dtype=torch.float64)[0]
+    P, T = 5, 3
+    parts = rand_dist((3, R, R, P, K), g)
+    noise = torch.randn(3, 1, R, T, P, K, generator=g, dtype=torch.float64)
+    betas = torch.full((T,), 0.3, dtype=torch.float64)
+    batched = F.uncertainty_table(views, parts, obj, (cover,), 0.3, betas, 0.2, T, None, noise)
+    mapped = torch.func.vmap(lambda v, p, c, n: F.uncertainty_table(v, p, obj, (c,), 0.3, betas, 0.2, T, None, n))(
+        views, parts, cover, noise)
+    torch.testing.assert_close(mapped.sigma, batched.sigma)
+    torch.testing.assert_close(mapped.advanced, batched.advanced)
+
+
+@pytest.mark.slow
+def test_compile_fullgraph_matches_eager():
+    # the one compile test (tiny): the particle core under torch.compile(fullgraph=True)
+    g = torch.Generator().manual_seed(14)
+    R, K, P, T = 3, 3, 4, 2
+    parts = rand_dist((R, R, P, K), g, torch.float32)
+    pviews = rand_dist((T + 1, R, R, K), g, torch.float32)
+    cond = torch.rand(T, R, R, K, generator=g)
+    infl = torch.rand(T, R, R, K, generator=g)
+    noise_kp = torch.randn(1, R, T, K, P, generator=g)
+    betas = torch.tensor([0.4, 0.3])
+    eager = F.particle_sigma(parts, pviews, cond, infl, noise_kp, 0.3, betas, 0.2)
+    compiled = torch.compile(F.particle_sigma, fullgraph=True, dynamic=False)(parts, pviews, cond, infl, noise_kp, 0.3, betas, 0.2)
+    torch.testing.assert_close(compiled.sigma, eager.sigma, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(compiled.advanced, eager.advanced, rtol=1e-4, atol=1e-6)
+
+
+def test_objective_boundary_check_and_missing_objective():
+    g = torch.Generator().manual_seed(15)
+    obj, ctx, views, R, K = coverage_case(g, torch.float64)
+    parts = point_belief(views, 3)
+    kw = dict(alpha=0.3, betas=0.3, noise_scale=0.1, horizon=2)
+    # cover whose K does not match the views'
+    with pytest.raises(ValueError, match="cover"):
+        uncertainty_table(views, parts, obj, ctx[0][..., :2, :], **kw)
+    # an objective with other disks than the cover
+    other = Coverage(torch.rand(5, generator=g, dtype=torch.float64))
+    with pytest.raises(ValueError, match="cover"):
+        uncertainty_table(views, parts, other, *ctx, **kw)
+    with pytest.raises(ValueError, match="objective"):
+        make_policy("planned", objective=None, horizon=2, theta=0.1)
