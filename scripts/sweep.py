@@ -42,7 +42,8 @@ SHORTCUTS = {"trials": "trials", "seed": "seed", "device": "device"}
 def build_parser():
     p = cli.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0], allow_abbrev=False,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("experiment", choices=S.experiments(), help="the experiment to sweep")
+    p.add_argument("experiment", help=f"the experiment to sweep ({', '.join(S.experiments())}, or any "
+                                      "torchcomm.experiment module that registers itself)")
     p.add_argument("--out", type=Path, default=None,
                    help="run folder (default runs/<experiment>_sweep_<sweep hash>: the same command resumes)")
     p.add_argument("--grid", action="append", default=[], metavar="KEY=VALUES",

@@ -263,3 +263,7 @@ def test_registry_refuses_a_different_experiment_under_a_taken_name():
         R.register(R.Experiment("toy_reg", ToyConfig, run, seeds="trials"))
     R.unregister("toy_reg")
     assert "toy_reg" not in R.experiments()
+    with pytest.raises(RunError, match="importing torchcomm.experiment.config did not register it"):
+        R.get_experiment("config")  # a module of the package looked up by name, but not an experiment
+    with pytest.raises(RunError, match="unknown experiment 'nope' \\(known: chain_game, info_gathering"):
+        R.get_experiment("nope")

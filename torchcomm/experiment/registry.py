@@ -4,7 +4,8 @@ name without importing any experiment itself.
 An experiment registers itself from its own module with
 ``register(Experiment(name, ConfigClass, run, merge, ...))``. The built-in experiments are
 found by name through :data:`BUILTIN` (name -> the module that registers it), imported on
-first use. Today those modules are the adapters ``torchcomm.experiment._chain_game_sweep``
+first use; any other name ``x`` is looked up as the module ``torchcomm.experiment.x``, which
+registers ``x`` when imported (so a new experiment needs no edit here). Today those modules are the adapters ``torchcomm.experiment._chain_game_sweep``
 and ``_info_gathering_sweep``; when the registration moves into the experiment's own
 package, only the module path in :data:`BUILTIN` changes.
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import importlib.util
 from typing import Any, Callable, Mapping
 
 from torchcomm.experiment import config as _config
@@ -114,13 +116,22 @@ def get_experiment(name: "str | Experiment") -> Experiment:
     """The registered experiment ``name`` (built-ins are imported on first use)."""
     if isinstance(name, Experiment):
         return name
-    if name not in _REGISTRY and name in BUILTIN:
+    if not isinstance(name, str):
+        raise SweepError(f"experiment: expected a name or an Experiment, got {name!r}")
+    module = BUILTIN.get(name)
+    if module is None and name not in _REGISTRY and name.isidentifier() and not name.startswith("_"):
+        # an experiment module of this package that registers itself on import
+        candidate = f"{__package__}.{name}"
+        if importlib.util.find_spec(candidate) is not None:
+            module = candidate
+    if name not in _REGISTRY and module is not None:
         try:
-            importlib.import_module(BUILTIN[name])
+            importlib.import_module(module)
         except ImportError as e:
             raise SweepError(f"experiment {name!r} is not available here: {e}") from None
         if name not in _REGISTRY:
-            raise SweepError(f"experiment {name!r}: importing {BUILTIN[name]} did not register it")
+            raise SweepError(f"experiment {name!r}: importing {module} did not register it "
+                             f"(known: {', '.join(experiments())})")
     if name not in _REGISTRY:
         raise SweepError(f"unknown experiment {name!r} (known: {', '.join(experiments())})")
     return _REGISTRY[name]

@@ -57,7 +57,8 @@ from torchcomm.experiment import records as _records
 from torchcomm.experiment.errors import RecordError, RunError, RunFolderError
 
 __all__ = ["RUN_FORMAT", "CONFIG_FILE", "RESULTS_FILE", "LOCK_FILE", "PARTIAL_DIR", "RunError", "RunFolderError",
-           "RecordError", "subseed", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "open_run",
+           "RecordError", "subseed", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
+           "open_run",
            "read_run_config", "config_diff"]
 
 RUN_FORMAT = "torchcomm.run/1"
@@ -348,6 +349,65 @@ class RunFolder:
         return (self.path / RESULTS_FILE).exists()
 
 
-def open_run(path, experiment: str, config, **kwargs) -> RunFolder:
-    """A :class:`RunFolder` (not yet open; use it in a ``with`` statement)."""
+class NoRunFolder:
+    """The stand-in :func:`open_run` returns for ``path=None`` (an in-memory run): nothing is
+    written, no checkpoint exists, so experiment code needs no ``if out is not None`` branches."""
+
+    path = None
+    new = True
+    finished = False
+
+    def __init__(self, experiment: str, config, **_):
+        self.experiment, self.config = experiment, config
+        self.config_hash = _config.config_hash(config, 16)
+
+    def open(self) -> "NoRunFolder":
+        return self
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> "NoRunFolder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def read_record(self, key: str):
+        return None
+
+    def records(self) -> dict:
+        return {}
+
+    def write_record(self, key: str, payload: Any, **meta) -> None:
+        return None
+
+    def write_json(self, name: str, obj: Any) -> None:
+        return None
+
+    def write_text(self, name: str, text: str) -> None:
+        return None
+
+    def write_csv(self, name: str, rows) -> None:
+        return None
+
+    def write_results(self, obj: Any, name: str = RESULTS_FILE) -> None:
+        return None
+
+
+def open_run(path, experiment: str, config, **kwargs) -> "RunFolder | NoRunFolder":
+    """A :class:`RunFolder` on ``path`` (not yet open: use it in a ``with`` statement), or a
+    :class:`NoRunFolder` that writes nothing when ``path`` is ``None``.
+
+    Example:
+        >>> import dataclasses
+        >>> @dataclasses.dataclass(frozen=True)
+        ... class Toy:
+        ...     seed: int = 0
+        >>> with open_run(None, "toy", Toy()) as run:
+        ...     run.write_record("part", {"x": 1}), run.read_record("part"), run.records()
+        (None, None, {})
+    """
+    if path is None:
+        return NoRunFolder(experiment, config, **kwargs)
     return RunFolder(path, experiment, config, **kwargs)
