@@ -107,9 +107,10 @@ def tiny_world():
 # ----------------------------------------------------------------------------- best_paths
 
 
+@pytest.mark.parametrize("rank", ["projected", "value"])
 @pytest.mark.parametrize("dedupe", [True, False])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_wide_beam_equals_exhaustive_on_random_graphs(dtype, dedupe):
+def test_wide_beam_equals_exhaustive_on_random_graphs(dtype, dedupe, rank):
     for seed in range(12):
         graph = random_graph(seed, dtype=dtype)
         V, D = graph.vertex_cover.shape
@@ -119,7 +120,7 @@ def test_wide_beam_equals_exhaustive_on_random_graphs(dtype, dedupe):
         vw = torch.rand(V, D, generator=g, dtype=dtype)
         max_depth = 4
         paths, value = best_paths(graph, roots, budget.to(dtype), vw, beam_width=3 ** max_depth,
-                                  max_depth=max_depth, dedupe=dedupe)
+                                  max_depth=max_depth, dedupe=dedupe, rank=rank)
         assert paths.shape == (V, max_depth + 1) and value.dtype == dtype
         for b in range(V):
             best, winners, _ = exhaustive_best(graph, b, float(budget[b].to(dtype)), vw[b], max_depth)
@@ -128,7 +129,8 @@ def test_wide_beam_equals_exhaustive_on_random_graphs(dtype, dedupe):
             assert value_of(graph, paths[b].tolist(), vw[b]) == pytest.approx(best, rel=1e-5)
 
 
-def test_wide_beam_equals_exhaustive_on_tiny_world(tiny_world):
+@pytest.mark.parametrize("rank", ["projected", "value"])
+def test_wide_beam_equals_exhaustive_on_tiny_world(tiny_world, rank):
     w = tiny_world
     graph = Graph(w.succ, w.edge_len, w.vertex_cover)
     max_depth, budget = 5, 25.0
@@ -137,8 +139,8 @@ def test_wide_beam_equals_exhaustive_on_tiny_world(tiny_world):
     vw[-1] = torch.linspace(0, 1, vw.shape[1])  # a different weighting for one tree
     exact = [exhaustive_best(graph, r, budget, vw[b], max_depth) for b, r in enumerate(roots.tolist())]
     wide = max(n for _, _, n in exact)  # at least the number of paths of any one depth
-    paths, value = best_paths(graph, roots, budget, vw, beam_width=wide, max_depth=max_depth)
-    narrow_paths, narrow = best_paths(graph, roots, budget, vw, beam_width=4, max_depth=max_depth)
+    paths, value = best_paths(graph, roots, budget, vw, beam_width=wide, max_depth=max_depth, rank=rank)
+    narrow_paths, narrow = best_paths(graph, roots, budget, vw, beam_width=4, max_depth=max_depth, rank=rank)
     for b, r in enumerate(roots.tolist()):
         best, _, n = exact[b]
         assert n > 100  # a real search, not a trivial one
@@ -310,6 +312,8 @@ def test_bad_input_names_the_argument():
         ("value_weights", lambda: best_paths(graph, roots, 1.0, vw * math.nan, **ok)),
         ("beam_width", lambda: best_paths(graph, roots, 1.0, vw, beam_width=0, max_depth=3)),
         ("max_depth", lambda: best_paths(graph, roots, 1.0, vw, beam_width=2, max_depth=0)),
+        ("rank", lambda: best_paths(graph, roots, 1.0, vw, rank="cost", **ok)),
+        ("rank", lambda: centralised(graph, roots[None], 1.0, torch.ones(1, D), rank=None, **ok)),
         ("roots", lambda: centralised(graph, roots, 1.0, vw, **ok)),
         ("weights", lambda: centralised(graph, roots[None], 1.0, torch.ones(1, D + 2), **ok)),
         ("weights", lambda: independent(graph, roots[None], 1.0, torch.zeros(1, D), **ok)),
@@ -357,3 +361,19 @@ def test_deterministic_repeat_and_dtype_of_lengths(tiny_world):
     assert c[1].dtype == torch.float64
     for b_ in range(3):
         check_path(graph, c[0][b_].tolist(), int(roots[b_]), 25.0, 6)
+
+
+def test_projected_never_worse_than_its_pilot(tiny_world):
+    from torchcomm.functional.centralised import PILOT_WIDTH
+
+    w = tiny_world
+    graph = Graph(w.succ, w.edge_len, w.vertex_cover)
+    roots = torch.arange(0, 120, 7)
+    vw = w.weights.expand(roots.numel(), -1).contiguous()
+    for W in (4, 32):
+        _, pilot = best_paths(graph, roots, 25.0, vw, beam_width=min(W, PILOT_WIDTH), max_depth=8, rank="value")
+        p, v = best_paths(graph, roots, 25.0, vw, beam_width=W, max_depth=8, rank="projected")
+        assert bool((v >= pilot).all())
+        for b in range(roots.numel()):
+            check_path(graph, p[b].tolist(), int(roots[b]), 25.0, 8)
+            assert value_of(graph, p[b].tolist(), vw[b]) == pytest.approx(float(v[b]), rel=1e-5)

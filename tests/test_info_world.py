@@ -187,3 +187,69 @@ def test_make_world_validation():
         make_world(SMALL, seed=1.5)
     with pytest.raises(ValueError, match="min_reachable"):
         make_world(WorldConfig(**{**SMALL.__dict__, "budget": 1.0, "min_reachable": 100}), seed=0)
+
+
+# ----------------------------------------------------------------------------- start placement
+# (issue #8: the paper environment's fields; their defaults keep today's worlds)
+
+
+def _digest(w) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for k in ("vertices", "obstacles", "succ", "edge_len", "vertex_cover", "disk_xy", "weights", "starts"):
+        h.update(getattr(w, k).numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@pytest.mark.parametrize("seed, starts, digest", [(3, [31, 123, 14], "aa9c25d0f350cecd"),
+                                                  (11, [103, 135, 54], "b90a7e8e94a1aaa7")])
+def test_default_start_fields_keep_todays_worlds(seed, starts, digest):
+    # fingerprints computed with sims/info_world.py at commit 5e64522, before the fields existed
+    w = make_world(SMALL, seed)
+    assert w.starts.tolist() == starts and _digest(w) == digest
+
+
+def test_start_square_centre_moves_the_starts():
+    import dataclasses
+
+    cfg = dataclasses.replace(SMALL, start_x=0.2, start_y=0.8, start_spread=0.1)
+    for seed in range(3):
+        w = make_world(cfg, seed)
+        xy = w.vertices[w.starts, :2]
+        centre = torch.tensor([0.2 * SMALL.width, 0.8 * SMALL.height])
+        # inside the 4 x 4 square up to the distance to the nearest free vertex
+        assert bool(((xy - centre).abs() <= 2.0 + 4.0).all()), xy
+
+
+def test_isolated_robots_start_away_from_the_square():
+    import dataclasses
+
+    cfg = dataclasses.replace(SMALL, start_spread=0.1, isolated_robots=1, isolation_distance=15.0)
+    centre = torch.tensor([SMALL.width / 2, SMALL.height / 2])
+    for seed in range(4):
+        w = make_world(cfg, seed)
+        dist = (w.vertices[w.starts, :2] - centre).norm(dim=-1)
+        assert float(dist[-1]) >= 15.0 - 4.0  # its point is >= 15 away; the start is the nearest vertex
+        assert bool((dist[:-1] <= 2.0 * math.sqrt(2) + 4.0).all()), dist
+    none = dataclasses.replace(cfg, isolated_robots=0)
+    assert not torch.equal(make_world(none, 0).starts, make_world(cfg, 0).starts)
+
+
+@pytest.mark.parametrize("field, value", [("start_x", 1.5), ("start_y", -0.1), ("isolated_robots", 4),
+                                          ("isolated_robots", -1), ("isolation_distance", -1.0),
+                                          ("isolation_distance", 100.0)])
+def test_start_field_validation(field, value):
+    import dataclasses
+
+    kw = {"isolated_robots": 1} if field == "isolation_distance" else {}
+    with pytest.raises(ValueError, match=f"^{field}:"):
+        dataclasses.replace(SMALL, **kw, **{field: value})
+
+
+def test_paper_world_constants():
+    from sims.info_world import PAPER_SEED, PAPER_WORLD, paper_world
+
+    assert isinstance(PAPER_WORLD, WorldConfig) and isinstance(PAPER_SEED, int)
+    assert PAPER_WORLD.num_robots == 8 and PAPER_WORLD.num_vertices == 1000 and PAPER_WORLD.num_obstacles >= 2
+    assert callable(paper_world)

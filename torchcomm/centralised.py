@@ -43,7 +43,9 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_same_device, check_tensor
-from torchcomm.functional.centralised import beam_graph, beam_search, path_cover
+from torchcomm.functional.centralised import beam_graph, beam_search, path_cover, projected_beam_search
+
+RANKS = ("projected", "value")
 from torchcomm.mcts import Graph
 
 __all__ = ["ReferencePlan", "best_paths", "centralised", "independent", "path_value"]
@@ -134,20 +136,30 @@ def _check_weights(name: str, w, shape, device) -> Tensor:
     return w
 
 
-def _check_sizes(beam_width, max_depth) -> None:
+def _check_sizes(beam_width, max_depth, rank="value") -> None:
     check_int("beam_width", beam_width, minimum=1)
     check_int("max_depth", max_depth, minimum=1)
+    if rank not in RANKS:
+        raise ValueError(f"rank: expected one of {RANKS}, got {rank!r}")
+
+
+def _search(rank):
+    return projected_beam_search if rank == "projected" else beam_search
 
 
 def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, beam_width: int,
-               max_depth: int, dedupe: bool = True) -> tuple[Tensor, Tensor]:
+               max_depth: int, dedupe: bool = True, rank: str = "projected") -> tuple[Tensor, Tensor]:
     """Beam search for the best path of each tree.
 
-    Keeps the ``beam_width`` best partial paths per tree by value (ties: lower length, then
-    lower candidate index), expands each by every feasible edge, merges identical
-    ``(vertex, covered set)`` states (keeping the cheapest) and returns the best path seen at
-    any depth. With a beam at least as wide as the number of distinct states per depth it is
-    exact.
+    The beam at depth ``t`` holds the ``beam_width`` best paths of ``t`` edges per tree; each
+    is expanded by every feasible edge, identical ``(vertex, covered set)`` states are merged
+    (keeping the cheapest), and the best path seen at any depth is returned. With a beam at
+    least as wide as the number of distinct states per depth it is exact, whatever the
+    ranking. Ranking (``rank``): ``"value"`` keeps the highest values (ties: shorter first);
+    ``"projected"`` (default) ranks by ``value - rate * length`` with ``rate`` = a 16-wide
+    pilot's best value / budget, so paths that spent less of their budget are not crowded
+    out (:func:`torchcomm.functional.centralised.projected_beam_search`; same quality at
+    about a quarter of the width, measured in docs/paper_world.md).
 
     Args:
         graph: the :class:`~torchcomm.mcts.Graph` (``succ [V, A]``, ``edge_len [V, A]``,
@@ -158,6 +170,7 @@ def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, be
         beam_width: ``W >= 1``.
         max_depth: max edges of a path (``H = max_depth + 1``).
         dedupe: merge identical states (same result, fewer duplicates in the beam).
+        rank: ``"projected"`` or ``"value"``.
 
     Returns:
         ``(paths, value)``: int64 ``[B, H]`` vertex sequences (-1 padded) and ``[B]`` their
@@ -172,10 +185,10 @@ def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, be
     B = roots.shape[0]
     _check_weights("value_weights", value_weights, (B, D), succ.device)
     budget = _check_budget(budget, (B,), edge_len)
-    _check_sizes(beam_width, max_depth)
+    _check_sizes(beam_width, max_depth, rank)
     check_same_device(succ=succ, roots=roots)
-    return beam_search(beam_graph(succ, edge_len, cover, budget.dtype), roots, budget, value_weights,
-                       beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
+    return _search(rank)(beam_graph(succ, edge_len, cover, budget.dtype), roots, budget, value_weights,
+                         beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
 
 
 def path_value(vertex_cover: Tensor, paths: Tensor, weights: Tensor) -> Tensor:
@@ -193,7 +206,7 @@ def path_value(vertex_cover: Tensor, paths: Tensor, weights: Tensor) -> Tensor:
     return (cov * weights).sum(-1) / weights.sum(-1)
 
 
-def _prepare(graph, roots, budget, weights, beam_width, max_depth):
+def _prepare(graph, roots, budget, weights, beam_width, max_depth, rank):
     succ, edge_len, cover = _check_graph(graph)
     V, D = cover.shape
     roots = _check_roots("roots", roots, V, 2)
@@ -203,13 +216,13 @@ def _prepare(graph, roots, budget, weights, beam_width, max_depth):
     if bool((total <= 0).any()):
         raise ValueError(f"weights: expected a positive total weight in every trial, got {total.tolist()}")
     budget = _check_budget(budget, (E, R), edge_len)
-    _check_sizes(beam_width, max_depth)
+    _check_sizes(beam_width, max_depth, rank)
     check_same_device(succ=succ, roots=roots)
     return cover, beam_graph(succ, edge_len, cover, budget.dtype), roots, budget, weights, total
 
 
 def centralised(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_width: int, max_depth: int,
-                dedupe: bool = True) -> ReferencePlan:
+                dedupe: bool = True, rank: str = "projected") -> ReferencePlan:
     """Sequential greedy with full knowledge (robot index order).
 
     Robot 0 takes its best path (:func:`best_paths` with the full weights), robot 1 its best
@@ -223,18 +236,18 @@ def centralised(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_wi
         weights: ``[E, D]`` raw disk weights (>= 0, positive total per trial).
         beam_width: ``W``.
         max_depth: max edges per path.
-        dedupe: see :func:`best_paths`.
+        dedupe, rank: see :func:`best_paths`.
 
     Returns:
         :class:`ReferencePlan`.
     """
-    cover, bg, roots, budget, weights, total = _prepare(graph, roots, budget, weights, beam_width, max_depth)
+    cover, bg, roots, budget, weights, total = _prepare(graph, roots, budget, weights, beam_width, max_depth, rank)
     E, R = roots.shape
     covered = torch.zeros(E, cover.shape[1], dtype=torch.bool, device=cover.device)
     paths = []
     for r in range(R):
         vw = torch.where(covered, torch.zeros_like(weights), weights)
-        p, _ = beam_search(bg, roots[:, r], budget[:, r], vw,
+        p, _ = _search(rank)(bg, roots[:, r], budget[:, r], vw,
                            beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
         covered = covered | path_cover(cover, p)
         paths.append(p)
@@ -243,7 +256,7 @@ def centralised(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_wi
 
 
 def independent(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_width: int, max_depth: int,
-                dedupe: bool = True) -> ReferencePlan:
+                dedupe: bool = True, rank: str = "projected") -> ReferencePlan:
     """Every robot's best solo path (full weights); reward = union coverage of those paths.
 
     All ``E * R`` trees move through one beam search.
@@ -255,15 +268,15 @@ def independent(graph: Graph, roots: Tensor, budget, weights: Tensor, *, beam_wi
         weights: ``[E, D]`` raw disk weights.
         beam_width: ``W``.
         max_depth: max edges per path.
-        dedupe: see :func:`best_paths`.
+        dedupe, rank: see :func:`best_paths`.
 
     Returns:
         :class:`ReferencePlan` (``solo`` = each robot's best solo value as a fraction).
     """
-    cover, bg, roots, budget, weights, total = _prepare(graph, roots, budget, weights, beam_width, max_depth)
+    cover, bg, roots, budget, weights, total = _prepare(graph, roots, budget, weights, beam_width, max_depth, rank)
     E, R = roots.shape
     vw = weights[:, None, :].expand(E, R, weights.shape[1]).reshape(E * R, -1)
-    p, _ = beam_search(bg, roots.reshape(-1), budget.reshape(-1), vw,
+    p, _ = _search(rank)(bg, roots.reshape(-1), budget.reshape(-1), vw,
                        beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
     return _plan(cover, p.view(E, R, -1), weights, total)
 

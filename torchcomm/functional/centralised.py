@@ -35,7 +35,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["Beam", "BeamGraph", "sparse_cover", "hash_codes", "beam_graph", "beam_init", "beam_step", "beam_search",
-           "path_cover"]
+           "projected_beam_search", "path_cover", "PILOT_WIDTH"]
 
 NO_VERTEX = -1  # padding of vertex sequences and missing successors
 
@@ -196,7 +196,7 @@ def _dedupe(state: Tensor, ncost: Tensor, live: Tensor) -> Tensor:
 
 
 def beam_step(beam: Beam, bg: BeamGraph, budget: Tensor, value_weights: Tensor, depth: int, *,
-              dedupe: bool = True) -> Beam:
+              dedupe: bool = True, cost_rate: Tensor | None = None) -> Beam:
     """Extend every beam entry by every feasible edge and keep the ``W`` best (depth ``depth + 1``).
 
     Candidates are ranked by value (descending, compared in float32), then length (ascending,
@@ -238,7 +238,8 @@ def beam_step(beam: Beam, bg: BeamGraph, budget: Tensor, value_weights: Tensor, 
         keep = _dedupe(nkey ^ bg.zv[nxt], ncost, live)
         nvalue = torch.where(keep, nvalue, neg)
         live = live & keep
-    rank = -_ordered(nvalue) * (1 << 32) + torch.where(live, _ordered(ncost), torch.zeros_like(nxt))
+    score = nvalue if cost_rate is None else torch.where(live, nvalue - cost_rate[:, None] * ncost, nvalue)
+    rank = -_ordered(score) * (1 << 32) + torch.where(live, _ordered(ncost), torch.zeros_like(nxt))
     sel = torch.topk(rank, W, dim=1, largest=False, sorted=True).indices  # [B, W]
     parent = torch.div(sel, A, rounding_mode="floor")
     vertex = nxt.gather(1, sel)
@@ -264,9 +265,12 @@ def beam_step(beam: Beam, bg: BeamGraph, budget: Tensor, value_weights: Tensor, 
     )
 
 
+PILOT_WIDTH = 16  # beam width of the pilot pass that sets the projected ranking's cost rate
+
+
 def beam_search(bg: BeamGraph, roots: Tensor, budget: Tensor, value_weights: Tensor, *, beam_width: int,
-                max_depth: int, dedupe: bool = True) -> tuple[Tensor, Tensor]:
-    """Best path of every tree by beam search (unchecked; see :func:`torchcomm.centralised.best_paths`).
+                max_depth: int, dedupe: bool = True, cost_rate: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Best path of every tree by one beam search (unchecked; see :func:`torchcomm.centralised.best_paths`).
 
     Args:
         bg: :class:`BeamGraph` of the graph (:func:`beam_graph`).
@@ -276,14 +280,40 @@ def beam_search(bg: BeamGraph, roots: Tensor, budget: Tensor, value_weights: Ten
         beam_width: ``W``.
         max_depth: max edges of a path.
         dedupe: merge identical ``(vertex, covered set)`` states.
+        cost_rate: ``[B]`` or None: rank candidates by ``value - cost_rate * length`` (the value
+            the rest of the budget would add at that rate, up to a constant) instead of by value.
 
     Returns:
         ``(paths, value)``: int64 ``[B, H]`` (-1 padded) and ``[B]``.
     """
     beam = beam_init(roots, value_weights, bg, beam_width=beam_width, max_depth=max_depth)
     for t in range(max_depth):
-        beam = beam_step(beam, bg, budget, value_weights, t, dedupe=dedupe)
+        beam = beam_step(beam, bg, budget, value_weights, t, dedupe=dedupe, cost_rate=cost_rate)
     return beam.best_path, beam.best_value
+
+
+def projected_beam_search(bg: BeamGraph, roots: Tensor, budget: Tensor, value_weights: Tensor, *,
+                          beam_width: int, max_depth: int, dedupe: bool = True) -> tuple[Tensor, Tensor]:
+    """Beam search ranked by projected value (the default of :func:`torchcomm.centralised.best_paths`).
+
+    Paths of one depth differ in how much budget they have used; ranking them by value alone
+    keeps the ones that spent the most. A pilot pass (value ranking, width
+    ``min(W, PILOT_WIDTH)``) finds a value ``v0`` per tree; the main pass ranks candidates by
+    ``value - (v0 / budget) * length``, i.e. by the value they would reach if the rest of the
+    budget earned at the pilot's average rate. The better of the two passes is returned (so
+    never worse than the pilot; exact, like any ranking, once the beam holds every state).
+
+    Args and returns as :func:`beam_search`.
+    """
+    p0, v0 = beam_search(bg, roots, budget, value_weights, beam_width=min(beam_width, PILOT_WIDTH),
+                         max_depth=max_depth, dedupe=dedupe)
+    pos = (budget > 0) & torch.isfinite(budget)
+    rate = torch.where(pos, v0.to(budget.dtype) / torch.where(pos, budget, torch.ones_like(budget)),
+                       torch.zeros_like(budget)).to(value_weights.dtype)
+    p1, v1 = beam_search(bg, roots, budget, value_weights, beam_width=beam_width, max_depth=max_depth,
+                         dedupe=dedupe, cost_rate=rate)
+    better = v1 > v0
+    return torch.where(better[:, None], p1, p0), torch.where(better, v1, v0)
 
 
 def path_cover(vertex_cover: Tensor, paths: Tensor) -> Tensor:
