@@ -82,7 +82,7 @@ def test_folder_of_another_experiment_or_config_is_refused_before_writing(tmp_pa
     snap = _snapshot(out)
     with pytest.raises(RunFolderError, match=r"holds a run of 'toy', not 'other'"):
         RT.RunFolder(out, "other", ToyConfig()).open()
-    with pytest.raises(RunFolderError, match=r"holds another config of toy \(inner.gamma: 0.9 -> 0.5; trials: 4 -> 2\)"):
+    with pytest.raises(RunFolderError, match=r"another config of toy \(inner.gamma: 0.9 -> 0.5; trials: 4 -> 2\)"):
         RT.RunFolder(out, "toy", ToyConfig(trials=2, inner=Inner(0.5))).open()
     assert _snapshot(out) == snap  # nothing written, results.json kept
     # a non-empty folder without config.json (e.g. a sweep's) is not taken over

@@ -101,13 +101,9 @@ def exit_on_error(prog: str, errors: tuple = CLI_ERRORS):
 # ----------------------------------------------------------------------------- field info
 
 
-def _hints(cls) -> dict:
-    return _config._hints(cls)  # noqa: SLF001 - same package, one place for annotation lookup
-
-
 def _flat_fields(cls, prefix: str = "") -> list:
     """``[(dotted key, type, default, field doc)]`` of every leaf config field."""
-    hints = _hints(cls)
+    hints = _config.field_types(cls)
     docs = field_docs(cls)
     out = []
     for f in dataclasses.fields(cls):

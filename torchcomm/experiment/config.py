@@ -45,6 +45,7 @@ __all__ = [
     "to_dict",
     "from_dict",
     "flat_keys",
+    "field_types",
     "parse_assignments",
     "apply_overrides",
     "to_overrides",
@@ -79,6 +80,12 @@ def _hints(cls) -> dict:
         if f.default is not dataclasses.MISSING and dataclasses.is_dataclass(f.default):
             local[type(f.default).__name__] = type(f.default)
     return typing.get_type_hints(cls, localns=local)
+
+
+def field_types(cls) -> dict:
+    """``{field name: resolved type}`` of a config dataclass (string annotations resolved,
+    nested config classes defined in a local scope included)."""
+    return _hints(cls)
 
 
 def _fields(cls) -> list:

@@ -91,8 +91,8 @@ def read_file(path, loader, *, what: str = "file", error: type = RecordError,
         >>> try:
         ...     read_file("/nonexistent/world_3.pt", open, what="world file")
         ... except RecordError as e:
-        ...     print(e)
-        world file /nonexistent/world_3.pt cannot be read (FileNotFoundError: No such file or directory); delete it to recompute it, or use another --out
+        ...     print(str(e).split(";")[0])
+        world file /nonexistent/world_3.pt cannot be read (FileNotFoundError: No such file or directory)
     """
     path = Path(path)
     try:

@@ -5,9 +5,10 @@ An experiment registers itself from its own module with
 ``register(Experiment(name, ConfigClass, run, merge, ...))``. The built-in experiments are
 found by name through :data:`BUILTIN` (name -> the module that registers it), imported on
 first use; any other name ``x`` is looked up as the module ``torchcomm.experiment.x``, which
-registers ``x`` when imported (so a new experiment needs no edit here). Today those modules are the adapters ``torchcomm.experiment._chain_game_sweep``
-and ``_info_gathering_sweep``; when the registration moves into the experiment's own
-package, only the module path in :data:`BUILTIN` changes.
+registers ``x`` when imported (so a new experiment needs no edit here). Today the built-in
+modules are the adapters ``torchcomm.experiment._chain_game_sweep`` and
+``_info_gathering_sweep``; when the registration moves into the experiment's own package,
+its :data:`BUILTIN` entry is deleted (or pointed at that module) — no other change.
 
 Example:
     >>> "chain_game" in experiments()

@@ -183,14 +183,16 @@ def check_run_folder(path, experiment: str, config, *, flag: str = "--out", igno
                                  f"({manifest}); use another {flag}; nothing was written")
         want = _records.normalize(_config.to_dict(config))
         if old["config"] != want:
-            raise RunFolderError(f"{flag} {path} holds another config of {experiment} ({config_diff(old['config'], want)}); "
-                                 f"use another {flag}, or delete the folder to start over; nothing was written")
+            diff = config_diff(old["config"], want)
+            raise RunFolderError(f"{flag} {path} holds another config of {experiment} ({diff}); use another {flag}, "
+                                 "or delete the folder to start over; nothing was written")
         return False
     if path.exists():
         other = sorted(p.name for p in path.iterdir() if p.name not in tuple(ignored))
         if other:
-            raise RunFolderError(f"{flag} {path} is not empty and holds no {CONFIG_FILE} (found {', '.join(other[:5])}"
-                                 f"{', ...' if len(other) > 5 else ''}); use a new or empty folder; nothing was written")
+            found = ", ".join(other[:5]) + (", ..." if len(other) > 5 else "")
+            raise RunFolderError(f"{flag} {path} is not empty and holds no {CONFIG_FILE} (found {found}); use a new "
+                                 "or empty folder; nothing was written")
     return True
 
 
