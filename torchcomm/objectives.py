@@ -211,16 +211,6 @@ class Chain(Objective):
         super().check(q)
         check_shape("q", q, [self.num_robots, self.num_actions])
 
-    @staticmethod
-    def _down(q: Tensor) -> Tensor:
-        # out[..., i, a] = q[..., i-1, a-1] (0 off the ends)
-        return torch.nn.functional.pad(q[..., :-1, :-1], (1, 0, 1, 0))
-
-    @staticmethod
-    def _up(q: Tensor) -> Tensor:
-        # out[..., i, a] = q[..., i+1, a+1] (0 off the ends)
-        return torch.nn.functional.pad(q[..., 1:, 1:], (0, 1, 0, 1))
-
     def _conditional(self, q, *ctx, generator=None):
         return F.chain_conditional(q)
 
@@ -380,8 +370,7 @@ class Sampled(Objective):
     stochastic = True
 
     def __init__(self, g: Callable[[Tensor], Tensor], num_samples: int = 256):
-        if not callable(g):
-            raise ValueError(f"g: expected a callable, got {type(g).__name__}")
+        check_callable("g", g)
         self.g = g
         self.num_samples = check_int("num_samples", num_samples, minimum=1)
 
