@@ -43,7 +43,7 @@ from sims.info_world import WorldConfig, make_world  # noqa: E402
 from torchcomm.comm import BeliefPlanner, RandomRequests  # noqa: E402
 from torchcomm.decmcts import DecMCTS, FirstContact, TrialCoverage, plan_reward, stack_graphs  # noqa: E402
 from torchcomm.schedule import plan  # noqa: E402
-from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy, calibration_summary  # noqa: E402
+from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy, calibration_summary, random_walk_cover  # noqa: E402
 from torchcomm.team import BetaSchedule, run_team  # noqa: E402
 
 SCENARIOS = ("random", "today", "calibrated", "calibrated_greedy", "today_greedy", "calibrated_no_fit",
@@ -110,24 +110,10 @@ class Batch:
 
 
 def prior_cover(batch: Batch, walks: int, max_depth: int, seed: int) -> torch.Tensor:
-    """``[E, R, D]``: probability that a uniform random walk of robot j within its budget
-    covers disk d (the mean cover of ``walks`` random reachable paths, like MCTS rollouts)."""
-    g = torch.Generator().manual_seed(seed)
-    E, R = batch.roots.shape
-    v = batch.roots.reshape(-1, 1).expand(-1, walks).reshape(-1)  # [E*R*W]
-    b = batch.budget.reshape(-1, 1).expand(-1, walks).reshape(-1).clone()
-    cov = batch.graph.vertex_cover[v].clone()
-    for _ in range(max_depth):
-        succ, ln = batch.graph.succ[v], batch.graph.edge_len[v]  # [M, A]
-        ok = (succ >= 0) & (ln <= b[:, None])
-        score = torch.rand(ok.shape, generator=g).masked_fill(~ok, -1.0)
-        a = score.argmax(-1)
-        can = ok.any(-1)
-        nv = torch.where(can, succ.gather(1, a[:, None]).squeeze(1), v)
-        b = torch.where(can, b - ln.gather(1, a[:, None]).squeeze(1).to(b.dtype), b)
-        v = nv
-        cov |= batch.graph.vertex_cover[v]
-    return cov.view(E, R, walks, -1).to(batch.weights.dtype).mean(2)
+    """``[E, R, D]``: mean cover of random walks within budget (:func:`torchcomm.staleness.random_walk_cover`)."""
+    g = batch.graph
+    return random_walk_cover(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=walks,
+                             max_depth=max_depth, generator=torch.Generator().manual_seed(seed))
 
 
 def overlap(worlds) -> torch.Tensor:

@@ -289,3 +289,33 @@ def test_rejects_bad_input():
         CalibratedPlanner(obj, 2, 1e-3).init(torch.full((3, 3, 3), 1 / 3))
     with pytest.raises(ValueError, match="bins"):
         init_stats((2, 2), bins=0)
+
+
+def test_random_walk_cover_matches_walk_loop():
+    from torchcomm.staleness import random_walk_cover
+
+    g = torch.Generator().manual_seed(7)
+    V, A, D, E, R, W, H = 7, 3, 5, 2, 2, 4, 3
+    succ = torch.randint(-1, V, (V, A), generator=g)
+    length = torch.rand(V, A, generator=g, dtype=torch.float64) * 2 + 0.5
+    vc = torch.rand(V, D, generator=g) < 0.3
+    roots = torch.randint(0, V, (E, R), generator=g)
+    budget = torch.full((E, R), 3.0, dtype=torch.float64)
+    u = torch.rand(H, E, R, W, A, generator=g)
+    out = random_walk_cover(succ, length, vc, roots, budget, walks=W, max_depth=H, uniforms=u)
+    for e in range(E):
+        for r in range(R):
+            acc = torch.zeros(D, dtype=torch.float64)
+            for w in range(W):
+                v, b, cov = int(roots[e, r]), 3.0, vc[int(roots[e, r])].clone()
+                for s in range(H):
+                    ok = [a for a in range(A) if succ[v, a] >= 0 and float(length[v, a]) <= b]
+                    if ok:
+                        a = max(ok, key=lambda a: float(u[s, e, r, w, a]))
+                        b -= float(length[v, a])
+                        v = int(succ[v, a])
+                    cov |= vc[v]
+                acc += cov.double()
+            torch.testing.assert_close(out[e, r], acc / W)
+    with pytest.raises(ValueError, match="uniforms"):
+        random_walk_cover(succ, length, vc, roots, budget, walks=W, max_depth=H, uniforms=u[:1])

@@ -56,6 +56,7 @@ __all__ = [
     "CalibratedPlanner",
     "CalibratedState",
     "MemoDecision",
+    "random_walk_cover",
 ]
 
 #: Default number of staleness bins ``B`` (replies staler than ``B`` iterations share the last).
@@ -279,6 +280,53 @@ def hazard_mle(changed: Tensor, same: Tensor, *, grid: int = 96) -> Tensor:
     ll = changed.unsqueeze(-2) * lp_change + same.unsqueeze(-2) * lp_same  # [..., G, B]
     best = ll.sum(-1).argmax(-1)
     return h[best]
+
+
+def random_walk_cover(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor, budget: Tensor, *,
+                      walks: int, max_depth: int, uniforms: Tensor | None = None,
+                      generator: torch.Generator | None = None) -> Tensor:
+    """Prior candidates of never-heard teammates: the mean cover of uniform random walks within budget.
+
+    ``p⁰[e, j, d]`` = share of ``walks`` random paths of robot ``j`` (from its start, each step a
+    uniformly chosen edge that fits the remaining budget, at most ``max_depth`` edges — the
+    rollout policy of the tree search) that visit disk ``d``. It is what the observer can know
+    about a teammate's future candidates before hearing from it: where it can go.
+
+    Args:
+        succ: int64 ``[V, A]`` successors (``-1`` = none), e.g. a stacked graph's.
+        edge_len: ``[V, A]`` edge lengths.
+        vertex_cover: bool ``[V, D]``.
+        roots: int64 ``[E, R]`` start vertices.
+        budget: ``[E, R]`` path-length budgets.
+        walks: ``W >= 1`` walks per robot.
+        max_depth: edges per walk.
+        uniforms: optional ``[max_depth, E, R, W, A]`` numbers in ``[0, 1)`` (the feasible
+            action with the largest number is taken); drawn with ``generator`` when omitted.
+        generator: random generator.
+
+    Returns:
+        ``[E, R, D]`` probabilities (``budget``'s dtype).
+    """
+    check_int("walks", walks, minimum=1)
+    check_int("max_depth", max_depth, minimum=0)
+    E, R = roots.shape
+    A = succ.shape[1]
+    if uniforms is None:
+        uniforms = torch.rand((max_depth, E, R, walks, A), generator=generator, device=succ.device)
+    elif uniforms.shape != (max_depth, E, R, walks, A):
+        raise ValueError(f"uniforms: expected shape {(max_depth, E, R, walks, A)}, got {tuple(uniforms.shape)}")
+    v = roots.unsqueeze(-1).expand(E, R, walks).reshape(-1)
+    b = budget.to(edge_len.dtype).unsqueeze(-1).expand(E, R, walks).reshape(-1).clone()
+    cov = vertex_cover[v].clone()
+    for s in range(max_depth):
+        nxt, ln = succ[v], edge_len[v]  # [M, A]
+        ok = (nxt >= 0) & (ln <= b[:, None])
+        a = uniforms[s].reshape(-1, A).masked_fill(~ok, -1.0).argmax(-1, keepdim=True)
+        can = ok.any(-1)
+        b = torch.where(can, b - ln.gather(1, a).squeeze(1), b)
+        v = torch.where(can, nxt.gather(1, a).squeeze(1), v)
+        cov |= vertex_cover[v]
+    return cov.view(E, R, walks, -1).to(budget.dtype).mean(2)
 
 
 # ----------------------------------------------------------------------------- policies
