@@ -195,3 +195,16 @@ def test_channel_input_checks():
             ch.deliver(req.to("meta"))
         with pytest.raises(ValueError, match="requests"):
             ch.deliver(req.long())
+
+
+def test_check_views_against_the_objective():
+    from torchcomm.comm import _check_views
+
+    _check_views(torch.full((2, 4, 4, 4), 0.25), Chain(4, 4))
+    _check_views(torch.full((2, 4, 4, 5), 0.2), Coverage(torch.ones(3)))  # no declared R/K: shapes only
+    with pytest.raises(ValueError, match="views: expected K=4"):
+        _check_views(torch.full((2, 4, 4, 5), 0.2), Chain(4, 4))
+    with pytest.raises(ValueError, match="views: expected R=4"):
+        _check_views(torch.full((2, 3, 3, 4), 0.25), Chain(4, 4))
+    with pytest.raises(ValueError, match="views: .*meta"):
+        _check_views(torch.full((2, 4, 4, 4), 0.25, device="meta"))
