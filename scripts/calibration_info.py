@@ -294,7 +294,7 @@ def markdown(out: Path) -> str:
     lines += ["", "Paired differences (percentage points of the total reward, mean ± SE over the evaluation worlds):", "",
               "| pair | " + " | ".join(str(c) for c in counts) + " |", "|---" * (len(counts) + 1) + "|"]
     for k, v in res["paired_differences"].items():
-        lines.append(f"| {k} | " + " | ".join(f"{d['mean']:+.2f} ± {d['se']:.2f}" for d in v) + " |")
+        lines.append(f"| {k} | " + " | ".join(f"{d['mean']:+.2f} ± {_f(d['se'], '{:.2f}')}" for d in v) + " |")
     lines += ["", "Calibration by staleness τ (z_std / coverage / n):", "",
               "| scenario | " + " | ".join(f"τ={t}" for t in range(1, 9)) + " |", "|---" * 9 + "|"]
     for name, sc in res["scenarios"].items():
@@ -399,7 +399,7 @@ def main(argv=None):
     log(f"done in {out['time_s']:.0f} s; load {out['load_end']}")
     figure(args.out)
     for k, v in pairs.items():
-        log(f"{k}: " + ", ".join(f"{c}:{d['mean']:+.2f}±{d['se']:.2f}" for c, d in zip(counts, v)))
+        log(f"{k}: " + ", ".join(f"{c}:{d['mean']:+.2f}±{_f(d['se'], '{:.2f}')}" for c, d in zip(counts, v)))
     return 0
 
 

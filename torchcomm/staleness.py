@@ -301,7 +301,8 @@ def random_walk_cover(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, root
         walks: ``W >= 1`` walks per robot.
         max_depth: edges per walk.
         uniforms: optional ``[max_depth, E, R, W, A]`` numbers in ``[0, 1)`` (the feasible
-            action with the largest number is taken); drawn with ``generator`` when omitted.
+            action with the largest number is taken); drawn step by step as ``[E*R*W, A]`` with
+            ``generator`` when omitted.
         generator: random generator.
 
     Returns:
@@ -311,9 +312,7 @@ def random_walk_cover(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, root
     check_int("max_depth", max_depth, minimum=0)
     E, R = roots.shape
     A = succ.shape[1]
-    if uniforms is None:
-        uniforms = torch.rand((max_depth, E, R, walks, A), generator=generator, device=succ.device)
-    elif uniforms.shape != (max_depth, E, R, walks, A):
+    if uniforms is not None and uniforms.shape != (max_depth, E, R, walks, A):
         raise ValueError(f"uniforms: expected shape {(max_depth, E, R, walks, A)}, got {tuple(uniforms.shape)}")
     v = roots.unsqueeze(-1).expand(E, R, walks).reshape(-1)
     b = budget.to(edge_len.dtype).unsqueeze(-1).expand(E, R, walks).reshape(-1).clone()
@@ -321,7 +320,9 @@ def random_walk_cover(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, root
     for s in range(max_depth):
         nxt, ln = succ[v], edge_len[v]  # [M, A]
         ok = (nxt >= 0) & (ln <= b[:, None])
-        a = uniforms[s].reshape(-1, A).masked_fill(~ok, -1.0).argmax(-1, keepdim=True)
+        u = (torch.rand(ok.shape, generator=generator, device=succ.device) if uniforms is None
+             else uniforms[s].reshape(-1, A))  # drawn step by step: [E*R*W, A]
+        a = u.masked_fill(~ok, -1.0).argmax(-1, keepdim=True)
         can = ok.any(-1)
         b = torch.where(can, b - ln.gather(1, a).squeeze(1), b)
         v = torch.where(can, nxt.gather(1, a).squeeze(1), v)
