@@ -171,6 +171,8 @@ def test_update_rejects_meta_generators_and_dtype_mismatch():
             noisy_q_update(q, c, 0.1, 1.0, 0.1, generator=bad)
     with pytest.raises(ValueError, match="noise_scale"):
         noisy_q_update(q.expand(3, 2), c, 0.1, 1.0, torch.full((2,), 0.1))  # not broadcastable to [3]
+    with pytest.raises(ValueError, match="noise: expected dtype torch.float32"):
+        noisy_q_update(q, c, 0.1, 1.0, 0.1, noise=torch.zeros(2, dtype=torch.float64))
     with pytest.raises(ValueError, match="mask"):
         uniform(torch.tensor([1, 0]))
 

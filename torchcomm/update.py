@@ -165,7 +165,8 @@ def noisy_q_update(
         cond: ``[..., K]`` noiseless conditional utilities, broadcastable with ``q``.
         alpha: step size (number or tensor broadcastable to ``q.shape[:-1]``).
         beta: temperature (number or tensor broadcastable to ``q.shape[:-1]``).
-        noise_scale: standard deviation ``s >= 0`` of the noise.
+        noise_scale: standard deviation ``s >= 0`` of the noise (number or tensor
+            broadcastable to ``q.shape[:-1]``).
         mask: optional ``bool [..., K]`` of valid candidates.
         noise: optional standard-normal draws of the broadcast shape of ``q`` and
             ``cond``; drawn with ``generator`` when omitted.
@@ -182,6 +183,8 @@ def noisy_q_update(
     else:
         check_tensor("noise", noise, floating=True)
         check_same_device(q=q, noise=noise)
+        if noise.dtype != q.dtype:
+            raise ValueError(f"noise: expected dtype {q.dtype} (that of q), got {noise.dtype}")
         if tuple(noise.shape) != tuple(shape):
             raise ValueError(f"noise: expected shape {tuple(shape)}, got {tuple(noise.shape)}")
         check_finite("noise", noise)
