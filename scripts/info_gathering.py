@@ -1,12 +1,19 @@
-"""Information-gathering experiment (DESIGN §3 B): 8 Dubins robots, Dec-MCTS, five comm scenarios.
+"""Information-gathering experiment (DESIGN §3 B): 8 Dubins robots, Dec-MCTS, five comm scenarios
+and two centralised references.
 
 Usage:
-    python scripts/info_gathering.py --out runs/info                      # the full run (50 trials)
-    python scripts/info_gathering.py --out runs/small --trials 10 --scenarios all-to-all,none
+    python scripts/info_gathering.py --out runs/info                      # the full run: paper protocol, 50 planner seeds
+    python scripts/info_gathering.py --out runs/info_worlds --protocol worlds   # 50 generated worlds (generalisation)
+    python scripts/info_gathering.py --out runs/small --trials 10 --scenarios all-to-all,none,centralised
     python scripts/info_gathering.py --out runs/x --set sims_per_iteration=32 --set world.num_vertices=500
     python scripts/info_gathering.py --print-config                         # the resolved config as JSON
 
-Precedence: defaults < --config FILE.json < --trials/--scenarios/--seed/--device < --set key=value.
+Scenarios: all-to-all, random, planned, greedy, none (communication policies) and centralised,
+independent (references with full knowledge / no coordination, beyond the paper).
+Protocols: ``paper`` (default; one fixed environment, ``world`` with ``paper_seed``; trials differ
+by their planner seeds) or ``worlds`` (one generated world per trial, seeds ``seed + t``).
+
+Precedence: defaults < --config FILE.json < --trials/--scenarios/--seed/--device/--protocol < --set key=value.
 Writes config.json, results.json, results.md, reward.png, paths.png, requests_<scenario>.png and
 TensorBoard runs (``tensorboard --logdir DIR/tb``) into --out (default runs/<run name>). A killed
 run resumes from DIR/partial when started again with the same config and --out.
@@ -33,7 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<run name>)")
     p.add_argument("--config", type=Path, default=None, help="JSON config (a config.json of an earlier run works)")
     p.add_argument("--trials", help="evaluation trials (worlds)")
-    p.add_argument("--scenarios", help="comma-separated subset of all-to-all,random,planned,greedy,none")
+    p.add_argument("--scenarios", help="comma-separated subset of all-to-all,random,planned,greedy,none,"
+                                       "centralised,independent")
+    p.add_argument("--protocol", help="paper (one environment, trials = planner seeds; default) or worlds")
     p.add_argument("--seed", help="base seed")
     p.add_argument("--device", help="torch device (cpu, cuda)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -51,7 +60,7 @@ def resolve_config(args) -> InfoGatheringConfig:
     cfg = InfoGatheringConfig()
     if args.config is not None:
         cfg = C.load_config(InfoGatheringConfig, args.config)
-    shortcuts = [f"{k}={getattr(args, k)}" for k in ("trials", "scenarios", "seed", "device")
+    shortcuts = [f"{k}={getattr(args, k)}" for k in ("trials", "scenarios", "seed", "device", "protocol")
                  if getattr(args, k) is not None]
     return C.apply_overrides(cfg, shortcuts + list(args.overrides))
 
@@ -80,6 +89,13 @@ def main(argv=None) -> int:
     print(f"\nrun {results.run_name}: total {t['total_s']:.1f} s = worlds {b['worlds']:.1f} + calibration "
           f"{b['calibration']:.1f} + scenarios {b['scenario_runs']:.1f} (tree search {b['tree_search']:.1f}, "
           f"comm planner {b['comm_planner']:.1f}) ({results.environment['threads']} threads)")
+    st = results.claims.get("strength", {})
+    if "all-to-all_over_centralised" in st:
+        print(f"all-to-all / centralised: {st['all-to-all_over_centralised']['mean']:.3f} (target 0.97)")
+    if "none_solo_ratio" in st:
+        print(f"none's plans / best solo paths: {st['none_solo_ratio']['mean']:.3f} (target 0.95)")
+    if "coordination_potential_points" in st:
+        print(f"coordination potential (centralised - independent): {st['coordination_potential_points']['mean']:.1f} points")
     print(f"wrote {out}/results.json, results.md, reward.png, paths.png; TensorBoard: tensorboard --logdir {out}/tb")
     return 0
 

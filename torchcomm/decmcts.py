@@ -68,7 +68,7 @@ from torchcomm.mcts import Graph, PreparedGraph, Tree, init_tree, path_cost, pre
 from torchcomm.objectives import Coverage, exclusive_prod
 from torchcomm.update import q_update
 
-__all__ = ["TrialCoverage", "DecMCTS", "FirstContact", "stack_graphs", "plan_reward"]
+__all__ = ["TrialCoverage", "DecMCTS", "FirstContact", "stack_graphs", "plan_reward", "ratio_policy"]
 
 REINIT = ("values", "uniform")
 CANDIDATES = ("mean", "value")
@@ -159,6 +159,42 @@ def plan_reward(q: Tensor, cover: Tensor, weights: Tensor) -> Tensor:
     return (covered * weights).sum(-1) / weights.sum(-1)
 
 
+def ratio_policy(epsilon: float = 0.1):
+    """Rollout step of largest uncovered value per unit edge length (a search ``rollout`` callable).
+
+    At the walk's vertex, each feasible action ``a`` scores ``m_a / max(len_a, 1e-6)`` with
+    ``m_a`` the value of the successor's disks not covered yet
+    (:func:`torchcomm.functional.mcts.marginal_values`, the robot's value weights); ties go
+    to the shorter edge. With probability ``epsilon`` (``u < epsilon``) the step is uniform
+    over the feasible actions instead (``u / epsilon`` rescaled), as the ``"greedy"`` policy.
+
+    Args:
+        epsilon: in ``[0, 1]``.
+
+    Returns:
+        ``policy(ctx, vertex, cost, n, u, covered) -> column`` (int64 ``[B]``).
+    """
+    from torchcomm.functional.mcts import marginal_values
+
+    eps = float(epsilon)
+    if not 0.0 <= eps <= 1.0:
+        raise ValueError(f"rollout_epsilon: expected a number in [0, 1], got {epsilon!r}")
+
+    def policy(ctx, vertex, cost, n, u, covered):
+        mv = marginal_values(ctx, vertex, covered)  # [B, A], the walk's length-sorted order
+        A = mv.shape[1]
+        ln = ctx.prep.walk_len.index_select(0, vertex).clamp(min=1e-6)
+        ok = torch.arange(A, device=n.device)[None, :] < n[:, None]
+        best = torch.where(ok, mv / ln, torch.full_like(mv, -math.inf)).argmax(-1)
+        if eps <= 0.0:
+            return best
+        uni = torch.minimum((u / eps * n).long(), (n - 1).clamp(min=0))
+        return torch.where(u < eps, uni, best)
+
+    policy.uses_cover = True
+    return policy
+
+
 class _State(NamedTuple):
     tree: Tree
     paths: Tensor  # [B, K, H] candidate vertex sequences (-1 padded)
@@ -191,9 +227,11 @@ class DecMCTS:
         rollout: rollout policy of :func:`~torchcomm.mcts.search` (``"uniform"``, the
             default and the paper's; ``"softmax"`` / ``"greedy"``: biased towards the disks
             the path has not covered yet, weighted by the robot's own value weights, i.e.
-            what is still uncovered *under its view* of the team).
+            what is still uncovered *under its view* of the team); ``"ratio"``: the
+            feasible edge of largest uncovered value *per unit length* (the orienteering
+            greedy rule; :func:`ratio_policy`), uniform with probability ``rollout_epsilon``.
         rollout_temperature: of ``rollout="softmax"``.
-        rollout_epsilon: of ``rollout="greedy"``.
+        rollout_epsilon: of ``rollout="greedy"`` / ``"ratio"``.
         normalise_uct: D-UCT means rescaled by each tree's reward range (``c_p`` then does
             not depend on how much a robot can still collect).
         search_options: further keyword arguments of :func:`~torchcomm.mcts.search`.
@@ -224,7 +262,9 @@ class DecMCTS:
             raise ValueError(f"search_options: expected a dict of search keyword arguments, got {type(search_options).__name__}")
         opts = dict(search_options or {})
         # only what differs from search's defaults is passed (older searches lack the options)
-        if rollout != "uniform":
+        if rollout == "ratio":
+            opts["rollout"] = ratio_policy(rollout_epsilon)
+        elif rollout != "uniform":
             opts.update(rollout=rollout, rollout_temperature=rollout_temperature, rollout_epsilon=rollout_epsilon)
         if normalise_uct:
             opts["normalise_uct"] = True
