@@ -7,7 +7,7 @@ them, printing every scanned seed's properties.
 
     python scripts/select_paper_world.py scan [--first 0] [--count 20] [--beam-width 1024]
     python scripts/select_paper_world.py convergence [--world default|paper] [--seeds 0:10]
-        [--widths 8,16,32,64,128,256,512,1024] [--max-depth 10]
+        [--widths 8,16,32,64,128,256,512,1024] [--max-depth 10] [--rank projected|value]
     python scripts/select_paper_world.py timing [--beam-width 256] [--trials 50]
     python scripts/select_paper_world.py figure [--beam-width 1024] [--out docs/paper_world.png]
 
@@ -151,15 +151,16 @@ def convergence(args) -> None:
     lo, hi = (int(x) for x in args.seeds.split(":"))
     worlds = _worlds(args.world, list(range(lo, hi)))
     g, roots, weights, budget = _batch(worlds)
-    print(f"world {args.world} ({len(worlds)} worlds), max_depth {args.max_depth}, {_env()}")
+    print(f"world {args.world} ({len(worlds)} worlds), max_depth {args.max_depth}, rank {args.rank}, {_env()}")
     print("| beam_width | centralised % | change | independent % | change | centralised s | independent s |")
     print("|---|---|---|---|---|---|---|")
     prev = None
     for W in (int(x) for x in args.widths.split(",")):
         t0 = time.perf_counter()
-        c = 100 * float(centralised(g, roots, budget, weights, beam_width=W, max_depth=args.max_depth).reward.mean())
+        kw = dict(beam_width=W, max_depth=args.max_depth, rank=args.rank)
+        c = 100 * float(centralised(g, roots, budget, weights, **kw).reward.mean())
         t1 = time.perf_counter()
-        i = 100 * float(independent(g, roots, budget, weights, beam_width=W, max_depth=args.max_depth).reward.mean())
+        i = 100 * float(independent(g, roots, budget, weights, **kw).reward.mean())
         t2 = time.perf_counter()
         dc = "" if prev is None else f"{c - prev[0]:+.2f}"
         di = "" if prev is None else f"{i - prev[1]:+.2f}"
@@ -218,6 +219,7 @@ def main(argv=None) -> None:
     c.add_argument("--seeds", default="0:10")
     c.add_argument("--widths", default="8,16,32,64,128,256,512,1024")
     c.add_argument("--max-depth", type=int, default=MAX_DEPTH)
+    c.add_argument("--rank", choices=("projected", "value"), default="projected")
     t = sub.add_parser("timing")
     t.add_argument("--beam-width", type=int, default=256)
     t.add_argument("--max-depth", type=int, default=MAX_DEPTH)

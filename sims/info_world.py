@@ -418,11 +418,16 @@ def make_world(cfg: WorldConfig, seed: int) -> World:
     )
 
 
-#: The one environment of the paper protocol (issue #8; in the spirit of the paper's Fig. 3).
-#: PLACEHOLDER until scripts/select_paper_world.py has chosen it (see docs/paper_world.md).
-PAPER_WORLD = WorldConfig(start_spread=0.15, budget=120.0)
-#: Seed of :data:`PAPER_WORLD` (placeholder, see above).
-PAPER_SEED = 0
+#: The one environment of the paper protocol (issue #8; in the spirit of the paper's Fig. 3):
+#: the default world (1000-vertex PRM, 8 obstacles, 100 weighted disks, budget 60) with 7
+#: robots starting in a square of 8% of the map side around the centre and robot 7 anywhere
+#: at least 45 from the centre. Chosen by ``scripts/select_paper_world.py scan`` as the first
+#: seed meeting thresholds fixed before the scan (docs/paper_world.md): every disk visible,
+#: strongest pair overlap >= 0.9 (robots 1, 5: 0.96), most isolated robot's mean overlap
+#: <= 0.5 (robot 7: 0.30), independent / centralised <= 0.5 (24.7% / 70.1% = 0.35).
+PAPER_WORLD = WorldConfig(start_spread=0.08, isolated_robots=1, isolation_distance=45.0)
+#: Seed of :data:`PAPER_WORLD` (seed 0 failed the coupling threshold: 0.60).
+PAPER_SEED = 1
 
 
 def paper_world() -> World:

@@ -253,3 +253,18 @@ def test_paper_world_constants():
     assert isinstance(PAPER_WORLD, WorldConfig) and isinstance(PAPER_SEED, int)
     assert PAPER_WORLD.num_robots == 8 and PAPER_WORLD.num_vertices == 1000 and PAPER_WORLD.num_obstacles >= 2
     assert callable(paper_world)
+
+
+def test_paper_world_meets_its_overlap_thresholds():
+    # docs/paper_world.md: thresholds fixed before the seed scan (the coupling one needs the
+    # beam-search references and is checked by scripts/select_paper_world.py)
+    from sims.info_world import paper_world
+    from torchcomm.experiment.info_gathering import reachable_overlap
+
+    w = paper_world()
+    assert bool(w.vertex_cover.any(0).all())
+    J = reachable_overlap([w])[0]
+    R = J.shape[0]
+    off = J - torch.eye(R, dtype=J.dtype)
+    assert float(off.max()) >= 0.9
+    assert float((off.sum(1) / (R - 1)).min()) <= 0.5
