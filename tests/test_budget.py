@@ -149,9 +149,9 @@ def test_batch_independence(method):
     gen = torch.Generator().manual_seed(11)
     sigma = random_sigma((2, 3), 3, 3, gen, kind="growing")
     budget = torch.randint(0, 4, (2, 3, 3), generator=gen)
-    out = plan_budget(sigma, budget, method=method)
+    out = plan_budget(sigma, budget, method=method, iterations=10)
     for i, j in itertools.product(range(2), range(3)):
-        one = plan_budget(sigma[i, j], budget[i, j], method=method)
+        one = plan_budget(sigma[i, j], budget[i, j], method=method, iterations=10)
         assert torch.equal(one.requests, out.requests[i, j])
         assert_close(one.total_sigma, out.total_sigma[i, j])
         assert_close(one.lower_bound, out.lower_bound[i, j])
@@ -164,15 +164,17 @@ def test_batch_independence(method):
 def test_budget_forms(method):
     gen = torch.Generator().manual_seed(5)
     sigma = random_sigma((2, 3), 3, 3, gen, kind="growing")
-    ref = plan_budget(sigma, torch.full((2, 3, 3), 1), method=method)
+    it = 10  # the forms must agree, the quality does not matter here
+    ref = plan_budget(sigma, torch.full((2, 3, 3), 1), method=method, iterations=it)
     for b in (1, torch.tensor(1), torch.ones(2, 3, dtype=torch.int64), torch.ones(3, dtype=torch.int32),
               torch.ones(1, 1, 3, dtype=torch.int64)):
-        out = plan_budget(sigma, b, method=method)
+        out = plan_budget(sigma, b, method=method, iterations=it)
         assert torch.equal(out.requests, ref.requests), b
     # a [...] budget is per requester, the same at every step
     per = torch.tensor([[0, 1, 2], [3, 2, 1]])
-    out = plan_budget(sigma, per, method=method)
-    assert torch.equal(out.requests, plan_budget(sigma, per[..., None].expand(2, 3, 3), method=method).requests)
+    out = plan_budget(sigma, per, method=method, iterations=it)
+    full = plan_budget(sigma, per[..., None].expand(2, 3, 3), method=method, iterations=it)
+    assert torch.equal(out.requests, full.requests)
 
 
 def test_budget_zero_never_requests_and_large_budget_is_unconstrained():

@@ -3,6 +3,7 @@ and of the budget policies and channels (torchcomm.budgeted)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -250,3 +251,24 @@ def test_script_print_config_and_bad_key():
     bad = subprocess.run([sys.executable, script, "--print-config", "--set", "chain.trails=7"],
                          capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and "trails" in bad.stderr
+
+
+def test_replace_rows_keeps_budgeted_and_checks_it():
+    from torchcomm.experiment.budget import replace_rows
+
+    chain = ChainBudgetConfig(trials=2, iterations=4, channels=("perfect",), theta_grid=(1e-3,),
+                              calibration_trials=2, references=())
+    gap = GapConfig(sizes=((2, 2),), tables=2, dual_iterations=2)
+    a = run_budget(BudgetConfig(experiments=("chain",), budgets=(1.0,), policies=("budgeted", "random-b"),
+                                chain=chain, gap=gap), progress=False)
+    wide = dataclasses.replace(chain, theta_grid=(1e-6, 1e-3, 1e-1))
+    b = run_budget(BudgetConfig(experiments=("chain",), budgets=(1.0,), policies=("budgeted",), chain=wide, gap=gap),
+                   progress=False)
+    m = replace_rows(a, b)
+    assert [r["policy"] for r in m.rows] == [r["policy"] for r in a.rows]
+    assert [r for r in m.rows if r["policy"] == "planned"] == [r for r in b.rows if r["policy"] == "planned"]
+    assert m.calibration["chain"]["perfect"]["theta_grid"] == [1e-6, 1e-3, 1e-1]
+    other = dataclasses.replace(b, rows=[dict(r, utility_auc=[0.0] * len(r["utility_auc"])) if r["policy"] == "budgeted"
+                                         else r for r in b.rows])
+    with pytest.raises(ValueError, match="budgeted"):
+        replace_rows(a, other)

@@ -88,6 +88,7 @@ __all__ = [
     "write_outputs",
     "plot_budget",
     "markdown_tables",
+    "replace_rows",
 ]
 
 EXPERIMENT = "budget"
@@ -720,33 +721,77 @@ def markdown_tables(res: BudgetResults) -> str:
 
 
 def plot_budget(res: BudgetResults, env: str, key: str = "final"):
-    """Utility (final or AUC) against budget, one panel per channel, a line per policy (± SE)."""
+    """Utility (final or AUC) against budget, one column per channel.
+
+    Top row: mean ± SE over trials, a line per policy (all-to-all / none as horizontal lines).
+    Bottom row: the paired difference to ``budgeted`` at the same budget, mean ± paired SE
+    (the comparison the trials are designed for: common random numbers).
+    """
     from matplotlib.figure import Figure
 
     part = res.config.chain if env == "chain" else res.config.info
     chans = list(part.channels)
-    fig = Figure(figsize=(4.6 * len(chans), 3.8), dpi=100)
-    axes = [fig.add_subplot(1, len(chans), k + 1) for k in range(len(chans))]
-    for ax, ch in zip(axes, chans):
+    fig = Figure(figsize=(4.6 * len(chans), 7.0), dpi=90)
+    top = [fig.add_subplot(2, len(chans), k + 1) for k in range(len(chans))]
+    bot = [fig.add_subplot(2, len(chans), len(chans) + k + 1) for k in range(len(chans))]
+    ylab = {"chain": "E[g]", "info": "reward (% of total)"}[env] + (" final" if key == "final" else " AUC")
+    for ax, ax2, ch in zip(top, bot, chans):
         rows = res.select(experiment=env, channel=ch)
         pols = [p for p in [*res.config.policies, "planned"] if any(r["policy"] == p for r in rows)]
-        for p in pols:
+        for c, p in enumerate(pols):
             rr = [r for r in rows if r["policy"] == p]
             x = [r["budget"] for r in rr]
-            y = [r[f"utility_{key}_mean"] for r in rr]
-            e = [r[f"utility_{key}_se"] for r in rr]
-            ax.errorbar(x, y, yerr=e, marker="o", ms=4, capsize=2, label=p + (" (θ at budgeted traffic)" if p == "planned" else ""))
-        for ref, style in (("all-to-all", "--"), ("none", ":")):
-            rr = [r for r in rows if r["policy"] == ref]
-            if rr:
-                ax.axhline(rr[0][f"utility_{key}_mean"], ls=style, color="gray", lw=1, label=ref)
-        ax.set_xlabel("budget b (requests per robot per iteration)")
-        ax.set_ylabel({"chain": "E[g]", "info": "reward (% of total)"}[env] + (" final" if key == "final" else " AUC"))
-        ax.set_title(f"{env}: {ch}", fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+            lab = p + (" (θ at budgeted traffic)" if p == "planned" else "")
+            ax.errorbar(x, [r[f"utility_{key}_mean"] for r in rr], yerr=[r[f"utility_{key}_se"] for r in rr],
+                        marker="o", ms=4, capsize=2, label=lab, color=f"C{c}")
+            d = [r[f"diff_vs_budgeted_{key}"] for r in rr]
+            if p != "budgeted":
+                ax2.errorbar(x, [v["mean"] for v in d], yerr=[v["se"] for v in d], marker="o", ms=4, capsize=2,
+                             label=lab, color=f"C{c}")
+        ax2.axhline(0.0, color="C0", lw=1)
+        rr = [r for r in rows if r["policy"] == "all-to-all"]
+        if rr:
+            ax.axhline(rr[0][f"utility_{key}_mean"], ls="--", color="gray", lw=1, label="all-to-all")
+        none = [r for r in rows if r["policy"] == "none"]  # far below: in the title, not the axes
+        extra = f" (none: {none[0][f'utility_{key}_mean']:.3g})" if none else ""
+        ax.set_ylabel(ylab)
+        ax.set_title(f"{env}: {ch}{extra}", fontsize=10)
+        ax2.set_xlabel("budget b (requests per robot per iteration)")
+        ax2.set_ylabel("minus budgeted (paired, ± SE)")
+        for a in (ax, ax2):
+            a.grid(alpha=0.3)
+    top[0].legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def replace_rows(res: BudgetResults, other: BudgetResults, policy: str = "planned") -> BudgetResults:
+    """``res`` with its ``policy`` rows replaced by ``other``'s (e.g. a rerun of ``planned`` on a
+    wider θ grid), environment by environment and channel by channel.
+
+    The paired differences of the new rows are against ``other``'s ``budgeted`` rows, so those
+    must equal ``res``'s (same seeds): checked on the per-trial utilities, else ``ValueError``.
+    """
+    keys = {(r["experiment"], r["channel"]) for r in other.rows if r["policy"] == policy}
+    for r in other.rows:
+        if r["policy"] == "budgeted" and (r["experiment"], r["channel"]) in keys:
+            mine = [m for m in res.rows if m["policy"] == "budgeted" and m["experiment"] == r["experiment"]
+                    and m["channel"] == r["channel"] and m["budget"] == r["budget"]]
+            if not mine or mine[0]["utility_auc"] != r["utility_auc"] or mine[0]["utility_final"] != r["utility_final"]:
+                raise ValueError(f"other: budgeted rows differ from res's at {r['experiment']}/{r['channel']}/b={r['budget']}")
+    rows, done = [], set()
+    for r in res.rows:
+        k = (r["experiment"], r["channel"])
+        if r["policy"] == policy and k in keys:
+            if k not in done:
+                rows += [o for o in other.rows if o["policy"] == policy and (o["experiment"], o["channel"]) == k]
+                done.add(k)
+            continue
+        rows.append(r)
+    calibration = {e: {**res.calibration.get(e, {}), **other.calibration.get(e, {})} for e in res.calibration}
+    return dataclasses.replace(res, rows=rows, calibration=calibration,
+                               timing={**res.timing, "replaced": {"policy": policy, "from": other.run_name,
+                                                                 "timing": other.timing}})
 
 
 def write_outputs(res: BudgetResults, out) -> None:
