@@ -79,6 +79,7 @@ class Config:
     prior_walks: int = 64
     scenarios: tuple = SCENARIOS
     dtype: str = "float32"
+    protocol: str = "worlds"  # "worlds": world seed + t per trial; "paper": one world (PAPER_WORLD, PAPER_SEED), planner seeds
 
 
 def apply_set(cfg: Config, items) -> Config:
@@ -90,6 +91,10 @@ def apply_set(cfg: Config, items) -> Config:
             cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, **{f: typ(v)}))
         elif k == "scenarios":
             cfg = dataclasses.replace(cfg, scenarios=tuple(v.split(",")))
+        elif k == "protocol" and v == "paper":
+            from sims.info_world import PAPER_WORLD
+
+            cfg = dataclasses.replace(cfg, protocol="paper", world=PAPER_WORLD)
         else:
             typ = type(getattr(cfg, k))
             cfg = dataclasses.replace(cfg, **{k: typ(v)})
@@ -185,12 +190,12 @@ def make_policy(name, cfg: Config, objective, theta, batch: Batch):
     return CalibratedPlanner(objective, T, theta, prior_ctx=pctx, **common, **kw)
 
 
-def run(cfg: Config, batch: Batch, name: str, theta, policy_seed: int, share: int = 1):
+def run(cfg: Config, batch: Batch, name: str, theta, policy_seed: int, share: int = 1, search_seed: int | None = None):
     objective = TrialCoverage(batch.weights)
     planner = DecMCTS(batch.graph, batch.roots, batch.budget, objective, iterations=-(-cfg.robot_iterations // cfg.world.num_robots),
                       sims_per_iteration=cfg.sims_per_iteration, num_candidates=cfg.num_candidates, alpha=cfg.alpha,
                       max_depth=cfg.max_depth, gamma=cfg.duct_gamma, c_p=cfg.c_p, share_draws=share,
-                      generator=torch.Generator().manual_seed(cfg.seed + 1))
+                      generator=torch.Generator().manual_seed(cfg.seed + 1 if search_seed is None else search_seed))
     policy = Probe(make_policy(name, cfg, objective, theta, batch))
     T = 1 if (name.endswith("greedy") or name == "random") else cfg.horizon
     q0, ctx = planner.initial()
@@ -217,7 +222,7 @@ def calibrate(cfg: Config, name: str, worlds, log) -> dict:
     for rnd in range(cfg.calibration_rounds):
         logs = [lo + (hi - lo) * (g + 1) / (G + 1) for g in range(G)]
         theta = torch.tensor([math.exp(x) for x in logs], dtype=dt).repeat_interleave(C).view(G * C, 1, 1)
-        _, res, _ = run(cfg, batch, name, theta, cfg.seed + 50000 + rnd, share=G)
+        _, res, _ = run(cfg, batch, name, theta, cfg.seed + 50000 + rnd, share=G, search_seed=cfg.seed + 70000 + rnd)
         rs = rates(res).view(G, C).mean(1).tolist()
         hist += [[math.exp(x), r] for x, r in zip(logs, rs)]
         log(f"  calib {name} round {rnd}: " + ", ".join(f"{math.exp(x):.2e}->{r:.3f}" for x, r in zip(logs, rs)))
@@ -340,11 +345,18 @@ def main(argv=None):
     t0 = time.perf_counter()
     log(f"config {cfg}  load {open('/proc/loadavg').read().strip()}")
     dt = getattr(torch, cfg.dtype)
-    worlds = [make_world(cfg.world, cfg.seed + t) for t in range(cfg.trials)]
-    cworlds = [make_world(cfg.world, cfg.seed + 100000 + c) for c in range(cfg.calibration_trials)]
+    if cfg.protocol == "paper":  # one environment; trials differ by planner draws (calibration: other draws)
+        from sims.info_world import PAPER_SEED
+
+        w = make_world(cfg.world, PAPER_SEED)
+        worlds, cworlds = [w] * cfg.trials, [w] * cfg.calibration_trials
+        ov = overlap([w]).expand(cfg.trials, -1, -1)
+    else:
+        worlds = [make_world(cfg.world, cfg.seed + t) for t in range(cfg.trials)]
+        cworlds = [make_world(cfg.world, cfg.seed + 100000 + c) for c in range(cfg.calibration_trials)]
+        ov = overlap(worlds)
     log(f"worlds made in {time.perf_counter() - t0:.1f} s")
     batch = Batch(worlds, 1, dt)
-    ov = overlap(worlds)
     R = cfg.world.num_robots
     idx = [-(-c // R) - 1 for c in range(cfg.report_every, cfg.robot_iterations + 1, cfg.report_every)]
     counts = list(range(cfg.report_every, cfg.robot_iterations + 1, cfg.report_every))
