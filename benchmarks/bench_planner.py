@@ -1,14 +1,21 @@
-"""Benchmark: one team step of the communication planner, batched vs a per-pair loop.
+"""Benchmark: one team step of the communication planner — today's code, fused particles, Gaussian.
 
 One team step = every robot's uncertainty table about every teammate (all R(R-1) pairs)
 plus the request DP — ``BeliefPlanner.decide`` — on the coverage objective (K = 10
-candidates, D = 200 disks), one trial. The baseline is a straightforward per-pair loop
-written from the same equations (``torchcomm._reference``: per pair, per DAG node, per
-particle, with the objective evaluated for every particle, then the DP for that pair). The
-loop is timed on a sample of pairs and scaled to all R(R-1) pairs (said in the table).
+candidates, D = 200 disks), one trial, float32. Columns, all timed in the same run:
 
-    python benchmarks/bench_planner.py                     # full grid, writes docs/results_planner.md
+- *today*: the batched particle table as it was before issue #11
+  (``torchcomm._reference.uncertainty_table_frozen``) + the DP;
+- *fused*: ``BeliefPlanner(belief="particles")`` — blocked over observers, candidate-major,
+  eager; *fused+compile*: the same with the block kernel ``torch.compile``-d
+  (``compile=True``; compile time excluded, reported separately);
+- *gaussian*: ``BeliefPlanner(belief="gaussian")`` (no particles: one value per (R, T));
+- *loop*: the per-pair loop reference (``torchcomm._reference.pair_table``), timed on a few
+  pairs and scaled to all R(R-1) (small R only).
+
+    python benchmarks/bench_planner.py                     # full grid, writes docs/results_planner.md.table
     python benchmarks/bench_planner.py --quick             # a small grid, prints only
+    python benchmarks/bench_planner.py --breakdown 64,8,64 # where the time of one config goes
 """
 
 from __future__ import annotations
@@ -16,7 +23,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
 import sys
 import time
 
@@ -24,14 +30,16 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from torchcomm._reference import pair_table  # noqa: E402
+from torchcomm import functional as F  # noqa: E402
+from torchcomm._reference import pair_table, uncertainty_table_frozen  # noqa: E402
 from torchcomm.belief import point_belief  # noqa: E402
 from torchcomm.comm import BeliefPlanner  # noqa: E402
+from torchcomm.gaussian import point_covariance  # noqa: E402
 from torchcomm.objectives import Coverage  # noqa: E402
 from torchcomm.schedule import plan  # noqa: E402
 
 K, D = 10, 200
-THETA, ALPHA, NOISE = 1e-3, 0.5, 0.05
+THETA, ALPHA, NOISE, BETA = 1e-3, 0.5, 0.05, 0.2
 
 
 def make_case(R, P, device, seed=0):
@@ -48,91 +56,192 @@ def make_case(R, P, device, seed=0):
     return Coverage(w.to(device)), cover_views.to(device), views.to(device), parts.to(device)
 
 
-def time_it(fn, repeats):
-    fn()  # warm-up
+def sync(device):
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def time_it(fn, repeats, device):
+    fn()  # warm-up (and compile)
+    sync(device)
     ts = []
     for _ in range(repeats):
         t = time.perf_counter()
         fn()
+        sync(device)
         ts.append(time.perf_counter() - t)
     return min(ts)  # least disturbed run: the machine is shared
 
 
-def batched_step(obj, cover, views, parts, T, P):
-    planner = BeliefPlanner(obj, T, THETA, num_particles=P, alpha=ALPHA, noise_scale=NOISE)
+def today_step(obj, cover, views, parts, T, P):
+    R = views.shape[-2]
     g = torch.Generator(device=views.device).manual_seed(1)
+    betas = torch.full((T,), BETA, dtype=views.dtype, device=views.device)
 
     def run():
-        planner.decide(parts, views, cover, betas=0.2, generator=g)
-        if views.is_cuda:
-            torch.cuda.synchronize()
+        noise = torch.randn((1, R, T, P, K), generator=g, dtype=views.dtype, device=views.device)
+        sigma, _ = uncertainty_table_frozen(views, parts, obj, (cover,), ALPHA, betas, NOISE, T, None, noise)
+        plan(sigma, THETA)
 
     return run
 
 
-def loop_step(obj, cover, views, parts, T, P, pairs, batch_particles=False):
+def planner_step(obj, cover, views, state, T, P, belief, compile=False):
+    planner = BeliefPlanner(obj, T, THETA, num_particles=P, alpha=ALPHA, noise_scale=NOISE, belief=belief, compile=compile)
+    g = torch.Generator(device=views.device).manual_seed(1)
+
+    def run():
+        planner.decide(state, views, cover, betas=BETA, generator=g)
+
+    return run
+
+
+def loop_step(obj, cover, views, parts, T, P, pairs):
     R = views.shape[0]
-    betas = torch.full((T,), 0.2)
+    betas = torch.full((T,), BETA)
     noise = torch.randn(R, T, P, K, generator=torch.Generator().manual_seed(1))
 
     def run():
         for (i, j) in pairs:
-            sig = pair_table(i, j, views[i], parts[i, j], obj, (cover[i],), ALPHA, betas, NOISE, T, noise[j],
-                             batch_particles=batch_particles)
+            sig = pair_table(i, j, views[i], parts[i, j], obj, (cover[i],), ALPHA, betas, NOISE, T, noise[j])
             plan(sig, THETA)
 
     return run
 
 
+def breakdown(R, T, P, device, repeats):
+    """Time the parts of one team step (particles, both paths, and Gaussian)."""
+    obj, cover, views, parts = make_case(R, P, device)
+    ctx = obj.prepare(cover, dtype=views.dtype)
+    betas = torch.full((T,), BETA, dtype=views.dtype, device=device)
+    noise = torch.randn((1, R, T, P, K), dtype=views.dtype, device=device)
+    with torch.no_grad():
+        pred = F.predict(views, obj, ctx, ALPHA, betas, T, None)
+        infl = obj.kernel_influence(pred.views[1:], *ctx)
+        infl = infl - infl[..., :1]
+        nkp = noise.transpose(-1, -2).contiguous()
+        sig = F.uncertainty_table(views, parts, obj, ctx, ALPHA, betas, NOISE, T, None, noise).sigma
+        cov = point_covariance(views)
+        lins = [F.linearise(pred.views[s], pred.cond[s], ALPHA, betas[s]) for s in range(T)]
+        from torchcomm.functional.belief import block_kernel, block_size, compiled_block_kernel
+
+        bs = block_size(1, R, P, K, T)
+
+        def core(fn):
+            def run():
+                for i0 in range(0, R, bs):
+                    fn(parts[i0:i0 + bs], pred.views[:, i0:i0 + bs], pred.cond[:, i0:i0 + bs], infl[:, i0:i0 + bs], nkp,
+                       betas, ALPHA, NOISE, None)
+            return run
+
+        parts_t = {
+            "predict (T steps of every observer's team prediction)": lambda: F.predict(views, obj, ctx, ALPHA, betas, T, None),
+            "influence vectors (T steps)": lambda: obj.kernel_influence(pred.views[1:], *ctx),
+            "today's particle loop (frozen, incl. predict+influence)": lambda: uncertainty_table_frozen(
+                views, parts, obj, (cover,), ALPHA, betas, NOISE, T, None, noise),
+            f"fused particle core, eager (blocks of {bs} observers)": core(block_kernel),
+            f"fused particle core, compiled (blocks of {bs} observers)": core(compiled_block_kernel()),
+            "gaussian: linearise T steps": lambda: [F.linearise(pred.views[s], pred.cond[s], ALPHA, betas[s]) for s in range(T)],
+            "gaussian: adjoint sigma": lambda: F.gaussian_sigma(cov, lins, infl, NOISE),
+            "gaussian: advance covariance": lambda: F.advance_covariance(cov, lins[0], NOISE),
+            "DP (plan)": lambda: plan(sig, THETA),
+        }
+        out = []
+        for name, fn in parts_t.items():
+            t = time_it(fn, repeats, device)
+            out.append((name, t * 1e3))
+            print(f"  {name:60s} {t * 1e3:9.1f} ms", flush=True)
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="small grid, print only")
-    ap.add_argument("--robots", default="4,8,16,32,64")
+    ap.add_argument("--robots", default="8,16,64,128,256")
     ap.add_argument("--horizons", default="1,4,8")
     ap.add_argument("--particles", default="10,64")
-    ap.add_argument("--loop-pairs", type=int, default=6, help="pairs the loop is timed on (scaled to all)")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--loop-pairs", type=int, default=4, help="pairs the loop is timed on (scaled to all)")
+    ap.add_argument("--loop-max-robots", type=int, default=16, help="time the loop only up to this R")
+    ap.add_argument("--today-max-robots", type=int, default=128, help="time today's code only up to this R")
+    ap.add_argument("--compile-max-robots", type=int, default=256, help="time the compiled path only up to this R")
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0 = torch default)")
+    ap.add_argument("--breakdown", default="", help="R,T,P: time the parts of this config and exit")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "results_planner.md"))
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    dev = torch.device(args.device)
+    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+               f"threads {torch.get_num_threads()}, device {dev}"
+               + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""))
+    cmd = "python benchmarks/bench_planner.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    print(f"# {machine} | load {open('/proc/loadavg').read().split()[:3]} | `{cmd.strip()}`", flush=True)
+    if args.breakdown:
+        R, T, P = (int(x) for x in args.breakdown.split(","))
+        print(f"breakdown R={R} T={T} P={P}:")
+        rows = breakdown(R, T, P, dev, args.repeats)
+        lines = [f"<!-- {time.strftime('%Y-%m-%d %H:%M')} | {machine} | load {open('/proc/loadavg').read().split()[:3]} | `{cmd.strip()}` -->",
+                 "| part | ms |", "|---|---:|"] + [f"| {n} | {t:.1f} |" for n, t in rows]
+        if not args.quick:
+            with open(args.out + f".breakdown_{R}_{T}_{P}", "w") as f:
+                f.write("\n".join(lines) + "\n")
+        return
     if args.quick:
-        args.robots, args.horizons, args.particles = "4,8", "1,4", "10"
+        args.robots, args.horizons, args.particles = "8,16", "1,4", "10"
     Rs = [int(x) for x in args.robots.split(",")]
     Ts = [int(x) for x in args.horizons.split(",")]
     Ps = [int(x) for x in args.particles.split(",")]
-    dev = torch.device(args.device)
     rows = []
+    gauss_cache = {}
     for R in Rs:
         for T in Ts:
             for P in Ps:
                 obj, cover, views, parts = make_case(R, P, dev)
-                tb = time_it(batched_step(obj, cover, views, parts, T, P), args.repeats)
-                allp = [(i, j) for i in range(R) for j in range(R) if i != j]
-                step = max(1, len(allp) // args.loop_pairs)
-                sample = allp[::step][: args.loop_pairs]
-                objc, coverc, viewsc, partsc = make_case(R, P, torch.device("cpu"))
-                tl = time_it(loop_step(objc, coverc, viewsc, partsc, T, P, sample), 1) / len(sample) * len(allp)
-                tv = time_it(loop_step(objc, coverc, viewsc, partsc, T, P, sample, True), 1) / len(sample) * len(allp)
-                rows.append((R, T, P, len(allp), tb * 1e3, tl * 1e3, tv * 1e3, len(sample)))
-                print(f"R={R:3d} T={T} P={P:3d} pairs={len(allp):5d}  batched {tb * 1e3:9.1f} ms  "
-                      f"loop {tl * 1e3:11.1f} ms ({tl / tb:7.1f}x)  loop/particles batched {tv * 1e3:10.1f} ms "
-                      f"({tv / tb:6.1f}x)  [loops timed on {len(sample)} pairs]", flush=True)
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, threads {torch.get_num_threads()}, device {dev}"
+                reps = args.repeats if R <= 64 else 1
+                with torch.no_grad():
+                    today = time_it(today_step(obj, cover, views, parts, T, P), reps, dev) if R <= args.today_max_robots else float("nan")
+                    fused = time_it(planner_step(obj, cover, views, parts, T, P, "particles"), reps, dev)
+                    comp, ctime = float("nan"), float("nan")
+                    if R <= args.compile_max_robots:
+                        run = planner_step(obj, cover, views, parts, T, P, "particles", compile=True)
+                        t0 = time.perf_counter()
+                        run()
+                        sync(dev)
+                        ctime = time.perf_counter() - t0
+                        comp = time_it(run, reps, dev)
+                    if (R, T) not in gauss_cache:
+                        gauss_cache[(R, T)] = time_it(planner_step(obj, cover, views, point_covariance(views), T, P, "gaussian"),
+                                                      reps, dev)
+                    gauss = gauss_cache[(R, T)]
+                loop = float("nan")
+                if R <= args.loop_max_robots and dev.type == "cpu":
+                    allp = [(i, j) for i in range(R) for j in range(R) if i != j]
+                    step = max(1, len(allp) // args.loop_pairs)
+                    sample = allp[::step][: args.loop_pairs]
+                    loop = time_it(loop_step(obj, cover, views, parts, T, P, sample), 1, dev) / len(sample) * len(allp)
+                load = open("/proc/loadavg").read().split()[0]
+                rows.append((R, T, P, R * (R - 1), today, fused, comp, ctime, gauss, loop, load))
+                print(f"R={R:3d} T={T} P={P:3d}  today {today * 1e3:9.1f}  fused {fused * 1e3:9.1f}  compiled {comp * 1e3:9.1f} "
+                      f"(compile {ctime:5.1f} s)  gaussian {gauss * 1e3:8.1f}  loop {loop * 1e3:10.0f} ms  load {load}", flush=True)
+    f1 = lambda x: "–" if x != x else f"{x * 1e3:.1f}"  # noqa: E731
+    f0 = lambda x: "–" if x != x else f"{x * 1e3:.0f}"  # noqa: E731
+    ratio = lambda a, b: "–" if (a != a or b != b) else f"{a / b:.1f}×"  # noqa: E731
     lines = [
-        "| R | T | P | pairs | batched ms/step | per-pair loop ms/step | speed-up | loop, particles batched ms/step | speed-up |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| R | T | P | pairs | today ms | fused ms | fused+compile ms | gaussian ms | today/fused | today/compiled | today/gaussian | loop ms | loop/compiled | loop/gaussian | load |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for R, T, P, n, tb, tl, tv, ns in rows:
-        lines.append(f"| {R} | {T} | {P} | {n} | {tb:.1f} | {tl:.0f} | {tl / tb:.0f}x | {tv:.0f} | {tv / tb:.1f}x |")
+    for R, T, P, n, today, fused, comp, ctime, gauss, loop, load in rows:
+        lines.append(f"| {R} | {T} | {P} | {n} | {f1(today)} | {f1(fused)} | {f1(comp)} | {f1(gauss)} | {ratio(today, fused)} | "
+                     f"{ratio(today, comp)} | {ratio(today, gauss)} | {f0(loop)} | {ratio(loop, comp)} | {ratio(loop, gauss)} | {load} |")
     table = "\n".join(lines)
     print(table)
+    ctimes = ", ".join(f"R={R} T={T} P={P}: {c:.0f} s" for R, T, P, _, _, _, _, c, _, _, _ in rows if c == c)
+    print("compile times:", ctimes)
     if not args.quick:
-        cmd = "python benchmarks/bench_planner.py " + " ".join(argv if argv is not None else sys.argv[1:])
         with open(args.out + ".table", "w") as f:  # merged into the results file by hand
-            f.write(f"<!-- {time.strftime('%Y-%m-%d %H:%M')} | {machine} | `{cmd.strip()}` -->\n{table}\n")
+            f.write(f"<!-- {time.strftime('%Y-%m-%d %H:%M')} | {machine} | `{cmd.strip()}` -->\n{table}\n\ncompile times: {ctimes}\n")
         print(f"table written to {args.out}.table (merge into {args.out})")
 
 

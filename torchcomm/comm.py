@@ -217,7 +217,8 @@ class BeliefPlanner(CommPolicy):
     def __init__(self, objective, horizon: int, theta, num_particles: int = 10, alpha: float = 0.5,
                  noise_scale: float = 0.1, mask: Tensor | None = None, belief: str = "particles",
                  compile: bool = False):
-        if objective is None or not (hasattr(objective, "_conditional") and hasattr(objective, "_influence")):
+        if objective is None or not all(hasattr(objective, f"kernel_{n}") or hasattr(objective, f"_{n}")
+                                        for n in ("conditional", "influence")):
             raise ValueError(f"objective: expected an Objective (e.g. torchcomm.objectives.Coverage), got {objective!r}")
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)

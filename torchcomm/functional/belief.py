@@ -33,6 +33,11 @@ __all__ = [
     "uncertainty_table_blocked",
     "noisy_step",
     "safe_sqrt",
+    "centred_influence",
+    "zero_diagonal",
+    "block_kernel",
+    "compiled_block_kernel",
+    "block_size",
 ]
 
 
@@ -58,12 +63,17 @@ def _betas(betas, T: int, like: Tensor) -> Tensor:
     return b[:T]
 
 
+def _kernel(objective, name: str):
+    # the objective's unchecked kernel method (kernel_<name>; _<name> on older objectives)
+    return getattr(objective, f"kernel_{name}", None) or getattr(objective, f"_{name}")
+
+
 def predict(views: Tensor, objective, ctx: tuple, alpha, betas: Tensor, T: int, mask: Tensor | None = None) -> Prediction:
     """Noiseless predictions: every observer applies ``Q`` to all robots of its view.
 
     Args:
         views: ``[..., R, R, K]`` team views.
-        objective: an objective (its kernel ``_conditional`` is called).
+        objective: an objective (its unchecked ``kernel_conditional`` is called).
         ctx: the objective's context tuple (prepared).
         alpha: step size of ``Q``.
         betas: ``[>= T]`` temperatures.
@@ -73,11 +83,12 @@ def predict(views: Tensor, objective, ctx: tuple, alpha, betas: Tensor, T: int, 
     Returns:
         :class:`Prediction` (``views [T+1, ..., R, R, K]``, ``cond [T, ..., R, R, K]``).
     """
+    conditional = _kernel(objective, "conditional")
     preds = [views]
     conds = []
     v = views
     for s in range(T):
-        c = objective._conditional(v, *ctx)  # [..., R(i), R(j), K]: E[f^j | x^j] under view i
+        c = conditional(v, *ctx)  # [..., R(i), R(j), K]: E[f^j | x^j] under view i
         conds.append(c)
         v = _q_update(v, c, alpha, betas[s], mask)
         preds.append(v)
@@ -182,12 +193,24 @@ def particle_sigma(particles: Tensor, pviews: Tensor, cond: Tensor, infl: Tensor
     return UncertaintyTable(_assemble(rows, T), advanced.transpose(-1, -2))
 
 
-def _influence_centred(objective, pviews: Tensor, ctx: tuple) -> Tensor:
-    infl = objective._influence(pviews[1:], *ctx)  # [T, ..., R, R, K]
+def centred_influence(objective, pviews: Tensor, ctx: tuple) -> Tensor:
+    """Influence vectors of the predicted views at steps ``t = 1..T``, centred per pair.
+
+    Args:
+        objective: an objective (its unchecked ``kernel_influence`` is called).
+        pviews: ``[T+1, ..., R, R, K]`` predictions (step 0 is not used).
+        ctx: the objective's (prepared) context.
+
+    Returns:
+        ``[T, ..., R, R, K]``: ``E_i[f^i | x^j = k] - E_i[f^i | x^j = 0]`` (σ is shift-invariant
+        on the simplex; a constant row becomes exactly 0).
+    """
+    infl = _kernel(objective, "influence")(pviews[1:], *ctx)  # [T, ..., R, R, K]
     return infl - infl[..., :1]
 
 
-def _zero_diagonal(sigma: Tensor) -> Tensor:
+def zero_diagonal(sigma: Tensor) -> Tensor:
+    """``sigma [..., R, R, T, T+1]`` with the pairs ``(i, i)`` set to 0 (out of place)."""
     R = sigma.shape[-3]
     off = ~torch.eye(R, dtype=torch.bool, device=sigma.device)
     return torch.where(off[:, :, None, None], sigma, 0.0)
@@ -209,23 +232,25 @@ def uncertainty_table(views: Tensor, particles: Tensor, objective, ctx: tuple, a
         ``advanced [..., R, R, P, K]``).
     """
     pred = predict(views, objective, ctx, alpha, betas, T, mask)
-    infl = _influence_centred(objective, pred.views, ctx)
+    infl = centred_influence(objective, pred.views, ctx)
     out = particle_sigma(particles, pred.views, pred.cond, infl, noise.transpose(-1, -2), alpha, betas, noise_scale, mask)
-    return UncertaintyTable(_zero_diagonal(out.sigma), out.advanced)
+    return UncertaintyTable(zero_diagonal(out.sigma), out.advanced)
 
 
 _COMPILED: dict = {}
 
 
-def _core(particles, pviews, cond, infl, noise_kp, betas, alpha: float, noise_scale: float, mask):
+def block_kernel(particles, pviews, cond, infl, noise_kp, betas, alpha: float, noise_scale: float, mask):
+    """:func:`particle_sigma` as a plain tuple ``(sigma, advanced)`` (the block kernel)."""
     out = particle_sigma(particles, pviews, cond, infl, noise_kp, alpha, betas, noise_scale, mask)
     return out.sigma, out.advanced
 
 
-def _compiled_core():
+def compiled_block_kernel():
+    """:func:`block_kernel` under ``torch.compile(fullgraph=True, dynamic=False)``, built once
+    per process (one specialised graph per block shape, cached by torch)."""
     if "core" not in _COMPILED:
-        # dynamic=False: one specialised graph per block shape (the blocks share one shape)
-        _COMPILED["core"] = torch.compile(_core, dynamic=False, fullgraph=True)
+        _COMPILED["core"] = torch.compile(block_kernel, dynamic=False, fullgraph=True)
     return _COMPILED["core"]
 
 
@@ -264,7 +289,7 @@ def uncertainty_table_blocked(views: Tensor, particles: Tensor, objective, ctx: 
         :class:`UncertaintyTable` as :func:`uncertainty_table`.
     """
     pred = predict(views, objective, ctx, alpha, betas, T, mask)
-    infl = _influence_centred(objective, pred.views, ctx)
+    infl = centred_influence(objective, pred.views, ctx)
     R = views.shape[-2]
     P, K = particles.shape[-2:]
     lead = particles.shape[:-4]
@@ -273,7 +298,7 @@ def uncertainty_table_blocked(views: Tensor, particles: Tensor, objective, ctx: 
         nb *= n
     b = block or block_size(nb, R, P, K, T, target)
     betas = betas[:T].contiguous()
-    fn = _compiled_core() if compile else _core
+    fn = compiled_block_kernel() if compile else block_kernel
     sigma = particles.new_empty((*particles.shape[:-2], T, T + 1))
     advanced = torch.empty_like(particles)
     dim_i = particles.dim() - 4  # the observer dim
@@ -289,4 +314,4 @@ def uncertainty_table_blocked(views: Tensor, particles: Tensor, objective, ctx: 
                       infl.narrow(dim_i + 1, i0, b), nz, betas, alpha, float(noise_scale), mb)
         sigma.narrow(dim_i, i0, b).copy_(s_b)
         advanced.narrow(dim_i, i0, b).copy_(a_b)
-    return UncertaintyTable(_zero_diagonal(sigma), advanced)
+    return UncertaintyTable(zero_diagonal(sigma), advanced)

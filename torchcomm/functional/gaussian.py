@@ -29,10 +29,10 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchcomm.functional.belief import UncertaintyTable, _influence_centred, _zero_diagonal, predict, safe_sqrt
+from torchcomm.functional.belief import UncertaintyTable, centred_influence, predict, safe_sqrt, zero_diagonal
 from torchcomm.functional.update import FLOOR
 
-__all__ = ["Linearisation", "linearise", "jacobians", "advance_covariance", "gaussian_sigma", "gaussian_table"]
+__all__ = ["Linearisation", "linearise", "jt_vec", "gt_vec", "jacobians", "advance_covariance", "gaussian_sigma", "gaussian_table"]
 
 
 class Linearisation(NamedTuple):
@@ -181,7 +181,7 @@ def gaussian_table(views: Tensor, cov: Tensor, objective, ctx: tuple, alpha: flo
         (diagonal pairs 0) and ``advanced [..., R, R, K, K]`` (the covariance one step on).
     """
     pred = predict(views, objective, ctx, alpha, betas, T, mask)
-    infl = _influence_centred(objective, pred.views, ctx)
+    infl = centred_influence(objective, pred.views, ctx)
     lins = [linearise(pred.views[s], pred.cond[s], alpha, betas[s], mask) for s in range(T)]
     sigma = gaussian_sigma(cov, lins, infl, noise_scale)
-    return UncertaintyTable(_zero_diagonal(sigma), advance_covariance(cov, lins[0], noise_scale))
+    return UncertaintyTable(zero_diagonal(sigma), advance_covariance(cov, lins[0], noise_scale))
