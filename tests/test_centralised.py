@@ -377,3 +377,17 @@ def test_projected_never_worse_than_its_pilot(tiny_world):
         for b in range(roots.numel()):
             check_path(graph, p[b].tolist(), int(roots[b]), 25.0, 8)
             assert value_of(graph, p[b].tolist(), vw[b]) == pytest.approx(float(v[b]), rel=1e-5)
+
+
+def test_chunked_trees_equal_one_call(monkeypatch):
+    import torchcomm.centralised as C
+
+    graph = random_graph(6, V=10, A=3, D=6)
+    g = torch.Generator().manual_seed(3)
+    roots = torch.randint(0, 10, (5, 3), generator=g)
+    weights = torch.rand(5, 6, generator=g, dtype=torch.float64) + 0.1
+    full = [fn(graph, roots, 2.0, weights, beam_width=8, max_depth=4) for fn in (centralised, independent)]
+    monkeypatch.setattr(C, "CHUNK_CANDIDATES", 8 * 3 * 2)  # two trees per chunk
+    for fn, ref in zip((centralised, independent), full):
+        got = fn(graph, roots, 2.0, weights, beam_width=8, max_depth=4)
+        assert all(torch.equal(a, b) for a, b in zip(got, ref))

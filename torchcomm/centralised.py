@@ -143,8 +143,25 @@ def _check_sizes(beam_width, max_depth, rank="value") -> None:
         raise ValueError(f"rank: expected one of {RANKS}, got {rank!r}")
 
 
+#: Trees of one beam-search call are processed in chunks of at most this many candidates
+#: (``trees * beam_width * A``) per step, so a wide beam over many trials fits in memory;
+#: trees are independent, so chunking does not change any result.
+CHUNK_CANDIDATES = 1 << 23
+
+
 def _search(rank):
-    return projected_beam_search if rank == "projected" else beam_search
+    fn = projected_beam_search if rank == "projected" else beam_search
+
+    def run(bg, roots, budget, vw, *, beam_width, max_depth, dedupe):
+        B, A = roots.shape[0], bg.succ0.shape[1]
+        step = max(1, CHUNK_CANDIDATES // (beam_width * A))
+        if step >= B:
+            return fn(bg, roots, budget, vw, beam_width=beam_width, max_depth=max_depth, dedupe=dedupe)
+        out = [fn(bg, roots[i : i + step], budget[i : i + step], vw[i : i + step], beam_width=beam_width,
+                  max_depth=max_depth, dedupe=dedupe) for i in range(0, B, step)]
+        return torch.cat([p for p, _ in out]), torch.cat([v for _, v in out])
+
+    return run
 
 
 def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, beam_width: int,
