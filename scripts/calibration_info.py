@@ -382,6 +382,7 @@ def main(argv=None):
         I = req.shape[0]
         sc = {"theta": theta, "calibration": cal, "comm_rate": float(res.comm_rate),
               "reward_mean": pct.mean(1)[idx].tolist(), "reward_std": pct.std(1)[idx].tolist(),
+              "reward_by_trial": pct[idx].tolist(),  # [counts][E]: pair scenarios across runs
               "request_rate_overlap_spearman": spearman(ovo, rpo),
               "request_rate_top_quartile_overlap": float(rpo[top].mean()),
               "request_rate_zero_overlap": float(rpo[zero].mean()) if bool(zero.any()) else None,
