@@ -68,6 +68,17 @@ from torchcomm.functional.gaussian import (
     jacobians,
     linearise,
 )
+from torchcomm.functional.centralised import (
+    Beam,
+    BeamGraph,
+    beam_graph,
+    beam_init,
+    beam_search,
+    beam_step,
+    path_cover,
+    projected_beam_search,
+    sparse_cover,
+)
 
 __all__ = [
     # update (DESIGN §1.1, §1.3)
@@ -115,4 +126,14 @@ __all__ = [
     "advance_covariance",
     "gaussian_sigma",
     "gaussian_table",
+    # reference planners' beam search (DESIGN §6, issue #8)
+    "Beam",
+    "BeamGraph",
+    "beam_graph",
+    "beam_init",
+    "beam_step",
+    "beam_search",
+    "projected_beam_search",
+    "path_cover",
+    "sparse_cover",
 ]
