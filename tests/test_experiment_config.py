@@ -139,3 +139,16 @@ def test_writers_atomic(tmp_path):
     write_csv(tmp_path / "x.csv", [{"a": 1, "b": None}, {"a": 2, "c": "z"}])
     assert (tmp_path / "x.csv").read_text() == "a,b,c\n1,,\n2,,z\n"
     assert sorted(f.name for f in tmp_path.iterdir()) == ["x.csv", "x.json"]  # no temp files left
+
+
+def test_log_hparams_writes_into_the_writers_own_run(tmp_path):
+    from torchcomm.experiment.logging import log_hparams, open_writer
+
+    w = open_writer(tmp_path / "tb")
+    flat = log_hparams(w, {"beta": {"gamma": 0.9}, "thetas": [0.0, 1e-3], "x": None}, {"utility/final": 2.5})
+    w.close()
+    assert flat == {"beta.gamma": 0.9, "thetas": "0.0,0.001", "x": "none"}
+    tb = tmp_path / "tb"
+    assert [p for p in tb.iterdir() if p.is_dir()] == [] and len(list(tb.glob("events.out.tfevents.*"))) == 1
+    with pytest.raises(ValueError, match="closed"):  # public API only: a closed writer is an error, not a crash
+        log_hparams(w, {"a": 1}, {})
