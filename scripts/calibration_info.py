@@ -385,6 +385,8 @@ def main(argv=None):
               "reward_by_trial": pct[idx].tolist(),  # [counts][E]: pair scenarios across runs
               "request_rate_overlap_spearman": spearman(ovo, rpo),
               "request_rate_top_quartile_overlap": float(rpo[top].mean()),
+              "request_rate_bottom_quartile_overlap": float(rpo[ovo <= ovo.quantile(0.25)].mean()),
+              "request_rate_pairs": rate_pair.mean(0).tolist(), "overlap_pairs": ov.mean(0).tolist(),
               "request_rate_zero_overlap": float(rpo[zero].mean()) if bool(zero.any()) else None,
               "n_zero_overlap_pairs": int(zero.sum()),
               "requests_first_half": float(req[: I // 2].sum((-1, -2)).mean()),
