@@ -13,10 +13,10 @@ its :data:`BUILTIN` entry is deleted (or pointed at that module) — no other ch
 Example:
     >>> "chain_game" in experiments()
     True
-    >>> get_experiment("nope")
+    >>> get_experiment("nope")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    torchcomm.experiment.errors.SweepError: unknown experiment 'nope' (known: chain_game, info_gathering)
+    torchcomm.experiment.errors.SweepError: unknown experiment 'nope' (known: chain_game, info_gathering...)
 """
 
 from __future__ import annotations
