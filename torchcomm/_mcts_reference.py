@@ -63,13 +63,18 @@ class RefTree:
         self.capacity = num_nodes
         self.max_depth = max_depth
 
-    def search(self, g: RefGraph, weights, uniforms, *, gamma=0.9, c_p=1 / math.sqrt(2), first=False):
-        """``weights``: list [D]; ``uniforms``: list of S lists of H numbers."""
+    def search(self, g: RefGraph, weights, uniforms, *, gamma=0.9, c_p=1 / math.sqrt(2), first=False,
+               epsilon=None, normalise=False):
+        """``weights``: list [D]; ``uniforms``: list of S lists of H numbers.
+
+        ``epsilon``: None = uniform rollouts, else epsilon-greedy on the marginal uncovered
+        value (``rollout="greedy"``); ``normalise``: sibling min-max D-UCT (``normalise_uct``).
+        """
         for u in uniforms:
-            self._simulate(g, weights, u, gamma, c_p, first)
+            self._simulate(g, weights, u, gamma, c_p, first, epsilon, normalise)
         return self
 
-    def _simulate(self, g, weights, u, gamma, c_p, first):
+    def _simulate(self, g, weights, u, gamma, c_p, first, epsilon=None, normalise=False):
         nodes, md = self.nodes, self.max_depth
         full = len(nodes) >= self.capacity
         path = [0]
@@ -94,24 +99,38 @@ class RefTree:
             n_p = node.n_visits
             ts = [nodes[c].count * gamma ** (n_p - nodes[c].stamp) for _, c in kids]
             tot = max(sum(ts), 1.0)
+            means = [nodes[c].reward / nodes[c].count for _, c in kids]
+            if normalise:
+                lo, hi = min(means), max(means)
+                means = [(m - lo) / (hi - lo) if hi > lo else 0.0 for m in means]
             best, best_score = None, -math.inf
-            for (a, c), tj in zip(kids, ts):
-                score = nodes[c].reward / nodes[c].count + 2 * c_p * math.sqrt(math.log(tot) / tj)
+            for (a, c), tj, mean in zip(kids, ts, means):
+                score = mean + 2 * c_p * math.sqrt(math.log(tot) / tj)
                 if score > best_score:
                     best, best_score = c, score
             path.append(best)
             node = nodes[best]
         seq = [nodes[n].vertex for n in path]
         v, cost, depth = node.vertex, node.cost, node.depth
+        covered = set()
+        for x in seq:
+            covered.update(g.cover[x])
         for k in range(md):
             feas = [] if depth >= md else [a for a in g.by_length[v] if cost + g.lens[v][a] <= self.budget]
             if not feas:
                 break
-            a = _pick(feas, u[1 + k])
+            if epsilon is None:
+                a = _pick(feas, u[1 + k])
+            elif u[1 + k] < epsilon:
+                a = feas[min(int(u[1 + k] / epsilon * len(feas)), len(feas) - 1)]
+            else:  # largest marginal uncovered value, first (shortest) on ties
+                gains = [sum(weights[d] for d in g.cover[g.succ[v][b]] if d not in covered) for b in feas]
+                a = feas[gains.index(max(gains))]
             cost = cost + g.lens[v][a]
             v = g.succ[v][a]
             depth += 1
             seq.append(v)
+            covered.update(g.cover[v])
         covered = set()
         for x in seq:
             covered.update(g.cover[x])

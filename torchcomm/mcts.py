@@ -42,50 +42,18 @@ Choices (DESIGN.md asks to mark them):
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Callable
 
 import torch
 from torch import Tensor
 
 from ._checks import check_int, check_positive, check_same_device, check_tensor
+from .functional import mcts as F
+from .functional.mcts import (NO_ACTION, NO_NODE, NO_PARENT, NO_VERTEX, ROOT_INDEX, UNVISITED, Graph, PreparedGraph,
+                              Tree)
 
-__all__ = ["Graph", "PreparedGraph", "Tree", "init_tree", "prepare_graph", "search", "edge_stats", "top_candidates", "path_cost"]
-
-
-class Graph(NamedTuple):
-    """A directed graph as padded tensors.
-
-    Attributes:
-        succ: int64 ``[V, A]`` successor vertex of each action, ``-1`` = no action.
-        edge_len: float ``[V, A]`` edge length, ``inf`` where there is no action.
-        vertex_cover: bool ``[V, D]`` reward disks collected by visiting the vertex.
-    """
-
-    succ: Tensor  # [V, A] int64, -1 = none
-    edge_len: Tensor  # [V, A] float, inf = none
-    vertex_cover: Tensor  # [V, D] bool
-
-
-class Tree(NamedTuple):
-    """A batch of ``B`` search trees with ``N`` preallocated nodes each.
-
-    Per-edge statistics (``edge_count``, ``edge_reward``, ``stamp``) describe the edge
-    from a node's parent into it and are stored on the child node.
-    """
-
-    vertex: Tensor  # [B, N] int64 graph vertex of the node, -1 = unused
-    parent: Tensor  # [B, N] int64 parent node, -1 for the root / unused
-    action_from_parent: Tensor  # [B, N] int64 action taken at the parent, -1 root/unused
-    depth: Tensor  # [B, N] int64 number of edges from the root
-    cost: Tensor  # [B, N] float path length from the root
-    children: Tensor  # [B, N, A] int64 child node per action, -1 = not expanded
-    edge_count: Tensor  # [B, N] float discounted visit count, valid as of `stamp`
-    edge_reward: Tensor  # [B, N] float discounted reward sum, valid as of `stamp`
-    n_visits: Tensor  # [B, N] int64 visits of the node as a parent (its n_p)
-    stamp: Tensor  # [B, N] int64 parent's n_p when the edge stats were last updated
-    rollout: Tensor  # [B, N, H] int64 full vertex sequence (root first) made at expansion, -1 pad
-    num_nodes: Tensor  # [B] int64 nodes in use
-    budget: Tensor  # [B] float path-length budget
+__all__ = ["Graph", "PreparedGraph", "Tree", "init_tree", "prepare_graph", "search", "edge_stats", "top_candidates",
+           "path_cost", "ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED"]
 
 
 def _check_graph(graph: Graph, num_actions: int | None = None) -> None:
@@ -103,7 +71,7 @@ def _check_graph(graph: Graph, num_actions: int | None = None) -> None:
     if cover.dim() != 2 or cover.shape[0] != V or cover.dtype != torch.bool:
         raise ValueError(f"graph.vertex_cover: expected bool [{V}, D], got {cover.dtype} {tuple(cover.shape)}")
     check_same_device(succ=succ, edge_len=edge_len, vertex_cover=cover)
-    if succ.numel() and (int(succ.min()) < -1 or int(succ.max()) >= V):
+    if succ.numel() and (int(succ.min()) < NO_ACTION or int(succ.max()) >= V):
         raise ValueError(f"graph.succ: expected values in [-1, {V}), got [{int(succ.min())}, {int(succ.max())}]")
     lens = edge_len[succ >= 0]
     if lens.numel() and (bool(torch.isnan(lens).any()) or bool((lens < 0).any()) or bool(torch.isinf(lens).any())):
@@ -149,17 +117,17 @@ def init_tree(root: Tensor, budget: Tensor, *, num_nodes: int, max_depth: int, n
     A = check_int("num_actions", num_actions, minimum=1)
     B, H, dev, dt = root.shape[0], max_depth + 1, root.device, budget.dtype
     ints = dict(dtype=torch.int64, device=dev)
-    vertex = torch.full((B, N), -1, **ints)
-    vertex[:, 0] = root
-    rollout = torch.full((B, N, H), -1, **ints)
-    rollout[:, 0, 0] = root
+    vertex = torch.full((B, N), NO_VERTEX, **ints)
+    vertex[:, ROOT_INDEX] = root
+    rollout = torch.full((B, N, H), NO_VERTEX, **ints)
+    rollout[:, ROOT_INDEX, 0] = root
     return Tree(
         vertex=vertex,
-        parent=torch.full((B, N), -1, **ints),
-        action_from_parent=torch.full((B, N), -1, **ints),
+        parent=torch.full((B, N), NO_PARENT, **ints),
+        action_from_parent=torch.full((B, N), NO_ACTION, **ints),
         depth=torch.zeros((B, N), **ints),
         cost=torch.zeros((B, N), dtype=dt, device=dev),
-        children=torch.full((B, N, A), -1, **ints),
+        children=torch.full((B, N, A), NO_NODE, **ints),
         edge_count=torch.zeros((B, N), dtype=dt, device=dev),
         edge_reward=torch.zeros((B, N), dtype=dt, device=dev),
         n_visits=torch.zeros((B, N), **ints),
@@ -182,13 +150,20 @@ def search(
     uniforms: Tensor | None = None,
     generator: torch.Generator | None = None,
     inplace: bool = False,
+    rollout: str | Callable = "uniform",
+    rollout_temperature: float = 1.0,
+    rollout_epsilon: float = 0.1,
+    normalise_uct: bool = False,
+    reward: Callable[[Tensor], Tensor] | None = None,
+    compile: bool = False,
 ) -> Tree:
     """Run ``num_simulations`` D-UCT simulations in every tree of the batch.
 
     Each simulation selects from the root with D-UCT, expands one untried feasible child,
-    rolls out uniformly at random until no feasible action remains or ``max_depth`` is
-    reached, scores the full path (tree path + rollout, root included) as
-    ``sum_d value_weights[b, d] * covered[d]`` and backs the reward up to the root.
+    rolls out until no feasible action remains or ``max_depth`` is reached, scores the full
+    path (tree path + rollout, root included) and backs the reward up to the root
+    (:func:`torchcomm.functional.mcts.simulate`: ``select``, ``expand``, ``rollout``,
+    ``backup``). The defaults reproduce the plain-Python reference exactly.
 
     Args:
         tree: the trees to grow (not modified unless ``inplace``).
@@ -200,7 +175,7 @@ def search(
         gamma: D-UCT discount in ``(0.5, 1]`` (1 = plain UCT).
         c_p: exploration constant ``>= 0``. The default ``1/sqrt(2)`` gives UCB1 for
             rewards in ``[0, 1]``: scale ``value_weights`` (e.g. by the total available
-            reward) or ``c_p`` accordingly.
+            reward) or ``c_p`` accordingly, or use ``normalise_uct``.
         expand: ``"random"`` (uniform among untried actions) or ``"first"`` (lowest
             untried action index).
         uniforms: optional float ``[S, B, H]`` numbers in ``[0, 1)`` used for every
@@ -208,6 +183,26 @@ def search(
         generator: random generator for the draws when ``uniforms`` is None.
         inplace: grow ``tree``'s own tensors instead of a copy (saves copying the
             ``O(B * N * H)`` tree on every call when the caller drops the old tree).
+        rollout: rollout policy. ``"uniform"`` (default): uniform over the feasible actions.
+            ``"softmax"``: probability ``∝ exp(m / (rollout_temperature * w_max))`` where
+            ``m`` is the successor's marginal value (weights of its disks not yet covered by
+            the path so far) and ``w_max`` the tree's largest ``|value_weights|``.
+            ``"greedy"``: the feasible successor of largest ``m`` (ties: the shorter edge),
+            uniform instead with probability ``rollout_epsilon``. Or a callable
+            ``policy(ctx, vertex, cost, n, u, covered) -> column`` (see
+            :func:`torchcomm.functional.mcts.uniform_policy`).
+        rollout_temperature: ``> 0``, for ``"softmax"`` (in units of ``w_max``).
+        rollout_epsilon: in ``[0, 1]``, for ``"greedy"``.
+        normalise_uct: rescale the children's means at each node to ``[0, 1]`` (min-max
+            over the siblings; all 0 when they are equal) before adding the exploration
+            term, so that ``c_p`` does not depend on the reward scale (mctx's
+            ``qtransform_by_parent_and_siblings`` idea, without the parent).
+        reward: optional ``reward(paths) -> [B]`` for int64 ``paths [B, H]`` (root first,
+            ``-1`` padded), replacing the default ``sum_d value_weights[b, d] *
+            covered[d]`` (``value_weights`` then only feeds the informed rollouts).
+        compile: run each simulation through ``torch.compile`` (Inductor; a one-off compile
+            per configuration, then several times faster; results equal to the eager path up
+            to floating-point rounding).
 
     Returns:
         The grown ``Tree`` (sharing ``tree``'s tensors when ``inplace``).
@@ -226,7 +221,6 @@ def search(
     tree = Tree(*tree)
     B, N, A = tree.children.shape
     H = tree.rollout.shape[-1]
-    max_depth = H - 1
     dt, dev = tree.cost.dtype, tree.cost.device
     if isinstance(graph, PreparedGraph):
         prep, graph = graph, graph.graph
@@ -239,8 +233,8 @@ def search(
         prep = None
     check_same_device(tree=tree.cost, succ=graph.succ)
     V, D = graph.vertex_cover.shape
-    if int(tree.vertex[:, 0].max()) >= V:
-        raise ValueError(f"tree: expected root vertices < V = {V}, got {int(tree.vertex[:, 0].max())}")
+    if int(tree.vertex[:, ROOT_INDEX].max()) >= V:
+        raise ValueError(f"tree: expected root vertices < V = {V}, got {int(tree.vertex[:, ROOT_INDEX].max())}")
     check_tensor("value_weights", value_weights, floating=True)
     if tuple(value_weights.shape) != (B, D):
         raise ValueError(f"value_weights: expected shape {(B, D)} ([B, D]), got {tuple(value_weights.shape)}")
@@ -253,6 +247,9 @@ def search(
     check_positive("c_p", c_p, allow_zero=True)
     if expand not in ("random", "first"):
         raise ValueError(f"expand: expected 'random' or 'first', got {expand!r}")
+    policy = _policy(rollout, rollout_temperature, rollout_epsilon)
+    if reward is not None and not callable(reward):
+        raise ValueError(f"reward: expected a callable paths [B, H] -> [B] or None, got {type(reward).__name__}")
     if uniforms is not None:
         check_tensor("uniforms", uniforms, floating=True)
         if tuple(uniforms.shape) != (S, B, H):
@@ -265,47 +262,70 @@ def search(
     if inplace and not all(x.is_contiguous() for x in t):
         raise ValueError("tree: expected contiguous tensors with inplace=True (as init_tree makes them)")
     if prep is None:
-        prep = _prepare_graph(graph, dt)
-    ctx = _prepare(t, prep, value_weights.to(dt), gamma, c_p, expand == "first")
+        prep = F.build_prepared_graph(graph, dt)
+    # every n_p - stamp of this call is at most the largest visit count now + S
+    G = (int(t.n_visits.max()) if t.n_visits.numel() else 0) + S + 1
+    ctx = F.make_context(prep, value_weights.to(dt), gamma, G)
+    opts = F.SimOptions(two_cp=2.0 * float(c_p), first=expand == "first", normalise=bool(normalise_uct),
+                        policy=policy, reward=reward)
+    scratch = F.make_scratch(t, prep, ctx, opts)
+    step = _compiled(opts) if compile else F.simulate
     if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see _pick)
         uniforms = uniforms.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)
+    # Eager on CPU: size the depth loops by the deepest node (one scalar read per simulation,
+    # outside the kernels; identical results). Compiled or on an accelerator: fixed trip.
+    adaptive = not compile and dev.type == "cpu"
     for s in range(S):
         u = uniforms[s] if uniforms is not None else torch.rand(B, H, generator=generator, dtype=dt, device=dev)
-        _simulate(t, ctx, u)
+        if adaptive:
+            step(t, ctx, scratch, u, opts, int(scratch.max_depth))
+        else:
+            step(t, ctx, scratch, u, opts)
     return t
 
 
-class _Ctx(NamedTuple):
-    """Per-call constants of ``search`` (private)."""
-
-    succ0: Tensor  # [V, A] successors with -1 -> 0 (only read where feasible)
-    len_nan: Tensor  # [V, A] edge lengths in the tree dtype, NaN where no edge (never feasible)
-    walk_len: Tensor  # [V + 1, A] len_nan with each row sorted (stable, missing last); row V = sink, NaN
-    walk_len_flat: Tensor  # [(V + 1) * A] walk_len flattened
-    walk_succ_flat: Tensor  # [(V + 1) * A] successors in the same order, flattened
-    cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = sink
-    reward_table: Tensor  # [B, D4, 16] sum of value_weights over the disks of each nibble value
-    table_base: Tensor  # [B, D4] flat offset of reward_table[b, j, 0]
-    gamma: Tensor  # [] tree dtype
-    two_cp: float
-    first: bool
-    ar: Tensor  # [B] arange
+_POLICIES: dict = {}
 
 
-_NIB_SHIFT = torch.arange(4)  # bit k of a nibble <-> disk 4j + k
+def _policy(rollout, temperature, epsilon):
+    """The rollout policy callable for ``search``'s arguments (cached: compiled steps reuse it)."""
+    if callable(rollout):
+        return rollout
+    if rollout == "uniform":
+        return None
+    if rollout == "softmax":
+        if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not temperature > 0:
+            raise ValueError(f"rollout_temperature: expected a number > 0, got {temperature!r}")
+        key = ("softmax", float(temperature))
+        maker = lambda: F.softmax_policy(float(temperature))
+    elif rollout == "greedy":
+        if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not (0.0 <= epsilon <= 1.0):
+            raise ValueError(f"rollout_epsilon: expected a number in [0, 1], got {epsilon!r}")
+        key = ("greedy", float(epsilon))
+        maker = lambda: F.epsilon_greedy_policy(float(epsilon))
+    else:
+        raise ValueError(f"rollout: expected 'uniform', 'softmax', 'greedy' or a callable, got {rollout!r}")
+    if key not in _POLICIES:
+        _POLICIES[key] = maker()
+    return _POLICIES[key]
 
 
-class PreparedGraph(NamedTuple):
-    """A :class:`Graph` with the tables :func:`search` derives from it, computed once
-    (:func:`prepare_graph`); pass it to :func:`search` in place of the graph when the same
-    graph is searched many times (Dec-MCTS: every iteration)."""
+_COMPILED: dict = {}
 
-    graph: Graph
-    succ0: Tensor  # [V, A] successors with -1 -> 0 (only read where feasible)
-    len_nan: Tensor  # [V, A] edge lengths in the tree dtype, NaN where no edge
-    walk_len: Tensor  # [V + 1, A] len_nan with each row sorted (stable, missing last); row V = sink
-    walk_succ: Tensor  # [V + 1, A] successors in the same order; row V = sink
-    cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = sink
+
+def _compiled(opts: F.SimOptions):
+    """``torch.compile`` of one simulation for these static options (compiled once per key)."""
+    if opts not in _COMPILED:
+        def step(t, ctx, scratch, u, _opts=opts):
+            return F.simulate(t, ctx, scratch, u, _opts)
+
+        _COMPILED[opts] = torch.compile(step, dynamic=False, fullgraph=True)
+    return _COMPILED[opts]
+
+
+def _prepare_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:
+    """Old private name (kept as an alias this session): :func:`prepare_graph` without checks."""
+    return F.build_prepared_graph(graph, dt)
 
 
 def prepare_graph(graph: Graph, dtype: torch.dtype | None = None) -> PreparedGraph:
@@ -319,195 +339,7 @@ def prepare_graph(graph: Graph, dtype: torch.dtype | None = None) -> PreparedGra
         :class:`PreparedGraph`, accepted by :func:`search` wherever a ``Graph`` is.
     """
     _check_graph(graph)
-    return _prepare_graph(graph, dtype or torch.get_default_dtype())
-
-
-def _prepare_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:
-    dev = graph.succ.device
-    V, D = graph.vertex_cover.shape
-    D4 = max(1, -(-D // 32)) * 8  # nibble bytes, padded to whole int64 words
-    # Rewards from nibble codes: covered disks are OR-ed as packed nibbles along the path,
-    # then one table lookup per nibble replaces a [B, H, D] gather (once the hot spot).
-    cov = torch.zeros(V + 1, D4, 4, dtype=torch.uint8, device=dev)
-    cov.view(V + 1, D4 * 4)[:V, :D] = graph.vertex_cover
-    cover_nib = (cov[..., 0] | (cov[..., 1] << 1) | (cov[..., 2] << 2) | (cov[..., 3] << 3)).view(torch.int64)
-    A = graph.succ.shape[1]
-    succ0 = graph.succ.clamp(min=0)
-    len_nan = torch.where(graph.succ >= 0, graph.edge_len.to(dt), torch.full((), math.nan, dtype=dt, device=dev))
-    key = torch.where(graph.succ >= 0, graph.edge_len.to(dt), torch.full((), math.inf, dtype=dt, device=dev))
-    order = torch.sort(key, dim=1, stable=True).indices
-    walk_succ = torch.full((V + 1, A), V, dtype=torch.int64, device=dev)
-    walk_succ[:V] = succ0.gather(1, order)
-    walk_len = torch.full((V + 1, A), math.nan, dtype=dt, device=dev)
-    walk_len[:V] = len_nan.gather(1, order)
-    return PreparedGraph(graph, succ0, len_nan, walk_len, walk_succ, cover_nib)
-
-
-def _prepare(t: Tree, prep: PreparedGraph, w: Tensor, gamma: float, c_p: float, first: bool) -> _Ctx:
-    B = t.vertex.shape[0]
-    dt, dev = t.cost.dtype, t.cost.device
-    D = prep.graph.vertex_cover.shape[1]
-    D4 = prep.cover_nib.shape[1] * 8
-    shift = _NIB_SHIFT.to(dev)
-    wp = torch.zeros(B, D4 * 4, dtype=dt, device=dev)
-    wp[:, :D] = w
-    bits = ((torch.arange(16, device=dev)[:, None] >> shift) & 1).to(dt)  # [16, 4]
-    table = wp.view(B, D4, 4) @ bits.T  # [B, D4, 16]
-    return _Ctx(
-        succ0=prep.succ0,
-        len_nan=prep.len_nan,
-        walk_len=prep.walk_len,
-        walk_len_flat=prep.walk_len.reshape(-1),
-        walk_succ_flat=prep.walk_succ.reshape(-1),
-        cover_nib=prep.cover_nib,
-        reward_table=table.contiguous(),
-        table_base=torch.arange(B * D4, device=dev).view(B, D4) * 16,
-        gamma=torch.tensor(float(gamma), dtype=dt, device=dev),
-        two_cp=2.0 * float(c_p),
-        first=first,
-        ar=torch.arange(B, device=dev),
-    )
-
-
-def _pick(allowed: Tensor, u: Tensor) -> Tensor:
-    """Index of the ``floor(u * n)``-th True of each row of ``allowed [B, A]``, ``u [B]``.
-
-    ``u < 1`` makes ``u * n < n`` in floating point, so the answer is the number of
-    actions whose running count is ``<= u * n``. The last column is left out so that a
-    row without any allowed action gives an in-range index (never used).
-    """
-    cs = allowed.cumsum(-1)
-    return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
-
-
-def _take(x: Tensor, flat: Tensor) -> Tensor:
-    """``x.view(-1)[flat]`` with ``flat``'s shape (index_select: much faster than gather
-    or advanced indexing on CPU)."""
-    return x.view(-1).index_select(0, flat.reshape(-1)).view(flat.shape)
-
-
-def _put(x: Tensor, flat: Tensor, value: Tensor) -> None:
-    """``x.view(-1)[flat] = value`` in place (``flat`` without duplicates)."""
-    x.view(-1).index_copy_(0, flat.reshape(-1), value.reshape(-1).to(x.dtype))
-
-
-def _simulate(t: Tree, ctx: _Ctx, u: Tensor) -> None:
-    """One simulation in every tree, mutating the (private copy of the) tree in place.
-
-    Node ``n`` of tree ``b`` is addressed by the flat index ``b * N + n`` throughout.
-    """
-    B, N, A = t.children.shape
-    H = t.rollout.shape[-1]
-    md = H - 1
-    ar, dev = ctx.ar, t.vertex.device
-    base = ar * N
-    bud = t.budget[:, None]
-    not_full = t.num_nodes < N
-    cur = torch.zeros(B, dtype=torch.int64, device=dev)
-    path = torch.full((B, H), -1, dtype=torch.int64, device=dev)  # nodes, column = depth
-    path[:, 0] = 0
-    active = torch.ones(B, dtype=torch.bool, device=dev)
-    do_exp = torch.zeros_like(active)
-    untried_leaf = torch.zeros(B, A, dtype=torch.bool, device=dev)
-    children2 = t.children.view(B * N, A)
-    # (1) selection, one depth level per step
-    for d in range(md + 1):
-        flat = base + cur
-        v = _take(t.vertex, flat)
-        ch = children2.index_select(0, flat)
-        expanded = ch >= 0
-        if d < md:  # nodes at max_depth have no feasible action
-            feas = (_take(t.cost, flat)[:, None] + ctx.len_nan.index_select(0, v)) <= bud
-            untried = feas & ~expanded
-            can_exp = active & not_full & untried.any(-1)
-            do_exp |= can_exp
-            untried_leaf = torch.where(can_exp[:, None], untried, untried_leaf)
-            go = active & ~can_exp & expanded.any(-1)
-        else:
-            go = active & expanded.any(-1)
-        if not bool(go.any()):
-            break
-        # D-UCT; unexpanded actions point at node 0, whose edge stats are 0 (masked below)
-        chf = base[:, None] + ch.clamp(min=0)
-        cnt = _take(t.edge_count, chf)
-        tj = cnt * ctx.gamma.pow((_take(t.n_visits, flat)[:, None] - _take(t.stamp, chf)).to(cnt.dtype))
-        score = _take(t.edge_reward, chf) / cnt
-        if ctx.two_cp != 0.0:
-            tot = tj.sum(-1).clamp(min=1.0)
-            score = score + ctx.two_cp * torch.sqrt(torch.log(tot)[:, None] / tj)
-        score = torch.where(expanded, score, torch.full_like(score, -math.inf))
-        best = _take(ch, ar * A + score.argmax(-1))
-        cur = torch.where(go, best, cur)
-        path[:, d + 1] = torch.where(go, cur, path[:, d + 1])
-        active = go
-    # (2) expansion
-    bi = do_exp.nonzero().squeeze(1)
-    if bi.numel():
-        ul = untried_leaf.index_select(0, bi)
-        a = ul.long().argmax(-1) if ctx.first else _pick(ul, u[:, 0].index_select(0, bi))
-        p = cur.index_select(0, bi)
-        pf = bi * N + p
-        new = t.num_nodes.index_select(0, bi)
-        nf = bi * N + new
-        pv = _take(t.vertex, pf)
-        ea = pv * A + a
-        nd = _take(t.depth, pf) + 1
-        _put(t.vertex, nf, _take(ctx.succ0, ea))
-        _put(t.parent, nf, p)
-        _put(t.action_from_parent, nf, a)
-        _put(t.depth, nf, nd)
-        _put(t.cost, nf, _take(t.cost, pf) + _take(ctx.len_nan, ea))
-        _put(t.children, pf * A + a, new)
-        _put(t.num_nodes, bi, new + 1)
-        cur = cur.index_copy(0, bi, new)
-        _put(path, bi * H + nd, new)
-    # (3) rollout: a batched random walk. Each vertex's actions are pre-sorted by length,
-    # so the feasible ones (cost + len <= budget) are a prefix of n actions and the
-    # floor(u * n)-th is read directly. A walk with no feasible action moves to the sink
-    # vertex V (no actions, no disks) and stays there; walks beyond max_depth keep going
-    # but land past column H of seq and are cut off: no per-step masking is needed.
-    V = ctx.walk_len.shape[0] - 1
-    flat = base + cur
-    rv, rc, start = _take(t.vertex, flat), _take(t.cost, flat), _take(t.depth, flat)
-    ar_md = torch.arange(md, device=dev)
-    roll = torch.full((B, md), V, dtype=torch.int64, device=dev)
-    sink = torch.full_like(rv, V)
-    for k in range(md - int(start.min())):
-        n = ((rc[:, None] + ctx.walk_len.index_select(0, rv)) <= bud).sum(-1)
-        fa = rv * A + (u[:, 1 + k] * n).long()  # u < 1: index < n when n >= 1
-        rc = rc + ctx.walk_len_flat.index_select(0, fa)
-        rv = torch.where(n > 0, ctx.walk_succ_flat.index_select(0, fa), sink)
-        roll[:, k] = rv
-        if k % 4 == 3 and bool((rv == V).all()):
-            break
-    seq = torch.full((B, H + md + 1), V, dtype=torch.int64, device=dev)
-    seq[:, :H] = torch.where(path >= 0, _take(t.vertex, base[:, None] + path.clamp(min=0)), V)
-    seq.scatter_(1, start[:, None] + 1 + ar_md, roll)
-    seq[:, H:] = V  # steps beyond max_depth do not count
-    # (4) reward of the full path: OR the nibble-coded disks of its vertices (row V of
-    # cover_nib is empty) by halving over a power-of-two length, then one table lookup
-    Hp = 1 << (H - 1).bit_length()
-    x = ctx.cover_nib.index_select(0, seq[:, :Hp].T.reshape(-1)).view(Hp, B, -1)
-    while x.shape[0] > 1:
-        x = x[: x.shape[0] // 2] | x[x.shape[0] // 2 :]
-    D4 = ctx.reward_table.shape[1]
-    nib = x[0].view(torch.uint8)[:, :D4].long()
-    r = _take(ctx.reward_table, ctx.table_base + nib).sum(-1)
-    if bi.numel():
-        sb = seq.index_select(0, bi)[:, :H]
-        t.rollout.view(B * N, H).index_copy_(0, bi * N + new, torch.where(sb == V, torch.full_like(sb, -1), sb))
-    # (5) backup along the path (nodes of one path are distinct: no loop needed)
-    kids = path[:, 1:]
-    eb, ed = (kids >= 0).nonzero(as_tuple=True)
-    ebN = eb * N
-    pf = ebN + _take(path, eb * H + ed)
-    kf = ebN + _take(kids.contiguous(), eb * md + ed)
-    n_p = _take(t.n_visits, pf) + 1
-    _put(t.n_visits, pf, n_p)
-    decay = ctx.gamma.pow((n_p - _take(t.stamp, kf)).to(ctx.gamma.dtype))
-    _put(t.edge_count, kf, _take(t.edge_count, kf) * decay + 1.0)
-    _put(t.edge_reward, kf, _take(t.edge_reward, kf) * decay + r.index_select(0, eb))
-    _put(t.stamp, kf, n_p)
+    return F.build_prepared_graph(graph, dtype or torch.get_default_dtype())
 
 
 def edge_stats(tree: Tree, *, gamma: float = 0.9) -> tuple[Tensor, Tensor]:
@@ -569,10 +401,10 @@ def top_candidates(tree: Tree, graph: Graph, k: int) -> tuple[Tensor, Tensor, Te
     order = torch.sort(key, dim=1, descending=True, stable=True).indices[:, :K]
     pos = torch.arange(K, device=dev)[None, :]
     m = (tree.num_nodes - 1)[:, None]
-    idx = torch.where(pos < m, order, torch.where(pos == m, torch.zeros_like(order), torch.full_like(order, -1)))
+    idx = torch.where(pos < m, order, torch.where(pos == m, torch.full_like(order, ROOT_INDEX), torch.full_like(order, NO_NODE)))
     valid = pos <= m
     paths = tree.rollout[torch.arange(B, device=dev)[:, None], idx.clamp(min=0)]
-    paths = torch.where(valid[..., None], paths, torch.full_like(paths, -1))
+    paths = torch.where(valid[..., None], paths, torch.full_like(paths, NO_VERTEX))
     return paths, _cover_of(paths, graph.vertex_cover), valid
 
 
