@@ -79,6 +79,8 @@ from torchcomm.functional.centralised import (
     projected_beam_search,
     sparse_cover,
 )
+# tree search (DESIGN §2, issue #8): generic names (select, expand, ...), so as a submodule
+from torchcomm.functional import mcts
 
 __all__ = [
     # update (DESIGN §1.1, §1.3)
@@ -136,4 +138,6 @@ __all__ = [
     "projected_beam_search",
     "path_cover",
     "sparse_cover",
+    # tree-search kernels, as F.mcts.select / expand / rollout / backup / simulate (issue #8)
+    "mcts",
 ]
