@@ -377,3 +377,185 @@ def test_prepared_graph_gives_the_same_search():
         assert torch.equal(x, y)
     with pytest.raises(ValueError, match="graph"):
         search(tree, prepare_graph(g, torch.float64), w, 3, uniforms=u[:3])
+
+
+# --------------------------------------------------------------------------- issue #8: kernels and levers
+
+
+def _grow_both(seed, *, cap=None, ref_kw=None, **kw):
+    """Grow batched trees and plain-Python references with the same uniforms (two calls)."""
+    V, A, D, B, S, md = 40, 4, 16, 3, 40, 8
+    g = random_graph(V, A, D, seed, p_none=0.2)
+    g = Graph(g.succ, g.edge_len, torch.rand(V, D, generator=torch.Generator().manual_seed(seed)) < 0.15)
+    gen = torch.Generator().manual_seed(2000 + seed)
+    roots = torch.randint(0, V, (B,), generator=gen)
+    budget = (torch.randint(8, 24, (B,), generator=gen) / 4).to(torch.float64)
+    N = S + 1 if cap is None else cap
+    tree = init_tree(roots, budget, num_nodes=N, max_depth=md, num_actions=A)
+    rg = RefGraph(g)
+    refs = [RefTree(int(roots[b]), float(budget[b]), num_nodes=N, max_depth=md, num_actions=A) for b in range(B)]
+    for it in range(2):
+        w = dyadic_weights(B, D, 10 * seed + it)
+        u = torch.rand(S, B, md + 1, generator=gen, dtype=torch.float64)
+        tree = search(tree, g, w, S, uniforms=u, c_p=0.4, **kw)
+        for b, ref in enumerate(refs):
+            ref.search(rg, w[b].tolist(), u[:, b].tolist(), c_p=0.4, **(ref_kw or {}))
+    return tree, refs, g
+
+
+@pytest.mark.parametrize("seed,epsilon,cap", [(0, 0.0, None), (1, 0.3, None), (2, 1.0, None), (3, 0.2, 10)])
+def test_greedy_rollout_matches_reference(seed, epsilon, cap):
+    # epsilon-greedy on the marginal uncovered value is deterministic given the uniforms
+    tree, refs, _ = _grow_both(seed, cap=cap, rollout="greedy", rollout_epsilon=epsilon, ref_kw={"epsilon": epsilon})
+    _compare_with_reference(tree, refs)
+
+
+def test_greedy_rollout_takes_the_valuable_branch():
+    # fork: 0 -> 1 (a disk worth 0.6) or 2 (nothing); epsilon = 0 always takes 1
+    succ = torch.tensor([[1, 2], [-1, -1], [-1, -1]])
+    lens = torch.tensor([[1.0, 0.5], [INF, INF], [INF, INF]], dtype=torch.float64)  # 2 is the shorter edge
+    cover = torch.tensor([[False], [True], [False]])
+    g = Graph(succ, lens, cover)
+    B = 50
+    t = init_tree(torch.zeros(B, dtype=torch.int64), torch.full((B,), 2.0, dtype=torch.float64), num_nodes=1,
+                  max_depth=1, num_actions=2)
+    t = search(t, g, torch.full((B, 1), 0.6, dtype=torch.float64), 1, rollout="greedy", rollout_epsilon=0.0,
+               generator=torch.Generator().manual_seed(0))
+    assert int(t.n_visits[0, 0]) == 0  # a full tree: no expansion, the rollout is only scored
+    from torchcomm.functional import mcts as F
+    from torchcomm.mcts import prepare_graph
+    prep = prepare_graph(g, torch.float64)
+    ctx = F.make_context(prep, torch.full((B, 1), 0.6, dtype=torch.float64), 0.9, 1)
+    cov = torch.zeros(B, 2, dtype=torch.bool)
+    roll = F.rollout(ctx, torch.zeros(B, dtype=torch.int64), torch.zeros(B, dtype=torch.float64),
+                     torch.full((B,), 2.0, dtype=torch.float64), torch.rand(B, 1, dtype=torch.float64), cov,
+                     F.epsilon_greedy_policy(0.0))
+    assert roll[:, 0].tolist() == [1] * B and bool(cov[:, 0].all())
+
+
+@pytest.mark.parametrize("seed,cap", [(4, None), (5, 12)])
+def test_normalised_uct_matches_reference(seed, cap):
+    tree, refs, _ = _grow_both(seed, cap=cap, normalise_uct=True, ref_kw={"normalise": True})
+    _compare_with_reference(tree, refs)
+
+
+def test_normalised_uct_is_scale_free():
+    # min-max over siblings: scaling every weight by 1000 grows the identical tree
+    g = random_graph(30, 4, 12, 8)
+    gen = torch.Generator().manual_seed(9)
+    make = lambda: init_tree(torch.tensor([0, 7]), torch.tensor([4.0, 4.0], dtype=torch.float64), num_nodes=41,
+                             max_depth=6, num_actions=4)
+    w = dyadic_weights(2, 12, 3)
+    u = torch.rand(40, 2, 7, generator=gen, dtype=torch.float64)
+    a = search(make(), g, w, 40, uniforms=u, normalise_uct=True)
+    b = search(make(), g, w * 1024, 40, uniforms=u, normalise_uct=True)
+    for f in ("children", "n_visits", "stamp", "rollout"):
+        assert torch.equal(getattr(a, f), getattr(b, f)), f
+    c = search(make(), g, w * 1024, 40, uniforms=u)  # plain D-UCT does depend on the scale
+    assert not torch.equal(c.children, a.children)
+
+
+def test_softmax_rollout_is_boltzmann_over_marginal_values():
+    # root 0 -> 1, 2, 3, 4 with disk values 0.4, 0.2, 0, 0 (disk 0 already covered by the root,
+    # so successor 4's disk 0 is worth nothing); 1-step walks in 8000 trees
+    succ = torch.full((5, 4), -1)
+    succ[0] = torch.tensor([1, 2, 3, 4])
+    lens = torch.where(succ >= 0, 1.0, INF).to(torch.float64)
+    cover = torch.zeros(5, 3, dtype=torch.bool)
+    cover[0, 0] = cover[4, 0] = True
+    cover[1, 1] = cover[2, 2] = True
+    g = Graph(succ, lens, cover)
+    from torchcomm.functional import mcts as F
+    from torchcomm.mcts import prepare_graph
+    B, T = 8000, 0.5
+    w = torch.tensor([[0.4, 0.4, 0.2]], dtype=torch.float64).expand(B, 3).contiguous()
+    ctx = F.make_context(prepare_graph(g, torch.float64), w, 0.9, 1)
+    cov = torch.zeros(B, 4, dtype=torch.bool)
+    cov[:, 0] = True
+    u = torch.rand(B, 1, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    # search's temperature is in units of max |w| = 0.4; here the kernel's own: T * 0.4
+    roll = F.rollout(ctx, torch.zeros(B, dtype=torch.int64), torch.zeros(B, dtype=torch.float64),
+                     torch.full((B,), 1.0, dtype=torch.float64), u, cov, F.softmax_policy(T * 0.4))
+    counts = torch.bincount(roll[:, 0], minlength=5)[1:].double()
+    gain = torch.tensor([0.4, 0.2, 0.0, 0.0], dtype=torch.float64)
+    p = torch.softmax(gain / (T * 0.4), 0)
+    sd = torch.sqrt(B * p * (1 - p))
+    assert bool(((counts - B * p).abs() < 4 * sd).all()), (counts, B * p)
+
+
+def test_custom_reward_equal_to_the_default_grows_the_same_tree():
+    g = random_graph(30, 4, 12, 2)
+    B = 3
+    w = dyadic_weights(B, 12, 5)
+    make = lambda: init_tree(torch.tensor([0, 4, 9]), torch.full((B,), 4.0, dtype=torch.float64), num_nodes=31,
+                             max_depth=6, num_actions=4)
+    u = torch.rand(30, B, 7, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+
+    def coverage(paths):  # written independently: dense cover of the -1 padded paths
+        c = g.vertex_cover[paths.clamp(min=0)] & (paths >= 0)[..., None]
+        return (c.any(-2).to(w.dtype) * w).sum(-1)
+
+    a = search(make(), g, w, 30, uniforms=u)
+    b = search(make(), g, w, 30, uniforms=u, reward=coverage)
+    for x, y in zip(a, b):  # same choices; sums of weights in another order
+        torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-15)
+    # a different reward (prefer short paths) changes the search
+    c = search(make(), g, w, 30, uniforms=u, reward=lambda p: -(p >= 0).sum(-1).to(w.dtype))
+    assert not torch.equal(c.edge_reward, a.edge_reward)
+
+
+def test_fixed_trip_kernels_equal_the_adaptive_eager_search():
+    # search (eager, CPU) sizes the depth loops by the deepest node; the fixed-trip kernel
+    # (what compile / accelerators run: no host reads) must grow the identical tree
+    from torchcomm.functional import mcts as F
+    from torchcomm.mcts import prepare_graph
+
+    g = random_graph(40, 4, 16, 6)
+    B, S, md = 4, 40, 8
+    gen = torch.Generator().manual_seed(3)
+    roots = torch.randint(0, 40, (B,), generator=gen)
+    budget = torch.full((B,), 5.0, dtype=torch.float64)
+    w = dyadic_weights(B, 16, 2)
+    u = torch.rand(S, B, md + 1, generator=gen, dtype=torch.float64)
+    for kw, opts in [({}, F.SimOptions(two_cp=0.8)),
+                     ({"rollout": "greedy", "rollout_epsilon": 0.25, "normalise_uct": True},
+                      F.SimOptions(two_cp=0.8, normalise=True, policy=F.epsilon_greedy_policy(0.25)))]:
+        a = search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=4), g, w, S, uniforms=u,
+                   c_p=0.4, **kw)
+        t = init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=4)
+        prep = prepare_graph(g, torch.float64)
+        ctx = F.make_context(prep, w, 0.9, S + 1)
+        scratch = F.make_scratch(t, prep, ctx, opts)
+        for s in range(S):
+            F.simulate(t, ctx, scratch, u[s], opts)
+        for name, x, y in zip(a._fields, a, t):
+            assert torch.equal(x, y), name
+
+
+def test_new_keyword_validation():
+    g = two_child_graph()
+    tree = init_tree(torch.tensor([0]), torch.tensor([1.0], dtype=torch.float64), num_nodes=4, max_depth=2, num_actions=2)
+    w = torch.ones(1, 2, dtype=torch.float64)
+    with pytest.raises(ValueError, match="rollout"):
+        search(tree, g, w, 1, rollout="best")
+    with pytest.raises(ValueError, match="rollout_temperature"):
+        search(tree, g, w, 1, rollout="softmax", rollout_temperature=0.0)
+    with pytest.raises(ValueError, match="rollout_epsilon"):
+        search(tree, g, w, 1, rollout="greedy", rollout_epsilon=1.5)
+    with pytest.raises(ValueError, match="reward"):
+        search(tree, g, w, 1, reward=3)
+
+
+@pytest.mark.slow
+def test_compiled_search_matches_eager():
+    # the one compile test (tiny sizes): dyadic numbers, so rounding cannot differ
+    g = random_graph(12, 3, 6, 1)
+    B = 2
+    make = lambda: init_tree(torch.tensor([0, 5]), torch.full((B,), 2.0, dtype=torch.float64), num_nodes=9,
+                             max_depth=2, num_actions=3)
+    w = dyadic_weights(B, 6, 0)
+    u = torch.rand(8, B, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    a = search(make(), g, w, 8, uniforms=u, c_p=0.0)
+    b = search(make(), g, w, 8, uniforms=u, c_p=0.0, compile=True)
+    for name, x, y in zip(a._fields, a, b):
+        assert torch.equal(x, y), name
