@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Prepared device check: on a machine with CUDA, run the device-parametrised tests on cuda
-# and the core planner benchmark on cuda. On a CPU-only machine it says so and exits 0
+# and the planner benchmark on cuda with both beliefs (particles: today's code, fused, compiled;
+# Gaussian) side by side, plus a breakdown of one large step. On a CPU-only machine it says so and exits 0
 # without running anything (nothing to check there); any real failure exits non-zero.
 #
 # Usage (from the repository root):   bash benchmarks/gpu_check.sh
 #   PY=python3 OUT_DIR=docs TEST_TIMEOUT=300 BENCH_TIMEOUT=240 bash benchmarks/gpu_check.sh
-# Writes docs/results_planner_cuda.md (the benchmark's table) and, when $OUT is set (the
+# Writes docs/results_planner_cuda.md.table and .breakdown_256_8_64 and, when $OUT is set (the
 # device runner's output folder), copies it and the logs there.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -24,7 +25,7 @@ PY=${PY:-python3}
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"  # the tests import torchcomm and sims from here
 OUT_DIR=${OUT_DIR:-docs}
 TEST_TIMEOUT=${TEST_TIMEOUT:-300}
-BENCH_TIMEOUT=${BENCH_TIMEOUT:-240}
+BENCH_TIMEOUT=${BENCH_TIMEOUT:-300}
 LOGS=${OUT:-/tmp}/gpu_check_logs
 mkdir -p "$LOGS" "$OUT_DIR"
 
@@ -62,13 +63,24 @@ rc=${PIPESTATUS[0]}
 [ "$rc" -eq 0 ] || { echo "gpu_check: cuda tests failed (rc=$rc)"; status=1; }
 
 echo "== benchmark on cuda: bench_planner.py =="
-timeout "$BENCH_TIMEOUT" "$PY" benchmarks/bench_planner.py --device cuda --robots 8,64 --horizons 4,8 \
-  --particles 10,64 --out "$OUT_DIR/results_planner_cuda.md" 2>&1 | tee "$LOGS/bench_cuda.log" | tail -30
+# both beliefs side by side with today's code (columns today / fused / fused+compile / gaussian);
+# the compiled column only at T = 8 (Triton compile per shape), no CPU loop reference
+timeout "$BENCH_TIMEOUT" "$PY" benchmarks/bench_planner.py --device cuda --robots 8,64,256 --horizons 4,8 \
+  --particles 10,64 --compile-horizons 8 --today-max-robots 256 --loop-max-robots 0 \
+  --out "$OUT_DIR/results_planner_cuda.md" 2>&1 | tee "$LOGS/bench_cuda.log" | tail -30
 rc=${PIPESTATUS[0]}
 [ "$rc" -eq 0 ] || { echo "gpu_check: cuda benchmark failed (rc=$rc)"; status=1; }
 
-if [ -n "${OUT:-}" ] && [ -f "$OUT_DIR/results_planner_cuda.md" ]; then
-  cp "$OUT_DIR/results_planner_cuda.md" "$OUT/"
+echo "== where the time goes on cuda: R=256 T=8 P=64 =="
+timeout "$BENCH_TIMEOUT" "$PY" benchmarks/bench_planner.py --device cuda --breakdown 256,8,64 \
+  --out "$OUT_DIR/results_planner_cuda.md" 2>&1 | tee "$LOGS/bench_cuda_breakdown.log" | tail -15
+rc=${PIPESTATUS[0]}
+[ "$rc" -eq 0 ] || { echo "gpu_check: cuda breakdown failed (rc=$rc)"; status=1; }
+
+if [ -n "${OUT:-}" ]; then
+  for f in "$OUT_DIR"/results_planner_cuda.md.table "$OUT_DIR"/results_planner_cuda.md.breakdown_*; do
+    [ -f "$f" ] && cp "$f" "$OUT/"
+  done
 fi
 echo "gpu_check: done, status $status"
 exit $status

@@ -225,3 +225,12 @@ def test_bad_input():
         gaussian_table(views * 2, C, obj, *ctx, **kw)
     with pytest.raises(ValueError, match="belief"):
         make_policy("planned", objective=obj, horizon=2, theta=0.1, belief="kalman")
+
+
+def test_device(device):
+    views = torch.full((4, 4, 4), 0.25, device=device)
+    o = gaussian_table(views, point_covariance(views), Chain(4, 4), alpha=0.3, betas=0.3, noise_scale=0.1, horizon=2)
+    assert o.sigma.device.type == device.type and o.advanced.device.type == device.type
+    p = make_policy("planned", objective=Chain(4, 4), horizon=2, theta=0.01, belief="gaussian")
+    d = p.decide(p.init(views), views, betas=0.3)
+    assert d.requests.device.type == device.type
