@@ -8,7 +8,7 @@ them, printing every scanned seed's properties.
     python scripts/select_paper_world.py scan [--first 0] [--count 20] [--beam-width 1024]
     python scripts/select_paper_world.py convergence [--world default|paper] [--seeds 0:10]
         [--widths 8,16,32,64,128,256,512,1024] [--max-depth 10] [--rank projected|value]
-    python scripts/select_paper_world.py timing [--beam-width 256] [--trials 50]
+    python scripts/select_paper_world.py timing [--beam-width 256] [--trials 50] [--cache DIR]
     python scripts/select_paper_world.py figure [--beam-width 1024] [--out docs/paper_world.png]
 
 Properties of a world (``R`` robots, overlap = :func:`reachable_overlap`, the Jaccard overlap
@@ -84,6 +84,7 @@ def properties(world, *, beam_width: int, max_depth: int = MAX_DEPTH) -> dict:
         "iso": float(mean[iso]),
         "iso_robot": iso,
         "mean_overlap": [round(float(x), 3) for x in mean],
+        "overlap": [[round(float(x), 2) for x in row] for row in J],
         "cen": c,
         "ind": d,
         "ratio": d / c,
@@ -130,10 +131,23 @@ def scan(args) -> None:
     print(_env())
 
 
-def _worlds(kind: str, seeds: list[int]):
+def _worlds(kind: str, seeds: list[int], cache: str | None = None):
     if kind == "paper":
         return [make_world(PAPER_WORLD, PAPER_SEED)]
-    return [make_world(WorldConfig(), s) for s in seeds]
+    if cache is None:
+        return [make_world(WorldConfig(), s) for s in seeds]
+    from sims.info_world import load_world, save_world
+
+    os.makedirs(cache, exist_ok=True)
+    out = []
+    for s in seeds:
+        path = os.path.join(cache, f"default_{s}.pt")
+        w = load_world(path) if os.path.exists(path) else None
+        if w is None or w.config != WorldConfig():
+            w = make_world(WorldConfig(), s)
+            save_world(w, path)
+        out.append(w)
+    return out
 
 
 def _batch(worlds, copies: int = 1):
@@ -149,7 +163,7 @@ def _batch(worlds, copies: int = 1):
 
 def convergence(args) -> None:
     lo, hi = (int(x) for x in args.seeds.split(":"))
-    worlds = _worlds(args.world, list(range(lo, hi)))
+    worlds = _worlds(args.world, list(range(lo, hi)), args.cache)
     g, roots, weights, budget = _batch(worlds)
     print(f"world {args.world} ({len(worlds)} worlds), max_depth {args.max_depth}, rank {args.rank}, {_env()}")
     print("| beam_width | centralised % | change | independent % | change | centralised s | independent s |")
@@ -172,7 +186,7 @@ def convergence(args) -> None:
 def timing(args) -> None:
     print(f"beam_width {args.beam_width}, max_depth {args.max_depth}, {_env()}")
     for kind in ("default", "paper"):
-        worlds = _worlds(kind, list(range(args.trials)))
+        worlds = _worlds(kind, list(range(args.trials)), args.cache)
         g, roots, weights, budget = _batch(worlds, copies=args.trials if kind == "paper" else 1)
         for fn in (centralised, independent):
             t0 = time.perf_counter()
@@ -202,7 +216,11 @@ def figure(args) -> None:
         ax.annotate(str(r), (float(v[s, 0]), float(v[s, 1])), textcoords="offset points", xytext=(4, 4),
                     fontsize=9, fontweight="bold", zorder=9)
     fig.savefig(args.out, dpi=args.dpi, bbox_inches="tight")
-    print(f"wrote {args.out}; {p}")
+    p["cen_paths"] = p["cen_paths"].tolist()
+    print(f"wrote {args.out}")
+    for k, v in p.items():
+        print(f"{k}: {v}")
+    print(_env())
 
 
 def main(argv=None) -> None:
@@ -220,10 +238,12 @@ def main(argv=None) -> None:
     c.add_argument("--widths", default="8,16,32,64,128,256,512,1024")
     c.add_argument("--max-depth", type=int, default=MAX_DEPTH)
     c.add_argument("--rank", choices=("projected", "value"), default="projected")
+    c.add_argument("--cache", default=None, help="folder to keep the default worlds in (generated once)")
     t = sub.add_parser("timing")
     t.add_argument("--beam-width", type=int, default=256)
     t.add_argument("--max-depth", type=int, default=MAX_DEPTH)
     t.add_argument("--trials", type=int, default=50)
+    t.add_argument("--cache", default=None, help="folder to keep the default worlds in (generated once)")
     f = sub.add_parser("figure")
     f.add_argument("--beam-width", type=int, default=1024)
     f.add_argument("--out", default="docs/paper_world.png")

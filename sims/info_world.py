@@ -423,11 +423,12 @@ def make_world(cfg: WorldConfig, seed: int) -> World:
 #: robots starting in a square of 8% of the map side around the centre and robot 7 anywhere
 #: at least 45 from the centre. Chosen by ``scripts/select_paper_world.py scan`` as the first
 #: seed meeting thresholds fixed before the scan (docs/paper_world.md): every disk visible,
-#: strongest pair overlap >= 0.9 (robots 1, 5: 0.96), most isolated robot's mean overlap
-#: <= 0.5 (robot 7: 0.30), independent / centralised <= 0.5 (24.7% / 70.1% = 0.35).
+#: strongest pair overlap >= 0.9 (robots 2, 4: 0.975), most isolated robot's mean overlap
+#: <= 0.5 (robot 7: 0.35), independent / centralised <= 0.5 at beam width 8192
+#: (33.5% / 69.1% = 0.49).
 PAPER_WORLD = WorldConfig(start_spread=0.08, isolated_robots=1, isolation_distance=45.0)
-#: Seed of :data:`PAPER_WORLD` (seed 0 failed the coupling threshold: 0.60).
-PAPER_SEED = 1
+#: Seed of :data:`PAPER_WORLD` (seeds 0-3 fail the coupling threshold at width 8192).
+PAPER_SEED = 4
 
 
 def paper_world() -> World:

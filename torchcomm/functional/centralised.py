@@ -22,8 +22,11 @@ identified by a 64-bit random hash (the XOR of random codes ``z_d`` of its disks
 a random code of the vertex for a state); two different states share a key with probability
 ``2^-64`` per pair (XOR of independent uniform codes).
 
-These functions are pure (no in-place writes on inputs, no ``.item()``, no data-dependent
-Python branches): the loop over depth is static.
+The search kernels (:func:`beam_init`, :func:`beam_step`, :func:`beam_search`,
+:func:`projected_beam_search`) write into no input, call no ``.item()`` and branch on no
+data (the loop over depth is static); they have not been run under ``vmap`` or
+``torch.compile`` (not needed by their callers; untested there). :func:`sparse_cover` and
+:func:`beam_graph` are one-off preparation and read the tensor sizes on the host.
 """
 
 from __future__ import annotations
