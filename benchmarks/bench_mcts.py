@@ -1,6 +1,7 @@
-"""Benchmark: batched D-UCT search vs the one-tree-at-a-time plain-Python reference.
+"""Benchmark: batched D-UCT search (eager and ``compile=True``) vs the frozen pre-issue-#8
+search (``benchmarks/_mcts_baseline.py``) and the one-tree-at-a-time plain-Python reference.
 
-Both run on the same random geometric graph, side by side in one run; the reference is
+All run on the same random geometric graph, side by side in one run; the reference is
 timed on fewer trees and reported per tree. Writes ``benchmarks/results_mcts.md``.
 
     python benchmarks/bench_mcts.py [--trees 400] [--sims 100] [--ref-trees 8] [--threads 0]
@@ -18,8 +19,11 @@ from pathlib import Path
 
 import torch
 
-from torchcomm._mcts_reference import RefGraph, RefTree
-from torchcomm.mcts import Graph, init_tree, path_cost, search, top_candidates
+sys.path.insert(0, str(Path(__file__).parent))
+import _mcts_baseline as baseline  # noqa: E402  (the frozen search before issue #8)
+
+from torchcomm._mcts_reference import RefGraph, RefTree  # noqa: E402
+from torchcomm.mcts import Graph, init_tree, path_cost, prepare_graph, search, top_candidates  # noqa: E402
 
 
 def geometric_graph(V: int, degree: int, D: int, disk_radius: float, seed: int, dtype=torch.float32) -> Graph:
@@ -32,6 +36,79 @@ def geometric_graph(V: int, degree: int, D: int, disk_radius: float, seed: int, 
     centers = torch.rand(D, 2, generator=g, dtype=torch.float64)
     cover = torch.cdist(pts, centers) <= disk_radius
     return Graph(succ, lens.to(dtype), cover)
+
+
+ABLATION_MARK = "<!-- ablation (python benchmarks/bench_mcts.py --ablation) -->"
+
+ABLATION_CONFIGS = [  # (label, search keyword arguments); c_p = 0.1 is the experiment's default
+    ("default: uniform rollout, D-UCT, c_p=0.1", dict(c_p=0.1)),
+    ("D-UCT, c_p=0.707 (module default)", dict(c_p=1 / math.sqrt(2))),
+    ("normalise_uct, c_p=0.1", dict(c_p=0.1, normalise_uct=True)),
+    ("normalise_uct, c_p=0.3", dict(c_p=0.3, normalise_uct=True)),
+    ("rollout=greedy, epsilon=0.1", dict(c_p=0.1, rollout="greedy", rollout_epsilon=0.1)),
+    ("rollout=greedy, epsilon=0.3", dict(c_p=0.1, rollout="greedy", rollout_epsilon=0.3)),
+    ("rollout=greedy, epsilon=0.0", dict(c_p=0.1, rollout="greedy", rollout_epsilon=0.0)),
+    ("rollout=softmax, T=0.05", dict(c_p=0.1, rollout="softmax", rollout_temperature=0.05)),
+    ("rollout=softmax, T=0.2", dict(c_p=0.1, rollout="softmax", rollout_temperature=0.2)),
+    ("greedy eps=0.1 + normalise_uct c_p=0.3", dict(c_p=0.3, normalise_uct=True, rollout="greedy", rollout_epsilon=0.1)),
+]
+
+
+def _path_values(paths, cover, w):
+    """Value ``[B, K]`` of ``paths [B, K, H]`` (-1 padded) under weights ``w [B, D]``."""
+    c = cover[paths.clamp(min=0)] & (paths >= 0)[..., None]
+    return (c.any(-2).to(w.dtype) * w[:, None, :]).sum(-1)
+
+
+def ablation(args) -> list[str]:
+    """Best-found and picked path value of one search per robot vs a wide beam search."""
+    from sims.info_world import WorldConfig, make_world
+    from torchcomm.experiment.info_gathering import TINY_WORLD
+    from torchcomm.functional.centralised import beam_graph, beam_search
+
+    out = []
+    worlds = [("TINY_WORLD (V=120, D=15, 3 robots)", TINY_WORLD, [0, 1, 2, 3]),
+              ("default WorldConfig (V=1000, D=100, 8 robots)", WorldConfig(), [0, 1])]
+    reps = args.ablation_reps
+    for wname, cfg, seeds in worlds:
+        rows = {}
+        t0 = time.perf_counter()
+        for seed in seeds:
+            world = make_world(cfg, seed)
+            g = Graph(world.succ, world.edge_len.double(), world.vertex_cover)
+            R = world.starts.numel()
+            md = math.ceil(world.budget / (0.6 * cfg.connection_radius))
+            wt = (world.weights / world.weights.sum()).double()
+            roots = world.starts.repeat(reps)
+            B = roots.numel()
+            budget = torch.full((B,), float(world.budget), dtype=torch.float64)
+            w = wt.expand(B, -1).contiguous()
+            bg = beam_graph(world.succ, world.edge_len, world.vertex_cover, torch.float64)
+            _, best = beam_search(bg, world.starts, budget[:R], w[:R], beam_width=args.ablation_beam, max_depth=md)
+            best = best.repeat(reps)
+            prep = prepare_graph(g, torch.float64)
+            for S in args.ablation_sims:
+                for label, kw in ABLATION_CONFIGS:
+                    tree = init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=g.succ.shape[1])
+                    tree = search(tree, prep, w, S, generator=torch.Generator().manual_seed(seed), inplace=True, **kw)
+                    found = _path_values(tree.rollout, g.vertex_cover, w).max(-1).values  # best stored rollout
+                    picked = _path_values(top_candidates(tree, g, 1)[0], g.vertex_cover, w)[:, 0]
+                    acc = rows.setdefault((S, label), [[], []])
+                    acc[0].append(found / best)
+                    acc[1].append(picked / best)
+        el = time.perf_counter() - t0
+        out += [f"### {wname}, seeds {seeds}, {reps} independent searches per robot", "",
+                f"Reference: `functional.centralised.beam_search`, width {args.ablation_beam}, same budget and "
+                f"max_depth (ceil(budget / (0.6 connection_radius))). Values are fractions of the beam's path "
+                f"value, mean (± s.e.) over {len(seeds)} worlds x robots x {reps} searches; wall {el:.0f} s.", "",
+                "| S | lever (search keywords) | best rollout in tree / beam | top candidate / beam |",
+                "|---:|---|---:|---:|"]
+        for (S, label), (f, p) in rows.items():
+            f, p = torch.cat(f), torch.cat(p)
+            se = lambda x: float(x.std() / math.sqrt(x.numel()))
+            out.append(f"| {S} | {label} | {float(f.mean()):.3f} ± {se(f):.3f} | {float(p.mean()):.3f} ± {se(p):.3f} |")
+        out.append("")
+    return out
 
 
 def main(argv=None) -> None:
@@ -50,10 +127,28 @@ def main(argv=None) -> None:
     # One thread: on a shared 2-core machine, two torch threads contend with the other
     # processes and ran ~10x slower in our measurements.
     ap.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch default)")
+    ap.add_argument("--no-compile", action="store_true", help="skip the compile=True rows")
+    ap.add_argument("--ablation", action="store_true",
+                    help="instead of the timings: the search-strength lever ablation (section of --out)")
+    ap.add_argument("--ablation-sims", type=int, nargs="+", default=[16, 64, 256])
+    ap.add_argument("--ablation-reps", type=int, default=8)
+    ap.add_argument("--ablation-beam", type=int, default=256)
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results_mcts.md"))
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    old = args.out.read_text() if args.out.exists() else ""
+    head, mark, tail = old.partition(ABLATION_MARK)
+    if args.ablation:
+        t0 = time.perf_counter()
+        lines = ablation(args)
+        load = "/".join(f"{x:.1f}" for x in os.getloadavg())
+        cmd = "python benchmarks/bench_mcts.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        text = "\n".join([ABLATION_MARK, "", "## Search-strength levers (one search per robot, alone)", "",
+                          f"Command: `{cmd.strip()}` ({time.perf_counter() - t0:.0f} s, float64, load {load})", ""] + lines)
+        print(text)
+        args.out.write_text((head.rstrip() + "\n\n" if head.strip() else "") + text)
+        return
 
     graph = geometric_graph(args.vertices, args.degree, args.disks, 0.05, seed=0)
     B = args.trials * args.robots
@@ -66,13 +161,19 @@ def main(argv=None) -> None:
     S, md = args.sims, args.max_depth
     uniforms = torch.rand(S, B, md + 1, generator=gen)  # the same draws for both implementations
 
-    def batched(n_trees, draws=True):
-        tree = init_tree(roots[:n_trees], budget[:n_trees], num_nodes=S + 1, max_depth=md, num_actions=args.degree)
+    prep = prepare_graph(graph, torch.float32)
+    prep_base = baseline.prepare_graph(graph, torch.float32)
+
+    def batched(n_trees, draws=True, impl="eager"):
+        mod = baseline if impl == "baseline" else None
+        mk = baseline.init_tree if mod else init_tree
+        tree = mk(roots[:n_trees], budget[:n_trees], num_nodes=S + 1, max_depth=md, num_actions=args.degree)
+        kw = {"uniforms": uniforms[:, :n_trees]} if draws else {"generator": torch.Generator().manual_seed(2)}
         t0 = time.perf_counter()
-        if draws:
-            tree = search(tree, graph, w[:n_trees], S, uniforms=uniforms[:, :n_trees])
-        else:  # realistic use: draws from a generator inside the search
-            tree = search(tree, graph, w[:n_trees], S, generator=torch.Generator().manual_seed(2))
+        if mod:
+            tree = baseline.search(tree, prep_base, w[:n_trees], S, **kw)
+        else:
+            tree = search(tree, prep, w[:n_trees], S, compile=impl == "compiled", **kw)
         return time.perf_counter() - t0, tree
 
     rg = RefGraph(Graph(graph.succ, graph.edge_len.double(), graph.vertex_cover))
@@ -88,35 +189,55 @@ def main(argv=None) -> None:
             refs.append(ref)
         return time.perf_counter() - t0, refs
 
-    batched(min(B, 8))  # warm-up
-    # interleave the runs so that load from other processes hits both alike
-    t_batch = t_small = t_ref = t_gen = math.inf
+    impls = ["baseline", "eager"] + ([] if args.no_compile else ["compiled"])
+    t_compile = {}
+    for impl in impls:  # warm-up; the first compiled call of each width compiles
+        batched(min(B, 8), impl=impl)
+        if impl == "compiled":
+            for n in {B, args.scale_trees} - {0}:
+                tc = time.perf_counter()
+                search(init_tree(roots[:n], budget[:n], num_nodes=S + 1, max_depth=md, num_actions=args.degree),
+                       prep, w[:n], 1, compile=True, generator=torch.Generator().manual_seed(3))
+                t_compile[n] = time.perf_counter() - tc
+    # interleave the runs so that load from other processes hits all alike
+    best = {}
+    trees = {}
     for _ in range(args.repeats):
-        tb, tree = batched(B)
-        ts, _ = batched(args.ref_trees)
+        for impl in impls:
+            tb, trees[impl] = batched(B, impl=impl)
+            best[(impl, B)] = min(best.get((impl, B), math.inf), tb)
         tr, refs = reference()
-        tg, _ = batched(B, draws=False)
-        t_batch, t_small, t_ref, t_gen = min(t_batch, tb), min(t_small, ts), min(t_ref, tr), min(t_gen, tg)
-    t_scale = batched(args.scale_trees, draws=False)[0] if args.scale_trees else None
-
+        best[("ref", args.ref_trees)] = min(best.get(("ref", args.ref_trees), math.inf), tr)
+    if args.scale_trees:
+        for _ in range(max(1, args.repeats // 2)):
+            for impl in impls:
+                ts, _ = batched(args.scale_trees, draws=False, impl=impl)
+                best[(impl, args.scale_trees, "gen")] = min(best.get((impl, args.scale_trees, "gen"), math.inf), ts)
+    tree = trees["eager"]
     paths, _, valid = top_candidates(tree, graph, 10)
     assert bool((path_cost(paths, graph)[valid] <= args.budget + 1e-5).all())
-    same = sum(len(r.nodes) == int(tree.num_nodes[b]) for b, r in enumerate(refs))
+    same_ref = sum(len(r.nodes) == int(tree.num_nodes[b]) for b, r in enumerate(refs))
+    same_base = all(torch.equal(x, y) for x, y in zip(trees["baseline"], trees["eager"]))
+    same_comp = None
+    if "compiled" in trees:
+        same_comp = sum(bool((trees["compiled"].num_nodes[b] == tree.num_nodes[b])
+                             and torch.equal(trees["compiled"].children[b], tree.children[b])) for b in range(B))
     mean_len = float((tree.rollout[:, 1:S + 1] >= 0).sum(-1).double().mean())
+    names = {"baseline": "baseline (frozen pre-#8 search)", "eager": "new `search`, eager",
+             "compiled": "new `search`, `compile=True`", "ref": "plain-Python reference"}
+    rows = []
+    for key, t in best.items():
+        n = key[1]
+        rows.append((names[key[0]] + (", generator draws" if len(key) > 2 else ", given draws"), n, t, n * S / t, key))
 
-    rows = [
-        ("batched `search`, given draws", B, t_batch, B * S / t_batch),
-        ("batched `search`, given draws", args.ref_trees, t_small, args.ref_trees * S / t_small),
-        ("plain-Python reference, given draws", args.ref_trees, t_ref, args.ref_trees * S / t_ref),
-        ("batched `search`, generator draws", B, t_gen, B * S / t_gen),
-    ]
-    if t_scale is not None:
-        rows.append(("batched `search`, generator draws (1 run)", args.scale_trees, t_scale, args.scale_trees * S / t_scale))
-    ratio = rows[0][3] / rows[2][3]
+    def speedup(impl, n, *gen):
+        k0, k1 = ("baseline", n, *gen), (impl, n, *gen)
+        return best[k0] / best[k1] if k0 in best and k1 in best else None
+
     load = "/".join(f"{x:.1f}" for x in os.getloadavg())
     cmd = "python benchmarks/bench_mcts.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
-        "# Batched D-UCT search vs one-tree-at-a-time reference",
+        "# Batched D-UCT search: new (eager, compiled) vs the frozen baseline and the plain-Python reference",
         "",
         f"Command: `{cmd.strip()}`  ",
         f"Machine: {platform.machine()} CPU, {os.cpu_count()} cores (shared), torch {torch.__version__}, "
@@ -130,26 +251,31 @@ def main(argv=None) -> None:
         "| implementation | trees | wall s | tree-simulations / s |",
         "|---|---:|---:|---:|",
     ]
-    lines += [f"| {name} | {n} | {t:.2f} | {rate:,.0f} |" for name, n, t, rate in rows]
+    lines += [f"| {name} | {n} | {t:.2f} | {rate:,.0f} |" for name, n, t, rate, _ in rows]
+    lines += ["", "Speed-up over the baseline (tree-simulations per second, same run):", ""]
+    for impl in impls[1:]:
+        for key in ((impl, B), (impl, args.scale_trees, "gen")):
+            r = speedup(*key)
+            if r is not None:
+                lines.append(f"- {names[impl]}, {key[1]} trees: **{r:.2f}x**")
+    if t_compile:
+        lines.append("- one-off compile (first call per width): " + ", ".join(f"{n} trees {t:.0f} s" for n, t in t_compile.items()))
     lines += [
         "",
-        f"Batched ({B} trees) / reference: **{ratio:.1f}x** tree-simulations per second. "
-        f"Same node counts as the reference in {same}/{args.ref_trees} trees given the same uniforms "
-        "(float32 vs float64 may break rare near-ties).",
+        f"New eager search bit-identical to the baseline on all {B} trees given the same uniforms: {same_base}. "
+        f"Same node counts as the plain-Python reference in {same_ref}/{args.ref_trees} trees "
+        "(float32 vs float64 may break rare near-ties)."
+        + ("" if same_comp is None else f" Compiled: same tree shape as eager in {same_comp}/{B} trees "
+           "(Inductor may round differently)."),
         "",
-        "The batched search issues a fixed number of tensor ops per simulation (selection:",
-        "~30 per depth level; rollout: ~10 per step) whatever the number of trees, so with",
-        "few trees it is bound by per-op overhead (compare its rows at different widths); the",
-        "reference's rate per tree does not depend on the number of trees.",
         f"Load average (1/5/15 min) at the end of the run: {load} -- other jobs shared the",
-        "2 cores, so absolute rates vary by up to ~2-3x between runs, and the ratio too",
-        "(the many small ops of the batched search suffer more from contention); the runs",
-        "are interleaved so that both implementations see the same load.",
+        "2 cores, so absolute rates vary by up to ~2-5x between runs; the runs are",
+        "interleaved so that all implementations see the same load.",
         "",
     ]
     text = "\n".join(lines)
     print(text)
-    args.out.write_text(text)
+    args.out.write_text(text + ("\n" + mark + tail if mark else ""))
 
 
 if __name__ == "__main__":

@@ -473,9 +473,9 @@ def test_softmax_rollout_is_boltzmann_over_marginal_values():
     cov = torch.zeros(B, 4, dtype=torch.bool)
     cov[:, 0] = True
     u = torch.rand(B, 1, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
-    # search's temperature is in units of max |w| = 0.4; here the kernel's own: T * 0.4
+    # the temperature is in units of the tree's largest weight, 0.4
     roll = F.rollout(ctx, torch.zeros(B, dtype=torch.int64), torch.zeros(B, dtype=torch.float64),
-                     torch.full((B,), 1.0, dtype=torch.float64), u, cov, F.softmax_policy(T * 0.4))
+                     torch.full((B,), 1.0, dtype=torch.float64), u, cov, F.softmax_policy(T))
     counts = torch.bincount(roll[:, 0], minlength=5)[1:].double()
     gain = torch.tensor([0.4, 0.2, 0.0, 0.0], dtype=torch.float64)
     p = torch.softmax(gain / (T * 0.4), 0)

@@ -103,6 +103,7 @@ class SearchContext(NamedTuple):
     table_base: Tensor  # [B, D4] flat offset of reward_table[b, j, 0]
     gamma_pow: Tensor  # [G] gamma ** k for k = 0 .. G - 1 (G > every n_p - stamp of this call)
     ar: Tensor  # [B] arange
+    weight_scale: Tensor  # [B] largest |value_weights| of each tree (1 where all are 0): softmax units
 
 
 class Scratch(NamedTuple):
@@ -188,6 +189,7 @@ def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_e
     # the same pow kernel as a per-element g.pow(k): table lookups give identical numbers
     gamma_pow = g.pow(torch.arange(max_exponent + 1, device=dev).to(dt))
     w1 = torch.cat([value_weights, value_weights.new_zeros(B, 1)], 1)
+    wmax = w1.abs().amax(1)  # column D is 0: defined for D = 0 too
     return SearchContext(
         prep=prep,
         walk_len_flat=prep.walk_len.reshape(-1),
@@ -197,6 +199,7 @@ def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_e
         table_base=torch.arange(B * D4, device=dev).view(B, D4) * 16,
         gamma_pow=gamma_pow,
         ar=torch.arange(B, device=dev),
+        weight_scale=torch.where(wmax > 0, wmax, torch.ones((), dtype=dt, device=dev)),
     )
 
 
@@ -396,8 +399,9 @@ def marginal_values(ctx: SearchContext, vertex: Tensor, covered: Tensor) -> Tens
 
 
 def softmax_policy(temperature: float) -> Callable:
-    """Rollout step with probability ``∝ exp(marginal uncovered value / temperature)`` over the
-    feasible actions (:func:`marginal_values`; inverse-CDF of ``u``)."""
+    """Rollout step with probability ``∝ exp(m / (temperature * w_max))`` over the feasible
+    actions: ``m`` the marginal uncovered value (:func:`marginal_values`), ``w_max`` the tree's
+    largest ``|value_weights|`` (``ctx.weight_scale``); inverse-CDF of ``u``."""
     T = float(temperature)
 
     def policy(ctx, vertex, cost, n, u, covered):
@@ -405,7 +409,8 @@ def softmax_policy(temperature: float) -> Callable:
         A = mv.shape[1]
         ok = torch.arange(A, device=n.device)[None, :] < n[:, None]
         mx = torch.where(ok, mv, torch.full_like(mv, -math.inf)).amax(-1, keepdim=True)
-        p = torch.where(ok, torch.exp((mv - torch.where(ok, mx, torch.zeros_like(mx))) / T), torch.zeros_like(mv))
+        x = (mv - torch.where(ok, mx, torch.zeros_like(mx))) / (T * ctx.weight_scale[:, None])
+        p = torch.where(ok, torch.exp(x), torch.zeros_like(mv))
         cs = p.cumsum(-1)
         return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
 
