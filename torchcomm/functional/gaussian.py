@@ -152,7 +152,7 @@ def gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_s
     rest = infl.shape[1:-1]
     C = torch.stack([torch.cat([infl.new_zeros((s, *rest)), contrib[s]], 0) for s in range(T)], 1)  # [T, T(s), ...]
     rev = C.flip(1).cumsum(1).flip(1)  # rev[t-1, r] = sum_{s >= r} C[t-1, s]
-    state = (W.unsqueeze(-2) @ cov.unsqueeze(0) @ W.unsqueeze(-1)).squeeze(-1).squeeze(-1)  # [T, ...]: w_{t,0}^T C w_{t,0}
+    state = torch.einsum("t...k,...kl,t...l->t...", W, cov, W)  # [T, ...]: w_{t,0}^T C w_{t,0}
     # sigma^2(t, tau) = rev[t-1, t - tau] for 1 <= tau <= t, plus the state term at tau = t
     t_idx = torch.arange(1, T + 1, device=infl.device).view(T, 1)
     tau = torch.arange(T + 1, device=infl.device).view(1, T + 1)
