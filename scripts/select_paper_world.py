@@ -215,7 +215,14 @@ def figure(args) -> None:
     for r, s in enumerate(w.starts.tolist()):
         ax.annotate(str(r), (float(v[s, 0]), float(v[s, 1])), textcoords="offset points", xytext=(4, 4),
                     fontsize=9, fontweight="bold", zorder=9)
-    fig.savefig(args.out, dpi=args.dpi, bbox_inches="tight")
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=args.dpi, bbox_inches="tight")
+    # a 256-colour palette keeps the figure well under the repository's 300 KB limit
+    Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(args.out, optimize=True)
     p["cen_paths"] = p["cen_paths"].tolist()
     print(f"wrote {args.out}")
     for k, v in p.items():

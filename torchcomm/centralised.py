@@ -19,6 +19,11 @@ A *path* is a vertex sequence from the root, each step an edge, total length ``<
 at most ``max_depth`` edges; its value is the sum of ``value_weights[d]`` over the disks
 covered by any of its vertices (root included).
 
+Both references are deterministic: when every trial shares one world (the paper protocol),
+compute them once with ``E = 1`` and broadcast. Beam-width convergence and timings are in
+docs/paper_world.md (the paper world is converged from width 2048; the default worlds are
+not converged at 1024).
+
 Example:
     >>> import torch
     >>> from torchcomm.mcts import Graph
@@ -36,7 +41,6 @@ Example:
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import torch
@@ -44,11 +48,11 @@ from torch import Tensor
 
 from torchcomm._checks import check_int, check_same_device, check_tensor
 from torchcomm.functional.centralised import beam_graph, beam_search, path_cover, projected_beam_search
-
-RANKS = ("projected", "value")
 from torchcomm.mcts import Graph
 
-__all__ = ["ReferencePlan", "best_paths", "centralised", "independent", "path_value"]
+__all__ = ["ReferencePlan", "best_paths", "centralised", "independent", "path_value", "RANKS"]
+
+RANKS = ("projected", "value")  # candidate rankings of the beam (see best_paths)
 
 
 class ReferencePlan(NamedTuple):
