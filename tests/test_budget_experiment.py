@@ -272,3 +272,16 @@ def test_replace_rows_keeps_budgeted_and_checks_it():
                                          else r for r in b.rows])
     with pytest.raises(ValueError, match="budgeted"):
         replace_rows(a, other)
+
+
+def test_comm_registry_builds_budget_policies_and_broadcast():
+    from torchcomm.comm import CHANNELS, POLICIES, make_channel, make_policy
+
+    assert {"budgeted", "top-b", "random-b", "round-robin"} <= set(POLICIES) and "broadcast" in CHANNELS
+    assert isinstance(make_policy("round-robin", budget=2), RoundRobin)
+    assert isinstance(make_policy("budgeted", objective=Chain(3, 2), horizon=2, budget=1), BudgetedPlanner)
+    assert make_channel("broadcast", capacity=3.0).capacity == 3.0
+    with pytest.raises(ValueError, match="policy"):
+        make_policy("random-b", budget=1, theta=0.1)
+    with pytest.raises(ValueError, match="channel"):
+        make_channel("broadcast", loss=0.1)

@@ -277,7 +277,9 @@ def greedy(objective, theta, **kwargs) -> BeliefPlanner:
     return p
 
 
-POLICIES = ("all-to-all", "random", "planned", "greedy", "none")
+#: The budget policies of :mod:`torchcomm.budgeted` (issue #12) are built here too (lazily imported).
+BUDGET_POLICY_NAMES = ("budgeted", "top-b", "random-b", "round-robin")
+POLICIES = ("all-to-all", "random", "planned", "greedy", "none") + BUDGET_POLICY_NAMES
 
 
 def make_policy(name: str, **kwargs) -> CommPolicy:
@@ -285,7 +287,9 @@ def make_policy(name: str, **kwargs) -> CommPolicy:
 
     Args:
         name: one of ``"all-to-all"``, ``"random"`` (kwarg ``p``), ``"planned"`` (kwargs of
-            :class:`BeliefPlanner`), ``"greedy"`` (same, without ``horizon``), ``"none"``.
+            :class:`BeliefPlanner`), ``"greedy"`` (same, without ``horizon``), ``"none"``, or a
+            budget policy of :mod:`torchcomm.budgeted` (``"budgeted"``, ``"top-b"``,
+            ``"random-b"``, ``"round-robin"``; kwargs of :func:`~torchcomm.budgeted.make_budget_policy`).
         **kwargs: the policy's arguments; unknown ones raise ``ValueError``.
 
     Returns:
@@ -304,6 +308,10 @@ def make_policy(name: str, **kwargs) -> CommPolicy:
             return greedy(**kwargs)
     except TypeError as e:
         raise ValueError(f"policy {name!r}: {e}") from None
+    if name in BUDGET_POLICY_NAMES:  # torchcomm.budgeted imports this module: import on use
+        from torchcomm.budgeted import make_budget_policy
+
+        return make_budget_policy(name, **kwargs)
     raise ValueError(f"name: expected one of {POLICIES}, got {name!r}")
 
 
@@ -395,12 +403,20 @@ class ContentionChannel(Channel):
         return requests & (u < p)
 
 
-CHANNELS = ("perfect", "bernoulli", "contention", "none")
+CHANNELS = ("perfect", "bernoulli", "contention", "none", "broadcast")
 
 
 def make_channel(name: str, **kwargs) -> Channel:
     """Build a channel by name: ``"perfect"``, ``"bernoulli"`` (``loss``), ``"contention"``
-    (``capacity``), ``"none"``."""
+    (``capacity``), ``"none"``, ``"broadcast"`` (:class:`torchcomm.budgeted.BroadcastChannel`,
+    optional ``capacity``: one message per replier answers all its requests)."""
+    if name == "broadcast":  # torchcomm.budgeted imports this module: import on use
+        from torchcomm.budgeted import BroadcastChannel
+
+        try:
+            return BroadcastChannel(**kwargs)
+        except TypeError as e:
+            raise ValueError(f"channel {name!r}: {e}") from None
     classes = {"perfect": PerfectChannel, "bernoulli": BernoulliChannel, "contention": ContentionChannel, "none": NoChannel}
     if not isinstance(name, str) or name not in classes:
         raise ValueError(f"name: expected one of {CHANNELS}, got {name!r}")
