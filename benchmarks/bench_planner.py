@@ -26,7 +26,10 @@ import platform
 import sys
 import time
 
-import torch
+# one compile worker: the default pool of workers keeps competing for the 2 cores after compiling
+os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
+
+import torch  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
@@ -127,11 +130,13 @@ def breakdown(R, T, P, device, repeats):
 
         bs = block_size(1, R, P, K, T)
 
-        def core(fn):
+        def core(fn, cm):
+            nz = nkp if cm else noise
+
             def run():
                 for i0 in range(0, R, bs):
-                    fn(parts[i0:i0 + bs], pred.views[:, i0:i0 + bs], pred.cond[:, i0:i0 + bs], infl[:, i0:i0 + bs], nkp,
-                       betas, ALPHA, NOISE, None)
+                    fn(parts[i0:i0 + bs], pred.views[:, i0:i0 + bs], pred.cond[:, i0:i0 + bs], infl[:, i0:i0 + bs], nz,
+                       betas, ALPHA, NOISE, None, cm)
             return run
 
         parts_t = {
@@ -139,8 +144,8 @@ def breakdown(R, T, P, device, repeats):
             "influence vectors (T steps)": lambda: obj.kernel_influence(pred.views[1:], *ctx),
             "today's particle loop (frozen, incl. predict+influence)": lambda: uncertainty_table_frozen(
                 views, parts, obj, (cover,), ALPHA, betas, NOISE, T, None, noise),
-            f"fused particle core, eager (blocks of {bs} observers)": core(block_kernel),
-            f"fused particle core, compiled (blocks of {bs} observers)": core(compiled_block_kernel()),
+            f"fused particle core, eager (blocks of {bs} observers)": core(block_kernel, False),
+            f"fused particle core, compiled (blocks of {bs} observers)": core(compiled_block_kernel(), True),
             "gaussian: linearise T steps": lambda: [F.linearise(pred.views[s], pred.cond[s], ALPHA, betas[s]) for s in range(T)],
             "gaussian: adjoint sigma": lambda: F.gaussian_sigma(cov, lins, infl, NOISE),
             "gaussian: advance covariance": lambda: F.advance_covariance(cov, lins[0], NOISE),
@@ -164,6 +169,7 @@ def main(argv=None):
     ap.add_argument("--loop-max-robots", type=int, default=16, help="time the loop only up to this R")
     ap.add_argument("--today-max-robots", type=int, default=128, help="time today's code only up to this R")
     ap.add_argument("--compile-max-robots", type=int, default=256, help="time the compiled path only up to this R")
+    ap.add_argument("--compile-horizons", default="4,8", help="horizons T at which the compiled path is timed ('' = none)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0 = torch default)")
@@ -189,32 +195,47 @@ def main(argv=None):
                 f.write("\n".join(lines) + "\n")
         return
     if args.quick:
-        args.robots, args.horizons, args.particles = "8,16", "1,4", "10"
+        args.robots, args.horizons, args.particles, args.compile_horizons = "8,16", "1,4", "10", ""
     Rs = [int(x) for x in args.robots.split(",")]
     Ts = [int(x) for x in args.horizons.split(",")]
     Ps = [int(x) for x in args.particles.split(",")]
     rows = []
-    gauss_cache = {}
+    Ct = [int(x) for x in args.compile_horizons.split(",")] if args.compile_horizons else []
     for R in Rs:
         for T in Ts:
             for P in Ps:
                 obj, cover, views, parts = make_case(R, P, dev)
                 reps = args.repeats if R <= 64 else 1
+                runs = {}
+                if R <= args.today_max_robots:
+                    runs["today"] = today_step(obj, cover, views, parts, T, P)
+                runs["fused"] = planner_step(obj, cover, views, parts, T, P, "particles")
+                if R <= args.compile_max_robots and T in Ct:
+                    runs["compiled"] = planner_step(obj, cover, views, parts, T, P, "particles", compile=True)
+                runs["gaussian"] = planner_step(obj, cover, views, point_covariance(views), T, P, "gaussian")
+                best = {k: float("inf") for k in runs}
+                ctime = float("nan")
                 with torch.no_grad():
-                    today = time_it(today_step(obj, cover, views, parts, T, P), reps, dev) if R <= args.today_max_robots else float("nan")
-                    fused = time_it(planner_step(obj, cover, views, parts, T, P, "particles"), reps, dev)
-                    comp, ctime = float("nan"), float("nan")
-                    if R <= args.compile_max_robots:
-                        run = planner_step(obj, cover, views, parts, T, P, "particles", compile=True)
+                    warm = 0.0
+                    for k, fn in runs.items():  # warm-up (and compile)
                         t0 = time.perf_counter()
-                        run()
+                        fn()
                         sync(dev)
-                        ctime = time.perf_counter() - t0
-                        comp = time_it(run, reps, dev)
-                    if (R, T) not in gauss_cache:
-                        gauss_cache[(R, T)] = time_it(planner_step(obj, cover, views, point_covariance(views), T, P, "gaussian"),
-                                                      reps, dev)
-                    gauss = gauss_cache[(R, T)]
+                        if k == "compiled":
+                            ctime = time.perf_counter() - t0
+                            fn()  # a second warm-up: the timed calls must not recompile
+                        else:
+                            warm += time.perf_counter() - t0
+                    # cheap configs get more rounds (the minimum over more runs is less disturbed)
+                    reps = max(reps, min(20, int(2.0 / max(warm, 1e-3))))
+                    for _ in range(reps):  # interleaved, so load drifts hit every column alike
+                        for k, fn in runs.items():
+                            t0 = time.perf_counter()
+                            fn()
+                            sync(dev)
+                            best[k] = min(best[k], time.perf_counter() - t0)
+                get = lambda k: best.get(k, float("nan"))  # noqa: E731
+                today, fused, comp, gauss = get("today"), get("fused"), get("compiled"), get("gaussian")
                 loop = float("nan")
                 if R <= args.loop_max_robots and dev.type == "cpu":
                     allp = [(i, j) for i in range(R) for j in range(R) if i != j]

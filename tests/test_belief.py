@@ -263,6 +263,24 @@ def test_sigma_gradcheck_for_a_fixed_draw():
     torch.testing.assert_close(f(logits, plog, cover)[0].detach(), fast)
 
 
+def test_candidate_major_layout_same_numbers():
+    g = torch.Generator().manual_seed(16)
+    R, K, P, T = 3, 4, 5, 3
+    parts = rand_dist((2, R, R, P, K), g)
+    pviews = rand_dist((T + 1, 2, R, R, K), g)
+    cond = torch.rand(T, 2, R, R, K, generator=g, dtype=torch.float64)
+    infl = torch.rand(T, 2, R, R, K, generator=g, dtype=torch.float64)
+    noise = torch.randn(2, 1, R, T, P, K, generator=g, dtype=torch.float64)
+    mask = torch.tensor([True, False, True, True])
+    parts = torch.where(mask, parts, 0.0)
+    parts = parts / parts.sum(-1, keepdim=True)
+    betas = torch.tensor([0.4, 0.3, 0.2], dtype=torch.float64)
+    a = F.particle_sigma(parts, pviews, cond, infl, noise, 0.3, betas, 0.2, mask)
+    b = F.particle_sigma(parts, pviews, cond, infl, noise.transpose(-1, -2), 0.3, betas, 0.2, mask, candidate_major=True)
+    torch.testing.assert_close(a.sigma, b.sigma)
+    torch.testing.assert_close(a.advanced, b.advanced)
+
+
 def test_vmap_matches_batched():
     g = torch.Generator().manual_seed(13)
     obj, ctx, views, R, K = coverage_case(g, torch.float64, (3,))
@@ -289,8 +307,9 @@ def test_compile_fullgraph_matches_eager():
     infl = torch.rand(T, R, R, K, generator=g)
     noise_kp = torch.randn(1, R, T, K, P, generator=g)
     betas = torch.tensor([0.4, 0.3])
-    eager = F.particle_sigma(parts, pviews, cond, infl, noise_kp, 0.3, betas, 0.2)
-    compiled = torch.compile(F.particle_sigma, fullgraph=True, dynamic=False)(parts, pviews, cond, infl, noise_kp, 0.3, betas, 0.2)
+    eager = F.particle_sigma(parts, pviews, cond, infl, noise_kp.transpose(-1, -2), 0.3, betas, 0.2)
+    compiled = torch.compile(F.particle_sigma, fullgraph=True, dynamic=False)(parts, pviews, cond, infl, noise_kp, 0.3, betas, 0.2,
+                                                                              candidate_major=True)
     torch.testing.assert_close(compiled.sigma, eager.sigma, rtol=1e-4, atol=1e-6)
     torch.testing.assert_close(compiled.advanced, eager.advanced, rtol=1e-4, atol=1e-6)
 

@@ -143,12 +143,10 @@ def _assemble(rows: list[Tensor], T: int) -> Tensor:
     return torch.stack(out, 0).movedim(0, -1).movedim(0, -1)  # [..., T, T+1]
 
 
-def particle_sigma(particles: Tensor, pviews: Tensor, cond: Tensor, infl: Tensor, noise_kp: Tensor, alpha: float,
-                   betas: Tensor, noise_scale, mask: Tensor | None = None) -> UncertaintyTable:
+def particle_sigma(particles: Tensor, pviews: Tensor, cond: Tensor, infl: Tensor, noise: Tensor, alpha: float,
+                   betas: Tensor, noise_scale, mask: Tensor | None = None,
+                   candidate_major: bool = False) -> UncertaintyTable:
     """The particle σ table from precomputed predictions (the ``T``-step particle loop).
-
-    Works candidate-major (``[..., K, P]``): the two sums over candidates of Eq. 2 and the
-    projection become elementwise across the particles, which vectorise along ``P``.
 
     Args:
         particles: ``[..., R, R, P, K]`` current beliefs (slot 0).
@@ -156,41 +154,47 @@ def particle_sigma(particles: Tensor, pviews: Tensor, cond: Tensor, infl: Tensor
         cond: ``[T, ..., R, R, K]`` conditional utilities of the predictions.
         infl: ``[T, ..., R, R, K]`` influence vectors at steps ``t = 1..T`` (centred or not:
             σ is shift-invariant).
-        noise_kp: standard-normal draws broadcastable to ``[..., R, R, T, K, P]`` (candidate-major:
-            ``noise.transpose(-1, -2)`` of the usual ``[..., R, R, T, P, K]`` draws).
+        noise: standard-normal draws broadcastable to ``[..., R, R, T, P, K]``, or to
+            ``[..., R, R, T, K, P]`` (``noise.transpose(-1, -2)``) when ``candidate_major``.
         alpha: step size; betas: ``[>= T]`` temperatures; noise_scale: ``s >= 0``.
         mask: optional ``bool`` valid-candidate mask broadcastable to ``[..., R, R, K]``.
+        candidate_major: work on ``[..., K, P]`` internally: the sums over candidates of
+            Eq. 2 and the projection become elementwise across particles, which vectorise
+            along ``P`` under ``torch.compile``; in eager mode the default particle-major
+            layout is faster (reductions over the contiguous last dim). Same numbers.
 
     Returns:
         :class:`UncertaintyTable` ``(sigma [..., R, R, T, T+1], advanced [..., R, R, P, K])``;
         the diagonal pairs are *not* zeroed here.
     """
     T = cond.shape[0]
-    m = None if mask is None else mask.unsqueeze(-1)  # [..., K, 1]
-    xp = particles.transpose(-1, -2)  # [..., R, R, K, P]
-    x = xp.unsqueeze(0)  # [slots, ..., R, R, K, P]
+    kd = -2 if candidate_major else -1  # the candidate dim of the working layout
+    m = None if mask is None else mask.unsqueeze(-kd - 3)  # [..., K, 1] or [..., 1, K]
+    xp = particles.transpose(-1, -2) if candidate_major else particles
+    x = xp.unsqueeze(0)  # [slots, ..., R, R, P, K] (or K, P)
     rows = []
     advanced = xp
     for s in range(T):
         if s >= 1:
-            start = pviews[s].unsqueeze(-1).expand(xp.shape).unsqueeze(0)
+            start = pviews[s].unsqueeze(-kd - 3).expand(xp.shape).unsqueeze(0)
             x = torch.cat([x, start], 0)
         k = alpha / betas[s]
-        u = k * cond[s].unsqueeze(-1) + (k * noise_scale) * noise_kp[..., s, :, :] - alpha * torch.log(x.clamp_min(FLOOR))
+        u = k * cond[s].unsqueeze(-kd - 3) + (k * noise_scale) * noise[..., s, :, :] - alpha * torch.log(x.clamp_min(FLOOR))
         if m is not None:
             u = torch.where(m, u, 0.0)
-        n = x * (1.0 + u - (x * u).sum(-2, keepdim=True))
+        n = x * (1.0 + u - (x * u).sum(kd, keepdim=True))
         n = n.clamp_min(FLOOR)
         if m is not None:
             n = torch.where(m, n, 0.0)
-        x = n / n.sum(-2, keepdim=True)
+        x = n / n.sum(kd, keepdim=True)
         if s == 0:
             advanced = x[0]
         # project the differences from particle 0 (identical particles give exactly 0)
-        v = ((x - x[..., :1]) * infl[s].unsqueeze(-1)).sum(-2)  # [s+1, ..., R, R, P]
+        first = x[..., :1] if candidate_major else x[..., :1, :]
+        v = ((x - first) * infl[s].unsqueeze(-kd - 3)).sum(kd)  # [s+1, ..., R, R, P]
         mean = v.mean(-1, keepdim=True)
         rows.append(safe_sqrt(((v - mean) ** 2).mean(-1)))  # population std [s+1, ..., R, R]
-    return UncertaintyTable(_assemble(rows, T), advanced.transpose(-1, -2))
+    return UncertaintyTable(_assemble(rows, T), advanced.transpose(-1, -2) if candidate_major else advanced)
 
 
 def centred_influence(objective, pviews: Tensor, ctx: tuple) -> Tensor:
@@ -233,24 +237,27 @@ def uncertainty_table(views: Tensor, particles: Tensor, objective, ctx: tuple, a
     """
     pred = predict(views, objective, ctx, alpha, betas, T, mask)
     infl = centred_influence(objective, pred.views, ctx)
-    out = particle_sigma(particles, pred.views, pred.cond, infl, noise.transpose(-1, -2), alpha, betas, noise_scale, mask)
+    out = particle_sigma(particles, pred.views, pred.cond, infl, noise, alpha, betas, noise_scale, mask)
     return UncertaintyTable(zero_diagonal(out.sigma), out.advanced)
 
 
 _COMPILED: dict = {}
 
 
-def block_kernel(particles, pviews, cond, infl, noise_kp, betas, alpha: float, noise_scale: float, mask):
+def block_kernel(particles, pviews, cond, infl, noise, betas, alpha: float, noise_scale: float, mask,
+                 candidate_major: bool = False):
     """:func:`particle_sigma` as a plain tuple ``(sigma, advanced)`` (the block kernel)."""
-    out = particle_sigma(particles, pviews, cond, infl, noise_kp, alpha, betas, noise_scale, mask)
+    out = particle_sigma(particles, pviews, cond, infl, noise, alpha, betas, noise_scale, mask, candidate_major)
     return out.sigma, out.advanced
 
 
 def compiled_block_kernel():
-    """:func:`block_kernel` under ``torch.compile(fullgraph=True, dynamic=False)``, built once
-    per process (one specialised graph per block shape, cached by torch)."""
+    """:func:`block_kernel` under ``torch.compile(fullgraph=True)``, built once per process
+    (graphs cached by torch: static for the first shape, then one dynamic-shape graph)."""
     if "core" not in _COMPILED:
-        _COMPILED["core"] = torch.compile(block_kernel, dynamic=False, fullgraph=True)
+        # dynamic=None: the first shape is compiled static, a later shape triggers one
+        # dynamic-shape recompile that serves all further R, P (no recompile limit to hit)
+        _COMPILED["core"] = torch.compile(block_kernel, fullgraph=True)
     return _COMPILED["core"]
 
 
@@ -304,14 +311,15 @@ def uncertainty_table_blocked(views: Tensor, particles: Tensor, objective, ctx: 
     dim_i = particles.dim() - 4  # the observer dim
     noise_i = noise.dim() - 5  # noise [..., R|1, R, T, P, K]
     per_observer_noise = noise.shape[noise_i] != 1
-    noise = noise.transpose(-1, -2).contiguous()  # candidate-major draws, once
+    if compile:  # compiled: candidate-major (vectorises along P); eager: particle-major
+        noise = noise.transpose(-1, -2).contiguous()
     m = None if mask is None else mask
     per_observer_mask = m is not None and m.dim() >= 3 and m.shape[-3] != 1
     for i0 in range(0, R, b):
         nz = noise.narrow(noise_i, i0, b) if per_observer_noise else noise
         mb = m.narrow(m.dim() - 3, i0, b) if per_observer_mask else m
         s_b, a_b = fn(particles.narrow(dim_i, i0, b), pred.views.narrow(dim_i + 1, i0, b), pred.cond.narrow(dim_i + 1, i0, b),
-                      infl.narrow(dim_i + 1, i0, b), nz, betas, alpha, float(noise_scale), mb)
+                      infl.narrow(dim_i + 1, i0, b), nz, betas, alpha, float(noise_scale), mb, compile)
         sigma.narrow(dim_i, i0, b).copy_(s_b)
         advanced.narrow(dim_i, i0, b).copy_(a_b)
     return UncertaintyTable(zero_diagonal(sigma), advanced)
