@@ -399,6 +399,7 @@ def make_world(cfg: WorldConfig, seed: int) -> World:
             raise ValueError(
                 f"min_reachable: found only {len(starts)} of {cfg.num_robots} starts reaching "
                 f"{cfg.min_reachable} vertices within the budget; lower it or raise budget"
+                + (f" (or lower isolation_distance, {cfg.isolation_distance})" if cfg.isolated_robots else "")
             )
 
     return World(
