@@ -79,6 +79,8 @@ class Config:
     prior_walks: int = 64
     scenarios: tuple = SCENARIOS
     dtype: str = "float32"
+    fixed_theta: float = -1.0  # >= 0: use this θ for every planned scenario (no calibration)
+    random_p: float = -1.0  # >= 0: request probability of "random" (default: target_rate)
     protocol: str = "worlds"  # "worlds": world seed + t per trial; "paper": one world (PAPER_WORLD, PAPER_SEED), planner seeds
 
 
@@ -178,7 +180,7 @@ def make_policy(name, cfg: Config, objective, theta, batch: Batch):
     T = 1 if name.endswith("greedy") else cfg.horizon
     common = dict(num_particles=cfg.particles, alpha=cfg.alpha, noise_scale=cfg.noise_scale)
     if name == "random":
-        return RandomRequests(cfg.target_rate)
+        return RandomRequests(cfg.target_rate if cfg.random_p < 0 else cfg.random_p)
     if name.startswith("today"):
         inner = FirstContact(BeliefPlanner(objective, T, theta, **common))
         return MeasuredPolicy(inner, objective, cfg.alpha)
@@ -367,7 +369,9 @@ def main(argv=None):
     for k, name in enumerate(cfg.scenarios):
         ts = time.perf_counter()
         theta, cal = None, None
-        if name != "random":
+        if name != "random" and cfg.fixed_theta >= 0:
+            theta = cfg.fixed_theta
+        elif name != "random":
             cal = calibrate(cfg, name, cworlds, log)
             theta = cal["theta"]
         rew, res, pol = run(cfg, batch, name, theta, cfg.seed + 2 + k)
