@@ -525,7 +525,7 @@ def test_fixed_trip_kernels_equal_the_adaptive_eager_search():
         t = init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=4)
         prep = prepare_graph(g, torch.float64)
         ctx = F.make_context(prep, w, 0.9, S + 1)
-        scratch = F.make_scratch(t, prep, ctx, opts)
+        scratch = F.tree_scratch(t, prep, ctx, opts, 0.9)
         for s in range(S):
             F.simulate(t, ctx, scratch, u[s], opts)
         for name, x, y in zip(a._fields, a, t):
@@ -559,3 +559,22 @@ def test_compiled_search_matches_eager():
     b = search(make(), g, w, 8, uniforms=u, c_p=0.0, compile=True)
     for name, x, y in zip(a._fields, a, b):
         assert torch.equal(x, y), name
+
+
+def test_cached_choices_follow_a_change_of_c_p_between_calls():
+    # the tree caches its D-UCT choices; a call with another c_p / normalisation recomputes them
+    V, A, D, B, S, md = 30, 4, 16, 2, 30, 6
+    g = random_graph(V, A, D, 12)
+    gen = torch.Generator().manual_seed(12)
+    roots = torch.tensor([0, 9])
+    budget = torch.full((B,), 5.0, dtype=torch.float64)
+    tree = init_tree(roots, budget, num_nodes=3 * S + 1, max_depth=md, num_actions=A)
+    rg = RefGraph(g)
+    refs = [RefTree(int(roots[b]), 5.0, num_nodes=3 * S + 1, max_depth=md, num_actions=A) for b in range(B)]
+    for c_p, norm in [(0.05, False), (1.5, False), (0.3, True)]:
+        w = dyadic_weights(B, D, int(c_p * 100))
+        u = torch.rand(S, B, md + 1, generator=gen, dtype=torch.float64)
+        tree = search(tree, g, w, S, uniforms=u, c_p=c_p, normalise_uct=norm)
+        for b, ref in enumerate(refs):
+            ref.search(rg, w[b].tolist(), u[:, b].tolist(), c_p=c_p, normalise=norm)
+        _compare_with_reference(tree, refs)

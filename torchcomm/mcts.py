@@ -135,6 +135,9 @@ def init_tree(root: Tensor, budget: Tensor, *, num_nodes: int, max_depth: int, n
         rollout=rollout,
         num_nodes=torch.ones((B,), **ints),
         budget=budget.clone(),
+        n_untried=torch.full((B, N), F.UNKNOWN, **ints),
+        best=torch.full((B, N), NO_NODE, **ints),
+        cache_key=torch.full((B, 3), -1.0, dtype=torch.float64, device=dev),
     )
 
 
@@ -268,7 +271,7 @@ def search(
     ctx = F.make_context(prep, value_weights.to(dt), gamma, G)
     opts = F.SimOptions(two_cp=2.0 * float(c_p), first=expand == "first", normalise=bool(normalise_uct),
                         policy=policy, reward=reward)
-    scratch = F.make_scratch(t, prep, ctx, opts)
+    scratch = F.tree_scratch(t, prep, ctx, opts, gamma)
     step = _compiled(opts) if compile else F.simulate
     if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see _pick)
         uniforms = uniforms.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)

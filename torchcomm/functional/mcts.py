@@ -28,7 +28,7 @@ from torch import Tensor
 __all__ = [
     "ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED",
     "Graph", "PreparedGraph", "Tree", "SearchContext", "Scratch", "SimOptions",
-    "build_prepared_graph", "make_context", "make_scratch", "select", "expand", "rollout", "backup",
+    "UNKNOWN", "build_prepared_graph", "make_context", "make_scratch", "tree_scratch", "select", "expand", "rollout", "backup",
     "simulate", "best_children", "coverage_reward", "assemble_sequence", "marginal_values",
     "uniform_policy", "softmax_policy", "epsilon_greedy_policy",
 ]
@@ -39,6 +39,7 @@ NO_PARENT = NO_NODE  # parent of the root and of unused nodes
 NO_ACTION = -1  # action_from_parent of the root and of unused nodes; graph.succ: no edge
 NO_VERTEX = -1  # vertex of an unused node; padding of stored sequences and paths
 UNVISITED = 0  # visit count / edge count of a node nobody has passed through yet
+UNKNOWN = -1  # n_untried of a node whose feasible actions were not counted yet (a fresh root)
 
 
 class Graph(NamedTuple):
@@ -76,6 +77,9 @@ class Tree(NamedTuple):
     rollout: Tensor  # [B, N, H] int64 full vertex sequence (root first) made at expansion, NO_VERTEX pad
     num_nodes: Tensor  # [B] int64 nodes in use
     budget: Tensor  # [B] float path-length budget
+    n_untried: Tensor  # [B, N] int64 feasible actions not expanded yet (UNKNOWN for a fresh root)
+    best: Tensor  # [B, N] int64 cached D-UCT choice of each node, NO_NODE if it has no child
+    cache_key: Tensor  # [B, 3] float64 (gamma, 2 c_p, normalise) `best` was computed with; -1 = none
 
 
 class PreparedGraph(NamedTuple):
@@ -221,6 +225,32 @@ def make_scratch(tree: Tree, prep: PreparedGraph, ctx: SearchContext, opts: SimO
     n_untried = (feas & (tree.children == NO_NODE)).sum(-1)
     nodes = (ctx.ar * N)[:, None] + torch.arange(N, device=v.device)[None, :]
     return Scratch(n_untried, best_children(tree, ctx, nodes, opts), tree.depth.max())
+
+
+def tree_scratch(tree: Tree, prep: PreparedGraph, ctx: SearchContext, opts: SimOptions, gamma: float) -> Scratch:
+    """The :class:`Scratch` stored in the tree (its ``n_untried`` and ``best``, updated in place).
+
+    The cached D-UCT choices stay valid between calls (they depend on the tree's statistics
+    only); they are recomputed (``O(B N A)``) when ``gamma``, ``c_p`` or the normalisation
+    differ from the tree's ``cache_key`` (one host comparison). A fresh root's untried count
+    is filled in (``O(B A)``).
+    """
+    key = torch.tensor([float(gamma), float(opts.two_cp), float(opts.normalise)], dtype=torch.float64,
+                       device=tree.cache_key.device).expand_as(tree.cache_key)
+    if not torch.equal(tree.cache_key, key):
+        fresh = make_scratch(tree, prep, ctx, opts)
+        tree.n_untried.copy_(fresh.n_untried)
+        tree.best.copy_(fresh.best)
+        tree.cache_key.copy_(key)
+    else:
+        B, N, A = tree.children.shape
+        md = tree.rollout.shape[-1] - 1
+        root = tree.vertex[:, ROOT_INDEX]
+        feas = (prep.len_nan.index_select(0, root) <= tree.budget[:, None]) & (md > 0)
+        count = (feas & (tree.children[:, ROOT_INDEX] == NO_NODE)).sum(-1)
+        nu = tree.n_untried[:, ROOT_INDEX]
+        tree.n_untried[:, ROOT_INDEX] = torch.where(nu == UNKNOWN, count, nu)
+    return Scratch(tree.n_untried, tree.best, tree.depth.max())
 
 
 def _take(x: Tensor, flat: Tensor) -> Tensor:
