@@ -37,6 +37,19 @@ Choices (DESIGN.md asks to mark them):
   and backed up; nothing is expanded.
 * An action is feasible iff the edge exists, ``cost + edge_len <= budget`` and the
   node's depth is below ``max_depth``.
+
+Structure (issue #8): :func:`search` validates once and loops over the unchecked kernels of
+:mod:`torchcomm.functional.mcts` (``select``, ``expand``, ``rollout``, ``backup``, composed
+by ``simulate``; sentinels ``ROOT_INDEX``, ``NO_NODE``, ``NO_VERTEX``, ...). The kernels have
+no host syncs: fixed-trip loops over depth with masks. Each node caches its D-UCT choice
+(``Tree.best``, valid because a node's scores change only when it is visited), so selection
+is a pointer chase and the backup recomputes the choices of the path's nodes. The eager
+search on CPU sizes the depth loops by the deepest node (one scalar read per simulation,
+same results); ``compile=True`` runs the fixed-trip kernels through ``torch.compile``.
+
+Opt-in search levers (defaults keep the behaviour above): ``rollout="greedy"`` /
+``"softmax"`` (informed rollouts on the marginal uncovered value of each successor),
+``normalise_uct`` (sibling min-max rescaled means), ``reward`` (any path reward).
 """
 
 from __future__ import annotations
