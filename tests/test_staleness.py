@@ -319,3 +319,39 @@ def test_random_walk_cover_matches_walk_loop():
             torch.testing.assert_close(out[e, r], acc / W)
     with pytest.raises(ValueError, match="uniforms"):
         random_walk_cover(succ, length, vc, roots, budget, walks=W, max_depth=H, uniforms=u[:1])
+
+
+def test_calibration_info_script_smoke(tmp_path):
+    """scripts/calibration_info.py end to end at tiny size: results.json, figure, tables."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "calibration_info.py"
+    spec = importlib.util.spec_from_file_location("calibration_info", path)
+    mod = importlib.util.module_from_spec(spec)
+    import sys
+
+    sys.modules["calibration_info"] = mod  # dataclasses look their module up
+    try:
+        spec.loader.exec_module(mod)
+    except BaseException:
+        sys.modules.pop("calibration_info", None)
+        raise
+    out = tmp_path / "ci"
+    world = ["world.num_vertices=120", "world.num_robots=3", "world.num_disks=15", "world.min_reachable=8",
+             "world.budget=25", "world.width=40", "world.height=40", "world.num_obstacles=2"]
+    args = ["--out", str(out), "--trials", "2", "--set", "calibration_trials=1", "--set", "calibration_rounds=1",
+            "--set", "calibration_grid=2", "--set", "robot_iterations=12", "--set", "report_every=6",
+            "--set", "sims_per_iteration=4", "--set", "scenarios=random,today,calibrated"]
+    for w in world:
+        args += ["--set", w]
+    assert mod.main(args) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["complete"] and set(res["scenarios"]) == {"random", "today", "calibrated"}
+    for name in ("today", "calibrated"):
+        sc = res["scenarios"][name]["sigma_calibration"]
+        assert {"z_std", "coverage_1sigma", "n", "by_tau"} <= set(sc)
+    assert len(res["paired_differences"]["calibrated-random"]) == 2
+    assert (out / "calibration.png").is_file()
+    assert "| calibrated |" in mod.markdown(out)
