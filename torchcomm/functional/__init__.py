@@ -56,6 +56,7 @@ from torchcomm.functional.belief import (
     Prediction,
     UncertaintyTable,
     particle_sigma,
+    particle_sigma_nograd,
     predict,
     uncertainty_table,
     uncertainty_table_blocked,
@@ -119,6 +120,7 @@ __all__ = [
     "UncertaintyTable",
     "predict",
     "particle_sigma",
+    "particle_sigma_nograd",
     "uncertainty_table",
     "uncertainty_table_blocked",
     # the Gaussian belief (DESIGN §6, issue #11)

@@ -22,13 +22,14 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchcomm.functional.update import FLOOR, q_update as _q_update
+from torchcomm.functional.update import FLOOR, noisy_q_update_nograd, q_update as _q_update
 
 __all__ = [
     "Prediction",
     "UncertaintyTable",
     "predict",
     "particle_sigma",
+    "particle_sigma_nograd",
     "uncertainty_table",
     "uncertainty_table_blocked",
     "noisy_step",
@@ -197,6 +198,43 @@ def particle_sigma(particles: Tensor, pviews: Tensor, cond: Tensor, infl: Tensor
     return UncertaintyTable(_assemble(rows, T), advanced.transpose(-1, -2) if candidate_major else advanced)
 
 
+def particle_sigma_nograd(particles: Tensor, pviews: Tensor, cond: Tensor, infl: Tensor, noise: Tensor, alpha: float,
+                          betas: Tensor, noise_scale: float, mask: Tensor | None = None) -> UncertaintyTable:
+    """:func:`particle_sigma` for eager no-grad use: slots preallocated, updated in place.
+
+    The same numbers as :func:`particle_sigma` (to rounding) with about half its memory
+    traffic: the update is :func:`~torchcomm.functional.update.noisy_q_update_nograd`, in
+    place on a ``[T, ..., R, R, P, K]`` slot buffer. Not for autograd, ``vmap`` or
+    ``torch.compile`` (in-place writes, ``float(betas[s])``).
+
+    Args: as :func:`particle_sigma` (particle-major ``noise``).
+
+    Returns:
+        :class:`UncertaintyTable`; the diagonal pairs are *not* zeroed here.
+    """
+    T = cond.shape[0]
+    x = particles.new_empty((T, *particles.shape))
+    x[0] = particles
+    sigma = particles.new_zeros((*particles.shape[:-2], T, T + 1))
+    m = None if mask is None else mask.unsqueeze(-2)
+    advanced = particles
+    for s in range(T):
+        if s >= 1:
+            x[s] = pviews[s].unsqueeze(-2)
+        active = x[: s + 1]
+        active.copy_(noisy_q_update_nograd(active, cond[s].unsqueeze(-2), alpha, float(betas[s]), noise_scale,
+                                           noise[..., s, :, :], m))
+        if s == 0:
+            advanced = x[0].clone()
+        v = torch.matmul(active - active[..., :1, :], infl[s].unsqueeze(-1)).squeeze(-1)  # [s+1, ..., R, R, P]
+        std = v.std(-1, correction=0)
+        t = s + 1
+        sigma[..., s, t] = std[0]  # slot 0 -> tau = t
+        if s >= 1:
+            sigma[..., s, 1:t] = std[1:].flip(0).movedim(0, -1)  # slot u -> tau = t - u
+    return UncertaintyTable(sigma, advanced)
+
+
 def centred_influence(objective, pviews: Tensor, ctx: tuple) -> Tensor:
     """Influence vectors of the predicted views at steps ``t = 1..T``, centred per pair.
 
@@ -251,6 +289,11 @@ def block_kernel(particles, pviews, cond, infl, noise, betas, alpha: float, nois
     return out.sigma, out.advanced
 
 
+def _nograd_block(particles, pviews, cond, infl, noise, betas, alpha, noise_scale, mask, candidate_major=False):
+    out = particle_sigma_nograd(particles, pviews, cond, infl, noise, alpha, betas, noise_scale, mask)
+    return out.sigma, out.advanced
+
+
 def compiled_block_kernel():
     """:func:`block_kernel` under ``torch.compile(fullgraph=True)``, built once per process
     (graphs cached by torch: static for the first shape, then one dynamic-shape graph)."""
@@ -281,10 +324,12 @@ def uncertainty_table_blocked(views: Tensor, particles: Tensor, objective, ctx: 
 
     The predictions and influence vectors are computed once for the whole team; the
     ``T``-step particle loop, the projection and the std then run one block of ``b``
-    observers at a time (``[slots, ..., b, R, P, K]``, sized to stay in cache), optionally
-    with the block kernel compiled by ``torch.compile`` (cached per block shape). Same
-    numbers as :func:`uncertainty_table` (to float rounding when compiled). Use it without
-    gradients (the blocks are written into preallocated outputs).
+    observers at a time (``[slots, ..., b, R, P, K]``, sized to stay in cache): in eager mode
+    with the in-place :func:`particle_sigma_nograd`, or with ``compile=True`` through
+    :func:`compiled_block_kernel` (candidate-major, graphs cached by torch). Same numbers as
+    :func:`uncertainty_table` to float rounding. No gradients (in-place writes into
+    preallocated outputs); the checked API switches to :func:`uncertainty_table` when autograd
+    records.
 
     Args:
         as :func:`uncertainty_table`, plus
@@ -305,7 +350,7 @@ def uncertainty_table_blocked(views: Tensor, particles: Tensor, objective, ctx: 
         nb *= n
     b = block or block_size(nb, R, P, K, T, target)
     betas = betas[:T].contiguous()
-    fn = compiled_block_kernel() if compile else block_kernel
+    fn = compiled_block_kernel() if compile else _nograd_block
     sigma = particles.new_empty((*particles.shape[:-2], T, T + 1))
     advanced = torch.empty_like(particles)
     dim_i = particles.dim() - 4  # the observer dim
