@@ -231,4 +231,4 @@ def test_protocol_config_checks():
     assert cfg.protocol == "paper" and cfg.scenarios == ALL_SCENARIOS and cfg.world_seeds() == [cfg.paper_seed]
     w = C.apply_overrides(cfg, ["protocol=worlds", "trials=3"])
     assert w.world_seeds() == [0, 1, 2] and w.scenario.endswith("_worlds")
-    assert cfg.depth == 20 and C.apply_overrides(cfg, ["world.budget=60"]).depth == 10
+    assert C.apply_overrides(cfg, ["world.budget=120"]).depth == 20 and C.apply_overrides(cfg, ["world.budget=60"]).depth == 10

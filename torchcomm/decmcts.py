@@ -159,6 +159,9 @@ def plan_reward(q: Tensor, cover: Tensor, weights: Tensor) -> Tensor:
     return (covered * weights).sum(-1) / weights.sum(-1)
 
 
+_RATIO_POLICIES: dict = {}
+
+
 def ratio_policy(epsilon: float = 0.1):
     """Rollout step of largest uncovered value per unit edge length (a search ``rollout`` callable).
 
@@ -179,6 +182,8 @@ def ratio_policy(epsilon: float = 0.1):
     eps = float(epsilon)
     if not 0.0 <= eps <= 1.0:
         raise ValueError(f"rollout_epsilon: expected a number in [0, 1], got {epsilon!r}")
+    if eps in _RATIO_POLICIES:  # one callable per epsilon: a compiled search step is reused
+        return _RATIO_POLICIES[eps]
 
     def policy(ctx, vertex, cost, n, u, covered):
         mv = marginal_values(ctx, vertex, covered)  # [B, A], the walk's length-sorted order
@@ -192,6 +197,7 @@ def ratio_policy(epsilon: float = 0.1):
         return torch.where(u < eps, uni, best)
 
     policy.uses_cover = True
+    _RATIO_POLICIES[eps] = policy
     return policy
 
 

@@ -221,11 +221,11 @@ class InfoGatheringConfig:
     dtype: str = "float32"
     cache_worlds: bool = True
     belief: str = "particles"
-    reference_beam_width: int = 32
+    reference_beam_width: int = 512
     reference_check: bool = True
-    rollout: str = "uniform"
+    rollout: str = "ratio"
     rollout_temperature: float = 1.0
-    rollout_epsilon: float = 0.1
+    rollout_epsilon: float = 0.0
     normalise_uct: bool = False
     candidates: str = "mean"
 
