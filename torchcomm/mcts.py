@@ -281,6 +281,8 @@ def search(
         prep = F.build_prepared_graph(graph, dt)
     # every n_p - stamp of this call is at most the largest visit count now + S
     G = (int(t.n_visits.max()) if t.n_visits.numel() else 0) + S + 1
+    if compile:  # table length in powers of two: a new length would recompile the step
+        G = max(1024, 1 << (G - 1).bit_length())
     ctx = F.make_context(prep, value_weights.to(dt), gamma, G)
     opts = F.SimOptions(two_cp=2.0 * float(c_p), first=expand == "first", normalise=bool(normalise_uct),
                         policy=policy, reward=reward)
