@@ -47,7 +47,7 @@ from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy, calibration_s
 from torchcomm.team import BetaSchedule, run_team  # noqa: E402
 
 SCENARIOS = ("random", "today", "calibrated", "calibrated_greedy", "today_greedy", "calibrated_no_fit",
-             "calibrated_no_change", "calibrated_no_prior")
+             "calibrated_no_change", "calibrated_no_prior", "calibrated_first_contact")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,10 +186,12 @@ def make_policy(name, cfg: Config, objective, theta, batch: Batch):
         return MeasuredPolicy(inner, objective, cfg.alpha)
     kw = dict(change=name != "calibrated_no_change", fit_noise=name != "calibrated_no_fit",
               prior=name != "calibrated_no_prior")
+    first = name == "calibrated_first_contact"  # ablation: the calibrated belief plus the first-contact rule
     p0 = prior_cover(batch, cfg.prior_walks, cfg.max_depth, cfg.seed + 7)
     K = cfg.num_candidates
     pctx = (p0.unsqueeze(2).expand(*p0.shape[:2], K, p0.shape[-1]).contiguous(),)
-    return CalibratedPlanner(objective, T, theta, prior_ctx=pctx, **common, **kw)
+    pol = CalibratedPlanner(objective, T, theta, prior_ctx=pctx, **common, **kw)
+    return FirstContact(pol) if first else pol
 
 
 def run(cfg: Config, batch: Batch, name: str, theta, policy_seed: int, share: int = 1, search_seed: int | None = None):
@@ -397,9 +399,11 @@ def main(argv=None):
               "requests_second_half": float(req[I // 2:].sum((-1, -2)).mean()),
               "first_action_diff_rate": (pol.diff / pol.pairs) if pol.pairs else None,
               "planner_s": pol.seconds, "run_s": time.perf_counter() - ts}
-        inner = pol.policy
+        inner, st = pol.policy, res.final.comm
+        if isinstance(inner, FirstContact):
+            inner, st = inner.policy, st.inner
         if hasattr(inner, "stats"):
-            sc["sigma_calibration"] = calibration_summary(inner.stats(res.final.comm))
+            sc["sigma_calibration"] = calibration_summary(inner.stats(st))
         out["scenarios"][name] = sc
         c = sc.get("sigma_calibration", {})
         log(f"{name}: θ={theta} rate={sc['comm_rate']:.3f} reward@400={sc['reward_mean'][-1]:.2f} "
@@ -407,7 +411,8 @@ def main(argv=None):
             f"n={c.get('n')} fa_diff={sc['first_action_diff_rate']} ({sc['run_s']:.0f} s)")
         pairs = {}
         for a, b in (("today", "random"), ("calibrated", "random"), ("today", "today_greedy"),
-                     ("calibrated", "calibrated_greedy"), ("calibrated", "today"), ("calibrated_no_fit", "random")):
+                     ("calibrated", "calibrated_greedy"), ("calibrated", "today"), ("calibrated_no_fit", "random"),
+                     ("calibrated_first_contact", "random")):
             if a in rewards and b in rewards:
                 pairs[f"{a}-{b}"] = [paired(rewards[a][i], rewards[b][i]) for i in idx]
         out["paired_differences"] = pairs
