@@ -195,7 +195,7 @@ class InfoGatheringConfig:
     scenarios: tuple[str, ...] = ALL_SCENARIOS
     robot_iterations: int = 400
     report_every: int = 50
-    sims_per_iteration: int = 16
+    sims_per_iteration: int = 32
     num_candidates: int = 10
     reselect_every: int = 1
     reinit: str = "values"
@@ -221,7 +221,7 @@ class InfoGatheringConfig:
     dtype: str = "float32"
     cache_worlds: bool = True
     belief: str = "particles"
-    reference_beam_width: int = 512
+    reference_beam_width: int = 2048
     reference_check: bool = True
     rollout: str = "ratio"
     rollout_temperature: float = 1.0
