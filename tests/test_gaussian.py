@@ -234,3 +234,17 @@ def test_device(device):
     p = make_policy("planned", objective=Chain(4, 4), horizon=2, theta=0.01, belief="gaussian")
     d = p.decide(p.init(views), views, betas=0.3)
     assert d.requests.device.type == device.type
+
+
+def test_covariance_stays_symmetric_over_many_steps():
+    # float32 rounding made J C J^T slightly asymmetric, which the checked API then refused
+    g = torch.Generator().manual_seed(9)
+    obj, ctx, views, R, K = coverage_case(g, torch.float64, (2,), K=6)
+    obj32 = Coverage(obj.weights.float(), normalize=False)
+    v = views.float()
+    p = make_policy("planned", objective=obj32, horizon=2, theta=1e9, alpha=0.5, noise_scale=0.3, belief="gaussian")
+    state = p.init(v)
+    for _ in range(30):
+        d = p.decide(state, v, *ctx, betas=0.05)
+        state = p.observe(state, d, torch.zeros_like(d.requests), v)
+        assert torch.equal(state, state.transpose(-1, -2))

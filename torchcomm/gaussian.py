@@ -85,8 +85,10 @@ def gaussian_table(
         raise ValueError(f"cov: expected shape {(*views.shape, K)} ([..., R, R, K, K] of views), got {tuple(cov.shape)}")
     check_same_device(views=views, cov=cov)
     check_finite("cov", cov)
-    if not torch.allclose(cov, cov.transpose(-1, -2), rtol=1e-4, atol=1e-12):
-        raise ValueError("cov: expected symmetric covariances, got an asymmetric one")
+    asym = float((cov - cov.transpose(-1, -2)).abs().amax()) if cov.numel() else 0.0
+    scale = float(cov.abs().amax()) if cov.numel() else 0.0
+    if asym > 1e-4 * scale + 1e-30:
+        raise ValueError(f"cov: expected symmetric covariances, got max |C - C^T| = {asym:.3g} (max |C| = {scale:.3g})")
     _check_common(alpha, betas, horizon, views)
     check_positive("noise_scale", noise_scale, allow_zero=True)
     if getattr(objective, "stochastic", False):

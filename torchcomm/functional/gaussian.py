@@ -117,7 +117,8 @@ def advance_covariance(cov: Tensor, lin: Linearisation, noise_scale) -> Tensor:
         ``[..., K, K]``.
     """
     J, G = jacobians(lin)
-    return J @ cov @ J.transpose(-1, -2) + (noise_scale ** 2) * (G @ G.transpose(-1, -2))
+    new = J @ cov @ J.transpose(-1, -2) + (noise_scale ** 2) * (G @ G.transpose(-1, -2))
+    return 0.5 * (new + new.transpose(-1, -2))  # symmetric to rounding, exactly symmetric kept
 
 
 def gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_scale) -> Tensor:
