@@ -341,6 +341,10 @@ def _compiled(opts: F.SimOptions):
     return _COMPILED[opts]
 
 
+# old private helpers, now in torchcomm.functional.mcts (aliases kept this session)
+_pick, _take, _put = F._pick, F._take, F._put
+
+
 def _prepare_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:
     """Old private name (kept as an alias this session): :func:`prepare_graph` without checks."""
     return F.build_prepared_graph(graph, dt)
