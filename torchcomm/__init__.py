@@ -9,7 +9,7 @@ communication policies and channels, the lock-step team runner, and batched Dec-
 checked API on top of them.
 """
 
-from torchcomm import dubins, functional, mcts
+from torchcomm import budgeted, centralised, dubins, functional, gaussian, mcts, staleness
 from torchcomm.belief import Prediction, UncertaintyTable, point_belief, predict, uncertainty_table
 from torchcomm.comm import (
     AllToAll,
@@ -29,7 +29,7 @@ from torchcomm.comm import (
 )
 from torchcomm.decmcts import DecMCTS, FirstContact, TrialCoverage, plan_reward, stack_graphs
 from torchcomm.objectives import Chain, Coverage, Objective, Sampled, exclusive_prod
-from torchcomm.schedule import evaluate, plan
+from torchcomm.schedule import evaluate, plan, plan_budget
 from torchcomm.team import BetaSchedule, TeamResult, TeamState, apply_delivery, gradient_step, init_team, run_team
 from torchcomm.update import FLOOR, entropy, noisy_q_update, q_update, uniform
 
@@ -61,8 +61,13 @@ __all__ = [
     "TeamState",
     "UncertaintyTable",
     "apply_delivery",
+    "budgeted",
+    "centralised",
     "dubins",
     "functional",
+    "gaussian",
+    "staleness",
+    "plan_budget",
     "mcts",
     "plan_reward",
     "stack_graphs",
