@@ -248,3 +248,21 @@ def test_covariance_stays_symmetric_over_many_steps():
         d = p.decide(state, v, *ctx, betas=0.05)
         state = p.observe(state, d, torch.zeros_like(d.requests), v)
         assert torch.equal(state, state.transpose(-1, -2))
+
+
+def test_covariance_bounded_without_replies():
+    # A copy with an entry at the floor: the entropy term's -alpha ln q = 13.8 alpha makes that
+    # entry's rate ~14 per step, so at the fixed copy (copies do not move between replies) the
+    # unclipped J C J^T grows geometrically (inf in an information-gathering run); the advance
+    # keeps trace(C) <= 1 - |q|^2, finite.
+    q = torch.tensor([[0.5, 0.5 - 1e-12, 1e-12]], dtype=torch.float64)
+    c = torch.tensor([[0.1, 0.0, 0.0]], dtype=torch.float64)
+    lin = F.linearise(q, c, 0.5, 0.2)
+    J, _ = F.jacobians(lin)
+    assert float(torch.linalg.eigvals(J).abs().max()) > 1.5  # unstable at q
+    C = torch.zeros(1, 3, 3, dtype=torch.float64)
+    for _ in range(300):
+        C = F.advance_covariance(C, lin, 0.1)
+    tr = C.diagonal(dim1=-2, dim2=-1).sum(-1)
+    assert torch.isfinite(C).all() and float(tr) <= float(1 - (q * q).sum()) + 1e-12
+    assert float(tr) > 0.25  # it did grow to the bound (0.5 here)

@@ -106,7 +106,10 @@ def jacobians(lin: Linearisation) -> tuple[Tensor, Tensor]:
 
 
 def advance_covariance(cov: Tensor, lin: Linearisation, noise_scale) -> Tensor:
-    """One step of the covariance: ``C' = J C J^T + s^2 G G^T``.
+    """One step of the covariance: ``C' = J C J^T + s^2 G G^T``, kept within the simplex's bound.
+
+    ``C'`` is scaled down where its trace exceeds ``1 - |q|^2`` (the largest covariance trace of
+    a distribution on the simplex with mean ``q``); inactive for small noise.
 
     Args:
         cov: ``[..., K, K]`` covariance of ``q`` about the linearisation point.
@@ -118,7 +121,15 @@ def advance_covariance(cov: Tensor, lin: Linearisation, noise_scale) -> Tensor:
     """
     J, G = jacobians(lin)
     new = J @ cov @ J.transpose(-1, -2) + (noise_scale ** 2) * (G @ G.transpose(-1, -2))
-    return 0.5 * (new + new.transpose(-1, -2))  # symmetric to rounding, exactly symmetric kept
+    new = 0.5 * (new + new.transpose(-1, -2))  # exactly symmetric (float32 rounding is not)
+    # A distribution on the simplex with mean q has covariance trace <= 1 - |q|^2. The linear
+    # model does not know the simplex: where Eq. 2 is unstable at q (|eig J| > 1) and no reply
+    # comes, J C J^T grows geometrically (to inf in the information-gathering run). Scale the
+    # covariance back onto that bound (inactive for small noise).
+    tr = new.diagonal(dim1=-2, dim2=-1).sum(-1)
+    bound = (1.0 - (lin.q * lin.q).sum(-1)).clamp_min(0.0)
+    scale = torch.where(tr > bound, bound / torch.where(tr > bound, tr, 1.0), 1.0)
+    return new * scale[..., None, None]
 
 
 def gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_scale) -> Tensor:
