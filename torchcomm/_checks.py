@@ -119,9 +119,12 @@ def check_int(name: str, value, *, minimum: int = 1) -> int:
 def broadcast_shapes(*shapes) -> torch.Size:
     """``torch.broadcast_shapes`` without its first-call import of sympy (~1 s per process).
 
-    Raises ``RuntimeError`` like torch when the shapes do not broadcast.
+    Raises ``RuntimeError`` like torch when the shapes do not broadcast. Plain Python that
+    ``torch.compile`` traces (no ``max(..., default=)``), so the functional kernels use it too.
     """
-    n = max((len(s) for s in shapes), default=0)
+    n = 0
+    for s in shapes:
+        n = n if n >= len(s) else len(s)
     out = [1] * n
     for s in shapes:
         for k, d in enumerate(tuple(s)):

@@ -19,24 +19,12 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchcomm._checks import broadcast_shapes
 
 __all__ = ["lexmin", "plan", "evaluate"]
 
 
-def _broadcast(*shapes) -> torch.Size:
-    """``torch.broadcast_shapes`` in plain Python (no sympy import; dynamo traces it)."""
-    n = 0
-    for s in shapes:
-        n = n if n >= len(s) else len(s)
-    out = [1] * n
-    for s in shapes:
-        for k, d in enumerate(tuple(s)):
-            i = n - len(s) + k
-            if d != 1:
-                if out[i] != 1 and out[i] != d:
-                    raise RuntimeError(f"shapes {[tuple(x) for x in shapes]} are not broadcastable")
-                out[i] = d
-    return torch.Size(out)
+_broadcast = broadcast_shapes  # plain Python, traced by torch.compile
 
 
 def lexmin(cost: Tensor, acc: Tensor, usable: Tensor) -> tuple[Tensor, Tensor, Tensor]:
