@@ -240,3 +240,12 @@ def test_search_options_pass_through_and_defaults_unchanged(worlds):
     c, rc, _, _ = _run_planner(worlds[:2])
     d, rd, _, _ = _run_planner(worlds[:2], rollout="uniform", normalise_uct=False, candidates="mean")
     assert torch.equal(c.paths, d.paths) and c.search_options == {}
+
+
+def test_first_contact_forwards_the_wrapped_horizon():
+    from torchcomm.comm import make_policy
+    from torchcomm.objectives import Chain
+
+    planned = make_policy("planned", objective=Chain(3, 3), horizon=4, theta=1e-3)
+    assert FirstContact(planned).horizon == 4
+    assert FirstContact(make_policy("all-to-all")).horizon is None

@@ -478,6 +478,12 @@ class FirstContact(CommPolicy):
     def __repr__(self) -> str:
         return f"FirstContact({self.policy!r})"
 
+    @property
+    def horizon(self):
+        """The wrapped policy's horizon ``T`` (``None`` if it has none), so that
+        :func:`~torchcomm.team.run_team` gives the wrapper as many temperatures as the policy."""
+        return getattr(self.policy, "horizon", None)
+
     def init(self, views):
         R = views.shape[-2]
         heard = torch.eye(R, dtype=torch.bool, device=views.device).expand(views.shape[:-1]).clone()
