@@ -232,3 +232,34 @@ def test_protocol_config_checks():
     w = C.apply_overrides(cfg, ["protocol=worlds", "trials=3"])
     assert w.world_seeds() == [0, 1, 2] and w.scenario.endswith("_worlds")
     assert C.apply_overrides(cfg, ["world.budget=120"]).depth == 20 and C.apply_overrides(cfg, ["world.budget=60"]).depth == 10
+
+
+def test_run_folder_refuses_edited_records_other_configs_and_damaged_worlds(tiny_run, tmp_path):
+    """The shared runtime guards the run folder: nothing edited, foreign or truncated is merged."""
+    import shutil
+
+    from torchcomm.experiment.errors import RecordError, RunFolderError
+
+    cfg, res, out = tiny_run
+    run = tmp_path / "copy"
+    shutil.copytree(out, run)
+    # an edited checkpoint (a planned reward "improved" by hand) is an error naming the file
+    rec = run / "partial" / "scenario_none.json"
+    d = json.loads(rec.read_text())
+    d["payload"]["reward_percent_mean"] = [99.0] * len(d["payload"]["reward_percent_mean"])
+    rec.write_text(json.dumps(d))
+    with pytest.raises(RecordError, match="scenario_none.json"):
+        run_info_gathering(cfg, out=run, progress=False)
+    assert not (run / "results.json").exists()  # a failed resume never looks finished
+    # another config is refused before anything is written
+    before = sorted(p.name for p in run.rglob("*"))
+    with pytest.raises(RunFolderError, match="another config"):
+        run_info_gathering(InfoGatheringConfig(**{**TINY, "trials": 3}), out=run, progress=False)
+    assert sorted(p.name for p in run.rglob("*")) == before
+    # a truncated cached world names its file
+    run2 = tmp_path / "copy2"
+    shutil.copytree(out, run2)
+    world = next((run2 / "worlds").glob("world_*.pt"))
+    world.write_bytes(world.read_bytes()[:100])
+    with pytest.raises(RecordError, match=world.name):
+        run_info_gathering(cfg, out=run2, progress=False)

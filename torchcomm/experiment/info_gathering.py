@@ -62,7 +62,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import platform
@@ -78,6 +77,8 @@ from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.config import require as _require
+from torchcomm.experiment.records import read_file
+from torchcomm.experiment.runtime import open_run
 from torchcomm.team import BetaSchedule, run_team
 from sims.info_world import WorldConfig
 
@@ -408,7 +409,7 @@ def _worlds(cfg: InfoGatheringConfig, seeds, cache: Path | None):
     for s in seeds:
         path = None if cache is None else cache / f"world_{s}_{_config.config_hash(cfg.world)}.pt"
         if path is not None and path.exists():
-            w = load_world(path)
+            w = read_file(path, load_world, what="world file")
             if w.config == cfg.world:
                 out.append(w)
                 continue
@@ -860,8 +861,11 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
                        run_name: str | None = None, log=None) -> InfoGatheringResults:
     """Run the information-gathering experiment; write the run folder if ``out`` is given.
 
-    A killed run resumes: finished calibrations and scenarios are kept in ``out/partial``
-    (keyed by the config hash) and are not redone.
+    A killed run resumes: finished calibrations, references and scenarios are kept in
+    ``out/partial`` as checksummed records (:mod:`torchcomm.experiment.runtime`) and are not
+    redone. The folder is locked while the run holds it; a folder of another experiment or
+    config is refused before anything is written; an edited, truncated or foreign record, or
+    a damaged cached world, raises an error naming the file; ``results.json`` is written last.
 
     Args:
         cfg: the config (default: the full experiment).
@@ -878,28 +882,23 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
         raise ConfigError(f"cfg: expected an InfoGatheringConfig, got {type(cfg).__name__}")
     name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
     out = None if out is None else Path(out)
-    h = _config.config_hash(cfg)
-    partial = None if out is None else out / "partial"
-    if out is not None:
-        _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=name)
+    # The shared run-folder runtime: a lock; a folder of another experiment or config refused
+    # before anything is written; config.json first, results.json last; checksummed
+    # checkpoint records (an edited, truncated or foreign one is an error naming the file).
+    with open_run(out, EXPERIMENT, cfg, run_name=name) as run:
+        results, worlds = _run_all(cfg, name, out, run, progress, log)
+        if out is not None:
+            write_outputs(results, out, worlds=worlds)
+    return results
+
+
+def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
+    """The body of :func:`run_info_gathering` inside its open run folder ``run``."""
     cache = (out / "worlds") if (out is not None and cfg.cache_worlds) else None
     t_start = time.perf_counter()
     timing = {"worlds_s": 0.0, "calibration_s": {}, "scenarios_s": {}}
     dtype, dev = getattr(torch, cfg.dtype), torch.device(cfg.device)
-
-    def load_partial(key):
-        if partial is None:
-            return None
-        p = partial / f"{key}.json"
-        if p.exists():
-            d = json.loads(p.read_text())
-            if d.get("config_hash") == h:
-                return d["data"]
-        return None
-
-    def save_partial(key, data):
-        if partial is not None:
-            _log.write_json(partial / f"{key}.json", {"config_hash": h, "data": data})
+    load_partial, save_partial = run.read_record, run.write_record
 
     t = time.perf_counter()
     eval_seeds = cfg.world_seeds()
@@ -995,9 +994,7 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
     timing["total_s"] = time.perf_counter() - t_start
     results = InfoGatheringResults(name, cfg, cfg.counts, cfg.count_iterations, scen, calibration,
                                    overlap.tolist(), claims, timing, _environment(cfg))
-    if out is not None:
-        write_outputs(results, out, worlds=worlds)
-    return results
+    return results, worlds
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -1054,8 +1051,9 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = results.config
-    _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=results.run_name)
-    _log.write_json(out / "results.json", results.to_dict())
+    if not (out / "config.json").exists():  # a run folder has it from the start
+        _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=results.run_name)
+    (out / "results.json").unlink(missing_ok=True)  # written last: a folder without it is unfinished
     md = [f"# {results.run_name}", "", "Reward collected (% of total, mean ± std over "
           f"{cfg.trials} trials) after each count of robot-iterations.", "", results.table(), ""]
     _log.write_text(out / "results.md", "\n".join(md))
@@ -1075,6 +1073,7 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
         _log.write_figures(out, figs)
     if tensorboard:
         _write_tensorboard(results, out / "tb", figs)
+    _log.write_json(out / "results.json", results.to_dict())
     return out
 
 
