@@ -74,7 +74,10 @@ def main(argv=None) -> int:
         torch.set_num_threads(args.threads)
     name = C.run_name("chain_game", cfg.scenario, cfg)
     out = args.out or Path("runs") / name
-    results = run_chain_game(cfg, out=out, progress=False if args.no_progress else None, run_name=name)
+    from torchcomm.experiment.cli import exit_on_error
+
+    with exit_on_error('chain_game.py'):  # a refused run folder, a damaged record: one line, exit 2
+        results = run_chain_game(cfg, out=out, progress=False if args.no_progress else None, run_name=name)
     t = results.timing
     print(results.table())
     print(f"\nrun {results.run_name}: sweep {t['sweep_s'] or 0:.1f} s, total {t['total_s']:.1f} s "

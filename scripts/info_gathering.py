@@ -82,7 +82,10 @@ def main(argv=None) -> int:
     name = C.run_name("info_gathering", cfg.scenario, cfg)
     out = args.out or Path("runs") / name
     log = None if args.quiet else (lambda s: print(s, flush=True))
-    results = run_info_gathering(cfg, out=out, progress=False if args.no_progress else None, run_name=name, log=log)
+    from torchcomm.experiment.cli import exit_on_error
+
+    with exit_on_error('info_gathering.py'):  # a refused run folder, a damaged record: one line, exit 2
+        results = run_info_gathering(cfg, out=out, progress=False if args.no_progress else None, run_name=name, log=log)
     t = results.timing
     print(results.table())
     b = t["breakdown_s"]

@@ -238,3 +238,21 @@ def test_calibrated_planner_runs_and_keeps_non_neighbours_silent(tmp_path):
         assert all(r.requests[i][j] == 0.0 for i in range(R) for j in range(R) if abs(i - j) > 1), r.name
     with pytest.raises(ValueError, match="belief"):
         ChainGameConfig(calibrated=True, belief="gaussian")
+
+
+def test_run_folder_refuses_another_config_and_foreign_folders(run, tmp_path):
+    """The shared runtime: another config or a non-empty foreign folder is refused before
+    anything is written (the README's two API examples used to overwrite each other)."""
+    from torchcomm.experiment.errors import RunFolderError
+
+    out, _ = run
+    before = sorted(p.name for p in out.rglob("*"))
+    with pytest.raises(RunFolderError, match="another config"):
+        run_chain_game(ChainGameConfig(**{**TINY, "trials": TINY["trials"] + 1}), out=out, progress=False)
+    assert sorted(p.name for p in out.rglob("*")) == before
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(RunFolderError, match="not empty"):
+        run_chain_game(ChainGameConfig(**TINY), out=other, progress=False)
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]

@@ -63,6 +63,7 @@ from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.config import require as _require
+from torchcomm.experiment.runtime import open_run
 from torchcomm.team import BetaSchedule, gradient_step, run_team
 
 __all__ = [
@@ -439,12 +440,22 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
     cfg = cfg or ChainGameConfig()
     if not isinstance(cfg, ChainGameConfig):
         raise ConfigError(f"cfg: expected a ChainGameConfig, got {type(cfg).__name__}")
-    from sims.chain import initial_distributions, make_chain
 
     device = check_device(cfg)
     name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
-    if out is not None:
-        _config.save_config(cfg, Path(out) / "config.json", experiment=EXPERIMENT, run_name=name)
+    # The shared run-folder runtime: a lock; a folder of another experiment or config refused
+    # before anything is written; config.json first, results.json last.
+    with open_run(None if out is None else Path(out), EXPERIMENT, cfg, run_name=name):
+        results = _run(cfg, name, device, progress)
+        if out is not None:
+            write_outputs(results, out)
+    return results
+
+
+def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
+    """The body of :func:`run_chain_game` (inside its open run folder)."""
+    from sims.chain import initial_distributions, make_chain
+
     t_start = time.perf_counter()
     dtype = DTYPES[cfg.dtype]
     R, A, I, n = cfg.robots, cfg.actions, cfg.iterations, cfg.trials
@@ -506,10 +517,7 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
     for r in rows:
         if base is not None and base.comm_rate > 0:
             r.comm_rate_rel_theta0 = r.comm_rate / base.comm_rate
-    results = ChainGameResults(name, cfg, rows, timing, _environment(cfg), sigma_calibration=calib)
-    if out is not None:
-        write_outputs(results, out)
-    return results
+    return ChainGameResults(name, cfg, rows, timing, _environment(cfg), sigma_calibration=calib)
 
 
 # ----------------------------------------------------------------------------- claims
@@ -740,8 +748,9 @@ def write_outputs(results: ChainGameResults, out, *, tensorboard: bool = True, f
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = results.config
-    _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=results.run_name)
-    _log.write_json(out / "results.json", results.to_dict())
+    if not (out / "config.json").exists():  # a run folder has it from the start
+        _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=results.run_name)
+    (out / "results.json").unlink(missing_ok=True)  # written last: a folder without it is unfinished
     _log.write_csv(out / "results.csv", results.summary_rows())
     _log.write_text(out / "requests.md", requests_markdown(results))
     figs = {}
@@ -757,6 +766,7 @@ def write_outputs(results: ChainGameResults, out, *, tensorboard: bool = True, f
         _log.write_figures(out, figs)
     if tensorboard:
         _write_tensorboard(results, out / "tb", figs)
+    _log.write_json(out / "results.json", results.to_dict())
     return out
 
 
