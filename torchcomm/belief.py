@@ -61,7 +61,8 @@ def point_belief(views: Tensor, num_particles: int) -> Tensor:
     return views.unsqueeze(-2).expand(*views.shape[:-1], num_particles, views.shape[-1]).clone()
 
 
-def _betas(betas, T: int, like: Tensor) -> Tensor:
+def as_betas(betas, T: int, like: Tensor) -> Tensor:
+    """The per-step temperatures ``[T]`` (a number is repeated) in ``like``'s dtype and device."""
     b = torch.as_tensor(betas, dtype=like.dtype, device=like.device)
     if b.dim() == 0:
         b = b.expand(T)
@@ -73,7 +74,8 @@ def _predict(views, objective, ctx, alpha, betas, T, mask):
     return _fb.predict(views, objective, ctx, alpha, betas, T, mask)
 
 
-def _check_views(views, objective, ctx, mask):
+def check_views(views, objective, ctx, mask) -> None:
+    """Boundary check of team views ``[..., R, R, K]`` against the objective and its context."""
     check_tensor("views", views, min_dim=3, floating=True)
     R = views.shape[-2]
     if views.shape[-3] != R:
@@ -97,7 +99,8 @@ def _check_views(views, objective, ctx, mask):
             raise ValueError(f"{msg} (checked by the objective {objective!r})") from None
 
 
-def _check_common(alpha, betas, horizon, like):
+def check_common(alpha, betas, horizon, like) -> None:
+    """Boundary check of ``alpha``, the per-step ``betas`` and ``horizon``."""
     check_int("horizon", horizon, minimum=1)
     check_positive("alpha", alpha)
     b = torch.as_tensor(betas) if not isinstance(betas, Tensor) else betas
@@ -132,9 +135,9 @@ def predict(
     Returns:
         :class:`Prediction` with ``views: [T+1, ..., R, R, K]`` and ``cond: [T, ..., R, R, K]``.
     """
-    _check_views(views, objective, ctx, mask)
-    _check_common(alpha, betas, horizon, views)
-    return _predict(views, objective, ctx, alpha, _betas(betas, horizon, views), horizon, mask)
+    check_views(views, objective, ctx, mask)
+    check_common(alpha, betas, horizon, views)
+    return _predict(views, objective, ctx, alpha, as_betas(betas, horizon, views), horizon, mask)
 
 
 def _needs_grad(*xs) -> bool:
@@ -212,7 +215,7 @@ def uncertainty_table(
         >>> bool((table.sigma[0, 2:] == 0).all())  # robot 0 does not depend on robots 2, 3
         True
     """
-    _check_views(views, objective, ctx, mask)
+    check_views(views, objective, ctx, mask)
     check_tensor("particles", particles, min_dim=4, floating=True)
     if particles.shape[:-2] != views.shape[:-1] or particles.shape[-1] != views.shape[-1]:
         raise ValueError(
@@ -221,7 +224,7 @@ def uncertainty_table(
         )
     check_same_device(views=views, particles=particles)
     check_distribution("particles", particles, mask=None if mask is None else mask.unsqueeze(-2))
-    _check_common(alpha, betas, horizon, views)
+    check_common(alpha, betas, horizon, views)
     check_positive("noise_scale", noise_scale, allow_zero=True)
     if getattr(objective, "stochastic", False):
         raise ValueError("objective: expected a deterministic objective (closed-form expectations), got a sampled one")
@@ -240,5 +243,9 @@ def uncertainty_table(
         if not ok:
             raise ValueError(f"noise: expected a shape broadcastable to {full}, got {tuple(noise.shape)}")
         check_finite("noise", noise)
-    return _uncertainty_table(views, particles, objective, ctx, alpha, _betas(betas, T, views), noise_scale, T, mask, noise,
+    return _uncertainty_table(views, particles, objective, ctx, alpha, as_betas(betas, T, views), noise_scale, T, mask, noise,
                               compile=compile)
+
+
+# Old private names (this session's aliases; the checks are public above).
+_betas, _check_views, _check_common = as_betas, check_views, check_common

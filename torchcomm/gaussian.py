@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_finite, check_positive, check_same_device, check_tensor
-from torchcomm.belief import _betas, _check_common, _check_views
+from torchcomm.belief import as_betas, check_common, check_views
 from torchcomm.functional import gaussian as _fg
 from torchcomm.functional.belief import UncertaintyTable
 
@@ -78,7 +78,7 @@ def gaussian_table(
         >>> bool((table.sigma[0, 2:] == 0).all())  # robot 0 does not depend on robots 2, 3
         True
     """
-    _check_views(views, objective, ctx, mask)
+    check_views(views, objective, ctx, mask)
     check_tensor("cov", cov, min_dim=4, floating=True)
     K = views.shape[-1]
     if cov.shape != (*views.shape, K):
@@ -89,9 +89,9 @@ def gaussian_table(
     scale = float(cov.abs().amax()) if cov.numel() else 0.0
     if asym > 1e-4 * scale + 1e-30:
         raise ValueError(f"cov: expected symmetric covariances, got max |C - C^T| = {asym:.3g} (max |C| = {scale:.3g})")
-    _check_common(alpha, betas, horizon, views)
+    check_common(alpha, betas, horizon, views)
     check_positive("noise_scale", noise_scale, allow_zero=True)
     if getattr(objective, "stochastic", False):
         raise ValueError("objective: expected a deterministic objective (closed-form expectations), got a sampled one")
     ctx = objective.prepare(*ctx, dtype=views.dtype) if hasattr(objective, "prepare") else ctx
-    return _fg.gaussian_table(views, cov, objective, ctx, alpha, _betas(betas, horizon, views), noise_scale, horizon, mask)
+    return _fg.gaussian_table(views, cov, objective, ctx, alpha, as_betas(betas, horizon, views), noise_scale, horizon, mask)
