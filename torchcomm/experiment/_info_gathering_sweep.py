@@ -82,7 +82,7 @@ def merge_info_gathering(results: list, trials: list, cfg) -> dict:
     overlap = [x for r in results for x in r["overlap"]]
     try:
         objs = {k: ig.ScenarioResult.from_dict(v) for k, v in scen.items()}
-        claims = _log.to_jsonable(ig._claims(cfg, objs, torch.tensor(overlap, dtype=torch.float64)))
+        claims = _log.to_jsonable(ig.compute_claims(cfg, objs, torch.tensor(overlap, dtype=torch.float64)))
         claims = json.loads(json.dumps(claims, allow_nan=False))
     except (AttributeError, TypeError, KeyError, ValueError):  # the claims helper changed: keep the chunks'
         claims = {"chunks": [r["claims"] for r in results]}

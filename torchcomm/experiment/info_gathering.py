@@ -100,6 +100,7 @@ __all__ = [
     "InfoGatheringResults",
     "run_info_gathering",
     "calibrate",
+    "compute_claims",
     "write_outputs",
     "reachable_overlap",
 ]
@@ -796,7 +797,7 @@ def _strength(cfg, scen: dict, solo=None, reference_solo=None) -> dict:
     return out
 
 
-def _claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, reference_solo=None) -> dict:
+def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, reference_solo=None) -> dict:
     """The DESIGN §3 B claims, each with its numbers and a true/false verdict.
 
     The comparisons among policies use the five communication scenarios only; the references
@@ -978,7 +979,7 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
         overlap = overlap.expand(cfg.trials, -1, -1)
     timing["overlap_s"] = time.perf_counter() - t
     ref_solo = references.get("solo_fraction") if references else None
-    claims = _claims(cfg, scen, overlap, solo=solo, reference_solo=ref_solo)
+    claims = compute_claims(cfg, scen, overlap, solo=solo, reference_solo=ref_solo)
     if references:
         claims["references"] = {k: v for k, v in references.items() if k != "scenarios"}
     sc = timing["scenarios_s"].values()
