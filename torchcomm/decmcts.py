@@ -341,7 +341,7 @@ class DecMCTS:
 
     def own_value_weights(self, views: Tensor, copies: Tensor) -> Tensor:
         """``[E, R, D]``: row ``i`` of view ``i``'s value weights (the rollout rewards of robot ``i``)."""
-        vw = self.objective._value_weights(views, copies)  # [E, R(view), R, D]
+        vw = self.objective.kernel_value_weights(views, copies)  # [E, R(view), R, D]
         idx = torch.arange(self.R)
         return vw[:, idx, idx, :]
 

@@ -205,7 +205,7 @@ def substituted_local(objective, views: Tensor, ctx: Sequence[Tensor], fresh_q: 
             c = c.to(f.dtype)
         fctx.append(sub(c.expand(E, R, R, *c.shape[3:]), f))
     vs = sub(views, fresh_q)  # [E, R(i), R(j), R(l), K]
-    loc = objective._expected_local(vs, *fctx)  # [E, R(i), R(j), R(l)]
+    loc = objective.kernel_expected_local(vs, *fctx)  # [E, R(i), R(j), R(l)]
     idx = torch.arange(R, device=views.device)
     return loc[:, idx, :, idx].movedim(0, 1)  # l = i
 
@@ -393,7 +393,7 @@ def _measure(objective, pending: _Pending, views: Tensor, ctx: tuple) -> Measure
         cn = c_new.expand(E, R, R, *c_new.shape[3:])
         m = eye.view(1, 1, R, R, *([1] * (co.dim() - 3)))
         cs.append(torch.where(m, cn.unsqueeze(2), co.unsqueeze(2)))
-    loc = objective._expected_local(vs, *cs)  # [E, i, j, l]
+    loc = objective.kernel_expected_local(vs, *cs)  # [E, i, j, l]
     idx = torch.arange(R, device=views.device)
     fresh = loc[:, idx, :, idx].movedim(0, 1)  # [E, i, j]
     pred = pending.pred_local.unsqueeze(-1).expand_as(fresh)
@@ -413,7 +413,7 @@ def _prediction(objective, views, ctx, alpha, betas, mask):
     pred = predict(views, objective, *ctx, alpha=alpha, betas=b, horizon=1, mask=mask)
     pv = pred.views[1]
     pc = objective.prepare(*ctx, dtype=views.dtype) if hasattr(objective, "prepare") else tuple(ctx)
-    loc = objective._expected_local(pv, *pc)  # [E, R(view), R]
+    loc = objective.kernel_expected_local(pv, *pc)  # [E, R(view), R]
     return pv, loc.diagonal(dim1=-2, dim2=-1)
 
 
@@ -625,7 +625,7 @@ class CalibratedPlanner(CommPolicy):
         q = torch.full((E, R, K), 1.0 / K, dtype=views.dtype, device=views.device)
         pc = tuple(p.to(views.dtype) if p.dtype == torch.bool else p for p in self.prior_ctx)
         sub = substituted_local(self.objective, views, ctx, q, pc)
-        loc = self.objective._expected_local(views, *ctx).diagonal(dim1=-2, dim2=-1)  # [E, R]: j at i's copy
+        loc = self.objective.kernel_expected_local(views, *ctx).diagonal(dim1=-2, dim2=-1)  # [E, R]: j at i's copy
         d = (sub - loc.unsqueeze(-1)).double()
         m2 = d * d
         m2 = m2 * (~torch.eye(R, dtype=torch.bool, device=views.device))
