@@ -13,7 +13,7 @@ independent (references with full knowledge / no coordination, beyond the paper)
 Protocols: ``paper`` (default; one fixed environment, ``world`` with ``paper_seed``; trials differ
 by their planner seeds) or ``worlds`` (one generated world per trial, seeds ``seed + t``).
 
-Precedence: defaults < --config FILE.json < --trials/--scenarios/--seed/--device/--protocol < --set key=value.
+Precedence: defaults < --config FILE.json < a flag per config key (--trials, --scenarios, --protocol, ...) < --set key=value.
 Writes config.json, results.json, results.md, reward.png, paths.png, requests_<scenario>.png and
 TensorBoard runs (``tensorboard --logdir DIR/tb``) into --out (default runs/<run name>). A killed
 run resumes from DIR/partial when started again with the same config and --out.
@@ -21,71 +21,46 @@ run resumes from DIR/partial when started again with the same config and --out.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 
 if __package__ in (None, ""):  # run as a file: make the repository importable without install
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from torchcomm.experiment import cli  # noqa: E402
 from torchcomm.experiment import config as C  # noqa: E402
+from torchcomm.experiment.devices import check_device  # noqa: E402
 from torchcomm.experiment.info_gathering import InfoGatheringConfig, run_info_gathering  # noqa: E402
 
+#: The command line, generated from the config dataclass (a flag per config key, ``--set``,
+#: ``--config``, ``--print-config``, ``--out``, ``--threads``; one-line errors, exit status 2).
+CLI = cli.ConfigCli(InfoGatheringConfig, prog="info_gathering.py", description=__doc__, experiment="info_gathering")
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="info_gathering.py", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="config keys: " + ", ".join(C.flat_keys(InfoGatheringConfig)))
-    p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<run name>)")
-    p.add_argument("--config", type=Path, default=None, help="JSON config (a config.json of an earlier run works)")
-    p.add_argument("--trials", help="evaluation trials (worlds)")
-    p.add_argument("--scenarios", help="comma-separated subset of all-to-all,random,planned,greedy,none,"
-                                       "centralised,independent")
-    p.add_argument("--protocol", help="paper (one environment, trials = planner seeds; default) or worlds")
-    p.add_argument("--seed", help="base seed")
-    p.add_argument("--device", help="torch device (cpu, cuda)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override any config key (dotted for nested: world.num_vertices=500); repeatable")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (default 1: fastest for these tensors on a busy 2-core machine)")
+
+def build_parser():
+    p = CLI.build_parser()
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a TTY")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument("--print-config", action="store_true", help="print the resolved config as JSON and exit")
     return p
 
 
 def resolve_config(args) -> InfoGatheringConfig:
-    """Defaults < --config < shortcut flags < --set; raises ConfigError."""
-    cfg = InfoGatheringConfig()
-    if args.config is not None:
-        cfg = C.load_config(InfoGatheringConfig, args.config)
-    shortcuts = [f"{k}={getattr(args, k)}" for k in ("trials", "scenarios", "seed", "device", "protocol")
-                 if getattr(args, k) is not None]
-    return C.apply_overrides(cfg, shortcuts + list(args.overrides))
+    """Defaults < --config < flags < --set; raises ConfigError."""
+    return CLI.resolve(args)
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        cfg = resolve_config(args)
-    except (C.ConfigError, OSError, json.JSONDecodeError) as e:
-        parser.error(str(e))  # exits with status 2
+    args, cfg = CLI.parse(argv, build_parser())
     if args.print_config:
-        print(json.dumps(C.to_dict(cfg), indent=2))
         return 0
-    import torch
-
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    name = C.run_name("info_gathering", cfg.scenario, cfg)
-    out = args.out or Path("runs") / name
     log = None if args.quiet else (lambda s: print(s, flush=True))
-    from torchcomm.experiment.cli import exit_on_error
-
-    with exit_on_error('info_gathering.py'):  # a refused run folder, a damaged record: one line, exit 2
-        results = run_info_gathering(cfg, out=out, progress=False if args.no_progress else None, run_name=name, log=log)
+    with cli.exit_on_error(CLI.prog):  # a bad device, a refused run folder, a damaged record: one line, exit 2
+        check_device(cfg.device)
+        cli.set_threads(args.threads)
+        name = C.run_name("info_gathering", cfg.scenario, cfg)
+        out = args.out or Path("runs") / name
+        results = run_info_gathering(cfg, out=out, progress=False if args.no_progress else None, run_name=name,
+                                     log=log)
     t = results.timing
     print(results.table())
     b = t["breakdown_s"]
