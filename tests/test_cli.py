@@ -212,3 +212,45 @@ def test_sweep_script_print_config_and_errors(tmp_path):
     bad = _run(["chain_game", "--out", "f", "--device", "cpu"], tmp_path)
     assert bad.returncode == 2 and bad.stderr.strip() == "sweep.py: error: --out f is a file, not a folder"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f"]
+
+
+def _script(name):
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(f"{name}_script", root / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("name, args, message", [
+    ("chain_game", ["--device", "meta"], "'meta' is not supported"),
+    ("chain_game", ["--threads", "-1"], "--threads: expected an int >= 0"),
+    ("chain_game", ["--thetas="], "--thetas: expected at least one value"),
+    ("chain_game", ["--set", "beta.gama=1"], "unknown config key 'beta.gama'"),
+    ("chain_game", ["--trails", "3"], "unrecognized arguments"),
+    ("info_gathering", ["--device", "meta"], "'meta' is not supported"),
+    ("info_gathering", ["--threads", "-1"], "--threads: expected an int >= 0"),
+    ("info_gathering", ["--scenarios="], "--scenarios: expected at least one value"),
+    ("info_gathering", ["--protocol", "bogus"], "protocol: expected one of"),
+])
+def test_experiment_scripts_bad_input_is_one_line_and_exit_2(name, args, message, tmp_path, capsys):
+    """The experiment scripts' generated CLI: every bad input exits 2 with one line, writes nothing."""
+    script = _script(name)
+    with pytest.raises(SystemExit) as e:
+        script.main(["--out", str(tmp_path / "run"), "--no-progress", *args])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("name", ["chain_game", "info_gathering"])
+def test_experiment_scripts_refuse_a_file_as_out(name, tmp_path, capsys):
+    script = _script(name)
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(SystemExit) as e:
+        script.main(["--out", str(tmp_path / "f"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "is a file, not a folder" in err and err.count("\n") == 1, err
+    assert (tmp_path / "f").read_text() == "x"
