@@ -263,3 +263,8 @@ def test_run_folder_refuses_edited_records_other_configs_and_damaged_worlds(tiny
     world.write_bytes(world.read_bytes()[:100])
     with pytest.raises(RecordError, match=world.name):
         run_info_gathering(cfg, out=run2, progress=False)
+
+
+def test_report_every_beyond_the_run_is_a_config_error():
+    with pytest.raises(C.ConfigError, match="report_every"):
+        InfoGatheringConfig(robot_iterations=16, report_every=50)

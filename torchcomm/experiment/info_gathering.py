@@ -266,6 +266,9 @@ class InfoGatheringConfig:
         _require(len(self.theta_range) == 2 and 0 < self.theta_range[0] < self.theta_range[1],
               f"theta_range: expected (lo, hi) with 0 < lo < hi, got {self.theta_range!r}")
         _require(self.example_trial < self.trials, f"example_trial: expected < trials ({self.trials}), got {self.example_trial}")
+        _require(self.report_every <= self.robot_iterations,
+                 f"report_every: expected <= robot_iterations ({self.robot_iterations}) so that at least one count is "
+                 f"reported, got {self.report_every}")
         _require(self.dtype in ("float32", "float64"), f"dtype: expected float32 or float64, got {self.dtype!r}")
 
     @property
