@@ -48,7 +48,7 @@ from torch import Tensor
 
 from torchcomm._checks import check_int, check_same_device, check_tensor
 from torchcomm.functional.centralised import beam_graph, beam_search, path_cover, projected_beam_search
-from torchcomm.mcts import Graph
+from torchcomm.mcts import Graph, check_graph
 
 __all__ = ["ReferencePlan", "best_paths", "centralised", "independent", "path_value", "RANKS"]
 
@@ -70,27 +70,11 @@ class ReferencePlan(NamedTuple):
 
 
 def _check_graph(graph) -> tuple[Tensor, Tensor, Tensor]:
-    if not isinstance(graph, tuple) or len(graph) != 3:
-        raise ValueError(f"graph: expected a Graph(succ, edge_len, vertex_cover), got {type(graph).__name__}")
+    check_graph(graph)  # the search's boundary check of a Graph
     succ, edge_len, cover = graph
-    check_tensor("graph.succ", succ)
-    check_tensor("graph.edge_len", edge_len, floating=True)
-    check_tensor("graph.vertex_cover", cover)
-    if succ.dim() != 2 or succ.dtype != torch.int64:
-        raise ValueError(f"graph.succ: expected int64 [V, A], got {succ.dtype} {tuple(succ.shape)}")
     V, A = succ.shape
     if V == 0 or A == 0:
         raise ValueError(f"graph.succ: expected V >= 1 vertices and A >= 1 actions, got shape {(V, A)}")
-    if tuple(edge_len.shape) != (V, A):
-        raise ValueError(f"graph.edge_len: expected shape {(V, A)}, got {tuple(edge_len.shape)}")
-    if cover.dim() != 2 or cover.shape[0] != V or cover.dtype != torch.bool:
-        raise ValueError(f"graph.vertex_cover: expected bool [{V}, D], got {cover.dtype} {tuple(cover.shape)}")
-    check_same_device(succ=succ, edge_len=edge_len, vertex_cover=cover)
-    if int(succ.min()) < -1 or int(succ.max()) >= V:
-        raise ValueError(f"graph.succ: expected values in [-1, {V}), got [{int(succ.min())}, {int(succ.max())}]")
-    lens = edge_len[succ >= 0]
-    if lens.numel() and not bool((torch.isfinite(lens) & (lens >= 0)).all()):
-        raise ValueError("graph.edge_len: expected finite lengths >= 0 on existing edges, got negative/NaN/inf")
     return succ, edge_len, cover
 
 

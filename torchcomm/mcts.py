@@ -65,11 +65,12 @@ from .functional import mcts as F
 from .functional.mcts import (NO_ACTION, NO_NODE, NO_PARENT, NO_VERTEX, ROOT_INDEX, UNVISITED, Graph, PreparedGraph,
                               Tree)
 
-__all__ = ["Graph", "PreparedGraph", "Tree", "init_tree", "prepare_graph", "search", "edge_stats", "top_candidates",
-           "path_cost", "ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED"]
+__all__ = ["Graph", "PreparedGraph", "Tree", "check_graph", "init_tree", "prepare_graph", "search", "edge_stats",
+           "top_candidates", "path_cost", "ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED"]
 
 
-def _check_graph(graph: Graph, num_actions: int | None = None) -> None:
+def check_graph(graph: Graph, num_actions: int | None = None) -> None:
+    """Boundary check of a :class:`Graph` (and its ``A`` when given); ``ValueError`` naming the field."""
     if not isinstance(graph, tuple) or len(graph) != 3:
         raise ValueError(f"graph: expected a Graph(succ, edge_len, vertex_cover), got {type(graph).__name__}")
     succ, edge_len, cover = graph
@@ -245,7 +246,7 @@ def search(
         if prep.len_nan.dtype != dt:
             raise ValueError(f"graph: prepared for {prep.len_nan.dtype}, expected the tree's {dt}")
     else:
-        _check_graph(graph, A)
+        check_graph(graph, A)
         prep = None
     check_same_device(tree=tree.cost, succ=graph.succ)
     V, D = graph.vertex_cover.shape
@@ -360,7 +361,7 @@ def prepare_graph(graph: Graph, dtype: torch.dtype | None = None) -> PreparedGra
     Returns:
         :class:`PreparedGraph`, accepted by :func:`search` wherever a ``Graph`` is.
     """
-    _check_graph(graph)
+    check_graph(graph)
     return F.build_prepared_graph(graph, dtype or torch.get_default_dtype())
 
 
@@ -411,7 +412,7 @@ def top_candidates(tree: Tree, graph: Graph, k: int) -> tuple[Tensor, Tensor, Te
         ``vertex_cover`` over each path, bool ``[B, K]`` False for padding.
     """
     K = check_int("k", k, minimum=1)
-    _check_graph(graph, tree.children.shape[-1])
+    check_graph(graph, tree.children.shape[-1])
     B, N = tree.vertex.shape
     dev = tree.vertex.device
     ar_n = torch.arange(N, device=dev)
@@ -444,7 +445,7 @@ def path_cost(paths: Tensor, graph: Graph) -> Tensor:
     check_tensor("paths", paths, min_dim=1)
     if paths.dtype != torch.int64:
         raise ValueError(f"paths: expected int64, got {paths.dtype}")
-    _check_graph(graph)
+    check_graph(graph)
     a, b = paths[..., :-1], paths[..., 1:]
     step = b >= 0
     match = (graph.succ[a.clamp(min=0)] == b[..., None]) & step[..., None] & (a >= 0)[..., None]
@@ -452,3 +453,6 @@ def path_cost(paths: Tensor, graph: Graph) -> Tensor:
     seg = lens.min(-1).values
     seg = torch.where(step, seg, torch.zeros_like(seg))
     return seg.sum(-1)
+
+
+_check_graph = check_graph  # old private name (alias this session)
