@@ -42,6 +42,7 @@ import torch  # noqa: E402
 from sims.info_world import WorldConfig, make_world  # noqa: E402
 from torchcomm.comm import BeliefPlanner, RandomRequests  # noqa: E402
 from torchcomm.decmcts import DecMCTS, FirstContact, TrialCoverage, plan_reward, stack_graphs  # noqa: E402
+from torchcomm.experiment.info_gathering import reachable_overlap as overlap  # noqa: E402  (the experiment's definition)
 from torchcomm.schedule import plan  # noqa: E402
 from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy, calibration_summary, random_walk_cover  # noqa: E402
 from torchcomm.team import BetaSchedule, run_team  # noqa: E402
@@ -121,24 +122,6 @@ def prior_cover(batch: Batch, walks: int, max_depth: int, seed: int) -> torch.Te
     g = batch.graph
     return random_walk_cover(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=walks,
                              max_depth=max_depth, generator=torch.Generator().manual_seed(seed))
-
-
-def overlap(worlds) -> torch.Tensor:
-    """``[E, R, R]`` Jaccard overlap of the vertex sets each robot reaches within its budget."""
-    import networkx as nx
-
-    out = []
-    for w in worlds:
-        sets = [set(nx.single_source_dijkstra_path_length(w.graph, int(s), cutoff=w.budget, weight="length"))
-                for s in w.starts.tolist()]
-        R = len(sets)
-        m = torch.ones(R, R, dtype=torch.float64)
-        for i in range(R):
-            for j in range(R):
-                if i != j:
-                    m[i, j] = len(sets[i] & sets[j]) / max(1, len(sets[i] | sets[j]))
-        out.append(m)
-    return torch.stack(out)
 
 
 class Probe:
