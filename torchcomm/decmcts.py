@@ -72,6 +72,8 @@ __all__ = ["TrialCoverage", "DecMCTS", "FirstContact", "stack_graphs", "plan_rew
 
 REINIT = ("values", "uniform")
 CANDIDATES = ("mean", "value")
+#: rollout policies by name (the experiment configs accept exactly these)
+ROLLOUTS = ("uniform", "softmax", "greedy", "ratio")
 
 
 class TrialCoverage(Coverage):
