@@ -256,3 +256,36 @@ def test_run_folder_refuses_another_config_and_foreign_folders(run, tmp_path):
     with pytest.raises(RunFolderError, match="not empty"):
         run_chain_game(ChainGameConfig(**TINY), out=other, progress=False)
     assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+
+
+# ----------------------------------------------------------------------------- same numbers as before
+
+
+@pytest.mark.parametrize("case", ["plain", "calibration", "calibrated"])
+def test_numbers_equal_the_recorded_pre_package_run(case):
+    """The package gives the numbers the single-module chain game gave (recorded at commit
+    c386f4f in tests/data/equality_chain_game.json; everything but wall times and machine)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import experiment_equality as EQ
+
+    assert EQ.run_case("chain_game", case) == EQ.recorded("chain_game")[case]
+
+
+def test_package_layout_and_old_names():
+    """One package, one job per module; every old public (and private) name still importable."""
+    import torchcomm.experiment.chain_game as CG
+    from torchcomm.experiment import _chain_game_sweep as old_adapter
+    from torchcomm.experiment import sweep as S
+
+    for name in CG.__all__:
+        assert hasattr(CG, name), name
+    for name in ("subseed", "_rows_from", "_theta_label", "BetaConfig", "check_device", "plot_calibration"):
+        assert hasattr(CG, name), name
+    assert old_adapter.merge_chain_game is CG.merge_chain_game is S.merge_chain_game
+    from torchcomm.experiment.beta import BetaConfig
+
+    assert CG.BetaConfig is BetaConfig
+    pkg = Path(CG.__file__).parent
+    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "claims", "config", "merge", "plots",
+                                                        "registration", "report", "results", "run"]
+    assert all(len(p.read_text().splitlines()) < 300 for p in pkg.glob("*.py"))

@@ -245,8 +245,8 @@ def test_sweep_imports_no_experiment():
             "'torchcomm.experiment.info_gathering', 'torchcomm.experiment._chain_game_sweep', "
             "'torchcomm.experiment._info_gathering_sweep'))]; "
             "assert not bad, bad; assert 'chain_game' in S.experiments(); "
-            "S.get_experiment('chain_game'); assert 'torchcomm.experiment._chain_game_sweep' in sys.modules; "
-            "assert S.merge_chain_game.__module__ == 'torchcomm.experiment._chain_game_sweep'")
+            "S.get_experiment('chain_game'); assert 'torchcomm.experiment.chain_game.registration' in sys.modules; "
+            "assert S.merge_chain_game.__module__ == 'torchcomm.experiment.chain_game.merge'")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert run.returncode == 0, run.stderr[-2000:]
 

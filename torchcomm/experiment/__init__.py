@@ -17,8 +17,10 @@ Modules, one job each:
   :mod:`~torchcomm.experiment.chunk_records`, :mod:`~torchcomm.experiment.backends`,
   :mod:`~torchcomm.experiment.progress`, :mod:`~torchcomm.experiment.sweep` — the sweep:
   plan, merge statistics, chunk records, local/Ray backends, progress, run and results.
-- :mod:`~torchcomm.experiment.chain_game`, :mod:`~torchcomm.experiment.info_gathering` — the
-  experiments (their sweep adapters: ``_chain_game_sweep``, ``_info_gathering_sweep``).
+- :mod:`~torchcomm.experiment.beta` — the β-schedule config shared by the experiments.
+- :mod:`~torchcomm.experiment.chain_game` (a package: config, run, results, merge, claims,
+  plots, report, registration) and :mod:`~torchcomm.experiment.info_gathering` (a module;
+  its sweep adapter ``_info_gathering_sweep``) — the experiments, each registering itself.
 """
 
 from torchcomm.experiment.config import (

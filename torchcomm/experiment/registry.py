@@ -1,14 +1,15 @@
 """The experiment registry: how the sweep (and any generic runner) finds an experiment by
 name without importing any experiment itself.
 
-An experiment registers itself from its own module with
-``register(Experiment(name, ConfigClass, run, merge, ...))``. The built-in experiments are
-found by name through :data:`BUILTIN` (name -> the module that registers it), imported on
-first use; any other name ``x`` is looked up as the module ``torchcomm.experiment.x``, which
-registers ``x`` when imported (so a new experiment needs no edit here). Today the built-in
-modules are the adapters ``torchcomm.experiment._chain_game_sweep`` and
-``_info_gathering_sweep``; when the registration moves into the experiment's own package,
-its :data:`BUILTIN` entry is deleted (or pointed at that module) — no other change.
+An experiment registers itself from its own package with
+``register(Experiment(name, ConfigClass, run, merge, ...))``, run when the package is
+imported. A name ``x`` is looked up as the module ``torchcomm.experiment.x`` (an experiment
+package: ``chain_game``, ``budget``), imported on first use, which registers ``x`` — so a new
+experiment needs no edit here; :func:`experiments` lists the registered names and the
+experiment packages found beside this module. :data:`BUILTIN` names the experiments whose
+registering module has another name: today only ``info_gathering`` (its adapter
+``torchcomm.experiment._info_gathering_sweep``); when it becomes a package its entry is
+deleted — no other change.
 
 Example:
     >>> "chain_game" in experiments()
@@ -16,7 +17,7 @@ Example:
     >>> get_experiment("nope")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    torchcomm.experiment.errors.SweepError: unknown experiment 'nope' (known: chain_game, info_gathering...)
+    torchcomm.experiment.errors.SweepError: unknown experiment 'nope' (known: ...chain_game, info_gathering...)
 """
 
 from __future__ import annotations
@@ -36,9 +37,9 @@ __all__ = ["SEED_STRIDE", "BUILTIN", "Experiment", "register", "get_experiment",
 #: every chunk's generators apart from every other chunk's and point's.
 SEED_STRIDE = 1_000_000
 
-#: name -> module whose import registers that experiment (imported on first use).
+#: name -> module whose import registers that experiment, where it is not the package
+#: ``torchcomm.experiment.<name>`` itself (imported on first use).
 BUILTIN = {
-    "chain_game": "torchcomm.experiment._chain_game_sweep",
     "info_gathering": "torchcomm.experiment._info_gathering_sweep",
 }
 
@@ -138,6 +139,14 @@ def get_experiment(name: "str | Experiment") -> Experiment:
     return _REGISTRY[name]
 
 
+def _packages() -> set:
+    """Names of the experiment packages beside this module (subpackages of ``torchcomm.experiment``)."""
+    import pkgutil
+
+    here = importlib.import_module(__package__)
+    return {m.name for m in pkgutil.iter_modules(here.__path__) if m.ispkg and not m.name.startswith("_")}
+
+
 def experiments() -> list:
-    """Names of the registered and built-in experiments, sorted."""
-    return sorted(set(_REGISTRY) | set(BUILTIN))
+    """Names of the registered experiments, the built-in ones and the experiment packages, sorted."""
+    return sorted(set(_REGISTRY) | set(BUILTIN) | _packages())

@@ -89,11 +89,11 @@ __all__ = [
     "merge_stacked",
 ]
 
-# Old names of the experiments' merge code, now in the experiments' adapters: resolved on
-# first access so that importing the sweep imports no experiment.
+# Old names of the experiments' merge code, now in the experiments' own packages / adapters:
+# resolved on first access so that importing the sweep imports no experiment.
 _MOVED = {
-    "merge_chain_game": ("torchcomm.experiment._chain_game_sweep", "merge_chain_game"),
-    "_chain_name": ("torchcomm.experiment._chain_game_sweep", "chain_name"),
+    "merge_chain_game": ("torchcomm.experiment.chain_game.merge", "merge_chain_game"),
+    "_chain_name": ("torchcomm.experiment.chain_game.merge", "chain_name"),
     "merge_info_gathering": ("torchcomm.experiment._info_gathering_sweep", "merge_info_gathering"),
     "_ig_name": ("torchcomm.experiment._info_gathering_sweep", "ig_name"),
 }

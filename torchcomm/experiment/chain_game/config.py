@@ -1,0 +1,132 @@
+"""The chain game's config: :class:`ChainGameConfig` and the names it draws on.
+
+Every field is written with every run (``config.json``); the defaults are the full DESIGN
+§3 A sweep. The β schedule is the shared :class:`torchcomm.experiment.beta.BetaConfig`
+(``beta.beta0``, ``beta.gamma``, ``beta.beta_min``).
+
+Example:
+    >>> cfg = ChainGameConfig(trials=3, thetas=(0.0, 1e-3))
+    >>> cfg.scenario, cfg.beta
+    ('R4A4', BetaConfig(beta0=1.0, gamma=0.95, beta_min=0.05))
+    >>> ChainGameConfig(thetas=(1e-3, 1e-3))
+    Traceback (most recent call last):
+    ...
+    torchcomm.experiment.config.ConfigError: thetas: expected distinct values, got (0.001, 0.001)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from torchcomm.experiment.beta import BetaConfig
+from torchcomm.experiment.config import require as _require
+from torchcomm.experiment.runtime import subseed
+
+__all__ = ["EXPERIMENT", "REFERENCES", "CHANNELS", "DTYPES", "BetaConfig", "ChainGameConfig", "subseed",
+           "theta_label"]
+
+EXPERIMENT = "chain_game"
+#: Reference policies, in the order their seeds are assigned.
+REFERENCES = ("all-to-all", "random", "none")
+CHANNELS = ("perfect", "bernoulli", "none")
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclasses.dataclass(frozen=True)
+class ChainGameConfig:
+    """Config of the chain-game experiment (defaults: the full DESIGN §3 A sweep).
+
+    Attributes:
+        robots: ``R``.
+        actions: ``A`` (= ``K``).
+        iterations: planning iterations per trial.
+        trials: trials per θ (and per reference policy).
+        seed: base seed (see the module docstring for how it is split).
+        thetas: the swept uncertainty bounds θ of ``planned(horizon, θ)``.
+        horizon: ``T`` of the planner.
+        particles: ``P`` particles per belief / noisy node.
+        alpha: step size of the distribution update.
+        noise_scale: std of the belief noise on conditional utilities.
+        beta: temperature schedule.
+        init: initial distributions, ``"random"`` (uniform on the simplex) or ``"uniform"``.
+        references: reference policies run beside the sweep (subset of :data:`REFERENCES`).
+        random_p: request probability of the ``random`` reference.
+        channel: ``"perfect"``, ``"bernoulli"`` (loss ``channel_loss``) or ``"none"``.
+        channel_loss: loss probability of the Bernoulli channel.
+        report_theta: the θ whose request matrix heads ``requests.md`` / ``requests.png``
+            (the nearest swept θ is used).
+        belief: ``"particles"`` (today's) or another belief of the planner (passed as ``belief=``).
+        calibration: measure the calibration of σ (``sigma_calibration`` in results.json).
+        calibrated: run :class:`torchcomm.staleness.CalibratedPlanner` instead of today's planner.
+        device: torch device of the batch (``"cpu"``, ``"cuda"``).
+        dtype: ``"float32"`` or ``"float64"``.
+    """
+
+    robots: int = 4
+    actions: int = 4
+    iterations: int = 100
+    trials: int = 100
+    seed: int = 0
+    thetas: tuple[float, ...] = (0.0, 1e-4, 3e-4, 1e-3, 3e-3, 5e-3, 7e-3, 1e-2, 3e-2, 1e-1)
+    horizon: int = 3
+    particles: int = 10
+    alpha: float = 0.5
+    noise_scale: float = 0.1
+    beta: BetaConfig = BetaConfig()
+    init: str = "random"
+    references: tuple[str, ...] = REFERENCES
+    random_p: float = 0.2
+    channel: str = "perfect"
+    channel_loss: float = 0.0
+    report_theta: float = 1e-3
+    belief: str = "particles"
+    calibration: bool = False
+    calibrated: bool = False
+    device: str = "cpu"
+    dtype: str = "float64"  # theta = 0 means "any sigma > 0": float64 keeps sigma ~1e-12 near convergence
+
+    def __post_init__(self):
+        for name, lo in (("robots", 2), ("actions", 1), ("iterations", 1), ("trials", 1), ("horizon", 1),
+                         ("particles", 1)):
+            v = getattr(self, name)
+            _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
+                  f"{name}: expected an int >= {lo}, got {v!r}")
+        _require(isinstance(self.seed, int) and self.seed >= 0, f"seed: expected an int >= 0, got {self.seed!r}")
+        _require(all(isinstance(t, (int, float)) and not math.isnan(t) and t >= 0 for t in self.thetas),
+              f"thetas: expected numbers >= 0, got {self.thetas!r}")
+        _require(len(set(self.thetas)) == len(self.thetas), f"thetas: expected distinct values, got {self.thetas!r}")
+        _require(self.alpha > 0, f"alpha: expected > 0, got {self.alpha!r}")
+        _require(self.noise_scale >= 0, f"noise_scale: expected >= 0, got {self.noise_scale!r}")
+        _require(isinstance(self.beta, BetaConfig), f"beta: expected a BetaConfig, got {self.beta!r}")
+        from sims.chain import INITS
+
+        _require(self.init in INITS, f"init: expected one of {INITS}, got {self.init!r}")
+        bad = [r for r in self.references if r not in REFERENCES]
+        _require(not bad, f"references: expected a subset of {REFERENCES}, got {self.references!r}")
+        _require(len(set(self.references)) == len(self.references), f"references: duplicates in {self.references!r}")
+        _require(self.thetas or self.references, "thetas and references: expected at least one policy to run")
+        _require(0 <= self.random_p <= 1, f"random_p: expected a probability in [0, 1], got {self.random_p!r}")
+        _require(self.channel in CHANNELS, f"channel: expected one of {CHANNELS}, got {self.channel!r}")
+        _require(0 <= self.channel_loss <= 1, f"channel_loss: expected a probability in [0, 1], got {self.channel_loss!r}")
+        _require(self.report_theta >= 0, f"report_theta: expected >= 0, got {self.report_theta!r}")
+        _require(isinstance(self.belief, str) and self.belief, f"belief: expected a belief name, got {self.belief!r}")
+        _require(not (self.calibrated and self.belief != "particles"),
+                 f"belief: the calibrated planner uses the particle table, got belief={self.belief!r} with calibrated=True")
+        _require(self.dtype in DTYPES, f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
+        _require(isinstance(self.device, str) and self.device, f"device: expected a device string, got {self.device!r}")
+
+    @property
+    def scenario(self) -> str:
+        """Short scenario label for run names, e.g. ``R4A4``."""
+        return f"R{self.robots}A{self.actions}"
+
+
+def theta_label(theta: float) -> str:
+    """How a θ is written in row names (``planned_theta=0.001``) and tables."""
+    return f"{theta:g}"
+
+
+_theta_label = theta_label  # old private name

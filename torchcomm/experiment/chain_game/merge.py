@@ -1,0 +1,93 @@
+"""Merging chain-game chunk results (the sweep's chunks of one point) into one result of the
+same form: trial-weighted means and pooled standard deviations.
+
+Example:
+    >>> from torchcomm.experiment.chain_game.config import ChainGameConfig
+    >>> from torchcomm.experiment.chain_game.run import run_chain_game
+    >>> cfg = ChainGameConfig(trials=2, iterations=3, thetas=(0.0,), references=("none",))
+    >>> a = run_chain_game(cfg, progress=False).to_dict()
+    >>> b = run_chain_game(ChainGameConfig(trials=1, iterations=3, thetas=(0.0,), references=("none",), seed=9),
+    ...                    progress=False).to_dict()
+    >>> m = merge_chain_game([a, b], [2, 1], ChainGameConfig(trials=3, iterations=3, thetas=(0.0,), references=("none",)))
+    >>> [r["name"] for r in m["results"]], len(m["results"][0]["utility_mean"])
+    (['planned_theta=0', 'none'], 3)
+"""
+
+from __future__ import annotations
+
+import math
+
+from torchcomm.experiment import config as _config
+from torchcomm.experiment.errors import SweepError
+from torchcomm.experiment.stats import pooled_std, sum_or_none, weighted_mean
+
+__all__ = ["merge_chain_game", "chain_name"]
+
+
+def merge_chain_game(results: list, trials: list, cfg) -> dict:
+    """Merge chain-game chunk results (``ChainGameResults.to_dict()``) into one of the same form.
+
+    Per row (θ / reference policy, matched by name): every per-trial mean (utility curve,
+    rates, request matrices, confidence) becomes the trial-weighted mean, ``utility_std`` the
+    pooled sample std of all trials, ``utility_final`` / ``utility_auc`` are recomputed from
+    the merged curve and ``comm_rate_rel_theta0`` from the merged rates. Sums use
+    ``math.fsum`` in chunk order, so the result depends only on the chunk results. Timing is
+    summed over chunks; ``config`` is the point's config. One chunk is returned unchanged.
+
+    Args:
+        results: chunk result dicts, in chunk order.
+        trials: trials of each chunk.
+        cfg: the point's :class:`~torchcomm.experiment.chain_game.ChainGameConfig`.
+    """
+    if len(results) == 1:
+        return results[0]
+    names = [[r["name"] for r in res["results"]] for res in results]
+    if any(n != names[0] for n in names):
+        raise SweepError(f"chain_game merge: chunks have different rows: {names}")
+    rows = []
+    for k in range(len(names[0])):
+        parts = [res["results"][k] for res in results]
+        for key in ("name", "policy", "theta"):
+            if any(p[key] != parts[0][key] for p in parts):
+                raise SweepError(f"chain_game merge: row {k} differs in {key!r} across chunks")
+        mean = weighted_mean([p["utility_mean"] for p in parts], trials)
+        row = {"name": parts[0]["name"], "policy": parts[0]["policy"], "theta": parts[0]["theta"],
+               "comm_rate": weighted_mean([p["comm_rate"] for p in parts], trials),
+               "comm_rate_rel_theta0": None,
+               "utility_mean": mean,
+               "utility_std": pooled_std([p["utility_mean"] for p in parts], [p["utility_std"] for p in parts],
+                                         trials),
+               "utility_final": mean[-1],
+               "utility_auc": None if None in mean else math.fsum(mean) / len(mean)}
+        for key in ("requests", "requests_per_iteration", "comm_rate_per_iteration", "requests_by_iteration",
+                    "confidence"):
+            row[key] = weighted_mean([p[key] for p in parts], trials)
+        extra = set(parts[0]) - set(row)
+        if extra:  # a field this merge does not know: refuse rather than drop it
+            raise SweepError(f"chain_game merge: unknown row fields {sorted(extra)}")
+        rows.append(row)
+    base = next((r for r in rows if r["theta"] == 0.0), None)
+    if base is not None and base["comm_rate"]:
+        for r in rows:
+            r["comm_rate_rel_theta0"] = r["comm_rate"] / base["comm_rate"]
+    timings = [res.get("timing", {}) for res in results]
+    its = [t.get("sweep_iteration_s") or [] for t in timings]
+    refs = sorted({k for t in timings for k in (t.get("references_s") or {})})
+    timing = {"sweep_s": sum_or_none([t.get("sweep_s") for t in timings]),
+              "sweep_iteration_s": [math.fsum(x) for x in zip(*its)] if all(its) else [],
+              "references_s": {k: sum_or_none([(t.get("references_s") or {}).get(k) for t in timings])
+                               for k in refs},
+              "total_s": sum_or_none([t.get("total_s") for t in timings]),
+              "chunks": len(results)}
+    first = results[0]
+    extra = set(first) - {"experiment", "run_name", "config", "timing", "environment", "results"}
+    if extra:
+        raise SweepError(f"chain_game merge: unknown result fields {sorted(extra)}")
+    return {"experiment": first.get("experiment", "chain_game"), "run_name": chain_name(cfg),
+            "config": _config.to_dict(cfg), "timing": timing, "environment": first.get("environment", {}),
+            "results": rows}
+
+
+def chain_name(cfg) -> str:
+    """Deterministic run name of a chunk (no date): the same chunk config always yields the same record."""
+    return f"chain_game_{cfg.scenario}_{_config.config_hash(cfg)}"

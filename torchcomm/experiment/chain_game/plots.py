@@ -1,0 +1,115 @@
+"""The chain game's figures: utility curves, request matrices, requests per iteration and the
+calibration of σ by staleness — each a matplotlib ``Figure`` (no pyplot state)."""
+
+from __future__ import annotations
+
+from torchcomm.experiment import logging as _log
+from torchcomm.experiment.chain_game.config import theta_label as _theta_label
+from torchcomm.experiment.chain_game.results import ChainGameResults, PolicyResult
+
+__all__ = ["plot_utility", "plot_requests", "plot_calibration", "plot_requests_per_iteration", "row_label"]
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f}%"
+
+
+def _label(r: PolicyResult) -> str:
+    name = f"θ={_theta_label(r.theta)}" if r.policy == "planned" else r.name
+    rel = "" if r.comm_rate_rel_theta0 is None else f", {_pct(r.comm_rate_rel_theta0)} of θ=0"
+    return f"{name}: comm {_pct(r.comm_rate)}{rel}"
+
+
+def plot_utility(results: ChainGameResults, *, band: bool = False):
+    """``E_q[g]`` vs iteration per θ and reference, comm rates in the legend: a ``Figure``."""
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 5), dpi=100)
+    ax = fig.add_subplot()
+    sweep = results.sweep
+    cmap = colormaps["viridis"]
+    styles = {"all-to-all": ("black", "--"), "random": ("tab:red", ":"), "none": ("tab:gray", "-.")}
+    for k, r in enumerate(results.rows):
+        x = range(1, len(r.utility_mean) + 1)
+        if r.policy == "planned":
+            color, ls = cmap(k / max(1, len(sweep) - 1) * 0.9), "-"
+        else:
+            color, ls = styles.get(r.policy, ("tab:blue", "--"))
+        ax.plot(x, r.utility_mean, color=color, ls=ls, lw=1.5, label=_label(r))
+        if band:
+            lo = [m - s for m, s in zip(r.utility_mean, r.utility_std)]
+            hi = [m + s for m, s in zip(r.utility_mean, r.utility_std)]
+            ax.fill_between(x, lo, hi, color=color, alpha=0.1)
+    cfg = results.config
+    ax.axhline(cfg.robots - 1, color="k", lw=0.5)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel(r"expected global utility $E_q[g]$")
+    ax.set_title(f"Chain game, R={cfg.robots}, A={cfg.actions}, planned(T={cfg.horizon}), "
+                 f"{cfg.trials} trials", fontsize=10)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_requests(results: ChainGameResults, row: PolicyResult | None = None):
+    """Heat map of the mean request counts per trial (requester x replier): a ``Figure``."""
+    row = row or results.report_row() or results.rows[0]
+    return _log.matrix_figure(row.requests, title=f"requests per trial, {_label(row)}")
+
+
+def plot_calibration(summaries: dict, *, title: str = ""):
+    """Calibration by staleness τ: std of ``z = e / σ`` and the share ``|e| <= σ``, one line per
+    summary (``{label: calibration_summary(...)}``), with the target bands of issue #9: a ``Figure``."""
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4), dpi=100)
+    a1, a2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    for k, (label, sm) in enumerate(summaries.items()):
+        color = colormaps["viridis"](k / max(1, len(summaries) - 1) * 0.9)
+        bt = [b for b in sm["by_tau"] if b["n"] > 0]
+        zs = [(b["tau"], b["z_std"]) for b in bt if b["z_std"] is not None]
+        if zs:
+            a1.plot(*zip(*zs), marker="o", color=color, label=f"{label} (all: {sm['z_std']:.2f})" if sm["z_std"] else label)
+        a2.plot([b["tau"] for b in bt], [b["coverage_1sigma"] for b in bt], marker="o", color=color,
+                label=f"{label} (all: {sm['coverage_1sigma']:.2f})")
+    a1.axhspan(0.8, 1.25, color="tab:green", alpha=0.15)
+    a2.axhspan(0.6, 0.76, color="tab:green", alpha=0.15)
+    a1.set_yscale("log")
+    a1.set_xlabel("staleness τ of the reply (iterations)")
+    a1.set_ylabel("std of z = e / σ (σ > 0)")
+    a2.set_xlabel("staleness τ of the reply (iterations)")
+    a2.set_ylabel("share of replies with |e| ≤ σ")
+    a2.set_ylim(0, 1)
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=6)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_requests_per_iteration(results: ChainGameResults):
+    """Mean requests per trial at each iteration, per θ: a ``Figure``."""
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 4), dpi=100)
+    ax = fig.add_subplot()
+    sweep = results.sweep
+    for k, r in enumerate(sweep):
+        ax.plot(range(1, len(r.requests_per_iteration) + 1), r.requests_per_iteration,
+                color=colormaps["viridis"](k / max(1, len(sweep) - 1) * 0.9), label=f"θ={_theta_label(r.theta)}")
+    R = results.config.robots
+    ax.set_ylim(-0.2, R * (R - 1) + 0.2)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("requests per trial")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+row_label = _label  # "θ=0.001: comm 12.0%, 30.0% of θ=0" (figures, TensorBoard)

@@ -1,0 +1,214 @@
+"""Running the chain game: the whole θ sweep as one batched ``run_team`` call, each reference
+policy as one more, inside the shared run folder (:func:`torchcomm.experiment.runtime.open_run`).
+
+See the package docstring (:mod:`torchcomm.experiment.chain_game`) for the choices and seeds.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from torchcomm.comm import make_channel, make_policy
+from torchcomm.experiment import config as _config
+from torchcomm.experiment.chain_game.config import DTYPES, EXPERIMENT, ChainGameConfig, subseed, theta_label
+from torchcomm.experiment.chain_game.report import write_outputs
+from torchcomm.experiment.chain_game.results import ChainGameResults, PolicyResult
+from torchcomm.experiment.config import ConfigError
+from torchcomm.experiment.runtime import open_run
+from torchcomm.team import gradient_step, run_team
+
+__all__ = ["run_chain_game", "check_device", "rows_from"]
+
+
+def check_device(cfg: ChainGameConfig) -> torch.device:
+    """The config's device, or :class:`ConfigError` if torch cannot use it here."""
+    try:
+        device = torch.device(cfg.device)
+    except (RuntimeError, ValueError) as e:
+        raise ConfigError(f"device: expected a torch device such as 'cpu' or 'cuda', got {cfg.device!r} ({e})") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device: {cfg.device!r} requested but CUDA is not available (torch {torch.__version__})")
+    return device
+
+
+def _progress(progress, total: int):
+    """``(bar, owned)``: ``None`` = tqdm on a TTY only, ``True`` always, ``False`` never, or a bar."""
+    if progress is False:
+        return None, False
+    if progress is None or progress is True:
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=EXPERIMENT, unit="it", disable=None if progress is None else False,
+                    leave=False), True
+    return progress, False
+
+
+def _rows_from(name, policy, theta, utility, requests, delivered, confidence, R) -> PolicyResult:
+    """Metrics of one group of trials: utility ``[I, E]``, requests/delivered ``bool [I, E, R, R]``,
+    confidence ``[I, E, R]``."""
+    u = utility.detach().to("cpu", torch.float64)
+    req = requests.detach().to("cpu", torch.float64)
+    dl = delivered.detach().to("cpu", torch.float64)
+    I, E = u.shape
+    mean = u.mean(1)
+    std = u.std(1) if E > 1 else torch.zeros_like(mean)
+    by_it = req.mean(1)  # [I, R, R]
+    rate_it = dl.sum((-1, -2)).mean(1) / (R * (R - 1))  # [I]
+    return PolicyResult(
+        name=name, policy=policy, theta=theta,
+        comm_rate=float(dl.sum() / (E * R * (R - 1) * I)),
+        comm_rate_rel_theta0=None,
+        utility_mean=mean.tolist(), utility_std=std.tolist(),
+        utility_final=float(mean[-1]), utility_auc=float(mean.mean()),
+        requests=req.sum(0).mean(0).tolist(),
+        requests_per_iteration=req.sum((-1, -2)).mean(1).tolist(),
+        comm_rate_per_iteration=rate_it.tolist(),
+        requests_by_iteration=by_it.tolist(),
+        confidence=confidence.detach().to("cpu", torch.float64).mean(1).tolist(),
+    )
+
+
+def _planned_policy(cfg: ChainGameConfig, objective, theta):
+    """The sweep's policy: today's planner (measured if ``cfg.calibration``) or the calibrated one."""
+    from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy
+
+    if cfg.calibrated:
+        return CalibratedPlanner(objective, cfg.horizon, theta, num_particles=cfg.particles, alpha=cfg.alpha,
+                                 noise_scale=cfg.noise_scale)
+    kw = dict(objective=objective, horizon=cfg.horizon, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
+              noise_scale=cfg.noise_scale)
+    if cfg.belief != "particles":
+        kw["belief"] = cfg.belief
+    policy = make_policy("planned", **kw)
+    return MeasuredPolicy(policy, objective, cfg.alpha) if cfg.calibration else policy
+
+
+def _calibration(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict:
+    """``sigma_calibration``: per θ row (trials ``k*n .. (k+1)*n - 1`` of the batch) and the report θ's."""
+    from torchcomm.staleness import calibration_summary
+
+    G = len(rows)
+    per = {}
+    for k, r in enumerate(rows):
+        sel = torch.zeros(G * n, 1, 1, dtype=torch.bool)
+        sel[k * n:(k + 1) * n] = True
+        per[r.name] = calibration_summary(stats, select=sel.to(stats.n.device))
+    nearest = min(rows, key=lambda r: abs(math.log(r.theta) - math.log(cfg.report_theta))
+                  if r.theta > 0 and cfg.report_theta > 0 else (0.0 if r.theta == cfg.report_theta else math.inf))
+    planner = "calibrated" if cfg.calibrated else f"today ({cfg.belief})"
+    return {"planner": planner, "theta": nearest.theta, **per[nearest.name], "rows": per,
+            "definition": "e = E_i[f^i | fresh q^j] - E_i[f^i | i's noiseless one-step prediction of q^j]; "
+                          "z = e / sigma[i, j, t=1, tau=1] of the table decided the step the reply was requested; "
+                          "tau = iterations since the copy in use was fresh"}
+
+
+def _environment(cfg: ChainGameConfig) -> dict:
+    return {"torch": torch.__version__, "device": cfg.device, "threads": torch.get_num_threads(),
+            "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
+
+
+def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, *,
+                   run_name: str | None = None) -> ChainGameResults:
+    """Run the chain-game experiment; write the run folder if ``out`` is given.
+
+    Args:
+        cfg: the config (default: the full experiment).
+        out: run folder (``config.json`` first, then results, figures, TensorBoard; see
+            :func:`write_outputs`); ``None`` writes nothing.
+        progress: ``None`` — a tqdm bar over iterations on a TTY, quiet otherwise;
+            ``True`` / ``False`` — force on / off; or a tqdm-like object with ``update``.
+        run_name: override the generated ``<experiment>_<scenario>_<hash>_<date>`` name.
+
+    Returns:
+        :class:`ChainGameResults`, the same numbers as ``out/results.json``.
+    """
+    cfg = cfg or ChainGameConfig()
+    if not isinstance(cfg, ChainGameConfig):
+        raise ConfigError(f"cfg: expected a ChainGameConfig, got {type(cfg).__name__}")
+
+    device = check_device(cfg)
+    name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
+    # The shared run-folder runtime: a lock; a folder of another experiment or config refused
+    # before anything is written; config.json first, results.json last.
+    with open_run(None if out is None else Path(out), EXPERIMENT, cfg, run_name=name):
+        results = _run(cfg, name, device, progress)
+        if out is not None:
+            write_outputs(results, out)
+    return results
+
+
+def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
+    """The body of :func:`run_chain_game` (inside its open run folder)."""
+    from sims.chain import initial_distributions, make_chain
+
+    t_start = time.perf_counter()
+    dtype = DTYPES[cfg.dtype]
+    R, A, I, n = cfg.robots, cfg.actions, cfg.iterations, cfg.trials
+    objective = make_chain(R, A)
+    q0 = initial_distributions(n, R, A, kind=cfg.init, device=device, dtype=dtype,
+                               generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, "q0")))
+    beta = cfg.beta.schedule()
+    local_step = gradient_step(objective, cfg.alpha)
+    channel = make_channel(cfg.channel, **({"loss": cfg.channel_loss} if cfg.channel == "bernoulli" else {}))
+    runs = (1 if cfg.thetas else 0) + len(cfg.references)
+    bar, owned = _progress(progress, total=I * runs)
+    rows, timing = [], {"sweep_s": None, "sweep_iteration_s": [], "references_s": {}}
+    calib = None
+    try:
+        if cfg.thetas:
+            G = len(cfg.thetas)
+            theta = torch.tensor(cfg.thetas, dtype=dtype, device=device).repeat_interleave(n).view(G * n, 1, 1)
+            policy = _planned_policy(cfg, objective, theta)
+            stamps, conf = [time.perf_counter()], []
+
+            def tick(n, state, *_):
+                conf.append(state.q.amax(-1))
+                stamps.append(time.perf_counter())
+
+            if bar is not None and hasattr(bar, "set_description"):
+                bar.set_description(f"{EXPERIMENT} planned x{G} θ")
+            res = run_team(objective, q0.repeat(G, 1, 1), policy, iterations=I, local_step=local_step,
+                           beta_schedule=beta, horizon=cfg.horizon, channel=channel, callback=tick,
+                           generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, "planned")), progress=bar)
+            timing["sweep_s"] = stamps[-1] - stamps[0]
+            timing["sweep_iteration_s"] = [b - a for a, b in zip(stamps[:-1], stamps[1:])]
+            u = res.utility.view(I, G, n)
+            rq = res.requests.view(I, G, n, R, R)
+            dl = res.delivered.view(I, G, n, R, R)
+            cf = torch.stack(conf).view(I, G, n, R)
+            for k, t in enumerate(cfg.thetas):
+                rows.append(_rows_from(f"planned_theta={theta_label(t)}", "planned", float(t),
+                                       u[:, k], rq[:, k], dl[:, k], cf[:, k], R))
+            if hasattr(policy, "stats"):
+                calib = _calibration(cfg, policy.stats(res.final.comm), rows[-G:], n)
+        for ref in cfg.references:
+            kw = {"p": cfg.random_p} if ref == "random" else {}
+            policy = make_policy(ref, **kw)
+            if bar is not None and hasattr(bar, "set_description"):
+                bar.set_description(f"{EXPERIMENT} {ref}")
+            t0, conf = time.perf_counter(), []
+            res = run_team(objective, q0, policy, iterations=I, local_step=local_step, beta_schedule=beta,
+                           horizon=cfg.horizon, channel=channel, progress=bar,
+                           callback=lambda n, state, *_: conf.append(state.q.amax(-1)),
+                           generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, ref)))
+            timing["references_s"][ref] = time.perf_counter() - t0
+            label = f"random_p={cfg.random_p:g}" if ref == "random" else ref
+            rows.append(_rows_from(label, ref, None, res.utility, res.requests, res.delivered, torch.stack(conf), R))
+    finally:
+        if owned and bar is not None:
+            bar.close()
+    timing["total_s"] = time.perf_counter() - t_start
+    base = next((r for r in rows if r.theta == 0.0), None)
+    for r in rows:
+        if base is not None and base.comm_rate > 0:
+            r.comm_rate_rel_theta0 = r.comm_rate / base.comm_rate
+    return ChainGameResults(name, cfg, rows, timing, _environment(cfg), sigma_calibration=calib)
+
+
+rows_from = _rows_from  # public name of the per-row metrics (the sweep tests build rows with it)
