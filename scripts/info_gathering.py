@@ -7,6 +7,7 @@ Usage:
     python scripts/info_gathering.py --out runs/small --trials 10 --scenarios all-to-all,none,centralised
     python scripts/info_gathering.py --out runs/x --set sims_per_iteration=32 --set world.num_vertices=500
     python scripts/info_gathering.py --print-config                         # the resolved config as JSON
+    python scripts/info_gathering.py --out runs/cal --set belief=calibrated  # issue #9's calibrated belief (or an ablation)
 
 Scenarios: all-to-all, random, planned, greedy, none (communication policies) and centralised,
 independent (references with full knowledge / no coordination, beyond the paper).
@@ -14,7 +15,10 @@ Protocols: ``paper`` (default; one fixed environment, ``world`` with ``paper_see
 by their planner seeds) or ``worlds`` (one generated world per trial, seeds ``seed + t``).
 
 Precedence: defaults < --config FILE.json < a flag per config key (--trials, --scenarios, --protocol, ...) < --set key=value.
-Writes config.json, results.json, results.md, reward.png, paths.png, requests_<scenario>.png and
+Beliefs of planned / greedy (``--set belief=...``): particles (default), gaussian, calibrated,
+calibrated_no_change, calibrated_no_fit, calibrated_no_prior, calibrated_first_contact; whatever the
+belief, their σ is measured at every delivered reply (results.json: scenarios[s].sigma_calibration).
+Writes config.json, results.json, results.md, reward.png, paths.png, calibration.png, requests_<scenario>.png and
 TensorBoard runs (``tensorboard --logdir DIR/tb``) into --out (default runs/<run name>). A killed
 run resumes from DIR/partial when started again with the same config and --out.
 """

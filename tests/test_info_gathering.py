@@ -1,6 +1,7 @@
 """Information-gathering experiment: calibration, results schema, resume, script and notebook
 end to end, all at tiny size."""
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -268,3 +269,129 @@ def test_run_folder_refuses_edited_records_other_configs_and_damaged_worlds(tiny
 def test_report_every_beyond_the_run_is_a_config_error():
     with pytest.raises(C.ConfigError, match="report_every"):
         InfoGatheringConfig(robot_iterations=16, report_every=50)
+
+
+# ----------------------------------------------------------------------------- issue #9: σ calibration
+
+
+def test_measurement_changes_no_decision_and_counts_every_reply():
+    """planned / greedy inside MeasuredPolicy and the first-action counter: the same rewards,
+    requests and deliveries bit for bit; every delivered off-diagonal reply but the last
+    iteration's is measured; the first-action counter sees every off-diagonal pair-iteration."""
+    cfg = InfoGatheringConfig(**TINY)
+    batch = _Batch(_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"), trials=cfg.trials)
+    R = cfg.robots
+    off = ~torch.eye(R, dtype=torch.bool)
+    for name, theta in (("planned", 3e-5), ("greedy", 3e-5)):
+        r0, res0, _, _ = _run(cfg, batch, name, theta, 11)
+        m = {}
+        r1, res1, _, _ = _run(cfg, batch, name, theta, 11, measure=m)
+        assert torch.equal(r0, r1) and torch.equal(res0.requests, res1.requests)
+        assert torch.equal(res0.delivered, res1.delivered) and torch.equal(res0.final.q, res1.final.q)
+        sc = m["sigma_calibration"]
+        assert sc["n"] == int((res1.delivered[:-1] & off).sum()) > 0
+        assert sum(b["n"] for b in sc["by_tau"]) == sc["n"]
+        for k in ("z_std", "coverage_1sigma", "share_sigma0_e_nonzero", "by_tau", "sums"):
+            assert k in sc
+        assert sc["first_action"]["n_pair_iterations"] == cfg.iterations * cfg.trials * R * (R - 1)
+        if name == "greedy":
+            assert sc["first_action"]["n_differ"] == 0  # T = 1: nothing to differ from
+
+
+def test_first_action_counter_matches_loop():
+    """_FirstAction against a per-pair loop of the T = 1 DP on the table's first row."""
+    from torchcomm.comm import Decision
+    from torchcomm.experiment.info_gathering import _FirstAction
+    from torchcomm.schedule import plan
+
+    g = torch.Generator().manual_seed(3)
+    E, R, T, theta = 2, 3, 3, 0.5
+    sig = torch.rand(E, R, R, T, T + 1, generator=g)
+    sig[..., 0] = 0
+    sched, _ = plan(sig, theta)
+
+    class Fixed:
+        horizon = T
+
+        def init(self, views):
+            return None
+
+        def decide(self, state, views, *ctx, betas=1.0, generator=None):
+            return Decision(sched[..., 0], sig, sched, None, None)
+
+        def observe(self, *a):
+            return None
+
+    p = _FirstAction(Fixed(), theta)
+    p.decide(None, torch.zeros(E, R, R, 2))
+    differ = 0
+    for e in range(E):
+        for i in range(R):
+            for j in range(R):
+                if i != j:
+                    s1, _ = plan(sig[e, i, j, :1, :2], theta)
+                    differ += int(bool(s1[0]) != bool(sched[e, i, j, 0]))
+    assert p.record() == {"n_differ": differ, "n_pair_iterations": E * R * (R - 1), "rate": differ / (E * R * (R - 1))}
+
+
+def test_results_carry_sigma_calibration_figure_and_tensorboard(tiny_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg, res, out = tiny_run
+    d = json.loads((out / "results.json").read_text())
+    for s, row in d["scenarios"].items():
+        sc = row["sigma_calibration"]
+        if s in ("planned", "greedy"):
+            assert sc["n"] > 0 and set(sc) >= {"z_std", "coverage_1sigma", "n", "by_tau", "share_sigma0_e_nonzero"}
+            assert f"{s}_sigma_calibrated" in d["claims"]
+        else:
+            assert sc is None
+    assert "planned_first_action_differs_from_greedy" in d["claims"]
+    assert (out / "calibration.png").is_file() and "Calibration of σ" in (out / "results.md").read_text()
+    acc = EventAccumulator(str(out / "tb" / "planned"))
+    acc.Reload()
+    tags = acc.Tags()["scalars"]
+    assert "calibration/coverage_1sigma" in tags and "calibration/z_std_by_tau" in tags
+
+
+@pytest.mark.parametrize("belief", ["calibrated", "calibrated_no_prior"])
+def test_calibrated_belief_variant_runs_and_is_measured(belief):
+    """The config field selects issue #9's belief: CalibratedPlanner (no first-contact rule),
+    its θ bracket is calibrated_theta_range, and its replies are measured too."""
+    from torchcomm.experiment.info_gathering import _policy
+    from torchcomm.staleness import CalibratedPlanner
+
+    cfg = InfoGatheringConfig(**{**TINY, "belief": belief, "scenarios": ("planned",), "planned_theta": 1e-3})
+    assert cfg.theta_bracket == cfg.calibrated_theta_range
+    batch = _Batch(_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"), trials=cfg.trials)
+    from torchcomm.decmcts import TrialCoverage
+
+    pol = _policy("planned", cfg, TrialCoverage(batch.weights), 1e-3, batch)
+    assert isinstance(pol, CalibratedPlanner) and pol.use_prior == (belief == "calibrated")
+    res = run_info_gathering(cfg, progress=False)
+    sc = res.scenarios["planned"].sigma_calibration
+    assert sc is not None and sc["n"] == sum(b["n"] for b in sc["by_tau"])
+
+
+def test_belief_config_checks():
+    with pytest.raises(C.ConfigError, match="belief"):
+        InfoGatheringConfig(belief="oracle")
+    with pytest.raises(C.ConfigError, match="calibrated_theta_range"):
+        InfoGatheringConfig(calibrated_theta_range=(1.0, 0.1))
+    assert InfoGatheringConfig().theta_bracket == InfoGatheringConfig().theta_range
+
+
+def test_sweep_merge_sums_sigma_calibration(tiny_run):
+    """Two chunks merge: the calibration sums add and the summary is that of the sums."""
+    from torchcomm.experiment._info_gathering_sweep import merge_info_gathering
+
+    cfg, res, out = tiny_run
+    d = json.loads((out / "results.json").read_text())
+    merged = merge_info_gathering([d, d], [cfg.trials, cfg.trials], dataclasses.replace(cfg, trials=2 * cfg.trials))
+    for s in ("planned", "greedy"):
+        a, m = d["scenarios"][s]["sigma_calibration"], merged["scenarios"][s]["sigma_calibration"]
+        assert m["n"] == 2 * a["n"] and m["z_std"] == pytest.approx(a["z_std"])
+        assert m["coverage_1sigma"] == pytest.approx(a["coverage_1sigma"])
+        assert m["first_action"]["n_pair_iterations"] == 2 * a["first_action"]["n_pair_iterations"]
+    assert merged["scenarios"]["none"]["sigma_calibration"] is None
+    assert merged["claims"]["planned_sigma_calibrated"]["n"] == 2 * d["scenarios"]["planned"]["sigma_calibration"]["n"]

@@ -110,6 +110,18 @@ def test_stats_and_summary_match_plain_python():
         assert bt["n"] == sum(1 for r in rows if r[2] == bt["tau"])
     sel = calibration_summary(st, select=torch.tensor([True, False])[:, None, None])
     assert sel["n"] == int(st.n[0].sum())
+    # records of disjoint trial sets merge into the record of all of them
+    from torchcomm.staleness import calibration_record, merge_calibration_records
+
+    rec = calibration_record(st)
+    assert rec["by_tau"] == summ["by_tau"] and {k: v for k, v in rec.items() if k != "sums"} == summ
+    parts = [calibration_record(st, select=torch.tensor([k == 0, k == 1])[:, None, None]) for k in range(2)]
+    merged = merge_calibration_records(parts)
+    assert merged["n"] == summ["n"] and merged["z_std"] == pytest.approx(summ["z_std"])
+    assert merged["coverage_1sigma"] == pytest.approx(summ["coverage_1sigma"])
+    assert [b["n"] for b in merged["by_tau"]] == [b["n"] for b in summ["by_tau"]]
+    with pytest.raises(ValueError, match="records"):
+        merge_calibration_records([summ])
 
 
 def test_hazard_mle_matches_brute_force_and_converges():

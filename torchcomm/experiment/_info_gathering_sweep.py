@@ -67,6 +67,8 @@ def merge_info_gathering(results: list, trials: list, cfg) -> dict:
             row["reward_percent_by_trial"] = [[x for p in parts for x in p["reward_percent_by_trial"][j]]
                                               for j in range(len(parts[0]["reward_percent_by_trial"]))]
         row["example_paths"] = parts[holder]["example_paths"]
+        if "sigma_calibration" in parts[0]:  # planned / greedy: the calibration sums add up
+            row["sigma_calibration"] = _merge_sigma_calibration([p.get("sigma_calibration") for p in parts])
         row["time_s"] = sum_tree([p["time_s"] for p in parts])
         extra = set(parts[0]) - set(row)
         if extra:
@@ -96,6 +98,26 @@ def merge_info_gathering(results: list, trials: list, cfg) -> dict:
             "config": _config.to_dict(cfg), "counts": first["counts"], "count_iterations": first["count_iterations"],
             "scenarios": scen, "calibration": calibration, "overlap": overlap, "claims": claims, "timing": timing,
             "environment": first.get("environment", {})}
+
+
+def _merge_sigma_calibration(parts: list):
+    """Merge the chunks' ``sigma_calibration`` records (None for scenarios that measure nothing):
+    the per-τ sums add, the summary is recomputed; the first-action counts add."""
+    if all(p is None for p in parts):
+        return None
+    if any(p is None for p in parts):
+        raise SweepError("info_gathering merge: some chunks have a sigma_calibration record and some do not")
+    from torchcomm.staleness import merge_calibration_records
+
+    try:
+        out = merge_calibration_records(parts)
+    except ValueError as e:
+        raise SweepError(f"info_gathering merge: sigma_calibration: {e}") from None
+    fa = [p.get("first_action") for p in parts]
+    if all(f is not None for f in fa):
+        d, n = sum(f["n_differ"] for f in fa), sum(f["n_pair_iterations"] for f in fa)
+        out["first_action"] = {"n_differ": d, "n_pair_iterations": n, "rate": d / n if n else None}
+    return out
 
 
 def ig_name(cfg) -> str:

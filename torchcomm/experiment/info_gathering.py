@@ -79,6 +79,9 @@ from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.config import require as _require
 from torchcomm.experiment.records import read_file
 from torchcomm.experiment.runtime import open_run
+from torchcomm.schedule import plan as _plan_schedule
+from torchcomm.staleness import (CalibratedPlanner, MeasuredPolicy, calibration_record, plot_calibration,
+                                 random_walk_cover)
 from torchcomm.team import BetaSchedule, run_team
 from sims.info_world import WorldConfig
 
@@ -103,6 +106,11 @@ __all__ = [
     "compute_claims",
     "write_outputs",
     "reachable_overlap",
+    "BELIEFS",
+    "CALIBRATED_BELIEFS",
+    "CALIBRATION_TARGETS",
+    "calibration_table",
+    "prior_cover",
 ]
 
 EXPERIMENT = "info_gathering"
@@ -116,6 +124,15 @@ PROTOCOLS = ("paper", "worlds")
 TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15,
                          num_robots=3, budget=25.0, min_reachable=8)
 CALIBRATION_OFFSET = 100000  # calibration world seeds: seed + CALIBRATION_OFFSET + c
+#: Issue #9's calibrated belief (:class:`torchcomm.staleness.CalibratedPlanner`) and its ablations:
+#: ``_no_change`` (no candidate-set change model), ``_no_fit`` (noise not fitted, κ = 1),
+#: ``_no_prior`` (no never-heard prior), ``_first_contact`` (every part plus the first-contact rule).
+CALIBRATED_BELIEFS = ("calibrated", "calibrated_no_change", "calibrated_no_fit", "calibrated_no_prior",
+                      "calibrated_first_contact")
+#: The planned / greedy policies' belief models (config field ``belief``): today's particles
+#: (the paper's, default) and the Gaussian belief, both with the first-contact rule, and
+#: :data:`CALIBRATED_BELIEFS`.
+BELIEFS = ("particles", "gaussian") + CALIBRATED_BELIEFS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,8 +192,19 @@ class InfoGatheringConfig:
             5% needs ``hi ~ 1e-1``; ``at_range_edge`` in the calibration record flags it).
         rate_tolerance: |calibrated rate - target| above this is flagged in the results.
         example_trial: trial drawn in ``paths.png``.
-        belief: the planned/greedy policies' belief model (``"particles"``, the paper's;
-            passed on only when not the default).
+        belief: the planned/greedy policies' belief model, one of :data:`BELIEFS`:
+            ``"particles"`` (the paper's, default) or ``"gaussian"`` — today's belief, with the
+            first-contact rule (:class:`~torchcomm.decmcts.FirstContact`) — or ``"calibrated"``
+            (issue #9, :class:`~torchcomm.staleness.CalibratedPlanner`: learned candidate-change
+            hazard and size, noise fitted online, a never-heard prior from ``prior_walks``
+            random walks; no first-contact rule) and its ablations ``"calibrated_no_change"``,
+            ``"calibrated_no_fit"``, ``"calibrated_no_prior"``, ``"calibrated_first_contact"``.
+            Whatever the belief, ``planned`` and ``greedy`` are measured
+            (:class:`~torchcomm.staleness.MeasuredPolicy`, no decision changes):
+            ``results.json`` → ``scenarios[s]["sigma_calibration"]``.
+        prior_walks: random walks per robot of the calibrated beliefs' never-heard prior.
+        calibrated_theta_range: initial θ bracket of the calibrated beliefs (their σ are in the
+            same units, but larger: ~1e-3–1e-2); ``theta_range`` is the other beliefs'.
         reference_beam_width: beam width of the ``centralised`` / ``independent`` references
             (``torchcomm.centralised``; converged when doubling it moves the reward < 0.3 points).
         reference_check: also run the references at twice the beam width and record the
@@ -223,6 +251,8 @@ class InfoGatheringConfig:
     dtype: str = "float32"
     cache_worlds: bool = True
     belief: str = "particles"
+    prior_walks: int = 64
+    calibrated_theta_range: tuple[float, ...] = (1e-5, 1.0)
     reference_beam_width: int = 2048
     reference_check: bool = True
     rollout: str = "ratio"
@@ -236,14 +266,14 @@ class InfoGatheringConfig:
                          ("num_candidates", 1), ("reselect_every", 1), ("particles", 1),
                          ("horizon", 1), ("calibration_trials", 1), ("calibration_grid", 1),
                          ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0), ("paper_seed", 0),
-                         ("reference_beam_width", 1)):
+                         ("reference_beam_width", 1), ("prior_walks", 1)):
             v = getattr(self, name)
             _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"{name}: expected an int >= {lo}, got {v!r}")
         v = self.max_depth
         _require(v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 1),
                  f"max_depth: expected None or an int >= 1, got {v!r}")
         _require(self.protocol in PROTOCOLS, f"protocol: expected one of {PROTOCOLS}, got {self.protocol!r}")
-        _require(isinstance(self.belief, str) and bool(self.belief), f"belief: expected a name, got {self.belief!r}")
+        _require(self.belief in BELIEFS, f"belief: expected one of {BELIEFS}, got {self.belief!r}")
         bad = [s for s in self.scenarios if s not in ALL_SCENARIOS]
         _require(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {ALL_SCENARIOS}, got {self.scenarios!r}")
         _require(len(set(self.scenarios)) == len(self.scenarios), f"scenarios: duplicates in {self.scenarios!r}")
@@ -262,8 +292,9 @@ class InfoGatheringConfig:
         for name in ("planned_theta", "greedy_theta"):
             v = getattr(self, name)
             _require(v is None or v >= 0, f"{name}: expected None or >= 0, got {v!r}")
-        _require(len(self.theta_range) == 2 and 0 < self.theta_range[0] < self.theta_range[1],
-              f"theta_range: expected (lo, hi) with 0 < lo < hi, got {self.theta_range!r}")
+        for name in ("theta_range", "calibrated_theta_range"):
+            v = getattr(self, name)
+            _require(len(v) == 2 and 0 < v[0] < v[1], f"{name}: expected (lo, hi) with 0 < lo < hi, got {v!r}")
         _require(self.example_trial < self.trials, f"example_trial: expected < trials ({self.trials}), got {self.example_trial}")
         _require(self.report_every <= self.robot_iterations,
                  f"report_every: expected <= robot_iterations ({self.robot_iterations}) so that at least one count is "
@@ -273,6 +304,12 @@ class InfoGatheringConfig:
     @property
     def robots(self) -> int:
         return self.world.num_robots
+
+    @property
+    def theta_bracket(self) -> tuple:
+        """The initial θ bracket of the calibration: ``calibrated_theta_range`` for the
+        calibrated beliefs, else ``theta_range``."""
+        return tuple(self.calibrated_theta_range if self.belief in CALIBRATED_BELIEFS else self.theta_range)
 
     @property
     def iterations(self) -> int:
@@ -342,6 +379,10 @@ class ScenarioResult:
     reward_percent_by_trial: list  # [len(counts)][E] at the reported counts (for paired comparisons)
     example_paths: list  # [R][H] argmax plans of the example trial at the end
     time_s: dict  # run_s, search_s, planner_s
+    # planned / greedy: calibration of σ at delivered replies (torchcomm.staleness.calibration_record:
+    # z_std, coverage_1sigma, n, share_sigma0_e_nonzero, by_tau, sums) and "first_action" (how often
+    # the horizon-T DP's first action differs from the T = 1 DP on the same table); None otherwise
+    sigma_calibration: dict | None = None
 
     @classmethod
     def from_dict(cls, d: dict) -> "ScenarioResult":
@@ -476,10 +517,32 @@ def reachable_overlap(worlds) -> torch.Tensor:
 # ----------------------------------------------------------------------------- running
 
 
-def _policy(name: str, cfg: InfoGatheringConfig, objective, theta):
+def prior_cover(cfg: InfoGatheringConfig, batch: "_Batch") -> torch.Tensor:
+    """``[E, R, D]``: the calibrated beliefs' never-heard prior, the mean cover of
+    ``cfg.prior_walks`` random walks of every robot within its budget
+    (:func:`torchcomm.staleness.random_walk_cover`; its own generator, seed ``seed + 7``, so no
+    other random stream moves)."""
+    g = batch.graph
+    return random_walk_cover(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=cfg.prior_walks,
+                             max_depth=cfg.depth,
+                             generator=torch.Generator(device=batch.weights.device).manual_seed(cfg.seed + 7))
+
+
+def _policy(name: str, cfg: InfoGatheringConfig, objective, theta, batch: "_Batch | None" = None):
     if name == "random":
         return make_policy("random", p=cfg.random_p)
     if name in ("planned", "greedy"):
+        T = cfg.horizon if name == "planned" else 1
+        if cfg.belief in CALIBRATED_BELIEFS:
+            if batch is None:
+                raise ValueError(f"batch: the {cfg.belief!r} belief needs the trials' batch for its prior, got None")
+            p0 = prior_cover(cfg, batch)  # [E, R, D] -> every prior candidate covers p0: [E, R, K, D]
+            pctx = (p0.unsqueeze(2).expand(*p0.shape[:2], cfg.num_candidates, p0.shape[-1]).contiguous(),)
+            b = cfg.belief
+            pol = CalibratedPlanner(objective, T, theta, num_particles=cfg.particles, alpha=cfg.alpha,
+                                    noise_scale=cfg.noise_scale, prior_ctx=pctx, change=b != "calibrated_no_change",
+                                    fit_noise=b != "calibrated_no_fit", prior=b != "calibrated_no_prior")
+            return FirstContact(pol) if b == "calibrated_first_contact" else pol
         kw = dict(objective=objective, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
                   noise_scale=cfg.noise_scale)
         if cfg.belief != "particles":  # the option is new: pass it only when asked for
@@ -488,6 +551,37 @@ def _policy(name: str, cfg: InfoGatheringConfig, objective, theta):
             kw["horizon"] = cfg.horizon
         return FirstContact(make_policy(name, **kw))
     return make_policy(name)
+
+
+class _FirstAction:
+    """Pass-through: counts, over off-diagonal pair-iterations, how often the horizon-``T`` DP's
+    first action differs from the ``T = 1`` DP (greedy) on the first row of the same σ table."""
+
+    def __init__(self, policy, theta):
+        self.policy, self.theta = policy, theta
+        self.differ, self.pairs = 0, 0
+        self.horizon = getattr(policy, "horizon", None)
+
+    def init(self, views):
+        return self.policy.init(views)
+
+    def decide(self, state, views, *ctx, betas=1.0, generator=None):
+        d = self.policy.decide(state, views, *ctx, betas=betas, generator=generator)
+        if d.sigma is not None and d.schedule is not None:
+            R = views.shape[-2]
+            off = ~torch.eye(R, dtype=torch.bool, device=views.device)
+            if d.sigma.shape[-2] > 1:
+                g, _ = _plan_schedule(d.sigma[..., :1, :2], self.theta)
+                self.differ += int(((g[..., 0] != d.schedule[..., 0]) & off).sum())
+            self.pairs += int(off.sum()) * (d.requests.numel() // (R * R))
+        return d
+
+    def observe(self, state, decision, delivered, views):
+        return self.policy.observe(state, decision, delivered, views)
+
+    def record(self) -> dict:
+        return {"n_differ": self.differ, "n_pair_iterations": self.pairs,
+                "rate": self.differ / self.pairs if self.pairs else None}
 
 
 class _Timed:
@@ -525,8 +619,13 @@ def _search_options(cfg: InfoGatheringConfig) -> dict:
     return out
 
 
-def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed: int, bar=None, share: int = 1):
-    """One scenario over a batch of trials: (reward [I, E] fraction, TeamResult, planner, timing)."""
+def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed: int, bar=None, share: int = 1,
+         measure: dict | None = None):
+    """One scenario over a batch of trials: (reward [I, E] fraction, TeamResult, planner, timing).
+
+    ``measure``: a dict to fill with ``"sigma_calibration"`` — planned / greedy are then run
+    inside :class:`~torchcomm.staleness.MeasuredPolicy` and a first-action counter, which
+    change no decision and no random draw (tested)."""
     dev = batch.weights.device
     objective = TrialCoverage(batch.weights)
     planner = DecMCTS(batch.graph, batch.roots, batch.budget, objective, iterations=cfg.iterations,
@@ -534,7 +633,11 @@ def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed:
                       alpha=cfg.alpha, reselect_every=cfg.reselect_every, reinit=cfg.reinit,
                       max_depth=cfg.depth, gamma=cfg.duct_gamma, c_p=cfg.c_p, share_draws=share,
                       generator=torch.Generator(device=dev).manual_seed(cfg.seed + 1), **_search_options(cfg))
-    policy = _Timed(_policy(name, cfg, objective, theta))
+    timed = policy = _Timed(_policy(name, cfg, objective, theta, batch))
+    measured = probe = None
+    if measure is not None and name in ("planned", "greedy"):
+        measured = MeasuredPolicy(timed, objective, cfg.alpha)
+        policy = probe = _FirstAction(measured, theta)
     T = cfg.horizon if name == "planned" else 1
     q0, ctx = planner.initial()
     rewards = []
@@ -548,8 +651,16 @@ def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed:
                    own_ctx=ctx, callback=cb, progress=bar,
                    generator=torch.Generator(device=dev).manual_seed(policy_seed))
     timing = {"run_s": time.perf_counter() - t0, "search_s": planner.timing["search_s"],
-              "select_update_s": planner.timing["select_s"] + planner.timing["update_s"], "planner_s": policy.seconds}
+              "select_update_s": planner.timing["select_s"] + planner.timing["update_s"], "planner_s": timed.seconds}
+    if measured is not None:
+        rec = calibration_record(measured.stats(res.final.comm))
+        rec["first_action"] = probe.record()
+        measure["sigma_calibration"] = rec
     return torch.stack(rewards), res, planner, timing
+
+
+def _fmt(x, spec: str = ".3f") -> str:
+    return "—" if x is None else format(x, spec)
 
 
 def _rates(res, mask=None):
@@ -572,7 +683,7 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
     per = cfg.calibration_trials if cfg.protocol == "paper" else None
     G, C = cfg.calibration_grid, len(worlds) * (per or 1)
     batch = _Batch(worlds, G, dtype, dev, trials=per)
-    lo, hi = math.log(cfg.theta_range[0]), math.log(cfg.theta_range[1])
+    lo, hi = math.log(cfg.theta_bracket[0]), math.log(cfg.theta_bracket[1])
     history = []
     target = cfg.target_rate
     r_lo, r_hi = None, None  # rates at the bracket ends (unknown for the initial bracket)
@@ -609,7 +720,7 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
     # an end of the initial bracket never evaluated: the target lies outside theta_range
     at_edge = r_lo is None or r_hi is None
     if at_edge and log is not None:
-        log(f"calibration {name}: target {target} not bracketed inside theta_range {cfg.theta_range}; widen it")
+        log(f"calibration {name}: target {target} not bracketed inside the θ range {cfg.theta_bracket}; widen it")
     # verify: the calibrated θ on the calibration worlds alone (C trials, cheap)
     _, res, _, _ = _run(cfg, _Batch(worlds, 1, dtype, dev, trials=per), name, theta,
                         cfg.seed + 50000 + cfg.calibration_rounds, bar=bar)
@@ -857,7 +968,34 @@ def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, referen
         out[f"{name}_more_requests_early"] = {
             "requests_per_iteration_first_half_excl_iteration0": early, "requests_per_iteration_second_half": late,
             "holds": early > late}
+    # issue #9: calibration of σ at the delivered replies, and horizon T vs greedy's first actions
+    for name in ("planned", "greedy"):
+        sc = getattr(scen.get(name), "sigma_calibration", None)
+        if not sc:
+            continue
+        z, cov = sc.get("z_std"), sc.get("coverage_1sigma")
+        out[f"{name}_sigma_calibrated"] = {
+            "z_std": z, "coverage_1sigma": cov, "z_rms": sc.get("z_rms"), "n": sc.get("n"),
+            "share_sigma0": sc.get("share_sigma0"), "share_sigma0_e_nonzero": sc.get("share_sigma0_e_nonzero"),
+            "targets": {"z_std": list(CALIBRATION_TARGETS["z_std"]),
+                        "coverage_1sigma": list(CALIBRATION_TARGETS["coverage_1sigma"])},
+            "holds": bool(z is not None and cov is not None and _within(z, CALIBRATION_TARGETS["z_std"])
+                          and _within(cov, CALIBRATION_TARGETS["coverage_1sigma"]))}
+        fa = sc.get("first_action") or {}
+        if name == "planned" and fa.get("rate") is not None:
+            out["planned_first_action_differs_from_greedy"] = {
+                **fa, "target": FIRST_ACTION_TARGET, "holds": fa["rate"] >= FIRST_ACTION_TARGET}
     return out
+
+
+#: Issue #9's calibration targets for the planned scenario: ``z_std`` and ``coverage_1sigma`` ranges.
+CALIBRATION_TARGETS = {"z_std": (0.8, 1.25), "coverage_1sigma": (0.6, 0.76)}
+#: Issue #9: the horizon DP's first action should differ from greedy's on at least this share.
+FIRST_ACTION_TARGET = 0.05
+
+
+def _within(x, lohi) -> bool:
+    return lohi[0] <= x <= lohi[1]
 
 
 def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progress=None, *,
@@ -947,8 +1085,9 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
             if s not in cfg.scenarios:
                 continue
             got = load_partial(f"scenario_{s}")
-            if got is not None and "plan_solo_fraction" not in got:
-                got = None
+            if got is not None and ("plan_solo_fraction" not in got
+                                    or (s in ("planned", "greedy") and not got.get("sigma_calibration"))):
+                got = None  # a record of an older version: redo it
             if got is None:
                 theta = None
                 if s in ("planned", "greedy"):
@@ -956,13 +1095,19 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
                     theta = calibration[s]["theta"] if theta is None else theta
                 if bar is not None and hasattr(bar, "set_description"):
                     bar.set_description(f"{EXPERIMENT} {s}")
-                reward, res, planner, tm = _run(cfg, batch, s, theta, cfg.seed + 2 + k, bar=bar)
+                measured = {} if s in ("planned", "greedy") else None
+                reward, res, planner, tm = _run(cfg, batch, s, theta, cfg.seed + 2 + k, bar=bar, measure=measured)
                 got = dataclasses.asdict(_scenario_result(cfg, s, theta, reward, res, planner, tm, batch))
+                if measured:
+                    got["sigma_calibration"] = measured["sigma_calibration"]
                 got["plan_solo_fraction"] = _plan_solo(planner, res.final.q, batch.weights).tolist()
                 save_partial(f"scenario_{s}", got)
                 if log is not None:
+                    sc = got.get("sigma_calibration") or {}
+                    extra = "" if not sc else (f"; σ calibration z_std {_fmt(sc.get('z_std'))} coverage "
+                                               f"{_fmt(sc.get('coverage_1sigma'))} n {sc.get('n')}")
                     log(f"{s}: final {got['reward_percent_mean'][-1]:.1f}% rate {100 * got['comm_rate']:.1f}% "
-                        f"in {tm['run_s']:.0f} s")
+                        f"in {tm['run_s']:.0f} s{extra}")
             elif bar is not None:
                 bar.update(cfg.iterations)
             got = dict(got)
@@ -1050,7 +1195,8 @@ def plot_paths(results: InfoGatheringResults, world):
 def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboard: bool = True,
                   figures: bool = True) -> Path:
     """Write ``config.json``, ``results.json``, ``results.md``, ``reward.png``, ``paths.png``,
-    ``requests_<scenario>.png`` and TensorBoard runs ``tb/<scenario>/`` into ``out``."""
+    ``requests_<scenario>.png``, ``calibration.png`` (σ calibration of planned / greedy) and
+    TensorBoard runs ``tb/<scenario>/`` into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = results.config
@@ -1059,6 +1205,11 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
     (out / "results.json").unlink(missing_ok=True)  # written last: a folder without it is unfinished
     md = [f"# {results.run_name}", "", "Reward collected (% of total, mean ± std over "
           f"{cfg.trials} trials) after each count of robot-iterations.", "", results.table(), ""]
+    cal = _calibrations(results)
+    if cal:
+        md += [f"Calibration of σ at the delivered replies (belief `{cfg.belief}`; targets: z_std in "
+               f"{list(CALIBRATION_TARGETS['z_std'])}, coverage in {list(CALIBRATION_TARGETS['coverage_1sigma'])}).",
+               "", calibration_table(results), ""]
     _log.write_text(out / "results.md", "\n".join(md))
     figs = {}
     if figures or tensorboard:
@@ -1072,12 +1223,39 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
             if s != "none" and s not in REFERENCES:
                 figs[f"requests_{s}"] = _log.matrix_figure(r.request_rates, fmt="{:.2f}",
                                                            title=f"{s}: request rate (requester x replier)")
+        cal = _calibrations(results)
+        if cal:
+            figs["calibration"] = plot_calibration(
+                cal, title=f"{results.run_name}: z = e / σ at delivered replies (belief {cfg.belief!r})")
     if figures:
         _log.write_figures(out, figs)
     if tensorboard:
         _write_tensorboard(results, out / "tb", figs)
     _log.write_json(out / "results.json", results.to_dict())
     return out
+
+
+def _calibrations(results: InfoGatheringResults) -> dict:
+    """``{scenario: sigma_calibration}`` of the scenarios that measured at least one reply."""
+    return {s: r.sigma_calibration for s, r in results.scenarios.items()
+            if getattr(r, "sigma_calibration", None) and r.sigma_calibration.get("n")}
+
+
+def calibration_table(results: InfoGatheringResults, taus: int = 8) -> str:
+    """Markdown: per measured scenario the calibration totals and ``z_std / coverage / n`` by τ."""
+    cal = _calibrations(results)
+    head = ("| scenario | z_std | z_rms | coverage | share σ=0 | σ=0, e≠0 | n | first action ≠ greedy | "
+            + " | ".join(f"τ={t}" for t in range(1, taus + 1)) + " |")
+    lines = [head, "|" + "---|" * (8 + taus)]
+    for s, c in cal.items():
+        bt = {b["tau"]: b for b in c["by_tau"]}
+        fa = (c.get("first_action") or {}).get("rate")
+        cells = ["—" if t not in bt else f"{_fmt(bt[t]['z_std'], '.2f')} / {_fmt(bt[t]['coverage_1sigma'], '.2f')} / "
+                 f"{bt[t]['n']}" for t in range(1, taus + 1)]
+        lines.append(f"| {s} | {_fmt(c['z_std'], '.2f')} | {_fmt(c['z_rms'], '.2f')} | {_fmt(c['coverage_1sigma'], '.2f')} | "
+                     f"{_fmt(c['share_sigma0'], '.3f')} | {_fmt(c['share_sigma0_e_nonzero'], '.3f')} | {c['n']} | "
+                     f"{'—' if fa is None else format(fa, '.2%')} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) -> None:
@@ -1098,6 +1276,20 @@ def _write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) 
                         w.add_scalar(f"comm/requests/{i}_{j}", r.request_rates[i][j], 0)
             for k, v in r.time_s.items():
                 w.add_scalar(f"time/{k}", v, 0)
+            sc = getattr(r, "sigma_calibration", None)
+            if sc and sc.get("n"):  # step 0: the totals; step tau: the staleness bins
+                for k in ("z_std", "z_rms", "z_mean", "coverage_1sigma", "share_sigma0", "share_sigma0_e_nonzero"):
+                    if sc.get(k) is not None:
+                        w.add_scalar(f"calibration/{k}", sc[k], 0)
+                w.add_scalar("calibration/n", sc["n"], 0)
+                for b in sc["by_tau"]:
+                    for k in ("z_std", "coverage_1sigma"):
+                        if b.get(k) is not None:
+                            w.add_scalar(f"calibration/{k}_by_tau", b[k], b["tau"])
+                    w.add_scalar("calibration/n_by_tau", b["n"], b["tau"])
+                fa = (sc.get("first_action") or {}).get("rate")
+                if fa is not None:
+                    w.add_scalar("calibration/first_action_differs_from_greedy", fa, 0)
             if f"requests_{s}" in figs:
                 _log.log_figure(w, "requests/matrix", figs[f"requests_{s}"])
             metrics = {"reward/final_percent": r.reward_percent_mean[-1]}
@@ -1110,7 +1302,7 @@ def _write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) 
     if figs:
         w = _log.open_writer(logdir / "summary")
         try:
-            for k in ("reward", "paths"):
+            for k in ("reward", "paths", "calibration"):
                 if k in figs:
                     _log.log_figure(w, f"figures/{k}", figs[k])
         finally:
