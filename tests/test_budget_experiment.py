@@ -285,3 +285,107 @@ def test_comm_registry_builds_budget_policies_and_broadcast():
         make_policy("random-b", budget=1, theta=0.1)
     with pytest.raises(ValueError, match="channel"):
         make_channel("broadcast", loss=0.1)
+
+
+# --------------------------------------------------------------------------- the package, the runtime
+
+
+def test_numbers_equal_the_recorded_pre_package_run():
+    """The package gives the numbers the single-module budget experiment gave (recorded at
+    commit c386f4f in tests/data/equality_budget.json; everything but wall times and machine)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import experiment_equality as EQ
+
+    assert EQ.run_case("budget", "chain") == EQ.recorded("budget")["chain"]
+
+
+def _small_chain(**kw) -> BudgetConfig:
+    base = dict(experiments=("chain",), budgets=(1.0,), policies=("budgeted", "random-b"),
+                chain=ChainBudgetConfig(trials=2, iterations=4, channels=("perfect", "contention"), theta_grid=(1e-3, 1e-1),
+                                        calibration_trials=2, references=("none",)),
+                gap=GapConfig(sizes=((2, 2),), tables=2, dual_iterations=2))
+    base.update(kw)
+    return BudgetConfig(**base)
+
+
+def _numbers(res) -> dict:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import experiment_equality as EQ
+
+    return EQ.numbers(res.to_dict())
+
+
+def test_run_folder_records_resume_and_results_last(tmp_path, monkeypatch):
+    """The budget experiment runs in the shared runtime: config.json first, one checksummed
+    record per environment x channel and for the gap table, results.json last; a killed run
+    resumes from its records with the same numbers, running only what is missing."""
+    from torchcomm.experiment import runtime as RT
+
+    cfg, out = _small_chain(), tmp_path / "run"
+    full = run_budget(cfg, out=out, progress=False, run_name="r")
+    assert json.loads((out / "config.json").read_text())["format"] == RT.RUN_FORMAT
+    assert sorted(p.name for p in (out / "partial").iterdir()) == ["chain_contention.json", "chain_perfect.json",
+                                                                  "kernel_gap.json"]
+    # killed after the first channel: its record survives, results.json is gone
+    (out / "results.json").unlink()
+    (out / "partial" / "chain_contention.json").unlink()
+    lines = []
+    again = run_budget(cfg, out=out, progress=False, run_name="r", log=lines.append)
+    assert _numbers(again) == _numbers(full) == _numbers(run_budget(cfg, progress=False, run_name="r"))
+    assert "chain_perfect: recorded, not rerun" in lines and "kernel_gap: recorded, not rerun" in lines
+    assert any(line.startswith("chain contention budgeted") for line in lines)
+    # everything recorded: nothing runs at all
+    import torchcomm.experiment.budget.run as BR
+
+    def boom(*a, **k):
+        raise AssertionError("an environment was built although every part is recorded")
+
+    monkeypatch.setattr(BR, "Env", boom)
+    assert _numbers(run_budget(cfg, out=out, progress=False, run_name="r")) == _numbers(full)
+
+
+def test_run_folder_refuses_damage_foreign_folders_and_locks(tmp_path):
+    from torchcomm.experiment.errors import RecordError, RunFolderError
+    from torchcomm.experiment.runtime import folder_lock
+
+    cfg, out = _small_chain(), tmp_path / "run"
+    run_budget(cfg, out=out, progress=False)
+    rec = out / "partial" / "chain_perfect.json"
+    d = json.loads(rec.read_text())
+    d["payload"]["rows"][0]["utility_final_mean"] = 99.0  # an edited checkpoint
+    rec.write_text(json.dumps(d))
+    with pytest.raises(RecordError, match="chain_perfect.json fails its checksum"):
+        run_budget(cfg, out=out, progress=False)
+    assert not (out / "results.json").exists()  # the run never looks finished
+    rec.write_text(rec.read_text()[:50])  # truncated
+    with pytest.raises(RecordError, match="chain_perfect.json is corrupted or truncated"):
+        run_budget(cfg, out=out, progress=False)
+    before = sorted(p.name for p in out.rglob("*"))
+    with pytest.raises(RunFolderError, match="another config of budget .*budgets"):
+        run_budget(dataclasses.replace(cfg, budgets=(2.0,)), out=out, progress=False)
+    assert sorted(p.name for p in out.rglob("*")) == before  # nothing written
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("x")
+    with pytest.raises(RunFolderError, match="not empty and holds no config.json"):
+        run_budget(cfg, out=tmp_path / "other", progress=False)
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    with folder_lock(fresh):
+        with pytest.raises(RunFolderError, match="another process is running"):
+            run_budget(cfg, out=fresh, progress=False)
+
+
+def test_budget_registers_itself_and_sweeps_one_chunk_per_point(tmp_path):
+    from torchcomm.experiment import registry, sweep as S
+    from torchcomm.experiment.errors import SweepError
+
+    assert "budget" in registry.experiments()
+    cfg = _small_chain(chain=dataclasses.replace(_small_chain().chain, channels=("perfect",)))
+    plan = S.plan_sweep("budget", cfg, grid={"seed": [0, 1]})
+    assert [(p.name, len(p.chunks), p.trials) for p in plan.points] == [("seed=0", 1, 2), ("seed=1", 1, 2)]
+    res = S.run_sweep(plan, tmp_path / "sw", progress=False, log=False)
+    direct = registry.get_experiment("budget").run(plan.points[1].config)  # the plain run, its dateless name
+    assert _numbers(BudgetResults.from_dict(res.point("seed=1")["results"])) == _numbers(direct)
+    assert res.point("seed=0")["results"]["rows"] != res.point("seed=1")["results"]["rows"]
+    with pytest.raises(SweepError, match="not split into chunks"):
+        S.plan_sweep("budget", cfg, chunk_trials=1)

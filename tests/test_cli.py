@@ -234,6 +234,12 @@ def _script(name):
     ("info_gathering", ["--threads", "-1"], "--threads: expected an int >= 0"),
     ("info_gathering", ["--scenarios="], "--scenarios: expected at least one value"),
     ("info_gathering", ["--protocol", "bogus"], "protocol: expected one of"),
+    ("budget", ["--threads", "-1"], "--threads: expected an int >= 0"),
+    ("budget", ["--budgets="], "--budgets: expected at least one value"),
+    ("budget", ["--set", "chain.beta.gama=1"], "unknown config key 'chain.beta.gama'"),
+    ("budget", ["--chain.beta.gamma", "1.5"], "beta: expected beta0 > 0, beta_min > 0, gamma in (0, 1]"),
+    ("budget", ["--budgets", "-1"], "budgets: expected finite numbers >= 0"),
+    ("budget", ["--trails", "3"], "unrecognized arguments"),
 ])
 def test_experiment_scripts_bad_input_is_one_line_and_exit_2(name, args, message, tmp_path, capsys):
     """The experiment scripts' generated CLI: every bad input exits 2 with one line, writes nothing."""
@@ -245,7 +251,7 @@ def test_experiment_scripts_bad_input_is_one_line_and_exit_2(name, args, message
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.parametrize("name", ["chain_game", "info_gathering"])
+@pytest.mark.parametrize("name", ["chain_game", "info_gathering", "budget"])
 def test_experiment_scripts_refuse_a_file_as_out(name, tmp_path, capsys):
     script = _script(name)
     (tmp_path / "f").write_text("x")

@@ -241,12 +241,13 @@ def test_checksum_is_of_the_written_json():
 
 def test_sweep_imports_no_experiment():
     code = ("import sys; import torchcomm.experiment.sweep as S; "
-            "bad = [m for m in sys.modules if m.startswith(('torchcomm.experiment.chain_game', "
+            "bad = [m for m in sys.modules if m.startswith(('torchcomm.experiment.chain_game', 'torchcomm.experiment.budget', "
             "'torchcomm.experiment.info_gathering', 'torchcomm.experiment._chain_game_sweep', "
             "'torchcomm.experiment._info_gathering_sweep'))]; "
             "assert not bad, bad; assert 'chain_game' in S.experiments(); "
             "S.get_experiment('chain_game'); assert 'torchcomm.experiment.chain_game.registration' in sys.modules; "
-            "assert S.merge_chain_game.__module__ == 'torchcomm.experiment.chain_game.merge'")
+            "assert S.merge_chain_game.__module__ == 'torchcomm.experiment.chain_game.merge'; "
+            "assert 'torchcomm.experiment.budget' not in sys.modules; assert 'budget' in S.experiments()")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert run.returncode == 0, run.stderr[-2000:]
 
@@ -265,5 +266,5 @@ def test_registry_refuses_a_different_experiment_under_a_taken_name():
     assert "toy_reg" not in R.experiments()
     with pytest.raises(RunError, match="importing torchcomm.experiment.config did not register it"):
         R.get_experiment("config")  # a module of the package looked up by name, but not an experiment
-    with pytest.raises(RunError, match="unknown experiment 'nope' \\(known: chain_game, info_gathering"):
+    with pytest.raises(RunError, match="unknown experiment 'nope' \\(known: budget, chain_game, info_gathering"):
         R.get_experiment("nope")

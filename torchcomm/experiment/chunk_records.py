@@ -60,7 +60,7 @@ def load_record(path: Path, plan: SweepPlan, chunk: Chunk) -> dict:
         raise SweepError(f"chunk record {path} belongs to another sweep (sweep hash {rec.get('sweep_hash')!r}, "
                          f"this sweep {plan.hash!r}); {hint}")
     if (rec.get("point"), rec.get("chunk"), rec.get("chunk_hash")) != (chunk.point, chunk.index, chunk.hash) \
-            or rec.get("config") != _config.to_dict(chunk.config):
+            or rec.get("config") != _records.normalize(_config.to_dict(chunk.config)):  # JSON form: nested tuples are lists
         raise SweepError(f"chunk record {path} is for another chunk config (chunk hash {rec.get('chunk_hash')!r}, "
                          f"expected {chunk.hash!r}); {hint}")
     if "result" not in rec or rec.get("result_sha1") != _sha(rec["result"]):

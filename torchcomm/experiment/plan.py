@@ -201,7 +201,10 @@ _check_int = check_int
 
 
 def _split(exp: Experiment, point: int, cfg, chunk_trials: int | None) -> tuple:
-    n = cfg.trials
+    n = exp.trials_of(cfg) if exp.trials_of is not None else cfg.trials
+    if not exp.splittable and chunk_trials is not None and chunk_trials < n:
+        raise SweepError(f"chunk_trials: {exp.name} runs are not split into chunks (their numbers span all trials "
+                         f"of a run); got chunk_trials={chunk_trials} for a point of {n} trials — leave it unset")
     size = n if chunk_trials is None else min(chunk_trials, n)
     sizes = [size] * (n // size) + ([n % size] if n % size else [])
     chunks = []

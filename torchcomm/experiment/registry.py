@@ -17,7 +17,7 @@ Example:
     >>> get_experiment("nope")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    torchcomm.experiment.errors.SweepError: unknown experiment 'nope' (known: ...chain_game, info_gathering...)
+    torchcomm.experiment.errors.SweepError: unknown experiment 'nope' (known: budget, chain_game, info_gathering...)
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class Experiment:
     Attributes:
         name: registry name (``chain_game``).
         config_cls: the frozen config dataclass; needs integer ``seed`` and ``trials`` fields
-            (and a ``device`` field for ``--device``).
+            (``trials`` unless ``trials_of`` is given; a ``device`` field for ``--device``).
         run: ``cfg -> results``; ``results.to_dict()`` must be JSON-able and deterministic
             given ``cfg`` and the torch thread count (timing entries excepted).
         merge: ``(chunk result dicts in chunk order, their trial counts, point config) ->
@@ -68,6 +68,11 @@ class Experiment:
         summary_rows: optional ``merged dict -> [flat dict]`` for ``results.csv``.
         volatile: keys of a result dict that vary from run to run (wall times) and are left
             out of ``SweepResults.numbers``.
+        trials_of: optional ``config -> trials`` for configs without a top-level ``trials``
+            field (the budget experiment counts its environments' trials).
+        splittable: ``False`` for experiments whose numbers span all trials of a run (paired
+            differences, a calibration): a sweep then runs one chunk per point and refuses a
+            ``chunk_trials`` below a point's trials.
     """
 
     name: str
@@ -80,12 +85,18 @@ class Experiment:
     chunk_config: Callable[[Any, int, int, int], Any] | None = None
     summary_rows: Callable[[dict], list] | None = None
     volatile: tuple = ("timing", "environment")
+    trials_of: Callable[[Any], int] | None = None
+    splittable: bool = True
 
     def __post_init__(self):
         keys = set(_config.flat_keys(self.config_cls))
         if self.seeds not in ("stride", "trials"):
             raise SweepError(f"experiment {self.name!r}: seeds: expected 'stride' or 'trials', got {self.seeds!r}")
-        missing = [k for k in ("seed", "trials") if k not in keys]
+        if self.splittable and self.trials_of is not None and self.chunk_config is None:
+            raise SweepError(f"experiment {self.name!r}: a splittable experiment with trials_of needs a chunk_config "
+                             "(how a chunk's trials and seed are set)")
+        need = ("seed",) if self.trials_of is not None else ("seed", "trials")
+        missing = [k for k in need if k not in keys]
         if missing:
             raise SweepError(f"experiment {self.name!r}: config {self.config_cls.__name__} lacks the "
                              f"fields {missing} a sweep splits trials by")
