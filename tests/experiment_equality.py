@@ -52,6 +52,17 @@ def numbers(d: dict) -> dict:
     return json.loads(json.dumps(out))
 
 
+def without_sums(d: dict) -> dict:
+    """``d`` without the summed calibration statistics (``"sums"``) that the chain game's
+    ``sigma_calibration`` gained after the recording, so that sweeps merge it exactly; every
+    number recorded before is still there, unchanged."""
+    if isinstance(d, dict):
+        return {k: without_sums(v) for k, v in d.items() if k != "sums"}
+    if isinstance(d, list):
+        return [without_sums(v) for v in d]
+    return d
+
+
 def run_case(experiment: str, name: str, out=None) -> dict:
     """Run one case (single thread, fixed run name) and return its numbers."""
     import torch
@@ -85,7 +96,7 @@ def _main(argv) -> int:
         else:
             want = recorded(experiment)
             for name in cases:
-                same = got[name] == want[name]
+                same = without_sums(got[name]) == want[name]
                 bad += not same
                 print(f"{experiment}/{name}: {'identical' if same else 'DIFFERENT'}")
     return 1 if bad else 0

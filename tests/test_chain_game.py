@@ -268,7 +268,14 @@ def test_numbers_equal_the_recorded_pre_package_run(case):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import experiment_equality as EQ
 
-    assert EQ.run_case("chain_game", case) == EQ.recorded("chain_game")[case]
+    got = EQ.run_case("chain_game", case)
+    assert EQ.without_sums(got) == EQ.recorded("chain_game")[case]
+    # the one addition: the calibration's summed statistics, which the sweep merge adds up
+    if case == "plain":
+        assert "sigma_calibration" not in got
+    else:
+        sc = got["sigma_calibration"]
+        assert "sums" in sc and all("sums" in r for r in sc["rows"].values())
 
 
 def test_package_layout_and_old_names():

@@ -126,6 +126,60 @@ def test_merge_chain_game_equals_statistics_of_all_trials():
         S.merge_chain_game([parts[0], bad], sizes[:2], TINY)
 
 
+def test_merge_chain_game_pools_the_calibration_of_all_trials():
+    """calibration=true chunks merge: the pooled calibration equals the summary of all trials'
+    statistics (computed directly from the concatenated per-trial sums)."""
+    from torchcomm.experiment.chain_game.merge import merge_sigma_calibration
+    from torchcomm.staleness import CalibrationStats, calibration_record, calibration_summary
+
+    g = torch.Generator().manual_seed(1)
+    E, R, B = 6, 3, 4
+    n = torch.randint(0, 4, (E, R, R, B), generator=g).double()
+    n_pos = (n - torch.randint(0, 2, (E, R, R, B), generator=g)).clamp_min(0)
+    covered = (n * torch.rand(E, R, R, B, generator=g)).floor()
+    zero = (n - n_pos).clamp_min(0)
+    stats = CalibrationStats(n, n_pos, torch.randn(E, R, R, B, generator=g) * n_pos, torch.rand(E, R, R, B, generator=g) * 3 * n_pos,
+                             covered, zero, torch.rand(E, R, R, B, generator=g) * n, torch.rand(E, R, R, B, generator=g) * n)
+    sizes, starts = [2, 3, 1], [0, 2, 5]
+    rows = [{"name": "planned_theta=0.001", "policy": "planned", "theta": 0.001}]
+
+    def part(sl):
+        sel = torch.zeros(E, 1, 1, dtype=torch.bool)
+        sel[sl] = True
+        rec = json.loads(json.dumps(calibration_record(stats, select=sel)))
+        return {"planner": "today (particles)", "theta": 0.001, **rec, "rows": {"planned_theta=0.001": rec},
+                "definition": "d"}
+
+    merged = merge_sigma_calibration([part(slice(a, a + k)) for a, k in zip(starts, sizes)], rows)
+    want = calibration_summary(stats)  # all trials at once
+    got = merged["rows"]["planned_theta=0.001"]
+    for key in ("n", "n_sigma_positive", "z_mean", "z_rms", "z_std", "coverage_1sigma", "share_sigma0_e_nonzero",
+                "rms_e", "rms_sigma"):
+        assert got[key] == pytest.approx(want[key], rel=1e-12), key
+        assert merged[key] == got[key]  # the report θ's summary is its row's
+    assert [b["tau"] for b in got["by_tau"]] == [b["tau"] for b in want["by_tau"]]
+    for a, b in zip(got["by_tau"], want["by_tau"]):
+        assert a["n"] == b["n"] and a["last_bin_open"] == b["last_bin_open"]
+        assert a["coverage_1sigma"] == pytest.approx(b["coverage_1sigma"], rel=1e-12)
+    old = part(slice(0, 2))
+    del old["rows"]["planned_theta=0.001"]["sums"]  # a results file from before the sums were recorded
+    with pytest.raises(S.SweepError, match="no summed statistics"):
+        merge_sigma_calibration([old, part(slice(2, 6))], rows)
+    with pytest.raises(S.SweepError, match="some chunks measured"):
+        merge_sigma_calibration([None, part(slice(2, 6))], rows)
+
+
+def test_calibration_sweep_runs_and_merges(tmp_path):
+    """A calibration=true point split into chunks runs end to end (its merge used to refuse
+    the calibration fields); the merged reply count is the chunks' total."""
+    plan = tiny_plan(chunk_trials=2, grid=(("theta", ("1e-3",)),), calibration=True)
+    res = S.run_sweep(plan, tmp_path / "sw", progress=False, log=False)
+    merged = res.point("theta=1e-3")["results"]["sigma_calibration"]
+    chunks = [json.loads(p.read_text())["result"]["sigma_calibration"] for p in sorted((tmp_path / "sw" / "chunks").glob("*.json"))]
+    assert len(chunks) == 2 and merged["n"] == sum(c["n"] for c in chunks) > 0
+    assert merged["rows"]["planned_theta=0.001"]["n"] == merged["n"]
+
+
 # ----------------------------------------------------------------------------- local runs
 
 

@@ -1,5 +1,7 @@
 """Merging chain-game chunk results (the sweep's chunks of one point) into one result of the
-same form: trial-weighted means and pooled standard deviations.
+same form: trial-weighted means and pooled standard deviations; the calibration of σ
+(``calibration=true`` / ``calibrated=true`` runs) by adding its summed statistics, so the
+merged calibration is that of all the chunks' delivered replies.
 
 Example:
     >>> from torchcomm.experiment.chain_game.config import ChainGameConfig
@@ -21,7 +23,7 @@ from torchcomm.experiment import config as _config
 from torchcomm.experiment.errors import SweepError
 from torchcomm.experiment.stats import pooled_std, sum_or_none, weighted_mean
 
-__all__ = ["merge_chain_game", "chain_name"]
+__all__ = ["merge_chain_game", "merge_sigma_calibration", "chain_name"]
 
 
 def merge_chain_game(results: list, trials: list, cfg) -> dict:
@@ -80,12 +82,59 @@ def merge_chain_game(results: list, trials: list, cfg) -> dict:
               "total_s": sum_or_none([t.get("total_s") for t in timings]),
               "chunks": len(results)}
     first = results[0]
-    extra = set(first) - {"experiment", "run_name", "config", "timing", "environment", "results"}
+    extra = set(first) - {"experiment", "run_name", "config", "timing", "environment", "results", "sigma_calibration"}
     if extra:
         raise SweepError(f"chain_game merge: unknown result fields {sorted(extra)}")
-    return {"experiment": first.get("experiment", "chain_game"), "run_name": chain_name(cfg),
-            "config": _config.to_dict(cfg), "timing": timing, "environment": first.get("environment", {}),
-            "results": rows}
+    out = {"experiment": first.get("experiment", "chain_game"), "run_name": chain_name(cfg),
+           "config": _config.to_dict(cfg), "timing": timing, "environment": first.get("environment", {}),
+           "results": rows}
+    if any("sigma_calibration" in res for res in results):
+        out["sigma_calibration"] = merge_sigma_calibration([res.get("sigma_calibration") for res in results],
+                                                           first["results"])
+    return out
+
+
+def merge_sigma_calibration(parts: list, rows: list) -> dict:
+    """Merge the chunks' ``sigma_calibration`` (in chunk order): per θ row the summed
+    statistics add up (:func:`torchcomm.staleness.merge_calibration_records`) and the summary
+    is recomputed from them; the report θ's summary is its merged row's.
+
+    Args:
+        parts: each chunk's ``sigma_calibration`` dict.
+        rows: the result rows of a chunk (to name the report θ's row).
+
+    Raises:
+        SweepError: some chunks measured and some did not, they disagree on the planner, the
+            report θ or the rows, or a chunk's summaries lack the summed statistics (a results
+            file written before they were recorded: its numbers cannot be pooled exactly).
+    """
+    from torchcomm.staleness import merge_calibration_records
+
+    if any(p is None for p in parts):
+        raise SweepError("chain_game merge: sigma_calibration: some chunks measured the calibration and some did not")
+    for key in ("planner", "theta", "definition"):
+        if any(p.get(key) != parts[0].get(key) for p in parts):
+            raise SweepError(f"chain_game merge: sigma_calibration: chunks differ in {key!r}")
+    names = [list(p["rows"]) for p in parts]
+    if any(n != names[0] for n in names):
+        raise SweepError(f"chain_game merge: sigma_calibration: chunks have different rows: {names}")
+    merged = {}
+    for name in names[0]:
+        recs = [p["rows"][name] for p in parts]
+        if any("sums" not in r for r in recs):
+            raise SweepError(f"chain_game merge: sigma_calibration row {name!r} has no summed statistics ('sums'): "
+                             "summaries alone cannot be pooled exactly; rerun the chunks with this version")
+        try:
+            m = merge_calibration_records(recs)
+        except ValueError as e:
+            raise SweepError(f"chain_game merge: sigma_calibration row {name!r}: {e}") from None
+        merged[name] = m
+    theta = parts[0]["theta"]
+    report = next((r["name"] for r in rows if r["policy"] == "planned" and r["theta"] == theta), None)
+    if report not in merged:
+        raise SweepError(f"chain_game merge: sigma_calibration: no row for the report θ {theta!r}")
+    return {"planner": parts[0]["planner"], "theta": theta, **merged[report], "rows": merged,
+            "definition": parts[0]["definition"]}
 
 
 def chain_name(cfg) -> str:

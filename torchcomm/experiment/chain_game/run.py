@@ -90,15 +90,21 @@ def _planned_policy(cfg: ChainGameConfig, objective, theta):
 
 
 def _calibration(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict:
-    """``sigma_calibration``: per θ row (trials ``k*n .. (k+1)*n - 1`` of the batch) and the report θ's."""
-    from torchcomm.staleness import calibration_summary
+    """``sigma_calibration``: per θ row (trials ``k*n .. (k+1)*n - 1`` of the batch) and the report θ's.
+
+    Each summary carries its summed statistics per staleness bin (``"sums"``,
+    :func:`torchcomm.staleness.calibration_record`), so the sweep merges the chunks of a point
+    exactly (:func:`~torchcomm.experiment.chain_game.merge.merge_chain_game`); every other
+    number is the one :func:`torchcomm.staleness.calibration_summary` gives.
+    """
+    from torchcomm.staleness import calibration_record
 
     G = len(rows)
     per = {}
     for k, r in enumerate(rows):
         sel = torch.zeros(G * n, 1, 1, dtype=torch.bool)
         sel[k * n:(k + 1) * n] = True
-        per[r.name] = calibration_summary(stats, select=sel.to(stats.n.device))
+        per[r.name] = calibration_record(stats, select=sel.to(stats.n.device))
     nearest = min(rows, key=lambda r: abs(math.log(r.theta) - math.log(cfg.report_theta))
                   if r.theta > 0 and cfg.report_theta > 0 else (0.0 if r.theta == cfg.report_theta else math.inf))
     planner = "calibrated" if cfg.calibrated else f"today ({cfg.belief})"
