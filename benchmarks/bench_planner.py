@@ -34,7 +34,9 @@ import torch  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from torchcomm import functional as F  # noqa: E402
-from torchcomm._reference import pair_table, uncertainty_table_frozen  # noqa: E402
+from torchcomm._reference import coverage_influence_frozen, pair_table, uncertainty_table_frozen  # noqa: E402
+from torchcomm.functional.belief import predict_influence  # noqa: E402
+from torchcomm.functional.gaussian import predict_linearise  # noqa: E402
 from torchcomm.belief import point_belief  # noqa: E402
 from torchcomm.comm import BeliefPlanner  # noqa: E402
 from torchcomm.gaussian import point_covariance  # noqa: E402
@@ -59,6 +61,12 @@ def make_case(R, P, device, seed=0):
     return Coverage(w.to(device)), cover_views.to(device), views.to(device), parts.to(device)
 
 
+#: the clock every timing reads: wall (perf_counter) or this process's CPU time (process_time,
+#: which leaves out the time the process waits for a core: on a shared machine it is the less
+#: disturbed measure of single-threaded work; set by --clock)
+CLOCK = time.perf_counter
+
+
 def sync(device):
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -69,10 +77,10 @@ def time_it(fn, repeats, device):
     sync(device)
     ts = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = CLOCK()
         fn()
         sync(device)
-        ts.append(time.perf_counter() - t)
+        ts.append(CLOCK() - t)
     return min(ts)  # least disturbed run: the machine is shared
 
 
@@ -112,7 +120,7 @@ def loop_step(obj, cover, views, parts, T, P, pairs):
     return run
 
 
-def breakdown(R, T, P, device, repeats):
+def breakdown(R, T, P, device, repeats, compiled=True):
     """Time the parts of one team step (particles, both paths, and Gaussian)."""
     obj, cover, views, parts = make_case(R, P, device)
     ctx = obj.prepare(cover, dtype=views.dtype)
@@ -126,7 +134,7 @@ def breakdown(R, T, P, device, repeats):
         sig = F.uncertainty_table(views, parts, obj, ctx, ALPHA, betas, NOISE, T, None, noise).sigma
         cov = point_covariance(views)
         lins = [F.linearise(pred.views[s], pred.cond[s], ALPHA, betas[s]) for s in range(T)]
-        from torchcomm.functional.belief import block_kernel, block_size, compiled_block_kernel
+        from torchcomm.functional.belief import _nograd_block, block_kernel, block_size, compiled_block_kernel
 
         bs = block_size(1, R, P, K, T)
 
@@ -140,17 +148,24 @@ def breakdown(R, T, P, device, repeats):
             return run
 
         parts_t = {
-            "predict (T steps of every observer's team prediction)": lambda: F.predict(views, obj, ctx, ALPHA, betas, T, None),
-            "influence vectors (T steps)": lambda: obj.kernel_influence(pred.views[1:], *ctx),
+            "today: predict (T steps, coverage_conditional)": lambda: F.predict(views, obj, ctx, ALPHA, betas, T, None),
+            "today: influence vectors (T steps, frozen coverage_influence)": lambda: coverage_influence_frozen(
+                pred.views[1:], ctx[0], obj.weights),
+            "predict + influence, joint kernel (T + 1 evaluations)": lambda: predict_influence(
+                views, obj, ctx, ALPHA, betas, T, None),
             "today's particle loop (frozen, incl. predict+influence)": lambda: uncertainty_table_frozen(
                 views, parts, obj, (cover,), ALPHA, betas, NOISE, T, None, noise),
-            f"fused particle core, eager (blocks of {bs} observers)": core(block_kernel, False),
+            f"fused particle core, eager in place (blocks of {bs} observers)": core(_nograd_block, False),
+            f"fused particle core, eager pure (blocks of {bs} observers)": core(block_kernel, False),
             f"fused particle core, compiled (blocks of {bs} observers)": core(compiled_block_kernel(), True),
-            "gaussian: linearise T steps": lambda: [F.linearise(pred.views[s], pred.cond[s], ALPHA, betas[s]) for s in range(T)],
+            "gaussian: predict + linearise + influence (T + 1 evaluations)": lambda: predict_linearise(
+                views, obj, ctx, ALPHA, betas, T, None),
             "gaussian: adjoint sigma": lambda: F.gaussian_sigma(cov, lins, infl, NOISE),
             "gaussian: advance covariance": lambda: F.advance_covariance(cov, lins[0], NOISE),
             "DP (plan)": lambda: plan(sig, THETA),
         }
+        if not compiled:
+            parts_t = {k: v for k, v in parts_t.items() if "compiled" not in k}
         out = []
         for name, fn in parts_t.items():
             t = time_it(fn, repeats, device)
@@ -174,20 +189,25 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0 = torch default)")
     ap.add_argument("--breakdown", default="", help="R,T,P: time the parts of this config and exit")
+    ap.add_argument("--no-compile-breakdown", action="store_true", help="leave the compiled core out of the breakdown")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="wall time, or this process's CPU time (less disturbed on a shared machine)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "results_planner.md"))
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     dev = torch.device(args.device)
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
-               f"threads {torch.get_num_threads()}, device {dev}"
+               f"threads {torch.get_num_threads()}, clock {args.clock}, device {dev}"
                + (f" ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else ""))
     cmd = "python benchmarks/bench_planner.py " + " ".join(argv if argv is not None else sys.argv[1:])
     print(f"# {machine} | load {open('/proc/loadavg').read().split()[:3]} | `{cmd.strip()}`", flush=True)
     if args.breakdown:
         R, T, P = (int(x) for x in args.breakdown.split(","))
         print(f"breakdown R={R} T={T} P={P}:")
-        rows = breakdown(R, T, P, dev, args.repeats)
+        rows = breakdown(R, T, P, dev, args.repeats, compiled=not args.no_compile_breakdown)
         lines = [f"<!-- {time.strftime('%Y-%m-%d %H:%M')} | {machine} | load {open('/proc/loadavg').read().split()[:3]} | `{cmd.strip()}` -->",
                  "| part | ms |", "|---|---:|"] + [f"| {n} | {t:.1f} |" for n, t in rows]
         if not args.quick:
@@ -230,10 +250,10 @@ def main(argv=None):
                     reps = max(reps, min(20, int(2.0 / max(warm, 1e-3))))
                     for _ in range(reps):  # interleaved, so load drifts hit every column alike
                         for k, fn in runs.items():
-                            t0 = time.perf_counter()
+                            t0 = CLOCK()
                             fn()
                             sync(dev)
-                            best[k] = min(best[k], time.perf_counter() - t0)
+                            best[k] = min(best[k], CLOCK() - t0)
                 get = lambda k: best.get(k, float("nan"))  # noqa: E731
                 today, fused, comp, gauss = get("today"), get("fused"), get("compiled"), get("gaussian")
                 loop = float("nan")
@@ -250,12 +270,12 @@ def main(argv=None):
     f0 = lambda x: "–" if x != x else f"{x * 1e3:.0f}"  # noqa: E731
     ratio = lambda a, b: "–" if (a != a or b != b) else f"{a / b:.1f}×"  # noqa: E731
     lines = [
-        "| R | T | P | pairs | today ms | fused ms | fused+compile ms | gaussian ms | today/fused | today/compiled | today/gaussian | loop ms | loop/compiled | loop/gaussian | load |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| R | T | P | pairs | today ms | fused ms | fused+compile ms | gaussian ms | today/fused | today/compiled | today/gaussian | loop ms | loop/fused | loop/compiled | loop/gaussian | load |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for R, T, P, n, today, fused, comp, ctime, gauss, loop, load in rows:
         lines.append(f"| {R} | {T} | {P} | {n} | {f1(today)} | {f1(fused)} | {f1(comp)} | {f1(gauss)} | {ratio(today, fused)} | "
-                     f"{ratio(today, comp)} | {ratio(today, gauss)} | {f0(loop)} | {ratio(loop, comp)} | {ratio(loop, gauss)} | {load} |")
+                     f"{ratio(today, comp)} | {ratio(today, gauss)} | {f0(loop)} | {ratio(loop, fused)} | {ratio(loop, comp)} | {ratio(loop, gauss)} | {load} |")
     table = "\n".join(lines)
     print(table)
     ctimes = ", ".join(f"R={R} T={T} P={P}: {c:.0f} s" for R, T, P, _, _, _, _, c, _, _, _ in rows if c == c)

@@ -98,6 +98,39 @@ def _noisy_q_update_fused_frozen(q, cond, noise, alpha, beta, noise_scale, mask)
     return u.div_(u.sum(-1, keepdim=True))
 
 
+def coverage_influence_frozen(views, cover, weights):
+    """``torchcomm.functional.coverage_influence`` as of 5e64522 (before issue #11's joint
+    conditional / influence kernel): elementwise over ``[..., R, R, K, D]``-sized products,
+    ``exclusive_prod`` by ``cumprod``. The reference of the "today" column; do not optimise."""
+    from torchcomm.functional.objectives import exclusive_prod
+
+    R = views.shape[-2]
+    idx = torch.arange(R, device=views.device)
+    c = cover.to(views.dtype)
+    p = torch.einsum("...rk,...rkd->...rd", views, c)  # [..., R(i), R(j), D]
+    x = 1 - p
+    own_p = p[..., idx, idx, :]
+    eye = torch.eye(R, dtype=torch.bool, device=views.device).unsqueeze(-1)
+    y = torch.where(eye, torch.ones_like(x), x)
+    m2 = exclusive_prod(y, -2)
+    w = weights.unsqueeze(-2)
+    a = w * own_p.unsqueeze(-2) * m2
+    off = a.sum(-1, keepdim=True) - torch.einsum("...jkd,...jd->...jk", c, a)
+    c4 = c if c.dim() >= 4 else c.unsqueeze(-4)
+    c4 = c4.expand(*c4.shape[:-4], R, R, *c4.shape[-2:])
+    diag = torch.einsum("...kd,...d->...k", c4[..., idx, idx, :, :], (w * m2)[..., idx, idx, :])
+    return torch.where(eye, diag.unsqueeze(-2), off)
+
+
+def _influence_frozen(objective, views, *ctx):
+    from torchcomm.objectives import Coverage
+
+    if isinstance(objective, Coverage):
+        (cover,) = ctx
+        return coverage_influence_frozen(views, cover, objective._w(cover))
+    return objective._influence(views, *ctx)
+
+
 def _predict_frozen(views, objective, ctx, alpha, betas, T, mask):
     preds = [views]
     conds = []
@@ -116,7 +149,7 @@ def uncertainty_table_frozen(views, particles, objective, ctx, alpha, betas, noi
     ``[..., R, R, T, P, K]``."""
     ctx = objective.prepare(*ctx, dtype=views.dtype) if hasattr(objective, "prepare") else ctx
     pviews, pcond = _predict_frozen(views, objective, ctx, alpha, betas, T, mask)
-    infl = objective._influence(pviews[1:], *ctx)
+    infl = _influence_frozen(objective, pviews[1:], *ctx)
     infl = infl - infl[..., :1]
     P, K = particles.shape[-2:]
     batch = particles.shape[:-2]

@@ -42,7 +42,7 @@ from torchcomm._checks import (
     check_shape,
     check_tensor,
 )
-from torchcomm.functional.objectives import exclusive_prod
+from torchcomm.functional.objectives import coverage_conditional_influence, exclusive_prod
 
 __all__ = ["Objective", "Chain", "Coverage", "Sampled", "exclusive_prod"]
 
@@ -158,6 +158,22 @@ class Objective:
     def kernel_influence(self, views: Tensor, *ctx, generator=None) -> Tensor:
         """Unchecked :meth:`influence`: ``[..., R, R, K] -> [..., R, R, K]``."""
         return self._influence(views, *ctx, generator=generator)
+
+    def kernel_conditional_influence(self, views: Tensor, *ctx, influence: bool = True, generator=None):
+        """Unchecked conditional utilities and influence vectors of team views at once.
+
+        Args:
+            views: ``[..., R, R, K]``; ``views[..., i, :, :]`` is robot ``i``'s view.
+            *ctx: context broadcastable against ``views`` with the view dim.
+            influence: also compute the influence (else ``None`` is returned for it).
+
+        Returns:
+            ``(cond, infl)``: :meth:`kernel_conditional` of the views (``E_i[f^j | x^j = k]``)
+            and :meth:`kernel_influence`, each ``[..., R, R, K]``. The default calls the two;
+            objectives override it where the two share work (:class:`Coverage`).
+        """
+        cond = self._conditional(views, *ctx, generator=generator)
+        return cond, (self._influence(views, *ctx, generator=generator) if influence else None)
 
     # -- kernel hooks (no validation; subclasses implement these) ----------------------
 
@@ -340,6 +356,11 @@ class Coverage(Objective):
 
     def _influence(self, views, cover, generator=None):
         return F.coverage_influence(views, cover, self._w(cover))
+
+    def kernel_conditional_influence(self, views, cover, influence=True, generator=None):
+        """Unchecked ``(conditional, influence)`` of team views in one pass
+        (:func:`torchcomm.functional.objectives.coverage_conditional_influence`)."""
+        return coverage_conditional_influence(views, cover, self._w(cover), influence=influence)
 
 
 def _check_cover(cover: Tensor) -> None:

@@ -7,6 +7,8 @@ write on an input, no ``.item()``, no data-dependent Python branch), so it is sa
 autograd, :func:`torch.func.vmap` and ``torch.compile(fullgraph=True)``.
 
 - :func:`predict` — every observer's noiseless prediction of the team, ``T`` steps.
+- :func:`predict_influence` — the same and the centred influence vectors in one pass (the
+  objective's common work shared, ``T + 1`` evaluations instead of ``2 T``).
 - :func:`particle_sigma` — the σ table from the predictions and particles (the core: the
   ``T``-step particle loop, the projection on the influence vectors and the std per node).
 - :func:`uncertainty_table` — :func:`predict` + influence + :func:`particle_sigma`.
@@ -28,6 +30,7 @@ __all__ = [
     "Prediction",
     "UncertaintyTable",
     "predict",
+    "predict_influence",
     "particle_sigma",
     "particle_sigma_nograd",
     "uncertainty_table",
@@ -94,6 +97,45 @@ def predict(views: Tensor, objective, ctx: tuple, alpha, betas: Tensor, T: int, 
         v = _q_update(v, c, alpha, betas[s], mask)
         preds.append(v)
     return Prediction(torch.stack(preds), torch.stack(conds))
+
+
+def predict_influence(views: Tensor, objective, ctx: tuple, alpha, betas: Tensor, T: int,
+                      mask: Tensor | None = None) -> tuple[Prediction, Tensor]:
+    """:func:`predict` and :func:`centred_influence` of its views at once.
+
+    The conditional utilities of step ``s`` (for the prediction) and the influence vectors
+    of step ``s`` (for σ) are both functions of the predicted views of step ``s``; an
+    objective with ``kernel_conditional_influence`` (coverage) computes them together, from
+    one set of miss products, so the ``T``-step prediction and the ``T`` influence vectors
+    cost ``T + 1`` evaluations instead of ``2 T``. Other objectives fall back to the two
+    kernels. Same numbers as ``predict`` + ``centred_influence`` to rounding.
+
+    Args:
+        as :func:`predict`.
+
+    Returns:
+        ``(Prediction, infl)``: ``Prediction(views [T+1, ..., R, R, K], cond [T, ..., R, R, K])``
+        and the centred influence ``infl [T, ..., R, R, K]`` at steps ``t = 1..T``.
+    """
+    joint = getattr(objective, "kernel_conditional_influence", None)
+    if joint is None:
+        pred = predict(views, objective, ctx, alpha, betas, T, mask)
+        return pred, centred_influence(objective, pred.views, ctx)
+    preds = [views]
+    conds = []
+    infls = []
+    v = views
+    for s in range(T + 1):
+        c, f = joint(v, *ctx, influence=s >= 1)  # [..., R(i), R(j), K] each, under view i
+        if s >= 1:
+            infls.append(f)
+        if s == T:
+            break
+        conds.append(c)
+        v = _q_update(v, c, alpha, betas[s], mask)
+        preds.append(v)
+    infl = torch.stack(infls)
+    return Prediction(torch.stack(preds), torch.stack(conds)), infl - infl[..., :1]
 
 
 def noisy_step(x: Tensor, cond: Tensor, noise: Tensor, k: Tensor, ks: Tensor, alpha: float,
@@ -273,8 +315,7 @@ def uncertainty_table(views: Tensor, particles: Tensor, objective, ctx: tuple, a
         :class:`UncertaintyTable` (``sigma [..., R, R, T, T+1]`` with zero diagonal pairs,
         ``advanced [..., R, R, P, K]``).
     """
-    pred = predict(views, objective, ctx, alpha, betas, T, mask)
-    infl = centred_influence(objective, pred.views, ctx)
+    pred, infl = predict_influence(views, objective, ctx, alpha, betas, T, mask)
     out = particle_sigma(particles, pred.views, pred.cond, infl, noise, alpha, betas, noise_scale, mask)
     return UncertaintyTable(zero_diagonal(out.sigma), out.advanced)
 
@@ -340,8 +381,7 @@ def uncertainty_table_blocked(views: Tensor, particles: Tensor, objective, ctx: 
     Returns:
         :class:`UncertaintyTable` as :func:`uncertainty_table`.
     """
-    pred = predict(views, objective, ctx, alpha, betas, T, mask)
-    infl = centred_influence(objective, pred.views, ctx)
+    pred, infl = predict_influence(views, objective, ctx, alpha, betas, T, mask)
     R = views.shape[-2]
     P, K = particles.shape[-2:]
     lead = particles.shape[:-4]

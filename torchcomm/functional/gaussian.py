@@ -29,10 +29,11 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from torchcomm.functional.belief import UncertaintyTable, centred_influence, predict, safe_sqrt, zero_diagonal
+from torchcomm.functional.belief import UncertaintyTable, predict_influence, safe_sqrt, zero_diagonal
 from torchcomm.functional.update import FLOOR
 
-__all__ = ["Linearisation", "linearise", "jt_vec", "gt_vec", "jacobians", "advance_covariance", "gaussian_sigma", "gaussian_table"]
+__all__ = ["Linearisation", "linearise", "jt_vec", "gt_vec", "adjoint_vecs", "jacobians", "advance_covariance",
+           "gaussian_sigma", "predict_linearise", "gaussian_table"]
 
 
 class Linearisation(NamedTuple):
@@ -94,6 +95,13 @@ def gt_vec(lin: Linearisation, w: Tensor) -> Tensor:
     return lin.k * lin.q * (x - (lin.q * x).sum(-1, keepdim=True))
 
 
+def adjoint_vecs(lin: Linearisation, w: Tensor) -> tuple[Tensor, Tensor]:
+    """``(J^T w, G^T w)`` together (they share ``N^T w`` and ``q^T N^T w``), ``O(K)`` each."""
+    x = _nt(lin, w)
+    qx = (lin.q * x).sum(-1, keepdim=True)
+    return lin.diag * x - lin.b * qx, lin.k * lin.q * (x - qx)
+
+
 def jacobians(lin: Linearisation) -> tuple[Tensor, Tensor]:
     """The full Jacobians ``(J, G)``, each ``[..., K, K]`` (``J[..., k, l] = dq'_k / dq_l``)."""
     K = lin.q.shape[-1]
@@ -109,7 +117,9 @@ def advance_covariance(cov: Tensor, lin: Linearisation, noise_scale) -> Tensor:
     """One step of the covariance: ``C' = J C J^T + s^2 G G^T``, kept within the simplex's bound.
 
     ``C'`` is scaled down where its trace exceeds ``1 - |q|^2`` (the largest covariance trace of
-    a distribution on the simplex with mean ``q``); inactive for small noise.
+    a distribution on the simplex with mean ``q``); inactive for small noise. (Batched ``K x K``
+    matrix products; an elementwise ``O(K^2)`` form from the factors of ``J, G`` was measured
+    1.5x slower on the CPU at R = 64, K = 10 and is not used.)
 
     Args:
         cov: ``[..., K, K]`` covariance of ``q`` about the linearisation point.
@@ -152,29 +162,68 @@ def gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_s
     """
     T = infl.shape[0]
     s2 = noise_scale ** 2
-    W = infl  # W[t-1] = w_{t, s+1} as s goes down (rows t <= s are not started yet)
-    contrib = []  # contrib[s]: [T - s, ..., R, R] for t = s+1..T
-    for s in range(T - 1, -1, -1):
-        Ws = W[s:]
-        g = gt_vec(lins[s], Ws)
-        contrib.append(s2 * (g * g).sum(-1))
-        W = torch.cat([W[:s], jt_vec(lins[s], Ws)], 0)
-    contrib = contrib[::-1]
-    # C[t-1, s] (s < t), zero for s >= t
     rest = infl.shape[1:-1]
-    C = torch.stack([torch.cat([infl.new_zeros((s, *rest)), contrib[s]], 0) for s in range(T)], 1)  # [T, T(s), ...]
-    rev = C.flip(1).cumsum(1).flip(1)  # rev[t-1, r] = sum_{s >= r} C[t-1, s]
-    state = torch.einsum("t...k,...kl,t...l->t...", W, cov, W)  # [T, ...]: w_{t,0}^T C w_{t,0}
-    # sigma^2(t, tau) = rev[t-1, t - tau] for 1 <= tau <= t, plus the state term at tau = t
+    # Going down s = T-1..0, W holds the started rows t = s+1..T (row 0 is t = s+1) as
+    # w_{t, s+1}; acc[u] = sum_{s' >= s} contrib of row t = s+1+u, i.e. sigma^2(t, tau = t - s)
+    # without the state term.
+    W = None
+    acc = None
+    Z = []  # Z[T-1-s]: acc after step s, padded to T rows
+    for s in range(T - 1, -1, -1):
+        W = infl[s:s + 1] if W is None else torch.cat([infl[s:s + 1], W], 0)
+        jw, gw = adjoint_vecs(lins[s], W)
+        c = s2 * (gw * gw).sum(-1)  # [T - s, ...]
+        acc = c if acc is None else torch.cat([c[:1], acc + c[1:]], 0)
+        Z.append(acc if s == 0 else torch.cat([acc, acc.new_zeros((s, *rest))], 0))
+        W = jw  # w_{t, s}
+    Zs = torch.stack(Z[::-1], -1).movedim(0, -1)  # [..., T(s), T(u)]: acc of step s, row u
+    # w_{t,0}^T C w_{t,0}: rows t as the matrix rows of one batched product with C
+    Wt = W.movedim(0, -2)  # [..., T, K]
+    state = ((Wt @ cov) * Wt).sum(-1)  # [..., T]
+    # sigma^2(t, tau) = Z[s = t - tau, u = tau - 1] for 1 <= tau <= t, + the state at tau = t
     t_idx = torch.arange(1, T + 1, device=infl.device).view(T, 1)
     tau = torch.arange(T + 1, device=infl.device).view(1, T + 1)
-    r = (t_idx - tau).clamp(0, T - 1)  # [T, T+1]
-    usable = (tau >= 1) & (tau <= t_idx)
-    idx = r.view(T, T + 1, *([1] * len(rest))).expand(T, T + 1, *rest)
-    var = torch.gather(rev, 1, idx)  # [T, T+1, ...]
-    var = var + torch.where(tau == t_idx, 1.0, 0.0).to(var.dtype).view(T, T + 1, *([1] * len(rest))) * state.unsqueeze(1)
-    var = torch.where(usable.view(T, T + 1, *([1] * len(rest))), var, 0.0)
-    return safe_sqrt(var.movedim(0, -1).movedim(0, -1))  # [..., R, R, T, T+1]
+    usable = (tau >= 1) & (tau <= t_idx)  # [T, T+1]
+    flat = torch.where(usable, (t_idx - tau).clamp(0, T - 1) * T + (tau - 1).clamp(0, T - 1), 0).reshape(-1)
+    var = Zs.reshape(*rest, T * T).index_select(-1, flat).view(*rest, T, T + 1)
+    at_t = (tau == t_idx).to(var.dtype)  # [T, T+1]
+    var = torch.where(usable, var + at_t * state.unsqueeze(-1), 0.0)
+    return safe_sqrt(var)  # [..., R, R, T, T+1]
+
+
+def predict_linearise(views: Tensor, objective, ctx: tuple, alpha, betas: Tensor, T: int,
+                      mask: Tensor | None = None) -> tuple[list[Linearisation], Tensor]:
+    """The noiseless prediction with Eq. 2 linearised at every step, and the influence vectors.
+
+    :func:`~torchcomm.functional.belief.predict_influence` with each step's update done by
+    :func:`linearise` (whose ``new`` is the update), so the Jacobian factors come with the
+    prediction instead of a second pass over it.
+
+    Args:
+        as :func:`~torchcomm.functional.belief.predict`.
+
+    Returns:
+        ``(lins, infl)``: ``T`` :class:`Linearisation` at the predictions of steps ``0..T-1``
+        (fields ``[..., R, R, K]``) and the centred influence ``[T, ..., R, R, K]`` at ``1..T``.
+    """
+    joint = getattr(objective, "kernel_conditional_influence", None)
+    if joint is None:
+        pred, infl = predict_influence(views, objective, ctx, alpha, betas, T, mask)
+        return [linearise(pred.views[s], pred.cond[s], alpha, betas[s], mask) for s in range(T)], infl
+    lins = []
+    infls = []
+    v = views
+    for s in range(T + 1):
+        c, f = joint(v, *ctx, influence=s >= 1)
+        if s >= 1:
+            infls.append(f)
+        if s == T:
+            break
+        lin = linearise(v, c, alpha, betas[s], mask)
+        lins.append(lin)
+        v = lin.new
+    infl = torch.stack(infls)
+    return lins, infl - infl[..., :1]
 
 
 def gaussian_table(views: Tensor, cov: Tensor, objective, ctx: tuple, alpha: float, betas: Tensor, noise_scale,
@@ -192,8 +241,6 @@ def gaussian_table(views: Tensor, cov: Tensor, objective, ctx: tuple, alpha: flo
         :class:`~torchcomm.functional.belief.UncertaintyTable` with ``sigma [..., R, R, T, T+1]``
         (diagonal pairs 0) and ``advanced [..., R, R, K, K]`` (the covariance one step on).
     """
-    pred = predict(views, objective, ctx, alpha, betas, T, mask)
-    infl = centred_influence(objective, pred.views, ctx)
-    lins = [linearise(pred.views[s], pred.cond[s], alpha, betas[s], mask) for s in range(T)]
+    lins, infl = predict_linearise(views, objective, ctx, alpha, betas, T, mask)
     sigma = gaussian_sigma(cov, lins, infl, noise_scale)
     return UncertaintyTable(zero_diagonal(sigma), advance_covariance(cov, lins[0], noise_scale))
