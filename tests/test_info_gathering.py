@@ -354,7 +354,7 @@ def test_results_carry_sigma_calibration_figure_and_tensorboard(tiny_run):
     assert "calibration/coverage_1sigma" in tags and "calibration/z_std_by_tau" in tags
 
 
-@pytest.mark.parametrize("belief", ["calibrated", "calibrated_no_prior"])
+@pytest.mark.parametrize("belief", ["calibrated", "calibrated_no_prior", "calibrated_v1"])
 def test_calibrated_belief_variant_runs_and_is_measured(belief):
     """The config field selects issue #9's belief: CalibratedPlanner (no first-contact rule),
     its θ bracket is calibrated_theta_range, and its replies are measured too."""
@@ -367,7 +367,8 @@ def test_calibrated_belief_variant_runs_and_is_measured(belief):
     from torchcomm.decmcts import TrialCoverage
 
     pol = _policy("planned", cfg, TrialCoverage(batch.weights), 1e-3, batch)
-    assert isinstance(pol, CalibratedPlanner) and pol.use_prior == (belief == "calibrated")
+    assert isinstance(pol, CalibratedPlanner) and pol.use_prior == (belief != "calibrated_no_prior")
+    assert pol.staleness == ("hazard" if belief == "calibrated_v1" else "curve")
     res = run_info_gathering(cfg, progress=False)
     sc = res.scenarios["planned"].sigma_calibration
     assert sc is not None and sc["n"] == sum(b["n"] for b in sc["by_tau"])

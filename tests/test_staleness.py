@@ -367,3 +367,138 @@ def test_calibration_info_script_smoke(tmp_path):
     assert len(res["paired_differences"]["calibrated-random"]) == 2
     assert (out / "calibration.png").is_file()
     assert "| calibrated |" in mod.markdown(out)
+
+
+# ----------------------------------------------------------------------------- the second version's parts
+
+
+def _learned_state(pol, views, seed=6):
+    """A state with random learned counts and sums (every field the options read)."""
+    g = torch.Generator().manual_seed(seed)
+    st = pol.init(views)
+    E, R = views.shape[:2]
+    B = pol.bins
+
+    def r(*shape, scale=1.0):
+        return scale * torch.rand(*shape, generator=g, dtype=torch.float64)
+
+    return st._replace(age=torch.randint(0, 6, (E, R, R), generator=g),
+                       hist_changed=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
+                       hist_same=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
+                       sum_e2_changed=r(E, R, R, scale=1e-3), sum_z2_same=r(E, R, R, scale=3.0),
+                       n_same=torch.randint(0, 4, (E, R, R), generator=g).double(),
+                       sum_e2_same=r(E, R, R, scale=1e-4), sum_s2_same=r(E, R, R, scale=1e-4),
+                       sum_e2_prior=r(E, R, R, scale=1e-3), sum_m02_prior=r(E, R, R, scale=1e-3),
+                       n_prior=torch.randint(0, 3, (E, R, R), generator=g).double(),
+                       sum_r2_drift=r(E, R, R, scale=1e-5), sum_tau_drift=torch.randint(0, 5, (E, R, R), generator=g).double(),
+                       sum_e2_bin=r(E, R, R, B, scale=1e-3))
+
+
+def test_moment_fit_curve_drift_and_prior_factor_match_pair_loop():
+    E, R, K, D = 2, 3, 2, 4
+    obj, views, copies, _, _ = _coverage_case(E, R, K, D)
+    lam = 2.0
+    pol = CalibratedPlanner(obj, 2, 1e-3, 4, 0.5, 0.01, noise_fit="moment", staleness="curve", prior_scale=True,
+                            shrink=lam, bins=4)
+    st = _learned_state(pol, views)
+    k2, _, _ = pol.estimates(st)
+    g, sf = pol.curve(st)
+    cf = pol.prior_factor(st)
+    dpol = CalibratedPlanner(obj, 2, 1e-3, 4, 0.5, 0.01, noise_fit="drift", shrink=lam, bins=4)
+    dr = dpol.drift(st)
+    for e in range(E):
+        for i in range(R):
+            o = [j for j in range(R) if j != i]
+            f = lambda x: float(x[e, i])  # noqa: E731
+            pn, pe, ps = (sum(float(x[e, i, j]) for j in o) for x in (st.n_same, st.sum_e2_same, st.sum_s2_same))
+            pm = ps / max(pn, 1.0)
+            kpool = (pe + lam * pm) / (ps + lam * pm) if ps > 0 else 1.0
+            # the staleness curve: observer pool per bin, shrunk to its overall mean, then cummax
+            n_b = [[float(st.hist_changed[e, i, j, b] + st.hist_same[e, i, j, b]) for b in range(4)] for j in range(R)]
+            e_b = [[float(st.sum_e2_bin[e, i, j, b]) for b in range(4)] for j in range(R)]
+            PE = [sum(e_b[j][b] for j in o) for b in range(4)]
+            PN = [sum(n_b[j][b] for j in o) for b in range(4)]
+            overall = sum(PE) / (sum(PN) + lam)
+            curve, run = [], 0.0
+            for b in range(4):
+                run = max(run, (PE[b] + lam * overall) / (PN[b] + lam))
+                curve.append(run)
+            M = sum(curve) / 4
+            a = sum(float(st.sum_e2_prior[e, i, j]) for j in o)
+            bb = sum(float(st.sum_m02_prior[e, i, j]) for j in o)
+            npr = sum(float(st.n_prior[e, i, j]) for j in o)
+            Mp = bb / max(npr, 1.0)
+            dpool = sum(float(st.sum_r2_drift[e, i, j]) for j in o) / (sum(float(st.sum_tau_drift[e, i, j]) for j in o) + lam)
+            for j in range(R):
+                n, se, ss = (float(x[e, i, j]) for x in (st.n_same, st.sum_e2_same, st.sum_s2_same))
+                mean = ss / n if n > 0 else pm
+                ref = (se + lam * kpool * mean) / (ss + lam * mean) if ss + mean > 0 else kpool
+                assert float(k2[e, i, j]) == pytest.approx(ref, rel=1e-12)
+                assert g[e, i, j].tolist() == pytest.approx(curve, rel=1e-12)
+                den = sum(n_b[j][b] * curve[b] for b in range(4)) + lam * M
+                assert float(sf[e, i, j]) == pytest.approx((sum(e_b[j]) + lam * M) / den, rel=1e-12)
+                assert float(cf[e, i, j]) == pytest.approx((a + lam * Mp) / (bb + lam * Mp) if bb > 0 else 1.0, rel=1e-12)
+                ref_d = (float(st.sum_r2_drift[e, i, j]) + lam * dpool) / (float(st.sum_tau_drift[e, i, j]) + lam)
+                assert float(dr[e, i, j]) == pytest.approx(ref_d, rel=1e-12)
+
+
+@pytest.mark.parametrize("noise_fit", ["moment", "drift"])
+def test_curve_and_drift_terms_in_every_node_match_loop(noise_fit):
+    """σ² = κ² σ̃² + s_ij g_i(τ_eff) (+ d² τ_eff for the drift fit): every node against a loop."""
+    E, R, K, D, T = 1, 3, 2, 4, 3
+    obj, views, copies, _, _ = _coverage_case(E, R, K, D)
+    pol = CalibratedPlanner(obj, T, 1e-3, 5, 0.5, 0.01, prior=False, staleness="curve", noise_fit=noise_fit, bins=4)
+    st = _learned_state(pol, views, seed=2)
+    d = pol.decide(st, views, copies, betas=0.1, generator=torch.Generator().manual_seed(0))
+    base = BeliefPlanner(obj, T, 1e-3, 5, 0.5, 0.01).decide(st.particles, views, copies, betas=0.1,
+                                                          generator=torch.Generator().manual_seed(0))
+    k2, _, _ = pol.estimates(st)
+    g, sf = pol.curve(st)
+    dr = pol.drift(st)
+    for i in range(R):
+        for j in range(R):
+            for t in range(1, T + 1):
+                for tau in range(0, t + 1):
+                    if i == j:
+                        ref = 0.0
+                    elif tau == 0:
+                        ref = math.sqrt(float(k2[0, i, j])) * float(base.sigma[0, i, j, t - 1, 0])
+                    else:
+                        eff = int(st.age[0, i, j]) + t if tau == t else tau
+                        ref = math.sqrt(float(k2[0, i, j]) * float(base.sigma[0, i, j, t - 1, tau]) ** 2
+                                        + float(sf[0, i, j]) * float(g[0, i, j, min(eff, 4) - 1])
+                                        + float(dr[0, i, j]) * eff)
+                    assert float(d.sigma[0, i, j, t - 1, tau]) == pytest.approx(ref, rel=1e-6, abs=1e-12), (i, j, t, tau)
+
+
+def test_forgetting_discounts_every_learned_sum_once_per_iteration():
+    obj = Chain(3, 3)
+    views = torch.full((2, 3, 3, 3), 1 / 3, dtype=torch.float64)
+    pol = CalibratedPlanner(obj, 2, 1e-3, 4, 0.5, 0.1, forget=0.5, bins=4)
+    st = _learned_state(pol, views)
+    d = pol.decide(st, views, betas=0.1, generator=torch.Generator().manual_seed(0))
+    st2 = pol.observe(st, d, torch.zeros(2, 3, 3, dtype=torch.bool), views)  # nothing delivered
+    d2 = pol.decide(st2, views, betas=0.1, generator=torch.Generator().manual_seed(0))
+    inner = d2.memo[0]  # the state the second decision used
+    for k in CalibratedPlanner._LEARNED:
+        torch.testing.assert_close(getattr(inner, k), 0.5 * getattr(st, k))
+    with pytest.raises(ValueError, match="forget"):
+        CalibratedPlanner(obj, 2, 1e-3, forget=0.0)
+    with pytest.raises(ValueError, match="noise_fit"):
+        CalibratedPlanner(obj, 2, 1e-3, noise_fit="median")
+    with pytest.raises(ValueError, match="staleness"):
+        CalibratedPlanner(obj, 2, 1e-3, staleness="poisson")
+
+
+def test_second_version_learns_and_measures_in_a_chain_run():
+    """Every option on, a short chain-game run: finite σ everywhere, every delivered reply but
+    the last iteration's measured, the curve non-decreasing in τ."""
+    obj = Chain(4, 4)
+    pol = CalibratedPlanner(obj, 3, 1e-3, 6, 0.5, 0.1, staleness="curve", noise_fit="moment", forget=0.9)
+    res = _chain_run(pol)
+    st = res.final.comm
+    R = 4
+    off = ~torch.eye(R, dtype=torch.bool)
+    assert int(st.stats.n.sum()) == int((res.delivered[:-1] & off).sum()) > 0
+    g, sf = pol.curve(st)
+    assert bool((g[..., 1:] >= g[..., :-1]).all()) and bool(torch.isfinite(sf).all())

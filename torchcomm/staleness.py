@@ -441,6 +441,7 @@ class _Pending(NamedTuple):
     sigma_ref: Tensor  # [E, R, R]  the particle part at the reference noise (CalibratedPlanner)
     age: Tensor  # int64 [E, R, R]  age of the copy in use at that decide
     delivered: Tensor  # bool [E, R, R]  the replies that arrived (set by observe)
+    prior_m2: Tensor | None = None  # [E, R, R]  the never-heard prior m0^2 at that decide (CalibratedPlanner)
 
 
 class Measured(NamedTuple):
@@ -591,6 +592,14 @@ class CalibratedState(NamedTuple):
     sum_e2_changed: Tensor  # [E, R, R]  sum of e^2 over changed replies
     sum_z2_same: Tensor  # [E, R, R]  sum of (e / sigma_ref)^2 over unchanged replies with sigma_ref > 0
     n_same: Tensor  # [E, R, R]  their count
+    sum_e2_same: Tensor | None = None  # [E, R, R]  sum of e^2 over those replies (noise_fit="moment")
+    sum_s2_same: Tensor | None = None  # [E, R, R]  sum of sigma_ref^2 over those replies
+    sum_e2_prior: Tensor | None = None  # [E, R, R]  sum of e^2 over changed replies with a prior (prior_scale)
+    sum_m02_prior: Tensor | None = None  # [E, R, R]  sum of the prior m0^2 at those replies
+    n_prior: Tensor | None = None  # [E, R, R]  their count
+    sum_r2_drift: Tensor | None = None  # [E, R, R]  sum of max(e^2 - sigma_ref^2, 0) over unchanged replies (drift)
+    sum_tau_drift: Tensor | None = None  # [E, R, R]  sum of their staleness tau
+    sum_e2_bin: Tensor | None = None  # [E, R, R, B]  sum of e^2 over every measured reply, per staleness bin (curve)
 
 
 class CalibratedPlanner(CommPolicy):
@@ -629,6 +638,29 @@ class CalibratedPlanner(CommPolicy):
         prior: use ``prior_ctx`` for never-heard teammates (ablation switch).
         shrink: pseudo-replies of the observer's pool in every pair estimate.
         bins: staleness bins ``B``.
+        noise_fit: ``"mean"`` (default): ``κ² = mean z̃²`` over the unchanged replies (the
+            Gaussian MLE of a scale; one reply with a tiny ``σ̃`` can make it explode);
+            ``"moment"``: ``κ² = Σ e² / Σ σ̃²`` over them (the moment estimator: ``κ σ̃`` has the
+            replies' mean square whatever the spread of ``σ̃``), pooled and shrunk alike;
+            ``"drift"``: ``κ = 1`` and an additive drift ``d²_ij τ_eff`` in every node, fitted from
+            the unchanged replies' residual ``d² = Σ max(e² − σ̃², 0) / Σ τ`` (what moves a copy
+            whose candidates did not change beyond the modelled noise, e.g. the teammate's replies
+            from others; bounded by the observed moves, so it cannot explode), shrunk towards the
+            observer's pool (prior 0).
+        staleness: how the learned move grows with the staleness ``τ``: ``"hazard"`` (default):
+            ``H(τ) m²`` (a per-step hazard of a candidate-set change times the size of a change);
+            ``"curve"``: ``s_ij g_i(τ)``, with ``g_i(τ)`` observer ``i``'s mean squared move of
+            the replies of staleness ``τ`` over all its teammates (per bin, shrunk towards its
+            overall mean, made non-decreasing in ``τ``) and ``s_ij`` the pair's factor
+            ``(Σ e² + λ M) / (Σ_b n_b g_i(b) + λ M)`` (``M`` the mean of ``g_i``) — no change model
+            in between: the curve is learned from every reply, changed or not.
+        forget: every learned count and sum is multiplied by this each iteration (exponential
+            forgetting, ``1`` = none, the default): the moves of a Dec-MCTS teammate shrink as its
+            search converges, and a cumulative mean lags behind.
+        prior_scale: learn observer ``i``'s factor ``c_i`` between the prior and the moves it
+            sees, ``c_i = (Σ e² + λ M) / (Σ m⁰² + λ M)`` over its changed replies with a prior
+            (``M`` their mean ``m⁰²``; ``c = 1`` before any), and use ``c_i m⁰²`` as the
+            never-heard prior and as the shrinkage target of ``m²`` (``False``: ``c = 1``, today).
     """
 
     name = "planned"
@@ -636,7 +668,8 @@ class CalibratedPlanner(CommPolicy):
     def __init__(self, objective, horizon: int, theta, num_particles: int = 10, alpha: float = 0.5,
                  noise_scale: float = 0.1, mask: Tensor | None = None, prior_ctx: Sequence[Tensor] | None = None,
                  change: bool = True, fit_noise: bool = True, prior: bool = True, shrink: float = 2.0,
-                 bins: int = TAU_BINS):
+                 bins: int = TAU_BINS, noise_fit: str = "mean", forget: float = 1.0, prior_scale: bool = False,
+                 staleness: str = "hazard"):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -650,11 +683,22 @@ class CalibratedPlanner(CommPolicy):
         self.prior_ctx = None if prior_ctx is None else tuple(prior_ctx)
         self.change, self.fit_noise, self.use_prior = bool(change), bool(fit_noise), bool(prior)
         self.bins = check_int("bins", bins, minimum=1)
+        if noise_fit not in ("mean", "moment", "drift"):
+            raise ValueError(f"noise_fit: expected 'mean', 'moment' or 'drift', got {noise_fit!r}")
+        if not (isinstance(forget, (int, float)) and 0 < forget <= 1):
+            raise ValueError(f"forget: expected a number in (0, 1], got {forget!r}")
+        self.noise_fit, self.forget, self.prior_scale = noise_fit, float(forget), bool(prior_scale)
+        if staleness not in ("hazard", "curve"):
+            raise ValueError(f"staleness: expected 'hazard' or 'curve', got {staleness!r}")
+        self.staleness = staleness
 
     def __repr__(self) -> str:
+        extra = "" if (self.noise_fit, self.forget, self.prior_scale, self.staleness) == ("mean", 1.0, False, "hazard") \
+            else (f", noise_fit={self.noise_fit!r}, forget={self.forget}, prior_scale={self.prior_scale}, "
+                  f"staleness={self.staleness!r}")
         return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
                 f"noise_scale={self.noise_scale}, change={self.change}, fit_noise={self.fit_noise}, "
-                f"prior={self.use_prior and self.prior_ctx is not None})")
+                f"prior={self.use_prior and self.prior_ctx is not None}{extra})")
 
     def init(self, views):
         check_tensor("views", views, min_dim=4, floating=True)
@@ -670,7 +714,8 @@ class CalibratedPlanner(CommPolicy):
         zb = torch.zeros((*shape, self.bins), dtype=torch.float64, device=dev)
         return CalibratedState(point_belief(views, self.num_particles), torch.zeros(shape, dtype=torch.int64, device=dev),
                                heard, None, init_stats(shape, self.bins, device=dev), zb, zb.clone(), z, z.clone(),
-                               z.clone())
+                               z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(),
+                               zb.clone())
 
     # -- the learned quantities, all [E, R, R] -----------------------------------------
 
@@ -685,9 +730,20 @@ class CalibratedPlanner(CommPolicy):
         """``(kappa2, hazard, m2)``, each ``[E, R, R]`` float64 (module equations)."""
         lam = self.shrink
         n_same, z2 = state.n_same, state.sum_z2_same
-        pool_n, pool_z2 = self._pool(n_same), self._pool(z2)
-        k2_pool = (pool_z2 + lam * 1.0) / (pool_n + lam)
-        kappa2 = (z2 + lam * k2_pool) / (n_same + lam) if self.fit_noise else torch.ones_like(z2)
+        if self.noise_fit == "moment":  # κ² = Σ e² / Σ σ̃², λ pseudo-replies of the mean σ̃² at κ = 1
+            se, ss = state.sum_e2_same, state.sum_s2_same
+            pool_n, pool_e, pool_s = self._pool(n_same), self._pool(se), self._pool(ss)
+            pool_mean = pool_s / pool_n.clamp_min(1.0)
+            k2_pool = torch.where(pool_s > 0, (pool_e + lam * pool_mean) / (pool_s + lam * pool_mean),
+                                  torch.ones_like(pool_s))
+            pair_mean = torch.where(n_same > 0, ss / n_same.clamp_min(1.0), pool_mean)
+            kappa2 = torch.where(ss + pair_mean > 0, (se + lam * k2_pool * pair_mean) / (ss + lam * pair_mean), k2_pool)
+        else:
+            pool_n, pool_z2 = self._pool(n_same), self._pool(z2)
+            k2_pool = (pool_z2 + lam * 1.0) / (pool_n + lam)
+            kappa2 = (z2 + lam * k2_pool) / (n_same + lam)
+        if not self.fit_noise or self.noise_fit == "drift":
+            kappa2 = torch.ones_like(z2)
         hc, hs = state.hist_changed, state.hist_same
         pc, ps = self._pool(hc), self._pool(hs)
         pn = (pc + ps).sum(-1, keepdim=True)
@@ -699,10 +755,46 @@ class CalibratedPlanner(CommPolicy):
         if prior_m2 is None:  # shrink towards observer i's pool of changed replies
             pool_e2, pool_nc = self._pool(state.sum_e2_changed), self._pool(n_ch)
             m2_0 = pool_e2 / (pool_nc + lam)
-        else:  # shrink towards the pair's own prior
-            m2_0 = prior_m2
+        else:  # shrink towards the pair's own prior (scaled by c_i with prior_scale)
+            m2_0 = prior_m2 * self.prior_factor(state)
         m2 = (state.sum_e2_changed + lam * m2_0) / (n_ch + lam)
         return kappa2, hazard, m2
+
+    def curve(self, state: CalibratedState) -> tuple:
+        """``(g, s)``: observer ``i``'s staleness curve ``g [E, R, R, B]`` (the same for every ``j``)
+        and the pair factors ``s [E, R, R]`` (``staleness="curve"``; class docstring)."""
+        lam = self.shrink
+        n_b = state.hist_changed + state.hist_same  # [E, R, R, B]
+        e_b = state.sum_e2_bin
+        pe, pn = self._pool(e_b), self._pool(n_b)  # [E, R, R, B]
+        overall = pe.sum(-1, keepdim=True) / (pn.sum(-1, keepdim=True) + lam)
+        g = (pe + lam * overall) / (pn + lam)
+        g = torch.cummax(g, dim=-1).values  # staler is never expected to move less
+        M = g.mean(-1)
+        denom = (n_b * g).sum(-1) + lam * M
+        s = torch.where(denom > 0, (e_b.sum(-1) + lam * M) / denom.clamp_min(torch.finfo(g.dtype).tiny),
+                        torch.ones_like(M))
+        return g, s
+
+    def drift(self, state: CalibratedState) -> Tensor:
+        """``[E, R, R]`` float64: the fitted drift variance per step ``d²`` (0 unless
+        ``noise_fit="drift"`` and ``fit_noise``)."""
+        if not (self.fit_noise and self.noise_fit == "drift"):
+            return torch.zeros_like(state.sum_e2_changed)
+        lam = self.shrink
+        r2, nt = state.sum_r2_drift, state.sum_tau_drift
+        pool = self._pool(r2) / (self._pool(nt) + lam)
+        return (r2 + lam * pool) / (nt + lam)
+
+    def prior_factor(self, state: CalibratedState) -> Tensor:
+        """``[E, R, R]`` float64: observer ``i``'s learned factor ``c_i`` on the prior (the same
+        for every ``j``; ``1`` without ``prior_scale``)."""
+        if not self.prior_scale:
+            return torch.ones_like(state.sum_e2_changed)
+        lam = self.shrink
+        a, b, n = self._pool(state.sum_e2_prior), self._pool(state.sum_m02_prior), self._pool(state.n_prior)
+        M = b / n.clamp_min(1.0)
+        return torch.where(b > 0, (a + lam * M) / (b + lam * M).clamp_min(torch.finfo(b.dtype).tiny), torch.ones_like(b))
 
     def _prior_m2(self, views, ctx):
         """``[E, R, R]`` float64: m⁰² of every pair under the current views (0 on the diagonal)."""
@@ -721,6 +813,8 @@ class CalibratedPlanner(CommPolicy):
     def decide(self, state, views, *ctx, betas=1.0, generator=None):
         st = state
         measured = None
+        if st.pending is not None and self.forget < 1.0:
+            st = self._decay(st)
         if st.pending is not None and bool(st.pending.delivered.any()):
             measured = _measure(self.objective, st.pending, views, ctx)
             st = self._learn(st, measured)
@@ -733,26 +827,47 @@ class CalibratedPlanner(CommPolicy):
             prior_m2 = self._prior_m2(views, tuple(pctx))
         kappa2, hazard, m2 = self.estimates(st, prior_m2)
         sig2 = kappa2[..., None, None] * table.sigma.double() ** 2  # [E, R, R, T, T+1]
-        if self.change and ctx:
+        if self.change and (ctx or self.staleness == "curve"):  # the hazard needs candidate sets, the curve not
             t = torch.arange(1, T + 1, dtype=torch.float64, device=views.device).view(T, 1)
             tau = torch.arange(0, T + 1, dtype=torch.float64, device=views.device).view(1, T + 1)
             eff = torch.where(tau >= t, st.age.double()[..., None, None] + t, tau.expand(T, T + 1))  # [E, R, R, T, T+1]
             valid = (tau <= t).to(torch.float64)
-            ch = change_probability(hazard[..., None, None], eff) * m2[..., None, None] * valid
+            if self.staleness == "curve":
+                g, sf = self.curve(st)  # [E, R, R, B], [E, R, R]
+                b = (eff.clamp(1, self.bins) - 1).long()  # [E, R, R, T, T+1]
+                gb = torch.gather(g.unsqueeze(-2).expand(*g.shape[:-1], T, self.bins), -1, b)  # [E, R, R, T, T+1]
+                ch = sf[..., None, None] * gb * valid
+            else:
+                ch = change_probability(hazard[..., None, None], eff) * m2[..., None, None] * valid
             if prior_m2 is not None:
                 never = ~st.heard
                 col = (tau == t).expand(T, T + 1)  # the no-reply nodes
-                ch = torch.where(never[..., None, None] & col, prior_m2[..., None, None].expand_as(ch), ch)
+                p0 = prior_m2 * self.prior_factor(st) if self.prior_scale else prior_m2
+                ch = torch.where(never[..., None, None] & col, p0[..., None, None].expand_as(ch), ch)
             ch[..., 0] = 0.0
             sig2 = sig2 + ch
+        if self.fit_noise and self.noise_fit == "drift":
+            t = torch.arange(1, T + 1, dtype=torch.float64, device=views.device).view(T, 1)
+            tau = torch.arange(0, T + 1, dtype=torch.float64, device=views.device).view(1, T + 1)
+            eff = torch.where(tau >= t, st.age.double()[..., None, None] + t, tau.expand(T, T + 1))
+            dr = self.drift(st)[..., None, None] * eff * (tau <= t).to(torch.float64)
+            dr[..., 0] = 0.0
+            sig2 = sig2 + dr
         R = views.shape[1]
         eye = torch.eye(R, dtype=torch.bool, device=views.device)
         sigma = sig2.sqrt().to(views.dtype).masked_fill(eye[..., None, None], 0.0)
         schedule, cost = plan(sigma, self.theta)
         requests = schedule[..., 0] & ~eye
         pv, loc = _prediction(self.objective, views, ctx, self.alpha, betas, self.mask)
-        memo = (st, pv, tuple(ctx), loc, sigma[..., 0, 1], table.sigma[..., 0, 1])
+        memo = (st, pv, tuple(ctx), loc, sigma[..., 0, 1], table.sigma[..., 0, 1], prior_m2)
         return MemoDecision(requests, sigma, schedule, cost, table.advanced, memo=memo)
+
+    #: the learned counts and sums that ``forget`` discounts every iteration
+    _LEARNED = ("hist_changed", "hist_same", "sum_e2_changed", "sum_z2_same", "n_same", "sum_e2_same", "sum_s2_same",
+                "sum_e2_prior", "sum_m02_prior", "n_prior", "sum_r2_drift", "sum_tau_drift", "sum_e2_bin")
+
+    def _decay(self, st: CalibratedState) -> CalibratedState:
+        return st._replace(**{k: getattr(st, k) * self.forget for k in self._LEARNED})
 
     def _learn(self, st: CalibratedState, m: Measured) -> CalibratedState:
         p = st.pending
@@ -765,18 +880,32 @@ class CalibratedPlanner(CommPolicy):
         sref = p.sigma_ref.double()
         pos = same & (sref > 0)
         z2 = torch.where(pos, e2 / torch.where(pos, sref, torch.ones_like(sref)) ** 2, torch.zeros_like(e2))
+        zero = torch.zeros_like(e2)
+        if p.prior_m2 is not None:  # changed replies with a positive prior: evidence on c_i
+            pm = p.prior_m2.double()
+            wp = ch & (pm > 0)
+            prior_sums = dict(sum_e2_prior=st.sum_e2_prior + torch.where(wp, e2, zero),
+                              sum_m02_prior=st.sum_m02_prior + torch.where(wp, pm, zero),
+                              n_prior=st.n_prior + wp.double())
+        else:
+            prior_sums = {}
         return st._replace(stats=stats, hist_changed=st.hist_changed + onehot * ch.double().unsqueeze(-1),
                            hist_same=st.hist_same + onehot * same.double().unsqueeze(-1),
-                           sum_e2_changed=st.sum_e2_changed + torch.where(ch, e2, torch.zeros_like(e2)),
-                           sum_z2_same=st.sum_z2_same + z2, n_same=st.n_same + pos.double())
+                           sum_e2_changed=st.sum_e2_changed + torch.where(ch, e2, zero),
+                           sum_z2_same=st.sum_z2_same + z2, n_same=st.n_same + pos.double(),
+                           sum_e2_same=st.sum_e2_same + torch.where(pos, e2, zero),
+                           sum_s2_same=st.sum_s2_same + torch.where(pos, sref * sref, zero),
+                           sum_r2_drift=st.sum_r2_drift + torch.where(same, (e2 - sref * sref).clamp_min(0.0), zero),
+                           sum_tau_drift=st.sum_tau_drift + torch.where(same, m.tau.double(), zero),
+                           sum_e2_bin=st.sum_e2_bin + onehot * torch.where(m.mask, e2, zero).unsqueeze(-1), **prior_sums)
 
     def observe(self, state, decision, delivered, views):
         if delivered.shape != views.shape[:-1]:
             raise ValueError(f"delivered: expected shape {tuple(views.shape[:-1])}, got {tuple(delivered.shape)}")
-        st, pv, ctx, loc, s1, sref = decision.memo
+        st, pv, ctx, loc, s1, sref, prior_m2 = decision.memo
         point = views.unsqueeze(-2).expand_as(decision.advanced)
         particles = torch.where(delivered[..., None, None], point, decision.advanced)
-        pending = _Pending(pv, ctx, loc, s1, sref, st.age, delivered)
+        pending = _Pending(pv, ctx, loc, s1, sref, st.age, delivered, prior_m2)
         age = torch.where(delivered, 0, st.age + 1)
         return st._replace(particles=particles, age=age, heard=st.heard | delivered, pending=pending)
 

@@ -108,6 +108,7 @@ __all__ = [
     "reachable_overlap",
     "BELIEFS",
     "CALIBRATED_BELIEFS",
+    "CALIBRATED_VARIANTS",
     "CALIBRATION_TARGETS",
     "calibration_table",
     "prior_cover",
@@ -124,11 +125,24 @@ PROTOCOLS = ("paper", "worlds")
 TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15,
                          num_robots=3, budget=25.0, min_reachable=8)
 CALIBRATION_OFFSET = 100000  # calibration world seeds: seed + CALIBRATION_OFFSET + c
-#: Issue #9's calibrated belief (:class:`torchcomm.staleness.CalibratedPlanner`) and its ablations:
-#: ``_no_change`` (no candidate-set change model), ``_no_fit`` (noise not fitted, κ = 1),
-#: ``_no_prior`` (no never-heard prior), ``_first_contact`` (every part plus the first-contact rule).
-CALIBRATED_BELIEFS = ("calibrated", "calibrated_no_change", "calibrated_no_fit", "calibrated_no_prior",
-                      "calibrated_first_contact")
+#: Issue #9's calibrated belief (:class:`torchcomm.staleness.CalibratedPlanner`, keyword arguments)
+#: and its ablations, one part off each (``docs/belief_calibration.md``). ``calibrated``: the
+#: staleness curve learned from the replies, the noise scale fitted by moments, the never-heard
+#: prior with a learned scale, exponential forgetting; ``calibrated_v1``: the first version (a
+#: candidate-change hazard times a change size, the noise by the mean of z², the raw prior, no
+#: forgetting); ``calibrated_first_contact``: every part plus the first-contact rule.
+CALIBRATED_VARIANTS = {
+    "calibrated": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_no_change": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, change=False),
+    "calibrated_no_fit": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, fit_noise=False),
+    "calibrated_no_prior": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, prior=False),
+    "calibrated_no_prior_scale": dict(staleness="curve", noise_fit="moment", prior_scale=False, forget=0.95),
+    "calibrated_no_forget": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=1.0),
+    "calibrated_hazard": dict(staleness="hazard", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_v1": dict(),
+}
+CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
 #: The planned / greedy policies' belief models (config field ``belief``): today's particles
 #: (the paper's, default) and the Gaussian belief, both with the first-contact rule, and
 #: :data:`CALIBRATED_BELIEFS`.
@@ -195,10 +209,10 @@ class InfoGatheringConfig:
         belief: the planned/greedy policies' belief model, one of :data:`BELIEFS`:
             ``"particles"`` (the paper's, default) or ``"gaussian"`` — today's belief, with the
             first-contact rule (:class:`~torchcomm.decmcts.FirstContact`) — or ``"calibrated"``
-            (issue #9, :class:`~torchcomm.staleness.CalibratedPlanner`: learned candidate-change
-            hazard and size, noise fitted online, a never-heard prior from ``prior_walks``
-            random walks; no first-contact rule) and its ablations ``"calibrated_no_change"``,
-            ``"calibrated_no_fit"``, ``"calibrated_no_prior"``, ``"calibrated_first_contact"``.
+            (issue #9, :class:`~torchcomm.staleness.CalibratedPlanner`: a staleness curve learned
+            from the replies, noise fitted online, a never-heard prior from ``prior_walks``
+            random walks with a learned scale, forgetting; no first-contact rule) and its
+            variants / ablations of :data:`CALIBRATED_VARIANTS` (one part off each).
             Whatever the belief, ``planned`` and ``greedy`` are measured
             (:class:`~torchcomm.staleness.MeasuredPolicy`, no decision changes):
             ``results.json`` → ``scenarios[s]["sigma_calibration"]``.
@@ -540,8 +554,7 @@ def _policy(name: str, cfg: InfoGatheringConfig, objective, theta, batch: "_Batc
             pctx = (p0.unsqueeze(2).expand(*p0.shape[:2], cfg.num_candidates, p0.shape[-1]).contiguous(),)
             b = cfg.belief
             pol = CalibratedPlanner(objective, T, theta, num_particles=cfg.particles, alpha=cfg.alpha,
-                                    noise_scale=cfg.noise_scale, prior_ctx=pctx, change=b != "calibrated_no_change",
-                                    fit_noise=b != "calibrated_no_fit", prior=b != "calibrated_no_prior")
+                                    noise_scale=cfg.noise_scale, prior_ctx=pctx, **CALIBRATED_VARIANTS[b])
             return FirstContact(pol) if b == "calibrated_first_contact" else pol
         kw = dict(objective=objective, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
                   noise_scale=cfg.noise_scale)
