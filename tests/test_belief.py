@@ -26,7 +26,16 @@ def coverage_case(g, dtype, batch=()):
     return cov, (cover,), rand_dist((*batch, R, R, K), g, dtype), R, K
 
 
-@pytest.mark.parametrize("case", [chain_case, coverage_case])
+def coverage_shared_case(g, dtype, batch=()):
+    # one cover shared by every observer (expanded: the planner's usual context), so the
+    # objective takes its teammate-major bmm path
+    R, K, D = 4, 3, 6
+    cov = Coverage(torch.rand(D, generator=g, dtype=dtype))
+    cover = (torch.rand(R, K, D, generator=g) < 0.4).expand(*batch, R, R, K, D)
+    return cov, (cover,), rand_dist((*batch, R, R, K), g, dtype), R, K
+
+
+@pytest.mark.parametrize("case", [chain_case, coverage_case, coverage_shared_case])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("batch", [(1,), (3,), (2, 3)])
 def test_batched_table_matches_per_pair_loop(case, dtype, batch):
@@ -81,6 +90,20 @@ def test_zero_right_after_reply_and_structure():
     # no noise: a point belief stays a point
     z = uncertainty_table(views, point_belief(views, 8), obj, *ctx, alpha=0.3, betas=0.3, noise_scale=0.0, horizon=4)
     assert bool((z.sigma == 0).all())
+
+
+def test_predict_influence_is_predict_and_centred_influence():
+    g = torch.Generator().manual_seed(21)
+    for case in (chain_case, coverage_case, coverage_shared_case):
+        obj, ctx, views, R, K = case(g, torch.float64, (2,))
+        ctx = obj.prepare(*ctx, dtype=views.dtype) if hasattr(obj, "prepare") else ctx
+        betas = torch.tensor([0.5, 0.4, 0.3], dtype=torch.float64)
+        pred, infl = F.predict_influence(views, obj, ctx, 0.3, betas, 3)
+        ref = F.predict(views, obj, ctx, 0.3, betas, 3)
+        torch.testing.assert_close(pred.views, ref.views, rtol=1e-12, atol=1e-14)
+        torch.testing.assert_close(pred.cond, ref.cond, rtol=1e-12, atol=1e-14)
+        ref_i = obj.influence(ref.views[1:], *ctx)
+        torch.testing.assert_close(infl, ref_i - ref_i[..., :1], rtol=1e-12, atol=1e-14)
 
 
 def test_sigma_grows_with_time_since_reply():
@@ -209,7 +232,8 @@ def test_same_sigma_as_before_on_same_draws(dtype, batch):
     views = rand_dist((*batch, R, R, K), g, dtype)
     particles = rand_dist((*batch, R, R, P, K), g, dtype)
     betas = torch.tensor([0.5, 0.4, 0.3, 0.25], dtype=dtype)
-    for shared in (True, False):  # noise shared by observers (the policy's draws) or per pair
+    one_cover = cover[(0,) * len(batch)][0].expand(cover.shape)  # shared by observers and trials
+    for shared, cover in ((True, cover), (False, cover), (True, one_cover)):  # noise shared by observers or per pair
         noise = torch.randn(*batch, 1 if shared else R, R, T, P, K, generator=g, dtype=dtype)
         ref_s, ref_a = uncertainty_table_frozen(views, particles, cov, (cover,), 0.3, betas, 0.2, T, None, noise)
         tol = dict(rtol=1e-4, atol=1e-6) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-13)

@@ -184,6 +184,66 @@ def test_exclusive_prod_matches_loop_with_zeros():
     assert torch.equal(out, torch.tensor(ref, dtype=torch.float64))
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("layout", ["shared", "shared_batch", "per_view", "per_trial_weights", "expanded"])
+def test_coverage_conditional_influence_matches_loop(layout, dtype):
+    # the joint kernel (teammate-major bmm, slab products, row chunks) against the plain loops,
+    # for every cover / weights layout it maps to (group / row dims), and any chunk size
+    g = torch.Generator().manual_seed(13)
+    E, R, K, D = 2, 4, 3, 5
+    views = rand_dist((E, R, R, K), g, dtype)
+    views[0, 1, 2] = torch.tensor([1.0, 0.0, 0.0], dtype=dtype)  # a one-hot copy: 1 - p can be 0
+    w = torch.rand(D, generator=g, dtype=dtype)
+    if layout == "shared":
+        cover, wk = torch.rand(R, K, D, generator=g) < 0.5, w
+    elif layout == "shared_batch":
+        cover, wk = torch.rand(E, 1, R, K, D, generator=g) < 0.5, w
+    elif layout == "per_view":
+        cover, wk = torch.rand(E, R, R, K, D, generator=g).to(dtype), w
+    elif layout == "per_trial_weights":
+        cover, wk = torch.rand(E, 1, R, K, D, generator=g) < 0.5, torch.rand(E, 1, D, generator=g, dtype=dtype)
+    else:  # a stride-0 expanded cover is un-expanded, not copied
+        cover, wk = torch.rand(R, K, D, generator=g) < 0.5, w
+    cover[..., 0, 0, :] = True  # robot 0's first candidate covers everything
+    if layout == "expanded":
+        cover = cover.expand(E, R, R, K, D)
+    full = cover.expand(E, R, R, K, D)
+    wf = wk.expand(E, R, D) if wk.dim() > 1 else wk.expand(E, R, D)
+    ref_c = torch.zeros(E, R, R, K, dtype=torch.float64)
+    ref_i = torch.zeros(E, R, R, K, dtype=torch.float64)
+    for e in range(E):
+        for i in range(R):
+            wi = wf[e, i].double().tolist()
+            ci = full[e, i].double().tolist()
+            ref_c[e, i] = torch.tensor(loop_coverage(views[e, i].double().tolist(), ci, wi)[0], dtype=torch.float64)
+            ref_i[e, i] = brute_influence(views[e].double(), lambda v: torch.tensor(
+                loop_coverage(v.tolist(), ci, wi)[0], dtype=torch.float64).mul(v).sum(-1))[i]
+    for chunk in (None, 1, 3):
+        cond, infl = F.coverage_conditional_influence(views, cover, wk, chunk=chunk)
+        torch.testing.assert_close(cond, ref_c.to(dtype))
+        torch.testing.assert_close(infl, ref_i.to(dtype))
+    only, none = F.coverage_conditional_influence(views, cover, wk, influence=False)
+    assert none is None and torch.equal(only, cond)
+    # the separate public kernels are the same numbers (coverage_influence is this kernel)
+    torch.testing.assert_close(F.coverage_conditional(views, full, wk), cond)
+    assert torch.equal(F.coverage_influence(views, cover, wk), infl)
+
+
+def test_exclusive_prod_slabs_matches_loop_with_zeros():
+    g = torch.Generator().manual_seed(14)
+    for n in (1, 2, 3, 7):
+        x = torch.rand(3, n, 4, generator=g, dtype=torch.float64)
+        x[0, 0] = 0.0
+        if n > 1:
+            x[1, :2] = 0.0
+        for dim in (1, -2):
+            out = F.exclusive_prod_slabs(x, dim)
+            ref = torch.stack([torch.stack([torch.prod(torch.cat([x[a, :j], x[a, j + 1:]]), 0) for j in range(n)])
+                               for a in range(3)])
+            torch.testing.assert_close(out, ref, rtol=1e-14, atol=0)
+            torch.testing.assert_close(out, F.exclusive_prod(x, dim), rtol=1e-14, atol=0)
+
+
 # ----------------------------------------------------------------------------- vmap
 
 
@@ -216,6 +276,11 @@ def test_vmap_equals_batched_call():
         assert torch.equal(vmap(f)(q, cover, w), f(q, cover, w)), f.__name__
     assert torch.equal(vmap(F.coverage_miss_others)(q, cover), F.coverage_miss_others(q, cover))
     assert torch.equal(vmap(F.coverage_influence)(views, copies, w), F.coverage_influence(views, copies, w[:, None, :]))
+    # the joint kernel with a cover shared by the observers (the bmm fast path)
+    shared = torch.rand(B, 1, R, K, D, generator=g) < 0.5
+    got = vmap(F.coverage_conditional_influence)(views, shared, w)
+    want = F.coverage_conditional_influence(views, shared, w[:, None, :])
+    torch.testing.assert_close(got, want, rtol=1e-14, atol=1e-16)
 
 
 # ----------------------------------------------------------------------------- gradients
@@ -282,6 +347,11 @@ def test_compile_fullgraph_equals_eager():
     torch.testing.assert_close(ci(views, copies, w), F.coverage_influence(views, copies, w), rtol=0, atol=1e-15)
     cc = torch.compile(F.chain_influence, fullgraph=True, backend="aot_eager")
     torch.testing.assert_close(cc(views), F.chain_influence(views), rtol=0, atol=1e-15)
+    shared = copies[0, 0]  # [R, K, D], shared by the observers: the bmm fast path, chunked
+    cj = torch.compile(lambda v, c, w: F.coverage_conditional_influence(v, c, w, chunk=3), fullgraph=True,
+                       backend="aot_eager")
+    for got, want in zip(cj(views, shared, w), F.coverage_conditional_influence(views, shared, w)):
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-15)
 
 
 @pytest.mark.slow

@@ -72,9 +72,12 @@ def test_jacobians_match_autograd(masked):
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("batch", [(1,), (3,), (2, 3)])
-def test_table_matches_forward_covariance_loop(dtype, batch):
+@pytest.mark.parametrize("shared", [False, True])
+def test_table_matches_forward_covariance_loop(dtype, batch, shared):
     g = torch.Generator().manual_seed(hash((str(dtype), batch)) % 2**31)
     obj, ctx, views, R, K = coverage_case(g, torch.float64, batch)
+    if shared:  # one cover for every observer and trial: the objective's teammate-major bmm path
+        ctx = (ctx[0][(0,) * len(batch)][0].expand(ctx[0].shape),)
     T = 3
     betas = torch.tensor([0.5, 0.4, 0.3], dtype=torch.float64)
     C = some_covariance(views, obj, ctx, g)
@@ -87,6 +90,25 @@ def test_table_matches_forward_covariance_loop(dtype, batch):
     tol = dict(rtol=1e-3, atol=1e-6) if dtype == torch.float32 else {}
     torch.testing.assert_close(out.sigma.double(), ref, **tol)
     assert out.sigma.dtype == dtype and out.advanced.shape == (*batch, R, R, K, K)
+
+
+def test_fused_prediction_and_adjoint_pieces():
+    # predict_linearise = linearise along predict; adjoint_vecs = (jt_vec, gt_vec)
+    g = torch.Generator().manual_seed(31)
+    obj, ctx, views, R, K = coverage_case(g, torch.float64, (2,))
+    ctx = obj.prepare(*ctx, dtype=views.dtype)
+    betas = torch.tensor([0.5, 0.4, 0.3], dtype=torch.float64)
+    lins, infl = F.predict_linearise(views, obj, ctx, 0.3, betas, 3)
+    pred, infl_ref = F.predict_influence(views, obj, ctx, 0.3, betas, 3)
+    torch.testing.assert_close(infl, infl_ref, rtol=0, atol=0)
+    for s, lin in enumerate(lins):
+        ref = F.linearise(pred.views[s], pred.cond[s], 0.3, betas[s])
+        for a, b in zip(lin, ref):
+            torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-15)
+        w = torch.randn(4, *views.shape, generator=g, dtype=torch.float64)
+        jw, gw = F.adjoint_vecs(lin, w)
+        torch.testing.assert_close(jw, jt_vec(lin, w), rtol=1e-13, atol=1e-15)
+        torch.testing.assert_close(gw, gt_vec(lin, w), rtol=1e-13, atol=1e-15)
 
 
 def test_masked_candidates_and_chain_structure():

@@ -42,6 +42,7 @@ from torchcomm.functional.objectives import (
     coverage_value_weights,
     exclusive_prod,
 )
+from torchcomm.functional.objectives import coverage_conditional_influence, exclusive_prod_slabs
 
 from torchcomm.functional.schedule import evaluate, lexmin, plan
 from torchcomm.functional.budget import (
@@ -61,6 +62,7 @@ from torchcomm.functional.belief import (
     uncertainty_table,
     uncertainty_table_blocked,
 )
+from torchcomm.functional.belief import predict_influence
 from torchcomm.functional.gaussian import (
     Linearisation,
     advance_covariance,
@@ -69,6 +71,7 @@ from torchcomm.functional.gaussian import (
     jacobians,
     linearise,
 )
+from torchcomm.functional.gaussian import adjoint_vecs, predict_linearise
 from torchcomm.functional.centralised import (
     Beam,
     BeamGraph,
@@ -105,6 +108,8 @@ __all__ = [
     "coverage_expected_local",
     "coverage_expected_global",
     "coverage_influence",
+    "coverage_conditional_influence",
+    "exclusive_prod_slabs",
     # schedule (DESIGN §1.4) and budgets (§6, issue #12)
     "lexmin",
     "plan",
@@ -123,6 +128,7 @@ __all__ = [
     "particle_sigma_nograd",
     "uncertainty_table",
     "uncertainty_table_blocked",
+    "predict_influence",
     # the Gaussian belief (DESIGN §6, issue #11)
     "Linearisation",
     "linearise",
@@ -130,6 +136,8 @@ __all__ = [
     "advance_covariance",
     "gaussian_sigma",
     "gaussian_table",
+    "adjoint_vecs",
+    "predict_linearise",
     # reference planners' beam search (DESIGN §6, issue #8)
     "Beam",
     "BeamGraph",
