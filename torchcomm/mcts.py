@@ -297,7 +297,7 @@ def search(
     for s in range(S):
         u = uniforms[s] if uniforms is not None else torch.rand(B, H, generator=generator, dtype=dt, device=dev)
         if adaptive:
-            step(t, ctx, scratch, u, opts, int(scratch.max_depth))
+            step(t, ctx, scratch, u, opts, int(scratch.max_depth), sync=True)
         else:
             step(t, ctx, scratch, u, opts)
     return t

@@ -29,7 +29,7 @@ __all__ = [
     "ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED",
     "Graph", "PreparedGraph", "Tree", "SearchContext", "Scratch", "SimOptions",
     "UNKNOWN", "build_prepared_graph", "make_context", "make_scratch", "tree_scratch", "select", "expand", "rollout", "backup",
-    "simulate", "best_children", "coverage_reward", "assemble_sequence", "marginal_values",
+    "simulate", "walk_and_score", "best_children", "coverage_reward", "assemble_sequence", "marginal_values",
     "uniform_policy", "softmax_policy", "epsilon_greedy_policy",
 ]
 
@@ -94,6 +94,7 @@ class PreparedGraph(NamedTuple):
     walk_succ: Tensor  # [V + 1, A] successors in the same order; row V = sink
     cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = sink
     vertex_disks: Tensor  # [V + 1, C] int64 disks of each vertex, padded with D (a dummy disk)
+    cover_bits: Tensor  # [V + 1, W2] int64 plain bitset (bit d = disk d; half the words of cover_nib); row V = sink
 
 
 class SearchContext(NamedTuple):
@@ -108,6 +109,8 @@ class SearchContext(NamedTuple):
     gamma_pow: Tensor  # [G] gamma ** k for k = 0 .. G - 1 (G > every n_p - stamp of this call)
     ar: Tensor  # [B] arange
     weight_scale: Tensor  # [B] largest |value_weights| of each tree (1 where all are 0): softmax units
+    walk_inf: Tensor  # [V + 1, A] walk_len with inf (not NaN) where no edge: rows stay sorted
+    walk_inf_flat: Tensor  # [(V + 1) * A]
 
 
 class Scratch(NamedTuple):
@@ -168,7 +171,13 @@ def build_prepared_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:
     vertex_disks = torch.full((V + 1, C), D, dtype=torch.int64, device=dev)
     if D:
         vertex_disks[:V] = torch.sort(key_d, dim=1).values[:, :C]
-    return PreparedGraph(graph, succ0, len_nan, walk_len, walk_succ, cover_nib, vertex_disks)
+    # the same disks as a plain bitset: ORed along paths, then split into the nibbles of cover_nib
+    W2 = -(-D4 // 16)
+    bits = torch.zeros(V + 1, W2 * 64, dtype=torch.uint8, device=dev)
+    bits[:V, :D] = graph.vertex_cover
+    weights8 = (1 << torch.arange(8, device=dev, dtype=torch.int32)).to(torch.uint8)
+    cover_bits = (bits.view(V + 1, W2 * 8, 8) * weights8).sum(-1, dtype=torch.uint8).view(torch.int64)
+    return PreparedGraph(graph, succ0, len_nan, walk_len, walk_succ, cover_nib, vertex_disks, cover_bits)
 
 
 def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_exponent: int) -> SearchContext:
@@ -194,6 +203,7 @@ def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_e
     gamma_pow = g.pow(torch.arange(max_exponent + 1, device=dev).to(dt))
     w1 = torch.cat([value_weights, value_weights.new_zeros(B, 1)], 1)
     wmax = w1.abs().amax(1)  # column D is 0: defined for D = 0 too
+    walk_inf = torch.nan_to_num(prep.walk_len, nan=math.inf)
     return SearchContext(
         prep=prep,
         walk_len_flat=prep.walk_len.reshape(-1),
@@ -204,6 +214,8 @@ def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_e
         gamma_pow=gamma_pow,
         ar=torch.arange(B, device=dev),
         weight_scale=torch.where(wmax > 0, wmax, torch.ones((), dtype=dt, device=dev)),
+        walk_inf=walk_inf,
+        walk_inf_flat=walk_inf.reshape(-1),
     )
 
 
@@ -253,14 +265,24 @@ def tree_scratch(tree: Tree, prep: PreparedGraph, ctx: SearchContext, opts: SimO
     return Scratch(tree.n_untried, tree.best, tree.depth.max())
 
 
+_SMALL = 8192  # index counts up to which torch.take / put_ (one dispatch) beat index_select on CPU
+
+
 def _take(x: Tensor, flat: Tensor) -> Tensor:
-    """``x.view(-1)[flat]`` with ``flat``'s shape (index_select: fast on CPU)."""
+    """``x.view(-1)[flat]`` with ``flat``'s shape (contiguous ``x``): ``torch.take`` for few
+    indices (one op), ``index_select`` for many (faster per element on CPU)."""
+    if flat.numel() <= _SMALL:
+        return torch.take(x, flat)
     return x.view(-1).index_select(0, flat.reshape(-1)).view(flat.shape)
 
 
 def _put(x: Tensor, flat: Tensor, value: Tensor) -> None:
     """``x.view(-1)[flat] = value`` in place (duplicates in ``flat`` must carry equal values)."""
-    x.view(-1).index_copy_(0, flat.reshape(-1), value.reshape(-1).to(x.dtype))
+    value = value.to(x.dtype)
+    if flat.numel() <= _SMALL and not torch.compiler.is_compiling():
+        x.put_(flat, value if value.shape == flat.shape else value.expand(flat.shape))
+    else:
+        x.view(-1).index_copy_(0, flat.reshape(-1), value.reshape(-1))
 
 
 def _pick(allowed: Tensor, u: Tensor) -> Tensor:
@@ -283,24 +305,25 @@ def best_children(tree: Tree, ctx: SearchContext, flat: Tensor, opts: SimOptions
     B, N, A = tree.children.shape
     M = flat.shape[1]
     ch = tree.children.view(B * N, A).index_select(0, flat.reshape(-1)).view(B, M, A)
-    expanded = ch != NO_NODE
-    chf = (ctx.ar * N)[:, None, None] + ch.clamp(min=0)  # unexpanded -> the root: masked below
+    unexpanded = ch < 0  # NO_NODE
+    # unexpanded -> the root, whose edge count is 0 (adds nothing to sum_j t_j); masked below
+    chf = ch.clamp(min=0) + (ctx.ar * N).view(B, 1, 1)
     cnt = _take(tree.edge_count, chf)
     k = _take(tree.n_visits, flat)[..., None] - _take(tree.stamp, chf)
     tj = cnt * _take(ctx.gamma_pow, k.clamp(min=0))
     score = _take(tree.edge_reward, chf) / cnt
     if opts.normalise:
-        inf = torch.full_like(score, math.inf)
-        lo = torch.where(expanded, score, inf).amin(-1, keepdim=True)
-        hi = torch.where(expanded, score, -inf).amax(-1, keepdim=True)
+        lo = score.masked_fill(unexpanded, math.inf).amin(-1, keepdim=True)
+        hi = score.masked_fill(unexpanded, -math.inf).amax(-1, keepdim=True)
         rng = hi - lo
         ok = rng > 0
         score = torch.where(ok, (score - torch.where(ok, lo, 0.0)) / torch.where(ok, rng, 1.0), torch.zeros_like(score))
     if opts.two_cp != 0.0:
         tot = tj.sum(-1, keepdim=True).clamp(min=1.0)
         score = score + opts.two_cp * torch.sqrt(torch.log(tot) / tj)
-    score = torch.where(expanded, score, torch.full_like(score, -math.inf))
-    return ch.gather(2, score.argmax(-1, keepdim=True)).squeeze(2)
+    # max(dim) returns the first maximal index, as argmax (ties: lowest action), and is faster
+    best = score.masked_fill(unexpanded, -math.inf).max(-1, keepdim=True).indices
+    return ch.gather(2, best).squeeze(2)
 
 
 def select(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: SimOptions,
@@ -339,7 +362,7 @@ def select(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: SimOptions,
 
 
 def expand(tree: Tree, ctx: SearchContext, scratch: Scratch, leaf: Tensor, path: Tensor, do_expand: Tensor,
-           u: Tensor, opts: SimOptions) -> tuple[Tensor, Tensor]:
+           u: Tensor, opts: SimOptions, all_expand: bool = False) -> tuple[Tensor, Tensor]:
     """Create one child of ``leaf`` where ``do_expand`` (masked writes elsewhere).
 
     Args:
@@ -347,6 +370,8 @@ def expand(tree: Tree, ctx: SearchContext, scratch: Scratch, leaf: Tensor, path:
         path: int64 ``[B, H]`` the selection path (leaf-padded).
         do_expand: bool ``[B]``.
         u: float ``[B]`` uniform numbers for the choice among untried actions.
+        all_expand: static promise that ``do_expand`` is all True (plain writes, no masks;
+            an eager caller knows it from one host read).
 
     Returns:
         ``(node, path)``: the node the rollout starts from (the new child, or the leaf) and
@@ -374,7 +399,7 @@ def expand(tree: Tree, ctx: SearchContext, scratch: Scratch, leaf: Tensor, path:
     m = do_expand
 
     def put(x: Tensor, flat: Tensor, value: Tensor) -> None:
-        _put(x, flat, torch.where(m, value.to(x.dtype), _take(x, flat)))
+        _put(x, flat, value if all_expand else torch.where(m, value.to(x.dtype), _take(x, flat)))
 
     put(tree.vertex, nf, nv)
     put(tree.parent, nf, leaf)
@@ -385,10 +410,14 @@ def expand(tree: Tree, ctx: SearchContext, scratch: Scratch, leaf: Tensor, path:
     n_new = ((nc[:, None] + ctx.prep.len_nan.index_select(0, nv)) <= bud[:, None]).sum(-1) * (nd < md)
     put(scratch.n_untried, nf, n_new)
     put(scratch.n_untried, pf, _take(scratch.n_untried, pf) - 1)
+    ar_h = torch.arange(H, device=leaf.device)
+    if all_expand:
+        scratch.max_depth.copy_(torch.maximum(scratch.max_depth, nd.max()))
+        tree.num_nodes.add_(1)
+        return new, torch.where(ar_h[None, :] > pd[:, None], new[:, None], path)
     scratch.max_depth.copy_(torch.maximum(scratch.max_depth, (nd * m).max()))
     tree.num_nodes.copy_(tree.num_nodes + m.long())
     node = torch.where(m, new, leaf)
-    ar_h = torch.arange(H, device=leaf.device)
     path = torch.where(m[:, None] & (ar_h[None, :] > pd[:, None]), new[:, None], path)
     return node, path
 
@@ -469,7 +498,7 @@ def epsilon_greedy_policy(epsilon: float) -> Callable:
 
 
 def rollout(ctx: SearchContext, vertex: Tensor, cost: Tensor, budget: Tensor, u: Tensor,
-            covered: Tensor | None, policy: Callable | None = None) -> Tensor:
+            covered: Tensor | None, policy: Callable | None = None, steps: int | None = None) -> Tensor:
     """A batched walk of ``M`` steps from ``vertex`` within ``budget``.
 
     Each vertex's actions are pre-sorted by length, so the feasible ones (``cost + len <=
@@ -484,29 +513,56 @@ def rollout(ctx: SearchContext, vertex: Tensor, cost: Tensor, budget: Tensor, u:
         covered: bool ``[B, D + 1]`` disks covered by the path so far (updated in place), or
             None when the policy does not use it.
         policy: step rule (default :func:`uniform_policy`).
+        steps: static bound on the steps that are used (default ``M``); later columns are
+            the sink ``V``. Any bound ``>= max_depth - depth`` of every start is exact.
 
     Returns:
         int64 ``[B, M]`` vertices of the walk, ``V`` (the sink) after it stopped.
     """
-    policy = policy or uniform_policy
-    A = ctx.prep.walk_len.shape[1]
-    V = ctx.prep.walk_len.shape[0] - 1
+    A = ctx.walk_inf.shape[1]
+    V = ctx.walk_inf.shape[0] - 1
     M = u.shape[1]
-    bud = budget[:, None]
-    rv, rc = vertex, cost
+    K = M if steps is None else max(0, min(int(steps), M))
+    # Compare with a finite budget: for finite x, x <= inf and x <= float-max agree, and a
+    # missing edge (inf in walk_inf) is then never within budget, even for budget = inf.
+    bud = budget.clamp(max=torch.finfo(budget.dtype).max)[:, None]
+    # eager: one binary search per row counts the feasible prefix (cheaper than compare + sum
+    # on CPU); compiled: compare + sum, which Inductor fuses into the step
+    count = _searchsorted_count if not torch.compiler.is_compiling() else _compare_count
+    rv, rc = vertex, cost[:, None]  # rc [B, 1]: broadcasts against the [B, A] rows, no reshapes
+    us = u.split(1, dim=1)  # M views [B, 1]
     verts, costs = [], []
-    for k in range(M):
-        n = ((rc[:, None] + ctx.prep.walk_len.index_select(0, rv)) <= bud).sum(-1)
-        fa = rv * A + policy(ctx, rv, rc, n, u[:, k], covered)
-        rc = rc + ctx.walk_len_flat.index_select(0, fa)
-        rv = ctx.walk_succ_flat.index_select(0, fa)
+    for k in range(K):
+        cand = ctx.walk_inf.index_select(0, rv) + rc  # [B, A], each row sorted
+        n = count(cand, bud)  # [B, 1]
+        if policy is None:
+            col = (us[k] * n).long()  # u < 1: col < n when n >= 1
+        else:
+            col = policy(ctx, rv, rc[:, 0], n[:, 0], us[k][:, 0], covered)[:, None]
+        fa = torch.add(col, rv.view(-1, 1), alpha=A)  # flat index rv * A + col, [B, 1]
+        rc = rc + _take(ctx.walk_inf_flat, fa)
+        rv = _take(ctx.walk_succ_flat, fa).view(-1)
         if covered is not None:
-            d = ctx.prep.vertex_disks.index_select(0, torch.where(rc <= budget, rv, V))
+            d = ctx.prep.vertex_disks.index_select(0, torch.where(rc[:, 0] <= bud[:, 0], rv, V))
             covered.scatter_(1, d, True)
         verts.append(rv)
         costs.append(rc)
-    roll, rcs = torch.stack(verts, 1), torch.stack(costs, 1)
-    return torch.where(rcs <= bud, roll, V)  # NaN (no edge) compares False too
+    B = vertex.shape[0]
+    if not verts:
+        return torch.full((B, M), V, dtype=torch.int64, device=vertex.device)
+    roll = torch.where(torch.cat(costs, 1) <= bud, torch.stack(verts, 1), V)
+    if K < M:
+        roll = torch.cat([roll, roll.new_full((B, M - K), V)], 1)
+    return roll
+
+
+def _searchsorted_count(cand: Tensor, bud: Tensor) -> Tensor:
+    """Entries ``<= bud [B, 1]`` of each sorted row of ``cand [B, A]`` (int64 ``[B, 1]``)."""
+    return torch.searchsorted(cand, bud, right=True)
+
+
+def _compare_count(cand: Tensor, bud: Tensor) -> Tensor:
+    return (cand <= bud).sum(-1, keepdim=True)
 
 
 def assemble_sequence(path_vertices: Tensor, start: Tensor, roll: Tensor) -> Tensor:
@@ -533,27 +589,31 @@ def coverage_reward(ctx: SearchContext, seq: Tensor) -> Tensor:
         float ``[B]``.
     """
     B, H = seq.shape
-    V = ctx.prep.cover_nib.shape[0] - 1
+    V = ctx.prep.cover_bits.shape[0] - 1
     Hp = 1 << (H - 1).bit_length()
     if Hp > H:
         seq = torch.cat([seq, seq.new_full((B, Hp - H), V)], 1)
-    # OR the nibble-coded disks by halving over a power-of-two length, then one lookup
-    x = ctx.prep.cover_nib.index_select(0, seq.T.reshape(-1)).view(Hp, B, -1)
-    while x.shape[0] > 1:
-        x = x[: x.shape[0] // 2] | x[x.shape[0] // 2 :]
+    # OR the disk bitsets by halving over a power-of-two length, split each byte into its two
+    # nibbles (4 disks each), then one table lookup per nibble
+    x = ctx.prep.cover_bits.index_select(0, seq.reshape(-1)).view(B, Hp, -1)
+    while x.shape[1] > 1:
+        h = x.shape[1] // 2
+        x = x[:, :h] | x[:, h:]
+    by = x[:, 0].view(torch.uint8)
     D4 = ctx.reward_table.shape[1]
-    nib = x[0].view(torch.uint8)[:, :D4].long()
+    nib = torch.stack([by & 15, by >> 4], -1).view(B, -1)[:, :D4].long()
     return _take(ctx.reward_table, ctx.table_base + nib).sum(-1)
 
 
 def backup(tree: Tree, ctx: SearchContext, scratch: Scratch, path: Tensor, node: Tensor, reward: Tensor,
-           opts: SimOptions, slots: int | None = None) -> None:
+           opts: SimOptions, slots: int | None = None, all_edges: bool = False) -> None:
     """Add ``reward [B]`` to every edge of ``path [B, H]`` down to ``node [B]`` (D-UCT decay).
 
     Fixed trip over ``slots`` edge slots (default ``H - 1``; any bound on the path length
     is exact): slots past the path's end repeat its last edge
     with the same values (duplicate writes of equal values), and a path without edges writes
     back the old values. The D-UCT choices of the path's nodes are then recomputed.
+    ``all_edges`` is a static promise that every path has an edge (plain writes, no masks).
     """
     B, N, A = tree.children.shape
     H = path.shape[1]
@@ -570,15 +630,20 @@ def backup(tree: Tree, ctx: SearchContext, scratch: Scratch, path: Tensor, node:
     decay = _take(ctx.gamma_pow, (n_p - st).clamp(min=0))
     cnt = _take(tree.edge_count, kf)
     rew = _take(tree.edge_reward, kf)
-    m = inc[:, None]
-    _put(tree.edge_count, kf, torch.where(m, cnt * decay + 1.0, cnt))
-    _put(tree.edge_reward, kf, torch.where(m, rew * decay + reward[:, None], rew))
-    _put(tree.stamp, kf, torch.where(m, n_p, st))
+    if all_edges:
+        _put(tree.edge_count, kf, cnt * decay + 1.0)
+        _put(tree.edge_reward, kf, rew * decay + reward[:, None])
+        _put(tree.stamp, kf, n_p)
+    else:
+        m = inc[:, None]
+        _put(tree.edge_count, kf, torch.where(m, cnt * decay + 1.0, cnt))
+        _put(tree.edge_reward, kf, torch.where(m, rew * decay + reward[:, None], rew))
+        _put(tree.stamp, kf, torch.where(m, n_p, st))
     _put(scratch.best, pf, best_children(tree, ctx, pf, opts))
 
 
 def simulate(tree: Tree, ctx: SearchContext, scratch: Scratch, u: Tensor, opts: SimOptions,
-             levels: int | None = None) -> Tensor:
+             levels: int | None = None, *, sync: bool = False, walk: Callable | None = None) -> Tensor:
     """One simulation in every tree (select, expand, rollout, reward, backup), in place.
 
     Args:
@@ -589,6 +654,10 @@ def simulate(tree: Tree, ctx: SearchContext, scratch: Scratch, u: Tensor, opts: 
         levels: static bound on the depth of the deepest node before the simulation (default
             ``max_depth``: no host read needed; an eager caller may pass
             ``int(scratch.max_depth)`` to do only the work the trees need).
+        sync: eager only: one host read after the selection (do all trees expand? the
+            shallowest rollout start) sizes the expansion and the walk (same results).
+        walk: the rollout-and-reward function (default :func:`walk_and_score`; the search
+            passes a ``torch.compile`` of it with ``compile=True``).
 
     Returns:
         float ``[B]`` the rewards of the simulation.
@@ -598,28 +667,58 @@ def simulate(tree: Tree, ctx: SearchContext, scratch: Scratch, u: Tensor, opts: 
     base = ctx.ar * N
     md = H - 1
     leaf, path, do_exp = select(tree, ctx, scratch, opts, levels)
-    node, path = expand(tree, ctx, scratch, leaf, path, do_exp, u[:, 0], opts)
+    all_exp, steps, low = False, None, 0
+    if sync:  # one host read: [all trees expand, shallowest rollout start]
+        start0 = _take(tree.depth, base + leaf) + do_exp.long()
+        all_exp, low = torch.stack([do_exp.all().long(), start0.min()]).tolist()
+        all_exp, steps = bool(all_exp), md - low
+    node, path = expand(tree, ctx, scratch, leaf, path, do_exp, u[:, 0], opts, all_exp)
     nf = base + node
-    V = ctx.prep.walk_len.shape[0] - 1
     start = _take(tree.depth, nf)
+    seq, r = (walk or walk_and_score)(tree, ctx, path, start, nf, u[:, 1:], opts, steps)
+    # store the sequence on the new node
+    rows = tree.rollout.view(B * N, H)
+    seq = torch.where(seq == ctx.prep.walk_len.shape[0] - 1, NO_VERTEX, seq)
+    if all_exp:
+        rows.index_copy_(0, nf, seq)
+    else:
+        tgt = base + tree.num_nodes.clamp(max=N) - 1  # the new node where expanded
+        rows.index_copy_(0, tgt, torch.where(do_exp[:, None], seq, rows.index_select(0, tgt)))
+    backup(tree, ctx, scratch, path, node, r, opts, None if levels is None else min(levels + 1, md), low > 0)
+    return r
+
+
+def walk_and_score(tree: Tree, ctx: SearchContext, path: Tensor, start: Tensor, nf: Tensor, u: Tensor,
+                   opts: SimOptions, steps: int | None = None) -> tuple[Tensor, Tensor]:
+    """Roll out from the path's last node and score the full sequence (no writes to the tree).
+
+    Args:
+        path: int64 ``[B, H]`` nodes of the path by depth (padded).
+        start: int64 ``[B]`` depth of the node the walk starts from.
+        nf: int64 ``[B]`` its flat index ``b * N + node``.
+        u: float ``[B, H - 1]`` one uniform number per rollout step.
+        opts: the policy and reward.
+        steps: static bound on the rollout steps (see :func:`rollout`).
+
+    Returns:
+        ``(seq, reward)``: int64 ``[B, H]`` full sequence (``V`` = sink padding), float ``[B]``.
+    """
+    B, N, A = tree.children.shape
+    H = tree.rollout.shape[-1]
+    base = ctx.ar * N
+    V = ctx.prep.walk_len.shape[0] - 1
     ar_h = torch.arange(H, device=u.device)[None, :]
     pv = torch.where(ar_h <= start[:, None], _take(tree.vertex, base[:, None] + path), V)
-    policy = opts.policy or uniform_policy
+    policy = opts.policy
     covered = None
     if getattr(policy, "uses_cover", False):
         D1 = ctx.value_weights.shape[1]
         covered = torch.zeros(B, D1, dtype=torch.bool, device=u.device)
         covered.scatter_(1, ctx.prep.vertex_disks.index_select(0, pv.reshape(-1)).view(B, -1), True)
-    roll = rollout(ctx, _take(tree.vertex, nf), _take(tree.cost, nf), tree.budget, u[:, 1:], covered, policy)
+    roll = rollout(ctx, _take(tree.vertex, nf), _take(tree.cost, nf), tree.budget, u, covered, policy, steps)
     seq = assemble_sequence(pv, start, roll)
     if opts.reward is None:
         r = coverage_reward(ctx, seq)
     else:
         r = opts.reward(torch.where(seq == V, NO_VERTEX, seq)).to(tree.cost.dtype)
-    # store the sequence on the new node
-    rows = tree.rollout.view(B * N, H)
-    tgt = base + tree.num_nodes.clamp(max=N) - 1  # the new node where expanded
-    old = rows.index_select(0, tgt)
-    rows.index_copy_(0, tgt, torch.where(do_exp[:, None], torch.where(seq == V, NO_VERTEX, seq), old))
-    backup(tree, ctx, scratch, path, node, r, opts, None if levels is None else min(levels + 1, md))
-    return r
+    return seq, r
