@@ -116,10 +116,11 @@ def main(argv=None) -> int:
     rows = res.summary_rows()
     if rows and not args.quiet:
         cols = [k for k in rows[0] if k in ("point", "name", "scenario", "comm_rate", "utility_final", "utility_auc",
-                                          "reward_percent_final")]
+                                          "reward_percent_final", "experiment", "channel", "policy", "budget",
+                                          "requests_per_robot", "utility_final_mean")]
         print("  ".join(f"{c:>14}" for c in cols))
         for r in rows:
-            print("  ".join(f"{r[c]:>14.4f}" if isinstance(r[c], float) else f"{str(r[c]):>14}" for c in cols))
+            print("  ".join(f"{r[c]:>14.4f}" if isinstance(r[c], float) else f"{'':>14}" if r[c] is None else f"{str(r[c]):>14}" for c in cols))
     print(f"wrote {out}/results.json, results.csv ({len(res.points)} points, sweep {res.sweep_hash})")
     return 0
 

@@ -10,6 +10,7 @@ Re-record (only when a change of the numbers is intended, and say so in the comm
 
     .venv/bin/python tests/experiment_equality.py record        # writes tests/data/equality_*.json
     .venv/bin/python tests/experiment_equality.py compare       # reruns and compares, exit 1 on a difference
+    .venv/bin/python tests/experiment_equality.py side-by-side  # the old modules (git) vs the packages, now
 """
 
 from __future__ import annotations
@@ -41,6 +42,65 @@ def budget_cases() -> dict:
                                                       theta_grid=(1e-4, 1e-3, 1e-2), calibration_trials=2),
                               gap=GapConfig(sizes=((3, 2), (4, 3)), tables=6, dual_iterations=5)),
     }
+
+
+def budget_info_case():
+    """A tiny Dec-MCTS budget run: compared old code vs new code side by side only (its numbers
+    follow torchcomm.decmcts, which other work changes, so no recorded fixture)."""
+    from torchcomm.experiment.budget import BudgetConfig, ChainBudgetConfig, GapConfig, InfoBudgetConfig
+    from torchcomm.experiment.info_gathering import TINY_WORLD
+
+    return BudgetConfig(budgets=(0.5, 1.0), gap=GapConfig(sizes=((3, 2),), tables=4, dual_iterations=5),
+                        chain=ChainBudgetConfig(trials=3, iterations=5, channels=("perfect",), theta_grid=(1e-3, 1e-1),
+                                                calibration_trials=2, references=("none",)),
+                        info=InfoBudgetConfig(world=TINY_WORLD, trials=2, iterations=3, sims_per_iteration=3, horizon=2,
+                                              channels=("contention",), capacity=2.0, theta_grid=(1e-4, 1e-2),
+                                              calibration_trials=1, references=(), dual_iterations=3))
+
+
+def old_module(commit: str, path: str, name: str):
+    """The module ``path`` as it was at ``commit`` (imported under ``name``, beside today's code)."""
+    import importlib.util
+    import subprocess
+    import tempfile
+
+    root = Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "show", f"{commit}:{path}"], cwd=root, capture_output=True, text=True, check=True).stdout
+    f = Path(tempfile.mkdtemp(prefix="old_code_")) / f"{name}.py"
+    f.write_text(src)
+    spec = importlib.util.spec_from_file_location(name, f)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # dataclasses resolve their annotations through sys.modules
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def side_by_side(commit: str = "c386f4f") -> list:
+    """Run every case with the single-module experiments of ``commit`` and with today's
+    packages, now, on the same library code: ``[(case, identical)]``."""
+    import torch
+
+    from torchcomm.experiment import config as C
+    from torchcomm.experiment.budget import run_budget
+    from torchcomm.experiment.chain_game import run_chain_game
+
+    torch.set_num_threads(1)
+    old_cg = old_module(commit, "torchcomm/experiment/chain_game.py", "old_chain_game")
+    old_bu = old_module(commit, "torchcomm/experiment/budget.py", "old_budget")
+    out = []
+    cases = [("chain_game", k, c) for k, c in chain_cases().items()]
+    cases += [("budget", k, c) for k, c in budget_cases().items()] + [("budget", "info", budget_info_case())]
+    for experiment, name, cfg in cases:
+        rn = f"equality_{experiment}_{name}"
+        if experiment == "chain_game":
+            new = run_chain_game(cfg, progress=False, run_name=rn).to_dict()
+            old = old_cg.run_chain_game(C.from_dict(old_cg.ChainGameConfig, C.to_dict(cfg)), progress=False,
+                                        run_name=rn).to_dict()
+        else:
+            new = run_budget(cfg, progress=False, run_name=rn).to_dict()
+            old = old_bu.run_budget(C.from_dict(old_bu.BudgetConfig, C.to_dict(cfg)), progress=False, run_name=rn).to_dict()
+        out.append((f"{experiment}/{name}", without_sums(numbers(new)) == numbers(old)))
+    return out
 
 
 def numbers(d: dict) -> dict:
@@ -87,6 +147,11 @@ def recorded(experiment: str) -> dict:
 def _main(argv) -> int:
     mode = argv[0] if argv else "compare"
     bad = 0
+    if mode == "side-by-side":
+        for case, same in side_by_side(*argv[1:]):
+            bad += not same
+            print(f"{case}: {'identical' if same else 'DIFFERENT'} (old single-module code vs the package, now)")
+        return 1 if bad else 0
     for experiment, cases in (("chain_game", chain_cases()), ("budget", budget_cases())):
         got = {name: run_case(experiment, name) for name in cases}
         if mode == "record":
