@@ -18,9 +18,11 @@ Modules, one job each:
   :mod:`~torchcomm.experiment.progress`, :mod:`~torchcomm.experiment.sweep` — the sweep:
   plan, merge statistics, chunk records, local/Ray backends, progress, run and results.
 - :mod:`~torchcomm.experiment.beta` — the β-schedule config shared by the experiments.
-- :mod:`~torchcomm.experiment.chain_game` (a package: config, run, results, merge, claims,
-  plots, report, registration) and :mod:`~torchcomm.experiment.info_gathering` (a module;
-  its sweep adapter ``_info_gathering_sweep``) — the experiments, each registering itself.
+- the experiments, each registering itself with the registry: the packages
+  :mod:`~torchcomm.experiment.chain_game` (config, run, results, merge, claims, plots, report,
+  registration) and :mod:`~torchcomm.experiment.budget` (config, envs, run, stats, gap,
+  results, plots, report, registration), and the module
+  :mod:`~torchcomm.experiment.info_gathering` (its sweep adapter ``_info_gathering_sweep``).
 """
 
 from torchcomm.experiment.config import (
