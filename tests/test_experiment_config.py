@@ -152,3 +152,37 @@ def test_log_hparams_writes_into_the_writers_own_run(tmp_path):
     assert [p for p in tb.iterdir() if p.is_dir()] == [] and len(list(tb.glob("events.out.tfevents.*"))) == 1
     with pytest.raises(ValueError, match="closed"):  # public API only: a closed writer is an error, not a crash
         log_hparams(w, {"a": 1}, {})
+
+
+# ----------------------------------------------------------------------------- the shared β schedule
+
+
+def test_one_shared_beta_config_and_the_mapping_of_info_gathering():
+    """One β-schedule dataclass for the chain game and both budget parts; information
+    gathering's own BetaConfig has the same fields, so switching it to the shared class keeps
+    its JSON and config hash (only its defaults differ: written at the field)."""
+    import torch
+
+    from torchcomm.experiment import beta as B
+    from torchcomm.experiment import budget as BU
+    from torchcomm.experiment import info_gathering as IG
+    from torchcomm.team import BetaSchedule
+
+    assert BetaConfig is B.BetaConfig is BU.BetaConfig is BU.Beta
+    assert type(ChainGameConfig().beta) is type(BU.ChainBudgetConfig().beta) is type(BU.InfoBudgetConfig().beta)
+    assert [f.name for f in dataclasses.fields(IG.BetaConfig)] == [f.name for f in dataclasses.fields(B.BetaConfig)]
+    theirs = IG.BetaConfig()
+    mine = B.BetaConfig(theirs.beta0, theirs.gamma, theirs.beta_min)
+    assert C.to_dict(mine) == C.to_dict(theirs)
+    swapped = dataclasses.replace(IG.InfoGatheringConfig(), beta=mine)
+    assert C.config_hash(swapped) == C.config_hash(IG.InfoGatheringConfig())
+    s = mine.schedule()
+    ref = BetaSchedule(theirs.beta0, theirs.gamma, theirs.beta_min)
+    assert torch.equal(s(0, 50, dtype=torch.float64), ref(0, 50, dtype=torch.float64))
+    for bad in (dict(gamma=0.0), dict(gamma=1.5), dict(beta0=-1.0), dict(beta_min=0.0), dict(beta0=float("nan"))):
+        with pytest.raises(C.ConfigError, match="beta: expected beta0 > 0"):
+            B.BetaConfig(**bad)
+    with pytest.raises(C.ConfigError, match="beta: expected beta0 > 0"):
+        C.apply_overrides(ChainGameConfig(), ["beta.gamma=2"])
+    with pytest.raises(C.ConfigError, match="beta: expected beta0 > 0"):
+        C.apply_overrides(BU.BudgetConfig(), ["info.beta.beta_min=-1"])
