@@ -111,6 +111,61 @@ def ablation(args) -> list[str]:
     return out
 
 
+PHASES = ("select", "expand", "rollout", "coverage_reward", "best_children", "backup")
+
+
+def profile_phases(roots, budget, w, prep, prep_base, S: int, md: int, A: int) -> dict:
+    """Aten dispatches per simulation (baseline vs new eager, ``S`` simulations, given draws)
+    and the new search's CPU time per phase (``time.process_time`` around each kernel)."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    from torchcomm.functional import mcts as F
+
+    B = roots.numel()
+    u = torch.rand(S, B, md + 1, generator=torch.Generator().manual_seed(4))
+    counts = {"baseline": 0, "new": 0}
+    where = ["baseline"]
+
+    class Count(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            counts[where[0]] += 1
+            return func(*args, **(kwargs or {}))
+
+    with Count():
+        baseline.search(baseline.init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep_base,
+                        w, S, uniforms=u)
+        where[0] = "new"
+        search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep, w, S, uniforms=u)
+    spent = {name: 0.0 for name in PHASES}
+    stack = []
+    saved = {name: getattr(F, name) for name in PHASES}
+
+    def timed(name, f):
+        def g(*a, **k):
+            t0 = time.process_time()
+            stack.append(0.0)
+            try:
+                return f(*a, **k)
+            finally:
+                dt = time.process_time() - t0
+                spent[name] += dt - stack.pop()  # own time: nested kernels (best_children in backup) apart
+                if stack:
+                    stack[-1] += dt
+        return g
+
+    try:
+        for name in PHASES:
+            setattr(F, name, timed(name, saved[name]))
+        t0 = time.process_time()
+        search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep, w, S, uniforms=u)
+        total = time.process_time() - t0
+    finally:
+        for name, f in saved.items():
+            setattr(F, name, f)
+    return {"dispatch": {k: v / S for k, v in counts.items()}, "ms": {k: 1e3 * v / S for k, v in spent.items()},
+            "total_ms": 1e3 * total / S}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vertices", type=int, default=1000)
@@ -128,6 +183,8 @@ def main(argv=None) -> None:
     # processes and ran ~10x slower in our measurements.
     ap.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch default)")
     ap.add_argument("--no-compile", action="store_true", help="skip the compile=True rows")
+    ap.add_argument("--profile-sims", type=int, default=20,
+                    help="simulations of the dispatch count / per-kernel time table (0 = skip)")
     ap.add_argument("--ablation", action="store_true",
                     help="instead of the timings: the search-strength lever ablation (section of --out)")
     ap.add_argument("--ablation-sims", type=int, nargs="+", default=[16, 64, 256])
@@ -213,6 +270,8 @@ def main(argv=None) -> None:
             for impl in impls:
                 ts, _ = batched(args.scale_trees, draws=False, impl=impl)
                 best[(impl, args.scale_trees, "gen")] = min(best.get((impl, args.scale_trees, "gen"), math.inf), ts)
+    prof = {n: profile_phases(roots[:n], budget[:n], w[:n], prep, prep_base, args.profile_sims, md, args.degree)
+            for n in sorted({B, args.scale_trees} - {0})} if args.profile_sims else {}
     tree = trees["eager"]
     paths, _, valid = top_candidates(tree, graph, 10)
     assert bool((path_cost(paths, graph)[valid] <= args.budget + 1e-5).all())
@@ -273,6 +332,19 @@ def main(argv=None) -> None:
         "interleaved so that all implementations see the same load.",
         "",
     ]
+    if prof:
+        lines += ["### Where the time goes (new eager search)", "",
+                  f"Aten dispatches per simulation (counted with a `TorchDispatchMode`, {args.profile_sims} simulations "
+                  "from fresh trees, the same draws) and the new search's CPU time per kernel (`time.process_time`, "
+                  "own time; `backup` excludes its `best_children`; the rest is the simulation glue):", "",
+                  "| trees | dispatches: baseline | dispatches: new | new ms / simulation | "
+                  + " | ".join(PHASES) + " | glue |",
+                  "|---:|---:|---:|---:|" + "---:|" * (len(PHASES) + 1)]
+        for n, p in prof.items():
+            glue = p["total_ms"] - sum(p["ms"].values())
+            lines.append(f"| {n} | {p['dispatch']['baseline']:.0f} | {p['dispatch']['new']:.0f} | {p['total_ms']:.2f} | "
+                         + " | ".join(f"{p['ms'][k]:.2f}" for k in PHASES) + f" | {glue:.2f} |")
+        lines.append("")
     text = "\n".join(lines)
     print(text)
     args.out.write_text(text + ("\n" + mark + tail if mark else ""))

@@ -578,3 +578,106 @@ def test_cached_choices_follow_a_change_of_c_p_between_calls():
         for b, ref in enumerate(refs):
             ref.search(rg, w[b].tolist(), u[:, b].tolist(), c_p=c_p, normalise=norm)
         _compare_with_reference(tree, refs)
+
+
+# --------------------------------------------------------------------------- frozen baseline
+
+
+def _frozen_baseline():
+    """``benchmarks/_mcts_baseline.py``: the search before the issue #8 rewrite (frozen copy)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "_mcts_baseline.py"
+    spec = importlib.util.spec_from_file_location("_mcts_baseline_frozen", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("dtype,cap,inf_budget,B", [(torch.float64, None, False, 1), (torch.float32, None, True, 3),
+                                                    (torch.float32, 9, False, 6), (torch.float64, 14, True, 4)])
+def test_default_search_matches_the_frozen_baseline(dtype, cap, inf_budget, B):
+    # the eager default (adaptive loops, binary-search feasible counts, bitset cover, cached
+    # D-UCT picks) must make every choice of the pre-#8 search and the same numbers. Floats are
+    # compared to a few ulps only: torch's pow rounds gamma^k differently in its SIMD and its
+    # scalar-tail paths (e.g. 0.9^31 in float32), and the baseline's decay of an edge takes one
+    # or the other depending on the edge's position in its flattened batch (the new search
+    # reads one table, the same for every tree).
+    base = _frozen_baseline()
+    V, A, D, S, md = 40, 5, 24, 45, 9
+    g = random_graph(V, A, D, 30 + B, p_none=0.25, dtype=dtype)
+    g = Graph(g.succ, g.edge_len, torch.rand(V, D, generator=torch.Generator().manual_seed(B)) < 0.12)
+    gen = torch.Generator().manual_seed(40 + B)
+    roots = torch.randint(0, V, (B,), generator=gen)
+    # dyadic budgets and lengths: paths end exactly on the budget (the boundary of every count)
+    budget = (torch.randint(2, 24, (B,), generator=gen) / 4).to(dtype)
+    if inf_budget:
+        budget[0] = INF
+    N = S + 1 if cap is None else cap
+    mine = init_tree(roots, budget, num_nodes=N, max_depth=md, num_actions=A)
+    theirs = base.init_tree(roots, budget, num_nodes=N, max_depth=md, num_actions=A)
+    for it in range(2):  # two calls: the cached choices and untried counts carry over
+        w = torch.rand(B, D, generator=gen, dtype=dtype)
+        u = torch.rand(S, B, md + 1, generator=gen, dtype=dtype)
+        mine = search(mine, g, w, S, uniforms=u, c_p=0.3)
+        theirs = base.search(theirs, g, w, S, uniforms=u, c_p=0.3)
+        for name in base.Tree._fields:
+            x, y = getattr(mine, name), getattr(theirs, name)
+            if x.is_floating_point():
+                tol = 8 * torch.finfo(dtype).eps
+                torch.testing.assert_close(x, y, rtol=tol, atol=tol, msg=f"{name}, call {it}")
+            else:
+                assert torch.equal(x, y), (name, it)
+    assert int(mine.n_visits[:, 0].max()) > 0
+
+
+def test_binary_search_feasible_count_equals_the_comparison():
+    # the rollout counts the feasible prefix with searchsorted on inf-padded sorted rows; it must
+    # equal the plain count of (cost + len <= budget) on the NaN-padded rows, also for budget = inf,
+    # exact boundaries and ties
+    from torchcomm.functional import mcts as F
+
+    gen = torch.Generator().manual_seed(0)
+    for dt in (torch.float32, torch.float64):
+        B, A = 500, 7
+        lens = torch.sort((torch.randint(0, 6, (B, A), generator=gen) / 4).to(dt), 1).values
+        missing = torch.arange(A)[None, :] >= torch.randint(0, A + 1, (B, 1), generator=gen)
+        nan_rows = torch.where(missing, torch.full_like(lens, math.nan), lens)
+        inf_rows = torch.nan_to_num(nan_rows, nan=math.inf)
+        rc = (torch.randint(0, 8, (B, 1), generator=gen) / 4).to(dt)
+        rc[:20] = math.inf  # a walk that took a missing edge past the budget
+        bud = (torch.randint(0, 12, (B, 1), generator=gen) / 4).to(dt)
+        bud[20:60] = math.inf
+        want = ((nan_rows + rc) <= bud).sum(-1, keepdim=True)
+        cap = bud.clamp(max=torch.finfo(dt).max)
+        got = F._searchsorted_count(inf_rows + rc, cap)
+        assert torch.equal(got, want)
+        assert torch.equal(F._compare_count(inf_rows + rc, cap), want)
+
+
+def test_bitset_cover_gives_the_nibble_reward():
+    # coverage_reward ORs plain disk bitsets and splits them into nibbles; the nibbles (and so the
+    # reward, summed in the same order) must be those of ORing the nibble words directly
+    from torchcomm.functional import mcts as F
+    from torchcomm.mcts import prepare_graph
+
+    gen = torch.Generator().manual_seed(3)
+    for D in (1, 31, 32, 33, 200):
+        V, B, H = 25, 6, 11
+        cover = torch.rand(V, D, generator=gen) < 0.2
+        g = Graph(torch.zeros(V, 1, dtype=torch.int64), torch.ones(V, 1), cover)
+        prep = prepare_graph(g, torch.float64)
+        w = torch.rand(B, D, generator=gen, dtype=torch.float64)
+        ctx = F.make_context(prep, w, 0.9, 4)
+        seq = torch.randint(0, V + 1, (B, H), generator=gen)  # V = the sink
+        words = prep.cover_nib[seq].clone()
+        acc = words[:, 0]
+        for j in range(1, H):
+            acc = acc | words[:, j]
+        D4 = ctx.reward_table.shape[1]
+        nib = acc.view(torch.uint8)[:, :D4].long()
+        want = F._take(ctx.reward_table, ctx.table_base + nib).sum(-1)
+        assert torch.equal(F.coverage_reward(ctx, seq), want)
+        dense = (cover[seq.clamp(max=V - 1)] & (seq < V)[..., None]).any(1)
+        torch.testing.assert_close(want, (dense.double() * w).sum(-1), rtol=1e-12, atol=1e-12)
