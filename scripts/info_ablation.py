@@ -11,7 +11,16 @@ Usage:
     python scripts/info_ablation.py --trials 4 --variant base --variant "softmax:rollout=softmax"
     python scripts/info_ablation.py --set protocol=worlds --out runs/ablation_worlds.json
 
-A variant is ``name`` (one of :data:`VARIANTS`) or ``name:key=value,key=value``.
+A variant is ``name`` (one of :data:`VARIANTS`) or ``name:key=value,key=value``. A key
+``decmcts.ARG`` (e.g. ``decmcts.hybrid_margin=0.02``, ``decmcts.rollout_top=4``) sets a keyword
+argument of :class:`torchcomm.decmcts.DecMCTS` that has no config field (the numeric knobs of
+the named rollout / candidate rules): the experiment's planner is built with that keyword for
+this variant only (values parsed as JSON, else kept as strings).
+
+Columns: final reward (% of total) of all-to-all and none, all-to-all / centralised (mean
+per-trial ratio), none's per-robot plan value / best solo path, all-to-all at the first reported
+count (50 robot-iterations by default), centralised, independent, wall and search seconds, and
+the load average (1 min) before and after the variant.
 """
 
 from __future__ import annotations
@@ -28,7 +37,8 @@ if __package__ in (None, ""):
 from torchcomm.experiment import config as C  # noqa: E402
 from torchcomm.experiment.info_gathering import InfoGatheringConfig, run_info_gathering  # noqa: E402
 
-#: The default variants: each adds one lever to the one before (cumulative), or varies one.
+#: The default variants (docs/info_gathering_strength.md): the old levers, then this study's
+#: (rollout ``ratio2``, candidates ``hybrid`` / ``beam``, ``decmcts.reinit=carry``).
 VARIANTS = {
     "baseline": [],
     "sims64": ["sims_per_iteration=64"],
@@ -36,6 +46,10 @@ VARIANTS = {
     "greedy_eps": ["rollout=greedy"],
     "normalise": ["normalise_uct=true"],
     "value_cands": ["candidates=value"],
+    "ratio2_s16": ["rollout=ratio2", "sims_per_iteration=16"],
+    "ratio2_s16_hybrid_carry": ["rollout=ratio2", "sims_per_iteration=16", "candidates=hybrid", "decmcts.reinit=carry"],
+    "ratio2_s16_beam_carry": ["rollout=ratio2", "sims_per_iteration=16", "candidates=beam", "decmcts.reinit=carry"],
+    "ratio2_s16_beam_values": ["rollout=ratio2", "sims_per_iteration=16", "candidates=beam"],
 }
 
 
@@ -48,14 +62,49 @@ def parse_variant(text: str) -> tuple[str, list]:
     return text, VARIANTS[text]
 
 
+def _load() -> float | None:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _planner_kwargs(overrides: list) -> tuple[list, dict]:
+    """Split ``decmcts.ARG=VALUE`` items (DecMCTS keyword arguments) from config overrides."""
+    rest, kw = [], {}
+    for item in overrides:
+        key, sep, val = item.partition("=")
+        if key.startswith("decmcts.") and sep:
+            try:
+                kw[key[len("decmcts."):]] = json.loads(val)
+            except json.JSONDecodeError:
+                kw[key[len("decmcts."):]] = val
+        else:
+            rest.append(item)
+    return rest, kw
+
+
 def run_variant(base: InfoGatheringConfig, overrides: list) -> dict:
+    import torchcomm.experiment.info_gathering as IG
+
+    overrides, kw = _planner_kwargs(overrides)
     cfg = C.apply_overrides(base, overrides)
+    original = IG.DecMCTS
+    if kw:  # the experiment builds its planners through its module's DecMCTS name
+        def planner(*a, **k):  # the variant's keywords win over the experiment's own
+            return original(*a, **{**k, **kw})
+
+        IG.DecMCTS = planner
+    load0 = _load()
     t = time.perf_counter()
-    res = run_info_gathering(cfg, progress=False)
+    try:
+        res = run_info_gathering(cfg, progress=False)
+    finally:
+        IG.DecMCTS = original
     wall = time.perf_counter() - t
     st = res.claims["strength"]
     sc = res.scenarios
-    row = {"overrides": overrides, "wall_s": wall,
+    row = {"overrides": overrides, "decmcts": kw, "wall_s": wall, "load": [load0, _load()],
            "search_s": sum(v.time_s["search_s"] for v in sc.values())}
     for s in ("all-to-all", "none", "centralised", "independent"):
         if s in sc:
@@ -86,8 +135,8 @@ def main(argv=None) -> int:
     print(f"base: protocol={base.protocol} trials={base.trials} sims={base.sims_per_iteration} "
           f"depth={base.depth} beam={base.reference_beam_width} overrides={args.overrides}", flush=True)
     print("| variant | all-to-all | none | a2a/centralised | none solo ratio | a2a @first | centralised | "
-          "independent | wall s | search s |", flush=True)
-    print("|---|---|---|---|---|---|---|---|---|---|", flush=True)
+          "independent | wall s | search s | load |", flush=True)
+    print("|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
     for name, ov in variants:
         r = run_variant(base, ov)
         rows[name] = r
@@ -97,7 +146,8 @@ def main(argv=None) -> int:
 
         print(f"| {name} | {f(r.get('all-to-all'))} | {f(r.get('none'))} | {f(r['a2a_over_centralised'], '{:.3f}')} | "
               f"{f(r['none_solo_ratio'], '{:.3f}')} | {f(r.get('all-to-all_first'))} | {f(r.get('centralised'))} | "
-              f"{f(r.get('independent'))} | {r['wall_s']:.0f} | {r['search_s']:.0f} |", flush=True)
+              f"{f(r.get('independent'))} | {r['wall_s']:.0f} | {r['search_s']:.0f} | "
+              f"{f(r['load'][0])}–{f(r['load'][1])} |", flush=True)
         if args.out is not None:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps({"base": C.to_dict(base), "rows": rows}, indent=1))

@@ -249,3 +249,239 @@ def test_first_contact_forwards_the_wrapped_horizon():
     planned = make_policy("planned", objective=Chain(3, 3), horizon=4, theta=1e-3)
     assert FirstContact(planned).horizon == 4
     assert FirstContact(make_policy("all-to-all")).horizon is None
+
+
+# ----------------------------------------------------------------- strength levers (issue #8)
+
+def _tiny_graph(dtype, seed=0, V=10, A=4, D=6):
+    """A random directed graph with length-sorted-or-not actions, some missing edges, random covers."""
+    g = torch.Generator().manual_seed(seed)
+    succ = torch.randint(0, V, (V, A), generator=g)
+    succ[torch.rand(V, A, generator=g) < 0.25] = -1
+    elen = torch.where(succ >= 0, 0.5 + 1.5 * torch.rand(V, A, generator=g, dtype=dtype),
+                       torch.full((V, A), float("inf"), dtype=dtype))
+    elen[0, 0] = 0.0 if succ[0, 0] >= 0 else elen[0, 0]  # a zero-length edge (clamped at 1e-6)
+    cover = torch.rand(V, D, generator=g) < 0.3
+    w = torch.rand(D, generator=g, dtype=dtype) + 0.1
+    return Graph(succ, elen, cover), w
+
+
+def _loop_lookahead_choice(graph, w, v, cost, budget, covered, top):
+    """Plain-loop reference of lookahead_policy: (chosen column of the length-sorted row, scores)."""
+    import math
+
+    succ, elen, cover = graph.succ.tolist(), graph.edge_len.tolist(), graph.vertex_cover.tolist()
+    A, D = len(succ[0]), len(cover[0])
+    order = sorted([a for a in range(A) if succ[v][a] >= 0], key=lambda a: (elen[v][a], a))
+    def disks(x):
+        return {d for d in range(D) if cover[x][d]}
+    feas = [a for a in order if cost + elen[v][a] <= budget]
+    r1 = {}
+    for c, a in enumerate(order):
+        if a in feas:
+            s = succ[v][a]
+            r1[c] = sum(w[d] for d in disks(s) - covered) / max(elen[v][a], 1e-6)
+    if not r1:
+        return None, {}
+    ranked = sorted(r1.values(), reverse=True)
+    kth = ranked[min(top, len(ranked)) - 1]
+    ambiguous = top < len(ranked) and ranked[top] == kth
+    scores = {}
+    for c, a in enumerate(order):
+        if c not in r1 or r1[c] < kth:
+            continue
+        s, la = succ[v][a], elen[v][a]
+        m1 = sum(w[d] for d in disks(s) - covered)
+        best = r1[c]
+        for b in range(A):
+            if succ[s][b] >= 0 and cost + la + elen[s][b] <= budget:
+                m2 = sum(w[d] for d in disks(succ[s][b]) - covered - disks(s))
+                best = max(best, (m1 + m2) / max(la + elen[s][b], 1e-6))
+        scores[c] = best
+    top_score = max(scores.values())
+    return (None if ambiguous else min(c for c, x in scores.items() if x == top_score)), scores
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("top", [1, 2, 4])
+def test_lookahead_policy_matches_loop(dtype, top):
+    from torchcomm.decmcts import lookahead_policy
+    from torchcomm.functional.mcts import build_prepared_graph, make_context
+
+    graph, w = _tiny_graph(dtype, seed=top)
+    V, A = graph.succ.shape
+    D = w.shape[0]
+    g = torch.Generator().manual_seed(7)
+    B = 64
+    vertex = torch.randint(0, V, (B,), generator=g)
+    cost = 2.0 * torch.rand(B, generator=g, dtype=dtype)
+    budget = cost + 3.0 * torch.rand(B, generator=g, dtype=dtype)
+    covered = torch.zeros(B, D + 1, dtype=torch.bool)
+    covered[:, :D] = torch.rand(B, D, generator=g) < 0.3
+    prep = build_prepared_graph(graph, dtype)
+    ctx = make_context(prep, w.expand(B, D).contiguous(), 0.9, 1)
+    n = ((cost[:, None] + prep.walk_len.index_select(0, vertex)) <= budget[:, None]).sum(-1)
+    u = torch.rand(B, generator=g, dtype=dtype)
+    pol = lookahead_policy(budget, top=top)
+    col = pol(ctx, vertex, cost, n, u, covered)
+    checked = 0
+    for b in range(B):
+        cov = set(covered[b, :D].nonzero().flatten().tolist())
+        ref, scores = _loop_lookahead_choice(graph, w.tolist(), int(vertex[b]), float(cost[b]), float(budget[b]),
+                                             cov, top)
+        if not scores:  # no feasible action: any column
+            assert int(n[b]) == 0
+            continue
+        c = int(col[b])
+        if ref is None:  # ties at the top-k boundary: any top-k set may be looked ahead from
+            assert c in scores
+        elif dtype == torch.float32:  # rounding may break exact ties differently: the best score
+            assert c in scores and scores[c] == pytest.approx(max(scores.values()), rel=1e-5)
+        else:
+            assert c == ref
+            checked += 1
+    assert dtype == torch.float32 or checked > B // 3
+    # epsilon: u < epsilon takes the uniform column floor(u / epsilon * n)
+    pe = lookahead_policy(budget, top=top, epsilon=0.5)(ctx, vertex, cost, n, u, covered)
+    uni = torch.minimum((u / 0.5 * n).long(), (n - 1).clamp(min=0))
+    assert torch.equal(pe, torch.where(u < 0.5, uni, col))
+    with pytest.raises(ValueError, match="rollout_top"):
+        lookahead_policy(budget, top=0)
+    with pytest.raises(ValueError, match="rollout_epsilon"):
+        lookahead_policy(budget, epsilon=1.5)
+
+
+def test_ratio2_rollouts_are_loop_walks_within_budget(worlds):
+    # the first rollout of every tree (from the root's first child) is the loop walk of the
+    # lookahead rule; every stored rollout fits the budget
+    pl, res, g, W = _run_planner(worlds[:2], policy="none", rollout="ratio2", rollout_top=64)  # top >= A: all
+    tree = pl.state.tree
+    vw = pl.own_value_weights(res.final.views, res.final.copies[0]).reshape(pl.E * pl.R, -1)
+    H = tree.rollout.shape[-1]
+    for b in range(pl.E * pl.R):
+        seq = [v for v in tree.rollout[b, 1].tolist() if v >= 0]
+        assert seq[:2] == [int(tree.vertex[b, 0]), int(tree.vertex[b, 1])]
+        cost = float(tree.cost[b, 1])
+        covered = set()
+        for v in seq[:2]:
+            covered |= set(g.vertex_cover[v].nonzero().flatten().tolist())
+        walk, v = seq[:2], seq[1]
+        while len(walk) < H:
+            c, scores = _loop_lookahead_choice(g, vw[b].tolist(), v, cost, TINY.budget, covered, 64)
+            if not scores:
+                break
+            order = sorted([a for a in range(g.succ.shape[1]) if g.succ[v, a] >= 0],
+                           key=lambda a: (float(g.edge_len[v, a]), a))
+            a = order[c]
+            cost += float(g.edge_len[v, a])
+            v = int(g.succ[v, a])
+            covered |= set(g.vertex_cover[v].nonzero().flatten().tolist())
+            walk.append(v)
+        assert seq == walk
+    assert (pl.candidate_costs() <= TINY.budget + 1e-4).all()
+
+
+def test_reinitialise_q_matches_loop():
+    from torchcomm.decmcts import REINIT, reinitialise_q
+
+    g = torch.Generator().manual_seed(3)
+    B, K, H = 6, 4, 3
+    old = torch.randint(0, 3, (B, K, H), generator=g)
+    new = torch.randint(0, 3, (B, K, H), generator=g)
+    new[0] = old[0].flip(0)  # unchanged set, permuted
+    new[1, :3] = old[1, 1:]  # one new candidate
+    q = _rand_q((B, K), g)
+    cond = torch.rand(B, K, generator=g, dtype=torch.float64)
+    for mode in REINIT:
+        got, changed = reinitialise_q(q, old, new, cond, 0.05, mode)
+        for b in range(B):
+            olds = [old[b, k].tolist() for k in range(K)]
+            match = [olds.index(new[b, k].tolist()) if new[b, k].tolist() in olds else None for k in range(K)]
+            ch = any(m is None for m in match)
+            assert bool(changed[b]) == ch
+            if not ch:
+                ref = torch.tensor([float(q[b, m]) for m in match], dtype=torch.float64)
+            elif mode == "values":
+                ref = torch.softmax(cond[b] / 0.05, -1)
+            elif mode == "uniform":
+                ref = torch.full((K,), 1.0 / K, dtype=torch.float64)
+            else:
+                ref = torch.tensor([1.0 / K if m is None else float(q[b, m]) for m in match], dtype=torch.float64)
+            torch.testing.assert_close(got[b], ref / ref.sum())
+    assert not bool(changed[0]) and bool(changed[1])
+    with pytest.raises(ValueError, match="reinit"):
+        reinitialise_q(q, old, new, cond, 0.05, "fresh")
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.3])
+def test_hybrid_candidates_mean_top_plus_champion(worlds, margin):
+    # candidates="hybrid": slots 0..K-2 are the discounted-mean top candidates, slot K-1 the
+    # champion: a node rollout of the tree whose value under the (fixed, no-comm) view is the
+    # tree's best up to the margin (plain loop over every node)
+    from torchcomm.mcts import top_candidates
+
+    K = 4
+    pl, res, g, W = _run_planner(worlds[:2], iterations=6, policy="none", candidates="hybrid", num_candidates=K,
+                                 hybrid_margin=margin)
+    tree = pl.state.tree
+    vw = pl.own_value_weights(res.final.views, res.final.copies[0])
+    mp, mc, mv = top_candidates(tree, g, K)
+    for e in range(pl.E):
+        for i in range(pl.R):
+            b = e * pl.R + i
+            vals = {}
+            for n in range(int(tree.num_nodes[b])):
+                seq = [v for v in tree.rollout[b, n].tolist() if v >= 0]
+                disks = set()
+                for v in seq:
+                    disks |= set(g.vertex_cover[v].nonzero().flatten().tolist())
+                vals[tuple(seq)] = sum(float(vw[e, i, d]) for d in disks)
+            champ = tuple(v for v in pl.state.paths[b, K - 1].tolist() if v >= 0)
+            assert champ in vals  # a rollout of the tree
+            best = max(vals.values())
+            assert best / (1 + margin) - 1e-6 <= vals[champ] <= best + 1e-6
+            if margin == 0.0:
+                assert vals[champ] == pytest.approx(best, abs=1e-6)
+            for k in range(K - 1):
+                ref = mp[b, k] if mv[b, k] else mp[b, 0]
+                assert torch.equal(pl.state.paths[b, k], ref)
+            union = g.vertex_cover[list(champ)].any(0)
+            assert torch.equal(union, pl.state.cover[b, K - 1])
+    assert (pl.candidate_costs() <= TINY.budget + 1e-4).all()
+    assert int(pl.champion_changes.sum()) >= pl.E * pl.R  # every champion left the start at least once
+
+
+def test_new_rules_reject_bad_knobs(worlds):
+    g, V, roots, W = _batch(worlds[:1])
+    obj = TrialCoverage(W)
+    with pytest.raises(ValueError, match="rollout"):
+        DecMCTS(g, roots, TINY.budget, obj, iterations=2, rollout="beam")
+    with pytest.raises(ValueError, match="rollout_top"):
+        DecMCTS(g, roots, TINY.budget, obj, iterations=2, rollout="ratio2", rollout_top=0)
+    with pytest.raises(ValueError, match="hybrid_margin"):
+        DecMCTS(g, roots, TINY.budget, obj, iterations=2, candidates="hybrid", hybrid_margin=-0.1)
+    with pytest.raises(ValueError, match="reinit"):
+        DecMCTS(g, roots, TINY.budget, obj, iterations=2, reinit="fresh")
+
+
+def test_beam_candidates_champion_is_best_of_tree_and_beam(worlds):
+    # candidates="beam" (no comm: a fixed view, margin 0): the champion's value is the larger of
+    # the tree's best node rollout (plain loop) and the beam path of the same width under the view
+    from torchcomm.centralised import best_paths
+
+    K = 3
+    pl, res, g, W = _run_planner(worlds[:2], iterations=4, policy="none", candidates="beam", reinit="carry",
+                                 num_candidates=K, beam_width=4, beam_every=2)
+    tree = pl.state.tree
+    vw = pl.own_value_weights(res.final.views, res.final.copies[0]).reshape(pl.E * pl.R, -1)
+    _, bv = best_paths(g, pl.roots.reshape(-1), pl.budget, vw.clamp(min=0), beam_width=4, max_depth=pl.max_depth)
+    for b in range(pl.E * pl.R):
+        best = 0.0
+        for n in range(int(tree.num_nodes[b])):
+            seq = [v for v in tree.rollout[b, n].tolist() if v >= 0]
+            best = max(best, float((g.vertex_cover[seq].any(0).to(vw.dtype) * vw[b]).sum()))
+        champ = [v for v in pl.state.paths[b, K - 1].tolist() if v >= 0]
+        val = float((pl.state.cover[b, K - 1].to(vw.dtype) * vw[b]).sum())
+        assert torch.equal(g.vertex_cover[champ].any(0), pl.state.cover[b, K - 1])
+        assert val == pytest.approx(max(best, float(bv[b])), abs=1e-6)
+    assert (pl.candidate_costs() <= TINY.budget + 1e-4).all() and pl.timing_beam_s > 0

@@ -25,7 +25,11 @@ Every robot of every trial owns one tree; all ``B = E*R`` trees move through one
      utility of the new candidate under ``i``'s view — the Boltzmann distribution Eq. 2
      converges to for fixed utilities, so a changed set does not throw the optimisation
      back to uniform (early on, the set changes almost every iteration);
-   * ``"uniform"``: ``q^i = 1/K``.
+   * ``"uniform"``: ``q^i = 1/K``;
+   * ``"carry"``: a candidate that was in the old set keeps its old probability, a new one
+     enters with ``1/K``, then renormalised (the Q update, not the re-initialisation, moves
+     ``q`` towards the new candidates: no jump to the best response when one candidate
+     changes, so robots that change their sets at the same time do not all jump at once).
 5. **Update** ``q^i <- Q(q^i, c)`` (:func:`torchcomm.update.q_update`, Eq. 2) with
    ``c[k] = E[f^i | x^i = k]`` under ``i``'s own view; β is the run's cooling schedule.
 
@@ -68,12 +72,14 @@ from torchcomm.mcts import Graph, PreparedGraph, Tree, init_tree, path_cost, pre
 from torchcomm.objectives import Coverage, exclusive_prod
 from torchcomm.update import q_update
 
-__all__ = ["TrialCoverage", "DecMCTS", "FirstContact", "stack_graphs", "plan_reward", "ratio_policy"]
+__all__ = ["TrialCoverage", "DecMCTS", "FirstContact", "stack_graphs", "plan_reward", "ratio_policy",
+           "lookahead_policy", "reinitialise_q", "REINIT", "CANDIDATES", "ROLLOUTS"]
 
-REINIT = ("values", "uniform")
-CANDIDATES = ("mean", "value")
-#: rollout policies by name (the experiment configs accept exactly these)
-ROLLOUTS = ("uniform", "softmax", "greedy", "ratio")
+REINIT = ("values", "uniform", "carry")
+#: candidate rules by name (the experiment configs accept exactly these); see :class:`DecMCTS`
+CANDIDATES = ("mean", "value", "hybrid", "beam")
+#: rollout policies by name (the experiment configs accept exactly these); see :class:`DecMCTS`
+ROLLOUTS = ("uniform", "softmax", "greedy", "ratio", "ratio2")
 
 
 class TrialCoverage(Coverage):
@@ -203,6 +209,142 @@ def ratio_policy(epsilon: float = 0.1):
     return policy
 
 
+def lookahead_policy(budget: Tensor, *, top: int = 8, epsilon: float = 0.0):
+    """Ratio rollout step with a two-step lookahead (a search ``rollout`` callable; ``"ratio2"``).
+
+    At the walk's vertex ``v`` (path length ``cost`` so far, disks ``covered``), each feasible
+    action ``a`` (edge length ``l_a``, successor ``s_a``, marginal uncovered value ``m_a``,
+    :func:`torchcomm.functional.mcts.marginal_values`) scores
+
+    ``score(a) = max(m_a / l_a, max_b (m_a + m_{b|a}) / (l_a + l_b))``
+
+    over the actions ``b`` of ``s_a`` with ``cost + l_a + l_b <= budget``, where ``m_{b|a}`` is
+    the value of ``b``'s successor's disks covered neither so far nor by ``s_a`` (lengths
+    clamped at ``1e-6``). The step takes the feasible action of largest score (ties: the
+    shorter edge). Only the ``top`` actions of largest one-step ratio ``m_a / l_a`` get the
+    lookahead (the others score ``-inf``), which bounds the work per step to ``O(B top A C)``.
+    With probability ``epsilon`` (``u < epsilon``) the step is uniform over the feasible
+    actions instead (``u / epsilon`` rescaled), as in :func:`ratio_policy`.
+
+    Args:
+        budget: float ``[B]`` path-length budget of every tree of the search it is used in
+            (the walk's feasibility two steps ahead needs it; the search's ``n`` only says
+            which first steps fit).
+        top: ``>= 1`` first-step actions looked ahead from.
+        epsilon: in ``[0, 1]``.
+
+    Returns:
+        ``policy(ctx, vertex, cost, n, u, covered) -> column`` (int64 ``[B]``, a column of the
+        walk's length-sorted row).
+
+    Example:
+        >>> from torchcomm.functional.mcts import build_prepared_graph, make_context
+        >>> inf = math.inf   # 0 -> 1 (disk 0, worth 1) -> 3 (nothing); 0 -> 2 (nothing) -> 4 (disk 1, worth 3)
+        >>> succ = torch.tensor([[1, 2], [3, -1], [4, -1], [-1, -1], [-1, -1]])
+        >>> elen = torch.tensor([[1.0, 1.0], [1.0, inf], [1.0, inf], [inf, inf], [inf, inf]])
+        >>> cover = torch.tensor([[0, 0], [1, 0], [0, 0], [0, 0], [0, 1]], dtype=torch.bool)
+        >>> ctx = make_context(build_prepared_graph(Graph(succ, elen, cover), torch.float32),
+        ...                    torch.tensor([[1.0, 3.0]]), 0.9, 1)
+        >>> pol = lookahead_policy(torch.tensor([2.0]))   # (0 + 3) / 2 via vertex 2 beats 1 / 1 via vertex 1
+        >>> covered = torch.zeros(1, 3, dtype=torch.bool)
+        >>> int(pol(ctx, torch.tensor([0]), torch.tensor([0.0]), torch.tensor([2]), torch.tensor([0.5]), covered))
+        1
+    """
+    from torchcomm.functional.mcts import marginal_values
+
+    check_tensor("budget", budget, floating=True)
+    if budget.dim() != 1:
+        raise ValueError(f"budget: expected a float tensor [B], got shape {tuple(budget.shape)}")
+    top = check_int("rollout_top", top, minimum=1)
+    eps = float(epsilon)
+    if isinstance(epsilon, bool) or not 0.0 <= eps <= 1.0:
+        raise ValueError(f"rollout_epsilon: expected a number in [0, 1], got {epsilon!r}")
+
+    def policy(ctx, vertex, cost, n, u, covered):
+        prep = ctx.prep
+        B, A = vertex.shape[0], prep.walk_succ.shape[1]
+        k = min(top, A)
+        bud = budget.to(cost.dtype)
+        m1 = marginal_values(ctx, vertex, covered)  # [B, A] in the walk's length-sorted order
+        l1 = prep.walk_len.index_select(0, vertex)
+        ok1 = torch.arange(A, device=n.device)[None, :] < n[:, None]
+        ninf = torch.full_like(m1, -math.inf)
+        r1 = torch.where(ok1, m1 / l1.clamp(min=1e-6), ninf)
+        cols = r1.topk(k, -1).indices if k < A else torch.arange(A, device=n.device).expand(B, A)  # [B, k]
+        s1 = prep.walk_succ.index_select(0, vertex).gather(1, cols)  # [B, k]
+        L1, M1, R1 = l1.gather(1, cols), m1.gather(1, cols), r1.gather(1, cols)
+        D1 = covered.shape[1]
+        cov = covered[:, None, :].expand(B, k, D1).clone()
+        cov.scatter_(2, prep.vertex_disks.index_select(0, s1.reshape(-1)).view(B, k, -1), True)  # covered + s_a
+        s2 = prep.walk_succ.index_select(0, s1.reshape(-1)).view(B, k, A)
+        l2 = prep.walk_len.index_select(0, s1.reshape(-1)).view(B, k, A)
+        ok2 = (cost[:, None, None] + L1[..., None] + l2) <= bud[:, None, None]  # NaN (no edge): False
+        d2 = prep.vertex_disks.index_select(0, s2.reshape(-1)).view(B, k, A * prep.vertex_disks.shape[1])
+        m2 = (ctx.value_weights.gather(1, d2.view(B, -1)).view(d2.shape) * ~cov.gather(2, d2))
+        m2 = m2.view(B, k, A, -1).sum(-1)  # [B, k, A]
+        r2 = torch.where(ok2, (M1[..., None] + m2) / (L1[..., None] + l2).clamp(min=1e-6),
+                         torch.full_like(m2, -math.inf)).amax(-1)
+        score = torch.where(torch.isfinite(R1), torch.maximum(R1, r2), torch.full_like(R1, -math.inf))
+        # ties: the shorter edge, i.e. the lower column (topk may list equal ratios in any order)
+        best_score = score.amax(-1, keepdim=True)
+        best = torch.where(score == best_score, cols, torch.full_like(cols, A)).amin(-1)
+        if eps <= 0.0:
+            return best
+        uni = torch.minimum((u / eps * n).long(), (n - 1).clamp(min=0))
+        return torch.where(u < eps, uni, best)
+
+    policy.uses_cover = True
+    return policy
+
+
+def reinitialise_q(q: Tensor, old_paths: Tensor, new_paths: Tensor, cond: Tensor, beta, reinit: str = "values"
+                   ) -> tuple[Tensor, Tensor]:
+    """``q`` over a re-selected candidate set (step 4 of the module docstring).
+
+    A new candidate is *found* when its path equals an old candidate's (the first such old
+    candidate is its match). When every new candidate is found the set is unchanged and ``q``
+    is carried over (permuted to the new order, duplicates renormalised); otherwise it is
+    re-initialised by ``reinit``: ``"values"`` ``softmax(cond / beta)``, ``"uniform"`` ``1/K``,
+    ``"carry"`` the match's old probability for a found candidate and ``1/K`` for a new one,
+    renormalised.
+
+    Args:
+        q: ``[B, K]`` distributions over the old candidates.
+        old_paths: int64 ``[B, K, H]`` old candidate paths.
+        new_paths: int64 ``[B, K, H]`` new candidate paths.
+        cond: ``[B, K]`` conditional utilities of the new candidates (for ``"values"``).
+        beta: temperature, a number or a tensor broadcasting against ``[B, K]``.
+        reinit: one of :data:`REINIT`.
+
+    Returns:
+        ``(q [B, K], changed bool [B])``.
+
+    Example:
+        >>> old = torch.tensor([[[0, 1], [0, 2]]])
+        >>> new = torch.tensor([[[0, 2], [0, 3]]])            # [0, 2] kept, [0, 3] new
+        >>> q, changed = reinitialise_q(torch.tensor([[0.8, 0.2]]), old, new, torch.zeros(1, 2), 1.0, "carry")
+        >>> q, changed
+        (tensor([[0.2857, 0.7143]]), tensor([True]))
+    """
+    if reinit not in REINIT:
+        raise ValueError(f"reinit: expected one of {REINIT}, got {reinit!r}")
+    K = q.shape[-1]
+    same = (new_paths[:, :, None, :] == old_paths[:, None, :, :]).all(-1)  # [B, K(new), K(old)]
+    found = same.any(-1)
+    changed = ~found.all(-1)  # [B]
+    match = same.long().argmax(-1)  # first old candidate with the same path
+    carried = q.gather(1, match) * found
+    carried = carried / carried.sum(-1, keepdim=True).clamp_min(1e-30)
+    if reinit == "values":
+        fresh = torch.softmax(cond / beta, -1)
+    elif reinit == "carry":
+        fresh = torch.where(found, q.gather(1, match), torch.full_like(q, 1.0 / K))
+        fresh = fresh / fresh.sum(-1, keepdim=True)
+    else:
+        fresh = torch.full_like(q, 1.0 / K)
+    return torch.where(changed[:, None], fresh, carried), changed
+
+
 class _State(NamedTuple):
     tree: Tree
     paths: Tensor  # [B, K, H] candidate vertex sequences (-1 padded)
@@ -223,7 +365,7 @@ class DecMCTS:
         num_candidates: ``K``.
         alpha: step size of Eq. 2.
         reselect_every: re-select the candidates every this many iterations.
-        reinit: ``"values"`` or ``"uniform"`` (see the module docstring).
+        reinit: ``"values"``, ``"uniform"`` or ``"carry"`` (see the module docstring).
         max_depth: max edges of a path (tree path + rollout).
         gamma: D-UCT discount.
         c_p: D-UCT exploration constant (rewards are fractions of the total weight).
@@ -237,18 +379,36 @@ class DecMCTS:
             the path has not covered yet, weighted by the robot's own value weights, i.e.
             what is still uncovered *under its view* of the team); ``"ratio"``: the
             feasible edge of largest uncovered value *per unit length* (the orienteering
-            greedy rule; :func:`ratio_policy`), uniform with probability ``rollout_epsilon``.
+            greedy rule; :func:`ratio_policy`), uniform with probability ``rollout_epsilon``;
+            ``"ratio2"``: the ratio rule with a two-step lookahead from the ``rollout_top``
+            best first steps (:func:`lookahead_policy`). The names are :data:`ROLLOUTS`.
         rollout_temperature: of ``rollout="softmax"``.
-        rollout_epsilon: of ``rollout="greedy"`` / ``"ratio"``.
+        rollout_epsilon: of ``rollout="greedy"`` / ``"ratio"`` / ``"ratio2"``.
+        rollout_top: of ``rollout="ratio2"``: first steps looked ahead from (``>= 1``).
         normalise_uct: D-UCT means rescaled by each tree's reward range (``c_p`` then does
             not depend on how much a robot can still collect).
         search_options: further keyword arguments of :func:`~torchcomm.mcts.search`.
-        candidates: how ``X̂^i`` is re-selected: ``"mean"`` (default, DESIGN §2: the top ``K``
-            nodes by discounted mean) or ``"value"`` (the top ``K`` node rollouts by their
-            exact value under the robot's *current* view, i.e. the best sequences seen).
+        candidates: how ``X̂^i`` is re-selected (the names are :data:`CANDIDATES`): ``"mean"``
+            (default, DESIGN §2: the top ``K`` nodes by discounted mean), ``"value"`` (the top
+            ``K`` node rollouts by their exact value under the robot's *current* view, i.e. the
+            best sequences seen), ``"hybrid"`` (the top ``K - 1`` by discounted mean plus a
+            *champion*: the best node rollout seen so far, replaced only by a rollout that is
+            better by the factor ``1 + hybrid_margin`` under the current view) or ``"beam"``
+            (``"hybrid"`` where, every ``beam_every`` iterations, a beam search of width
+            ``beam_width`` under the current view, :func:`torchcomm.centralised.best_paths`,
+            also challenges the champion). Measured (docs/info_gathering_strength.md): the
+            champion rules need ``reinit="carry"``; with ``"values"`` every champion change
+            makes the robot jump to its best response at once, all robots together, and the
+            team miscoordinates.
+        hybrid_margin: ``>= 0``, of ``candidates="hybrid"`` / ``"beam"``.
+        beam_width, beam_every: ``>= 1``, of ``candidates="beam"``.
 
     Attributes:
         timing: seconds spent in ``search``, in candidate selection, and in the Q update.
+        timing_beam_s: seconds of the beam searches of ``candidates="beam"`` (part of the
+            candidate selection time).
+        changed_count: int64 ``[E, R]`` re-selections that changed the candidate set.
+        champion_changes: int64 ``[E, R]`` champion replacements (``"hybrid"`` / ``"beam"``).
     """
 
     def __init__(self, graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *, iterations: int,
@@ -256,7 +416,8 @@ class DecMCTS:
                  reselect_every: int = 1, reinit: str = "values", max_depth: int = 12, gamma: float = 0.9,
                  c_p: float = 0.1, share_draws: int = 1, generator: torch.Generator | None = None,
                  rollout: str = "uniform", rollout_temperature: float = 1.0, rollout_epsilon: float = 0.1,
-                 normalise_uct: bool = False, search_options: dict | None = None, candidates: str = "mean"):
+                 normalise_uct: bool = False, search_options: dict | None = None, candidates: str = "mean",
+                 rollout_top: int = 8, hybrid_margin: float = 0.0, beam_width: int = 16, beam_every: int = 5):
         check_tensor("roots", roots)
         if roots.dim() != 2 or roots.dtype != torch.int64:
             raise ValueError(f"roots: expected int64 [E, R], got {roots.dtype} {tuple(roots.shape)}")
@@ -269,9 +430,16 @@ class DecMCTS:
         if search_options is not None and not isinstance(search_options, dict):
             raise ValueError(f"search_options: expected a dict of search keyword arguments, got {type(search_options).__name__}")
         opts = dict(search_options or {})
+        if not callable(rollout) and rollout not in ROLLOUTS:
+            raise ValueError(f"rollout: expected one of {ROLLOUTS}, got {rollout!r}")
+        dt = objective.weights.dtype
+        E, R = roots.shape
+        bud = torch.as_tensor(budget, dtype=dt).expand(E, R).reshape(-1).clone()
         # only what differs from search's defaults is passed (older searches lack the options)
         if rollout == "ratio":
             opts["rollout"] = ratio_policy(rollout_epsilon)
+        elif rollout == "ratio2":
+            opts["rollout"] = lookahead_policy(bud, top=rollout_top, epsilon=rollout_epsilon)
         elif rollout != "uniform":
             opts.update(rollout=rollout, rollout_temperature=rollout_temperature, rollout_epsilon=rollout_epsilon)
         if normalise_uct:
@@ -281,6 +449,12 @@ class DecMCTS:
             raise ValueError(f"search_options: {sorted(clash)} are DecMCTS's own arguments, not search options")
         self.search_options = opts
         self.candidates = candidates
+        if isinstance(hybrid_margin, bool) or not isinstance(hybrid_margin, (int, float)) or not hybrid_margin >= 0:
+            raise ValueError(f"hybrid_margin: expected a number >= 0, got {hybrid_margin!r}")
+        self.hybrid_margin = float(hybrid_margin)
+        self.beam_width = check_int("beam_width", beam_width, minimum=1)
+        self.beam_every = check_int("beam_every", beam_every, minimum=1)
+        self.timing_beam_s = 0.0
         if not isinstance(objective, TrialCoverage):
             raise ValueError(f"objective: expected a TrialCoverage, got {type(objective).__name__}")
         E, R = roots.shape
@@ -302,8 +476,6 @@ class DecMCTS:
             raise ValueError(f"share_draws: expected a divisor of E={E}, got {share_draws}")
         self.graph, self.objective, self.generator = graph, objective, generator
         self._prepared = None  # the graph's search tables, made on first use (the trees' dtype)
-        dt = objective.weights.dtype
-        bud = torch.as_tensor(budget, dtype=dt).expand(E, R).reshape(-1).clone()
         self.budget = bud
         self.roots = roots
         tree = init_tree(roots.reshape(-1), bud, num_nodes=self.iterations * self.S + 1,
@@ -315,6 +487,8 @@ class DecMCTS:
         self.state = _State(tree, paths, cover)
         self.timing = {"search_s": 0.0, "select_s": 0.0, "update_s": 0.0}
         self.changed_count = torch.zeros(E, R, dtype=torch.int64)  # candidate-set changes per robot
+        self.champion_changes = torch.zeros(E, R, dtype=torch.int64)  # candidates="hybrid": champion replacements
+        self._champion = None  # candidates="hybrid": (paths [B, H], cover [B, D]) best rollout kept so far
 
     # ------------------------------------------------------------------ team interface
 
@@ -378,21 +552,15 @@ class DecMCTS:
                 new_paths, new_cover, valid = self._best_rollouts(tree, vw.reshape(B, -1))
             else:
                 new_paths, new_cover, valid = top_candidates(tree, self.graph, K)
+            if self.candidates in ("hybrid", "beam"):
+                beam = self.candidates == "beam" and n % self.beam_every == 0
+                new_paths, new_cover, valid = self._with_champion(tree, vw.reshape(B, -1), new_paths, new_cover, valid,
+                                                                  beam=beam)
             # pad with duplicates of the best candidate (always valid: the root is ranked last)
             new_paths = torch.where(valid[..., None], new_paths, new_paths[:, :1])
             new_cover = torch.where(valid[..., None], new_cover, new_cover[:, :1])
-            same = (new_paths[:, :, None, :] == paths[:, None, :, :]).all(-1)  # [B, K(new), K(old)]
-            found = same.any(-1)
-            changed = ~found.all(-1)  # [B]
-            match = same.long().argmax(-1)  # first old candidate with the same path
-            carried = q.gather(1, match) * found
-            carried = carried / carried.sum(-1, keepdim=True).clamp_min(1e-30)
             cond = (new_cover.to(vw.dtype) * vw.reshape(B, 1, -1)).sum(-1)  # [B, K]
-            if self.reinit == "values":
-                fresh = torch.softmax(cond / beta, -1)
-            else:
-                fresh = torch.full_like(q, 1.0 / K)
-            q = torch.where(changed[:, None], fresh, carried)
+            q, changed = reinitialise_q(q, paths, new_paths, cond, beta, self.reinit)
             self.changed_count += changed.view(E, R).long()
             paths, cover = new_paths, new_cover
         else:
@@ -406,8 +574,57 @@ class DecMCTS:
         self.timing["update_s"] += t3 - t2
         return q.view(E, R, K), (cover.view(E, R, K, -1),)
 
-    def _best_rollouts(self, tree: Tree, vw: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The ``K`` distinct-node rollouts of highest exact value under ``vw [B, D]``.
+    def _with_champion(self, tree: Tree, vw: Tensor, paths: Tensor, cover: Tensor,
+                       valid: Tensor, beam: bool = False) -> tuple[Tensor, Tensor, Tensor]:
+        """``candidates="hybrid"``: the last of the ``K`` discounted-mean candidates is replaced
+        by the robot's *champion*, the best node rollout seen so far.
+
+        The champion starts as the stay-at-start path. At every re-selection the tree's best
+        node rollout under the current view ``vw [B, D]`` (:meth:`_best_rollouts`) replaces
+        it only when it is clearly better: ``value(best) > (1 + hybrid_margin) *
+        value(champion)``, both under the current view (so the champion, hence the candidate
+        set, changes only on a real improvement and ``q`` is not re-initialised for noise).
+
+        Args:
+            paths, cover, valid: ``[B, K, H]``, ``[B, K, D]``, ``[B, K]`` from
+                :func:`~torchcomm.mcts.top_candidates`.
+
+        Returns:
+            ``(paths, cover, valid)`` with slot ``K - 1`` the champion (valid).
+        """
+        B, K, H = paths.shape
+        if self._champion is None:
+            self._champion = (self.state.paths[:, 0].clone(), self.state.cover[:, 0].clone())
+        cp, cc = self._champion
+        bp, bc, _ = self._best_rollouts(tree, vw, 1)
+        bv = (bc[:, 0].to(vw.dtype) * vw).sum(-1)
+        if beam:  # candidates="beam": a beam search under the current view challenges too
+            from torchcomm.centralised import best_paths
+
+            t = time.perf_counter()
+            zp, _ = best_paths(self.graph, self.roots.reshape(-1), self.budget, vw.clamp(min=0),
+                               beam_width=self.beam_width, max_depth=self.max_depth)
+            zc = self.graph.vertex_cover[zp.clamp(min=0)] & (zp >= 0)[..., None]
+            zc = zc.any(-2)
+            zv = (zc.to(vw.dtype) * vw).sum(-1)
+            use = zv > bv
+            bp = torch.where(use[:, None, None], zp[:, None, :], bp)
+            bc = torch.where(use[:, None, None], zc[:, None, :], bc)
+            bv = torch.where(use, zv, bv)
+            self.timing_beam_s += time.perf_counter() - t
+        cv = (cc.to(vw.dtype) * vw).sum(-1)
+        better = bv > (1.0 + self.hybrid_margin) * cv
+        cp = torch.where(better[:, None], bp[:, 0], cp)
+        cc = torch.where(better[:, None], bc[:, 0], cc)
+        self._champion = (cp, cc)
+        self.champion_changes += better.view(self.E, self.R).long()
+        last = torch.arange(K, device=paths.device) == K - 1
+        paths = torch.where(last[None, :, None], cp[:, None, :], paths)
+        cover = torch.where(last[None, :, None], cc[:, None, :], cover)
+        return paths, cover, valid | last[None, :]
+
+    def _best_rollouts(self, tree: Tree, vw: Tensor, k: int | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """The ``k`` (default ``K``) distinct-node rollouts of highest exact value under ``vw [B, D]``.
 
         The covers of the nodes' rollouts are kept incrementally (``[B, N, D]`` bool,
         filled for the nodes created since the last call), so each call costs one
@@ -436,7 +653,7 @@ class DecMCTS:
                          for a in range(0, hi, 512)], 1)  # chunks: no [B, N, D] float copy
         key = torch.where(used, val, torch.full_like(val, -math.inf))
         N = hi
-        K = self.K
+        K = self.K if k is None else k
         kk = min(K, N)
         top = key.topk(kk, dim=1)  # ties: any order (values equal)
         idx = top.indices
