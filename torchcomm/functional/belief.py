@@ -264,8 +264,8 @@ def particle_sigma_nograd(particles: Tensor, pviews: Tensor, cond: Tensor, infl:
         if s >= 1:
             x[s] = pviews[s].unsqueeze(-2)
         active = x[: s + 1]
-        active.copy_(noisy_q_update_nograd(active, cond[s].unsqueeze(-2), alpha, float(betas[s]), noise_scale,
-                                           noise[..., s, :, :], m))
+        noisy_q_update_nograd(active, cond[s].unsqueeze(-2), alpha, float(betas[s]), noise_scale,
+                              noise[..., s, :, :], m, out=active)
         if s == 0:
             advanced = x[0].clone()
         v = torch.matmul(active - active[..., :1, :], infl[s].unsqueeze(-1)).squeeze(-1)  # [s+1, ..., R, R, P]

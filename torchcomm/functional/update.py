@@ -129,8 +129,14 @@ def noisy_q_update(q: Tensor, cond: Tensor, alpha, beta, noise_scale, noise: Ten
     return q_update(q, cond + _param(noise_scale, q) * noise, alpha, beta, mask)
 
 
+def _rowsum(x: Tensor) -> Tensor:
+    # sum over the (small) last dim as a matrix-vector product, keepdim: on the CPU about twice
+    # as fast as the reduction kernel for K ~ 10 (rounding may differ from .sum(-1))
+    return torch.matmul(x, x.new_ones((x.shape[-1], 1)))
+
+
 def noisy_q_update_nograd(q: Tensor, cond: Tensor, alpha: float, beta: float, noise_scale: float, noise: Tensor,
-                          mask: Tensor | None = None) -> Tensor:
+                          mask: Tensor | None = None, *, out: Tensor | None = None) -> Tensor:
     """No-grad fast path of the noisy update for large particle sets: fused and in place.
 
     The same Eq. 2 as :func:`noisy_q_update`, arranged as
@@ -152,20 +158,24 @@ def noisy_q_update_nograd(q: Tensor, cond: Tensor, alpha: float, beta: float, no
         noise_scale: std ``s >= 0`` of the noise (Python number).
         noise: ``[..., K]`` standard-normal draws broadcastable with ``q``.
         mask: optional ``bool [..., K]`` of valid candidates.
+        out: optional tensor of the result's shape to write the result into (may be ``q``
+            itself: it is written last, after ``q`` has been read), saving a copy.
 
     Returns:
-        ``[..., K]`` updated distributions (a new tensor), shape of ``q`` broadcast with
-        ``cond`` and ``noise``.
+        ``[..., K]`` updated distributions (a new tensor, or ``out``), shape of ``q`` broadcast
+        with ``cond`` and ``noise``. The sums over candidates are matrix-vector products with
+        a ones vector (faster on the CPU than the reduction kernel; rounding as such).
     """
     k = alpha / beta
     if torch.is_grad_enabled() and (q.requires_grad or cond.requires_grad or noise.requires_grad):
         u = torch.add(torch.add(q.clamp_min(FLOOR).log().mul(-alpha), cond, alpha=k), noise, alpha=k * noise_scale)
         if mask is not None:
             u = u.masked_fill(~mask, 0.0)
-        u = u.sub((q * u).sum(-1, keepdim=True)).add(1.0).mul(q).clamp_min(FLOOR)
+        u = u.sub(_rowsum(q * u)).add(1.0).mul(q).clamp_min(FLOOR)
         if mask is not None:
             u = u.masked_fill(~mask, 0.0)
-        return u.div(u.sum(-1, keepdim=True))
+        res = u.div(_rowsum(u))
+        return res if out is None else out.copy_(res)
     u = q.clamp_min(FLOOR).log_().mul_(-alpha)
     # in place where the temporary already has the broadcast shape (the particle case)
     u = u.add_(cond, alpha=k) if broadcast_shapes(u.shape, cond.shape) == u.shape else u.add(cond, alpha=k)
@@ -173,10 +183,12 @@ def noisy_q_update_nograd(q: Tensor, cond: Tensor, alpha: float, beta: float, no
     u = u.add_(noise, alpha=ks) if broadcast_shapes(u.shape, noise.shape) == u.shape else u.add(noise, alpha=ks)
     if mask is not None:
         u.masked_fill_(~mask, 0.0)
-    u.sub_((q * u).sum(-1, keepdim=True)).add_(1.0).mul_(q).clamp_min_(FLOOR)
+    u.sub_(_rowsum(q * u)).add_(1.0).mul_(q).clamp_min_(FLOOR)
     if mask is not None:
         u.masked_fill_(~mask, 0.0)
-    return u.div_(u.sum(-1, keepdim=True))
+    if out is not None:
+        return torch.div(u, _rowsum(u), out=out)
+    return u.div_(_rowsum(u))
 
 
 def sample_noise(shape, like: Tensor, *, generator: torch.Generator | None = None) -> Tensor:
