@@ -277,6 +277,9 @@ def main(argv=None) -> None:
     assert bool((path_cost(paths, graph)[valid] <= args.budget + 1e-5).all())
     same_ref = sum(len(r.nodes) == int(tree.num_nodes[b]) for b, r in enumerate(refs))
     same_base = all(torch.equal(x, y) for x, y in zip(trees["baseline"], trees["eager"]))
+    same_shape = all(torch.equal(x, y) for x, y in zip(trees["baseline"], trees["eager"]) if not x.is_floating_point())
+    rel = max(float(((x - y).abs() / y.abs().clamp(min=1e-30)).max()) for x, y in zip(trees["baseline"], trees["eager"])
+              if x.is_floating_point())
     same_comp = None
     if "compiled" in trees:
         same_comp = sum(bool((trees["compiled"].num_nodes[b] == tree.num_nodes[b])
@@ -321,7 +324,10 @@ def main(argv=None) -> None:
         lines.append("- one-off compile (first call per width): " + ", ".join(f"{n} trees {t:.0f} s" for n, t in t_compile.items()))
     lines += [
         "",
-        f"New eager search bit-identical to the baseline on all {B} trees given the same uniforms: {same_base}. "
+        f"New eager search given the same uniforms: every integer field (tree shape, visits, stamps, rollouts) equal "
+        f"to the baseline's on all {B} trees: {same_shape}; all fields bit-identical: {same_base} (largest relative "
+        f"difference of a float field {rel:.1e}: torch's pow rounds some gamma^k differently in its SIMD and scalar "
+        "paths, and the baseline's decay of an edge depends on its position in the batch). "
         f"Same node counts as the plain-Python reference in {same_ref}/{args.ref_trees} trees "
         "(float32 vs float64 may break rare near-ties)."
         + ("" if same_comp is None else f" Compiled: same tree shape as eager in {same_comp}/{B} trees "

@@ -44,8 +44,11 @@ by ``simulate``; sentinels ``ROOT_INDEX``, ``NO_NODE``, ``NO_VERTEX``, ...). The
 no host syncs: fixed-trip loops over depth with masks. Each node caches its D-UCT choice
 (``Tree.best``, valid because a node's scores change only when it is visited), so selection
 is a pointer chase and the backup recomputes the choices of the path's nodes. The eager
-search on CPU sizes the depth loops by the deepest node (one scalar read per simulation,
-same results); ``compile=True`` runs the fixed-trip kernels through ``torch.compile``.
+search on CPU sizes the depth loops by the deepest node and, after the selection, reads
+whether every tree expands and the shallowest rollout start (two small host reads per
+simulation, outside the kernels; same results); the walk counts each step's feasible prefix
+with one binary search over the inf-padded, length-sorted successor row. ``compile=True``
+runs the fixed-trip kernels through ``torch.compile``.
 
 Opt-in search levers (defaults keep the behaviour above): ``rollout="greedy"`` /
 ``"softmax"`` (informed rollouts on the marginal uncovered value of each successor),

@@ -7,11 +7,20 @@ vertices, root included), ``D`` reward disks, ``V`` graph vertices, ``W`` int64 
 packed disk nibbles, ``C`` max disks per vertex.
 
 These functions trust their inputs (validate with :func:`torchcomm.mcts.search`, which calls
-them). They have no host syncs and no data-dependent Python branches: every loop over depth
-or rollout steps has a fixed trip count with masks, so one simulation is a fixed graph of
-tensor ops (``torch.compile``-able). They grow the tree *in place* (the ``[B, N, H]`` rollout
+them). By default they have no host syncs and no data-dependent Python branches: every loop
+over depth or rollout steps has a fixed trip count with masks, so one simulation is a fixed
+graph of tensor ops (``torch.compile``-able). An eager caller may pass static bounds instead
+(``levels``, ``steps``) and ``simulate(..., sync=True)``, which reads one small tensor per
+simulation to drop the masks when every tree expands and to stop the walk at the deepest
+start; the results are the same. They grow the tree *in place* (the ``[B, N, H]`` rollout
 table is far too large to copy per simulation); :func:`torchcomm.mcts.search` works on a copy
 unless asked otherwise.
+
+Why eager CPU cost is what it is (issue #8, measured in ``benchmarks/results_mcts.md``): a
+simulation is a few hundred small tensor ops (``~550`` aten dispatches at ``max_depth`` 29,
+``~310`` of them the rollout's ``~11`` per step), each costing microseconds of dispatch at
+400 trees and cache-missing gathers at 4000, so the exact sequential search is bounded near
+the frozen baseline's speed, whatever the reshaping.
 
 The semantics (D-UCT, expansion order, rollout draws, reward) are those of
 :mod:`torchcomm.mcts`; see its module docstring.
@@ -95,6 +104,7 @@ class PreparedGraph(NamedTuple):
     cover_nib: Tensor  # [V + 1, W] int64 words of 8 nibble bytes (4 disks a byte); row V = sink
     vertex_disks: Tensor  # [V + 1, C] int64 disks of each vertex, padded with D (a dummy disk)
     cover_bits: Tensor  # [V + 1, W2] int64 plain bitset (bit d = disk d; half the words of cover_nib); row V = sink
+    walk_inf: Tensor  # [V + 1, A] walk_len with inf (not NaN) where no edge: rows stay sorted (binary search)
 
 
 class SearchContext(NamedTuple):
@@ -177,7 +187,8 @@ def build_prepared_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:
     bits[:V, :D] = graph.vertex_cover
     weights8 = (1 << torch.arange(8, device=dev, dtype=torch.int32)).to(torch.uint8)
     cover_bits = (bits.view(V + 1, W2 * 8, 8) * weights8).sum(-1, dtype=torch.uint8).view(torch.int64)
-    return PreparedGraph(graph, succ0, len_nan, walk_len, walk_succ, cover_nib, vertex_disks, cover_bits)
+    walk_inf = torch.nan_to_num(walk_len, nan=math.inf)
+    return PreparedGraph(graph, succ0, len_nan, walk_len, walk_succ, cover_nib, vertex_disks, cover_bits, walk_inf)
 
 
 def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_exponent: int) -> SearchContext:
@@ -203,7 +214,6 @@ def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_e
     gamma_pow = g.pow(torch.arange(max_exponent + 1, device=dev).to(dt))
     w1 = torch.cat([value_weights, value_weights.new_zeros(B, 1)], 1)
     wmax = w1.abs().amax(1)  # column D is 0: defined for D = 0 too
-    walk_inf = torch.nan_to_num(prep.walk_len, nan=math.inf)
     return SearchContext(
         prep=prep,
         walk_len_flat=prep.walk_len.reshape(-1),
@@ -214,8 +224,8 @@ def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_e
         gamma_pow=gamma_pow,
         ar=torch.arange(B, device=dev),
         weight_scale=torch.where(wmax > 0, wmax, torch.ones((), dtype=dt, device=dev)),
-        walk_inf=walk_inf,
-        walk_inf_flat=walk_inf.reshape(-1),
+        walk_inf=prep.walk_inf,
+        walk_inf_flat=prep.walk_inf.reshape(-1),
     )
 
 
@@ -407,7 +417,10 @@ def expand(tree: Tree, ctx: SearchContext, scratch: Scratch, leaf: Tensor, path:
     put(tree.depth, nf, nd)
     put(tree.cost, nf, nc)
     put(tree.children, pf * A + a, new)
-    n_new = ((nc[:, None] + ctx.prep.len_nan.index_select(0, nv)) <= bud[:, None]).sum(-1) * (nd < md)
+    # feasible actions of the new node: the within-budget prefix of its length-sorted row
+    cap = bud.clamp(max=torch.finfo(bud.dtype).max)[:, None]
+    count = _searchsorted_count if not torch.compiler.is_compiling() else _compare_count
+    n_new = count(ctx.walk_inf.index_select(0, nv) + nc[:, None], cap)[:, 0] * (nd < md)
     put(scratch.n_untried, nf, n_new)
     put(scratch.n_untried, pf, _take(scratch.n_untried, pf) - 1)
     ar_h = torch.arange(H, device=leaf.device)
