@@ -511,7 +511,8 @@ def epsilon_greedy_policy(epsilon: float) -> Callable:
 
 
 def rollout(ctx: SearchContext, vertex: Tensor, cost: Tensor, budget: Tensor, u: Tensor,
-            covered: Tensor | None, policy: Callable | None = None, steps: int | None = None) -> Tensor:
+            covered: Tensor | None, policy: Callable | None = None, steps: int | None = None,
+            check_every: int = 0) -> Tensor:
     """A batched walk of ``M`` steps from ``vertex`` within ``budget``.
 
     Each vertex's actions are pre-sorted by length, so the feasible ones (``cost + len <=
@@ -528,6 +529,8 @@ def rollout(ctx: SearchContext, vertex: Tensor, cost: Tensor, budget: Tensor, u:
         policy: step rule (default :func:`uniform_policy`).
         steps: static bound on the steps that are used (default ``M``); later columns are
             the sink ``V``. Any bound ``>= max_depth - depth`` of every start is exact.
+        check_every: eager only: every this many steps, one host read stops the loop once
+            every walk is over budget (a walk's cost only grows: exact). 0 = never.
 
     Returns:
         int64 ``[B, M]`` vertices of the walk, ``V`` (the sink) after it stopped.
@@ -560,7 +563,10 @@ def rollout(ctx: SearchContext, vertex: Tensor, cost: Tensor, budget: Tensor, u:
             covered.scatter_(1, d, True)
         verts.append(rv)
         costs.append(rc)
+        if check_every and k % check_every == check_every - 1 and k + 1 < K and bool((rc > bud).all()):
+            break
     B = vertex.shape[0]
+    K = len(verts)
     if not verts:
         return torch.full((B, M), V, dtype=torch.int64, device=vertex.device)
     roll = torch.where(torch.cat(costs, 1) <= bud, torch.stack(verts, 1), V)
@@ -728,7 +734,8 @@ def walk_and_score(tree: Tree, ctx: SearchContext, path: Tensor, start: Tensor, 
         D1 = ctx.value_weights.shape[1]
         covered = torch.zeros(B, D1, dtype=torch.bool, device=u.device)
         covered.scatter_(1, ctx.prep.vertex_disks.index_select(0, pv.reshape(-1)).view(B, -1), True)
-    roll = rollout(ctx, _take(tree.vertex, nf), _take(tree.cost, nf), tree.budget, u, covered, policy, steps)
+    roll = rollout(ctx, _take(tree.vertex, nf), _take(tree.cost, nf), tree.budget, u, covered, policy, steps,
+                   0 if steps is None else 4)
     seq = assemble_sequence(pv, start, roll)
     if opts.reward is None:
         r = coverage_reward(ctx, seq)
