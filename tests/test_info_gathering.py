@@ -396,3 +396,24 @@ def test_sweep_merge_sums_sigma_calibration(tiny_run):
         assert m["first_action"]["n_pair_iterations"] == 2 * a["first_action"]["n_pair_iterations"]
     assert merged["scenarios"]["none"]["sigma_calibration"] is None
     assert merged["claims"]["planned_sigma_calibrated"]["n"] == 2 * d["scenarios"]["planned"]["sigma_calibration"]["n"]
+
+
+def test_calibration_report_tables_read_run_folders(tiny_run):
+    """scripts/calibration_info.py --ig-report: one claims row per folder, paired with random."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("calib_script", ROOT / "scripts" / "calibration_info.py")
+    script = importlib.util.module_from_spec(spec)
+    import sys
+
+    sys.modules["calib_script"] = script  # its dataclasses need their module registered
+    try:
+        spec.loader.exec_module(script)
+    finally:
+        sys.modules.pop("calib_script", None)
+    cfg, res, out = tiny_run
+    text = script.ig_tables([out])
+    row = next(line for line in text.splitlines() if line.startswith("| particles |"))
+    d = res.claims["paired_differences_points"]["planned - random"]
+    assert f"{d['mean'][-1]:+.2f} ± {d['se'][-1]:.2f}" in row
+    assert "| random p = 0.2 |" in text
