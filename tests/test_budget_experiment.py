@@ -389,3 +389,16 @@ def test_budget_registers_itself_and_sweeps_one_chunk_per_point(tmp_path):
     assert res.point("seed=0")["results"]["rows"] != res.point("seed=1")["results"]["rows"]
     with pytest.raises(SweepError, match="not split into chunks"):
         S.plan_sweep("budget", cfg, chunk_trials=1)
+
+
+def test_package_layout_and_old_names():
+    """One package, one job per module; every old public (and private) name still importable."""
+    import torchcomm.experiment.budget as BU
+
+    for name in BU.__all__ + ["subseed", "_Env", "_Recorder", "_row", "_mean_se", "_theta_for", "_gap_summary",
+                              "REFERENCES", "Beta"]:
+        assert hasattr(BU, name), name
+    pkg = Path(BU.__file__).parent
+    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "config", "envs", "gap", "plots", "registration",
+                                                        "report", "results", "run", "stats"]
+    assert all(len(p.read_text().splitlines()) < 300 for p in pkg.glob("*.py"))
