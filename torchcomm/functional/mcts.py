@@ -302,9 +302,10 @@ def _pick(allowed: Tensor, u: Tensor) -> Tensor:
     return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
 
 
-def best_children(tree: Tree, ctx: SearchContext, flat: Tensor, opts: SimOptions) -> Tensor:
+def best_children(tree: Tree, ctx: SearchContext, flat: Tensor, opts: SimOptions, base: Tensor | None = None) -> Tensor:
     """D-UCT choice at the nodes ``flat [B, M]`` (flat indices ``b * N + n``), as of their
-    current visit counts.
+    current visit counts. ``base`` (int64, ``flat``'s shape) is each node's tree offset
+    ``b * N`` when ``flat`` is not laid out ``[B, M]`` (default: row ``b`` is tree ``b``).
 
     Score of child ``j``: ``F_j + 2 c_p sqrt(ln(sum_j t_j) / t_j)`` (``F_j`` min-max rescaled
     over the siblings with ``opts.normalise``); ties go to the lowest action.
@@ -313,11 +314,10 @@ def best_children(tree: Tree, ctx: SearchContext, flat: Tensor, opts: SimOptions
         int64 ``[B, M]`` the chosen child, ``NO_NODE`` where the node has no child.
     """
     B, N, A = tree.children.shape
-    M = flat.shape[1]
-    ch = tree.children.view(B * N, A).index_select(0, flat.reshape(-1)).view(B, M, A)
+    ch = tree.children.view(B * N, A).index_select(0, flat.reshape(-1)).view(*flat.shape, A)
     unexpanded = ch < 0  # NO_NODE
     # unexpanded -> the root, whose edge count is 0 (adds nothing to sum_j t_j); masked below
-    chf = ch.clamp(min=0) + (ctx.ar * N).view(B, 1, 1)
+    chf = ch.clamp(min=0) + ((ctx.ar * N).view(B, 1, 1) if base is None else base[..., None])
     cnt = _take(tree.edge_count, chf)
     k = _take(tree.n_visits, flat)[..., None] - _take(tree.stamp, chf)
     tj = cnt * _take(ctx.gamma_pow, k.clamp(min=0))
@@ -625,7 +625,7 @@ def coverage_reward(ctx: SearchContext, seq: Tensor) -> Tensor:
 
 
 def backup(tree: Tree, ctx: SearchContext, scratch: Scratch, path: Tensor, node: Tensor, reward: Tensor,
-           opts: SimOptions, slots: int | None = None, all_edges: bool = False) -> None:
+           opts: SimOptions, slots: int | None = None, all_edges: bool = False, compact: bool = False) -> None:
     """Add ``reward [B]`` to every edge of ``path [B, H]`` down to ``node [B]`` (D-UCT decay).
 
     Fixed trip over ``slots`` edge slots (default ``H - 1``; any bound on the path length
@@ -633,11 +633,29 @@ def backup(tree: Tree, ctx: SearchContext, scratch: Scratch, path: Tensor, node:
     with the same values (duplicate writes of equal values), and a path without edges writes
     back the old values. The D-UCT choices of the path's nodes are then recomputed.
     ``all_edges`` is a static promise that every path has an edge (plain writes, no masks).
+    ``compact`` (eager only): list the paths' edges with one ``nonzero`` (a host sync) and
+    update only those, no padding slots (the pre-#8 search's layout).
     """
     B, N, A = tree.children.shape
     H = path.shape[1]
     base = ctx.ar * N
     L = _take(tree.depth, base + node)  # edges on the path
+    if compact:  # edges (tree, depth) of all paths, tree-major; a path's nodes are distinct
+        d = torch.arange(H - 1 if slots is None else slots, device=path.device)[None, :]
+        eb, ed = (d < L[:, None]).nonzero(as_tuple=True)
+        ebN = eb * N
+        at = eb * H + ed
+        pf = ebN + _take(path, at)
+        kf = ebN + _take(path, at + 1)
+        n_p = _take(tree.n_visits, pf) + 1
+        _put(tree.n_visits, pf, n_p)
+        st = _take(tree.stamp, kf)
+        decay = _take(ctx.gamma_pow, n_p - st)
+        _put(tree.edge_count, kf, _take(tree.edge_count, kf) * decay + 1.0)
+        _put(tree.edge_reward, kf, _take(tree.edge_reward, kf) * decay + _take(reward, eb))
+        _put(tree.stamp, kf, n_p)
+        _put(scratch.best, pf, best_children(tree, ctx, pf[None, :], opts, ebN[None, :])[0])
+        return
     inc = L > 0
     d = torch.arange(H - 1 if slots is None else slots, device=path.device)[None, :]
     slot = torch.minimum(d, (L - 1).clamp(min=0)[:, None])
@@ -703,7 +721,8 @@ def simulate(tree: Tree, ctx: SearchContext, scratch: Scratch, u: Tensor, opts: 
     else:
         tgt = base + tree.num_nodes.clamp(max=N) - 1  # the new node where expanded
         rows.index_copy_(0, tgt, torch.where(do_exp[:, None], seq, rows.index_select(0, tgt)))
-    backup(tree, ctx, scratch, path, node, r, opts, None if levels is None else min(levels + 1, md), low > 0)
+    backup(tree, ctx, scratch, path, node, r, opts, None if levels is None else min(levels + 1, md), low > 0,
+           compact=sync)
     return r
 
 
