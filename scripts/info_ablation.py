@@ -106,14 +106,51 @@ def run_variant(base: InfoGatheringConfig, overrides: list) -> dict:
     sc = res.scenarios
     row = {"overrides": overrides, "decmcts": kw, "wall_s": wall, "load": [load0, _load()],
            "search_s": sum(v.time_s["search_s"] for v in sc.values())}
-    for s in ("all-to-all", "none", "centralised", "independent"):
-        if s in sc:
-            row[s] = sc[s].reward_percent_mean[-1]
-            row[f"{s}_first"] = sc[s].reward_percent_mean[0]
+    for s in sc:
+        row[s] = sc[s].reward_percent_mean[-1]
+        row[f"{s}_first"] = sc[s].reward_percent_mean[0]
+        if sc[s].comm_rate is not None:
+            row[f"{s}_comm_rate"] = sc[s].comm_rate
+    row["timing"] = res.timing.get("breakdown_s")
+    row["total_s"] = res.timing.get("total_s")
     row["a2a_over_centralised"] = st.get("all-to-all_over_centralised", {}).get("mean")
     row["none_solo_ratio"] = st.get("none_solo_ratio", {}).get("mean")
     row["a2a_solo_ratio"] = st.get("all-to-all_solo_ratio", {}).get("mean")
     return row
+
+
+def none_ceiling(beam_width: int = 2048) -> dict:
+    """The best a ``none`` robot can reach on the paper world's solo-ratio measure.
+
+    A robot that never hears from anyone plans against copies that stay at the start (the
+    initial candidates), i.e. under value weights that treat the disks at the others' start
+    vertices as taken. Its best path under that view (beam search of ``beam_width``), valued
+    at full weights, divided by its best solo path: per robot and the mean.
+    """
+    import torch
+
+    from sims.info_world import paper_world
+    from torchcomm import centralised as CE
+    from torchcomm.decmcts import DecMCTS, TrialCoverage
+    from torchcomm.mcts import Graph
+
+    w = paper_world()
+    dt = torch.float32
+    g = Graph(w.succ, w.edge_len.to(dt), w.vertex_cover)
+    R = w.starts.numel()
+    W = w.weights[None].to(dt)
+    cfg = InfoGatheringConfig()
+    pl = DecMCTS(g, w.starts[None], float(w.budget), TrialCoverage(W), iterations=1)
+    q0, (c0,) = pl.initial()
+    views = q0[:, None].expand(1, R, R, -1)
+    copies = c0[:, None].expand(1, R, R, *c0.shape[2:])
+    vw = pl.own_value_weights(views, copies)[0]  # [R, D]
+    solo = CE.independent(g, w.starts[None], float(w.budget), W, beam_width=beam_width, max_depth=cfg.depth).solo[0]
+    p, _ = CE.best_paths(g, w.starts, float(w.budget), vw.clamp(min=0), beam_width=beam_width, max_depth=cfg.depth)
+    cov = (g.vertex_cover[p.clamp(min=0)] & (p >= 0)[..., None]).any(-2).to(dt)
+    full = (cov * W[0]).sum(-1) / W[0].sum()
+    r = (full.double() / solo.double())
+    return {"per_robot": r.tolist(), "mean": float(r.mean()), "beam_width": beam_width}
 
 
 def main(argv=None) -> int:
@@ -124,10 +161,15 @@ def main(argv=None) -> int:
                    help="override of the base of every variant")
     p.add_argument("--variant", action="append", default=None, help="name or name:key=value,... (repeatable)")
     p.add_argument("--out", type=Path, default=None, help="JSON file for the rows")
+    p.add_argument("--none-ceiling", action="store_true",
+                   help="print the best solo ratio a no-comm robot can reach on the paper world, then exit")
     args = p.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
+    if args.none_ceiling:
+        print(json.dumps(none_ceiling()))
+        return 0
     base = C.apply_overrides(InfoGatheringConfig(), [f"trials={args.trials}", f"scenarios={args.scenarios}",
                                                      "reference_check=false"] + args.overrides)
     variants = [parse_variant(v) for v in (args.variant or list(VARIANTS))]

@@ -394,7 +394,8 @@ class DecMCTS:
             best sequences seen), ``"hybrid"`` (the top ``K - 1`` by discounted mean plus a
             *champion*: the best node rollout seen so far, replaced only by a rollout that is
             better by the factor ``1 + hybrid_margin`` under the current view) or ``"beam"``
-            (``"hybrid"`` where, every ``beam_every`` iterations, a beam search of width
+            (``"hybrid"`` where, at the re-selections of iterations ``n`` with ``n % beam_every
+            == 0``, a beam search of width
             ``beam_width`` under the current view, :func:`torchcomm.centralised.best_paths`,
             also challenges the champion). Measured (docs/info_gathering_strength.md): the
             champion rules need ``reinit="carry"``; with ``"values"`` every champion change
