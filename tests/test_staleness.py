@@ -403,6 +403,9 @@ def test_moment_fit_curve_drift_and_prior_factor_match_pair_loop():
     st = _learned_state(pol, views)
     k2, _, _ = pol.estimates(st)
     g, sf = pol.curve(st)
+    prior = torch.rand(E, R, R, generator=torch.Generator().manual_seed(9), dtype=torch.float64) * 1e-3
+    prior[0, 1] = 0.0  # an observer whose teammates cannot change its utility: factors 0
+    _, sfp = pol.curve(st, prior)
     cf = pol.prior_factor(st)
     dpol = CalibratedPlanner(obj, 2, 1e-3, 4, 0.5, 0.01, noise_fit="drift", shrink=lam, bins=4)
     dr = dpol.drift(st)
@@ -437,6 +440,10 @@ def test_moment_fit_curve_drift_and_prior_factor_match_pair_loop():
                 assert g[e, i, j].tolist() == pytest.approx(curve, rel=1e-12)
                 den = sum(n_b[j][b] * curve[b] for b in range(4)) + lam * M
                 assert float(sf[e, i, j]) == pytest.approx((sum(e_b[j]) + lam * M) / den, rel=1e-12)
+                pr = [float(prior[e, i, jj]) for jj in range(R)]
+                pr_mean = sum(pr[jj] for jj in o) / len(o)
+                s0 = pr[j] / pr_mean if pr_mean > 0 else 0.0
+                assert float(sfp[e, i, j]) == pytest.approx((sum(e_b[j]) + lam * M * s0) / den, rel=1e-12)
                 assert float(cf[e, i, j]) == pytest.approx((a + lam * Mp) / (bb + lam * Mp) if bb > 0 else 1.0, rel=1e-12)
                 ref_d = (float(st.sum_r2_drift[e, i, j]) + lam * dpool) / (float(st.sum_tau_drift[e, i, j]) + lam)
                 assert float(dr[e, i, j]) == pytest.approx(ref_d, rel=1e-12)
@@ -502,3 +509,5 @@ def test_second_version_learns_and_measures_in_a_chain_run():
     assert int(st.stats.n.sum()) == int((res.delivered[:-1] & off).sum()) > 0
     g, sf = pol.curve(st)
     assert bool((g[..., 1:] >= g[..., :-1]).all()) and bool(torch.isfinite(sf).all())
+    far = torch.tensor([[abs(i - j) > 1 for j in range(R)] for i in range(R)])
+    assert not bool(res.requests[..., far].any())  # non-neighbours: σ = 0 forever, never asked

@@ -652,8 +652,10 @@ class CalibratedPlanner(CommPolicy):
             ``"curve"``: ``s_ij g_i(τ)``, with ``g_i(τ)`` observer ``i``'s mean squared move of
             the replies of staleness ``τ`` over all its teammates (per bin, shrunk towards its
             overall mean, made non-decreasing in ``τ``) and ``s_ij`` the pair's factor
-            ``(Σ e² + λ M) / (Σ_b n_b g_i(b) + λ M)`` (``M`` the mean of ``g_i``) — no change model
-            in between: the curve is learned from every reply, changed or not.
+            ``(Σ e² + λ M s⁰_ij) / (Σ_b n_b g_i(b) + λ M)`` (``M`` the mean of ``g_i``, ``s⁰`` the
+            pair's relative prior ``m⁰²_ij / mean_j' m⁰²_ij'``, 1 without a prior) — no change
+            model in between: the curve is learned from every reply, changed or not. Both need
+            candidate sets (a context): without one only the noise term applies.
         forget: every learned count and sum is multiplied by this each iteration (exponential
             forgetting, ``1`` = none, the default): the moves of a Dec-MCTS teammate shrink as its
             search converges, and a cumulative mean lags behind.
@@ -760,9 +762,12 @@ class CalibratedPlanner(CommPolicy):
         m2 = (state.sum_e2_changed + lam * m2_0) / (n_ch + lam)
         return kappa2, hazard, m2
 
-    def curve(self, state: CalibratedState) -> tuple:
+    def curve(self, state: CalibratedState, prior_m2: Tensor | None = None) -> tuple:
         """``(g, s)``: observer ``i``'s staleness curve ``g [E, R, R, B]`` (the same for every ``j``)
-        and the pair factors ``s [E, R, R]`` (``staleness="curve"``; class docstring)."""
+        and the pair factors ``s [E, R, R]`` (``staleness="curve"``; class docstring). With
+        ``prior_m2`` the pair factors shrink towards the pair's relative prior
+        ``s⁰_ij = m⁰²_ij / mean_{j'≠i} m⁰²_ij'`` (0 for a teammate that cannot change ``i``'s
+        utility), else towards 1."""
         lam = self.shrink
         n_b = state.hist_changed + state.hist_same  # [E, R, R, B]
         e_b = state.sum_e2_bin
@@ -771,9 +776,15 @@ class CalibratedPlanner(CommPolicy):
         g = (pe + lam * overall) / (pn + lam)
         g = torch.cummax(g, dim=-1).values  # staler is never expected to move less
         M = g.mean(-1)
+        if prior_m2 is None:
+            s0 = torch.ones_like(M)
+        else:
+            R = M.shape[-1]
+            pm = prior_m2.double()
+            mean = self._pool(pm) / max(R - 1, 1)
+            s0 = torch.where(mean > 0, pm / mean.clamp_min(torch.finfo(pm.dtype).tiny), torch.zeros_like(pm))
         denom = (n_b * g).sum(-1) + lam * M
-        s = torch.where(denom > 0, (e_b.sum(-1) + lam * M) / denom.clamp_min(torch.finfo(g.dtype).tiny),
-                        torch.ones_like(M))
+        s = torch.where(denom > 0, (e_b.sum(-1) + lam * M * s0) / denom.clamp_min(torch.finfo(g.dtype).tiny), s0)
         return g, s
 
     def drift(self, state: CalibratedState) -> Tensor:
@@ -827,13 +838,13 @@ class CalibratedPlanner(CommPolicy):
             prior_m2 = self._prior_m2(views, tuple(pctx))
         kappa2, hazard, m2 = self.estimates(st, prior_m2)
         sig2 = kappa2[..., None, None] * table.sigma.double() ** 2  # [E, R, R, T, T+1]
-        if self.change and (ctx or self.staleness == "curve"):  # the hazard needs candidate sets, the curve not
+        if self.change and ctx:  # candidate sets: without them (the chain game) only the noise moves a copy
             t = torch.arange(1, T + 1, dtype=torch.float64, device=views.device).view(T, 1)
             tau = torch.arange(0, T + 1, dtype=torch.float64, device=views.device).view(1, T + 1)
             eff = torch.where(tau >= t, st.age.double()[..., None, None] + t, tau.expand(T, T + 1))  # [E, R, R, T, T+1]
             valid = (tau <= t).to(torch.float64)
             if self.staleness == "curve":
-                g, sf = self.curve(st)  # [E, R, R, B], [E, R, R]
+                g, sf = self.curve(st, prior_m2)  # [E, R, R, B], [E, R, R]
                 b = (eff.clamp(1, self.bins) - 1).long()  # [E, R, R, T, T+1]
                 gb = torch.gather(g.unsqueeze(-2).expand(*g.shape[:-1], T, self.bins), -1, b)  # [E, R, R, T, T+1]
                 ch = sf[..., None, None] * gb * valid
