@@ -166,6 +166,12 @@ def profile_phases(roots, budget, w, prep, prep_base, S: int, md: int, A: int) -
             "total_ms": 1e3 * total / S}
 
 
+def clock() -> float:
+    """CPU seconds of this process: with one torch thread, a fairer measure than wall time when
+    other jobs share the cores (waiting for a core is not counted)."""
+    return time.process_time()
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vertices", type=int, default=1000)
@@ -179,6 +185,7 @@ def main(argv=None) -> None:
     ap.add_argument("--ref-trees", type=int, default=40)
     ap.add_argument("--scale-trees", type=int, default=4000, help="one extra batched run this wide (0 = skip)")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs of each; the fastest is reported")
+    ap.add_argument("--scale-repeats", type=int, default=2, help="timed runs of each at --scale-trees")
     # One thread: on a shared 2-core machine, two torch threads contend with the other
     # processes and ran ~10x slower in our measurements.
     ap.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch default)")
@@ -226,25 +233,25 @@ def main(argv=None) -> None:
         mk = baseline.init_tree if mod else init_tree
         tree = mk(roots[:n_trees], budget[:n_trees], num_nodes=S + 1, max_depth=md, num_actions=args.degree)
         kw = {"uniforms": uniforms[:, :n_trees]} if draws else {"generator": torch.Generator().manual_seed(2)}
-        t0 = time.perf_counter()
+        t0 = clock()
         if mod:
             tree = baseline.search(tree, prep_base, w[:n_trees], S, **kw)
         else:
             tree = search(tree, prep, w[:n_trees], S, compile=impl == "compiled", **kw)
-        return time.perf_counter() - t0, tree
+        return clock() - t0, tree
 
     rg = RefGraph(Graph(graph.succ, graph.edge_len.double(), graph.vertex_cover))
     w_list = [w[b].double().tolist() for b in range(args.ref_trees)]
     u_list = [uniforms[:, b].double().tolist() for b in range(args.ref_trees)]
 
     def reference():
-        t0 = time.perf_counter()
+        t0 = clock()
         refs = []
         for b in range(args.ref_trees):
             ref = RefTree(int(roots[b]), float(budget[b]), num_nodes=S + 1, max_depth=md, num_actions=args.degree)
             ref.search(rg, w_list[b], u_list[b])
             refs.append(ref)
-        return time.perf_counter() - t0, refs
+        return clock() - t0, refs
 
     impls = ["baseline", "eager"] + ([] if args.no_compile else ["compiled"])
     t_compile = {}
@@ -266,7 +273,7 @@ def main(argv=None) -> None:
         tr, refs = reference()
         best[("ref", args.ref_trees)] = min(best.get(("ref", args.ref_trees), math.inf), tr)
     if args.scale_trees:
-        for _ in range(max(1, args.repeats // 2)):
+        for _ in range(args.scale_repeats):
             for impl in impls:
                 ts, _ = batched(args.scale_trees, draws=False, impl=impl)
                 best[(impl, args.scale_trees, "gen")] = min(best.get((impl, args.scale_trees, "gen"), math.inf), ts)
@@ -304,13 +311,14 @@ def main(argv=None) -> None:
         f"Command: `{cmd.strip()}`  ",
         f"Machine: {platform.machine()} CPU, {os.cpu_count()} cores (shared), torch {torch.__version__}, "
         f"{torch.get_num_threads()} torch thread(s), Python {platform.python_version()}; "
-        f"fastest of {args.repeats} interleaved runs  ",
+        f"CPU time (`time.process_time`), fastest of {args.repeats} interleaved runs ({args.scale_repeats} at "
+        f"{args.scale_trees} trees)  ",
         f"Graph: V={args.vertices} random geometric (unit square, {args.degree}-nearest-neighbour directed edges), "
         f"D={args.disks} disks (radius 0.05), budget {args.budget}, max_depth {md} (H={md + 1}), "
         f"S={S} simulations per tree, float32 (reference: Python floats), "
         f"mean stored sequence length {mean_len:.1f} vertices.",
         "",
-        "| implementation | trees | wall s | tree-simulations / s |",
+        "| implementation | trees | CPU s | tree-simulations / CPU s |",
         "|---|---:|---:|---:|",
     ]
     lines += [f"| {name} | {n} | {t:.2f} | {rate:,.0f} |" for name, n, t, rate, _ in rows]
