@@ -1,10 +1,14 @@
 """Benchmark: batched D-UCT search (eager and ``compile=True``) vs the frozen pre-issue-#8
 search (``benchmarks/_mcts_baseline.py``) and the one-tree-at-a-time plain-Python reference.
 
-All run on the same random geometric graph, side by side in one run; the reference is
-timed on fewer trees and reported per tree. Writes ``benchmarks/results_mcts.md``.
+All run on the same random geometric graph, side by side in one run (interleaved, CPU time of
+this single-threaded process); the reference is timed on fewer trees and reported per tree.
+Also counts aten dispatches per simulation and times the new search's kernels. Writes
+``benchmarks/results_mcts.md`` (its hand-written notes section and the ablation section are
+kept).
 
-    python benchmarks/bench_mcts.py [--trees 400] [--sims 100] [--ref-trees 8] [--threads 0]
+    python benchmarks/bench_mcts.py [--trials 50] [--robots 8] [--sims 200] [--ref-trees 40]
+        [--scale-trees 4000] [--repeats 3] [--scale-repeats 2] [--no-compile] [--ablation]
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ def geometric_graph(V: int, degree: int, D: int, disk_radius: float, seed: int, 
 
 
 ABLATION_MARK = "<!-- ablation (python benchmarks/bench_mcts.py --ablation) -->"
+NOTES_MARK = "<!-- notes (hand-written; kept when the timings above are regenerated) -->"
 
 ABLATION_CONFIGS = [  # (label, search keyword arguments); c_p = 0.1 is the experiment's default
     ("default: uniform rollout, D-UCT, c_p=0.1", dict(c_p=0.1)),
@@ -361,7 +366,8 @@ def main(argv=None) -> None:
         lines.append("")
     text = "\n".join(lines)
     print(text)
-    args.out.write_text(text + ("\n" + mark + tail if mark else ""))
+    notes = head[head.index(NOTES_MARK):].rstrip() + "\n" if NOTES_MARK in head else ""
+    args.out.write_text(text + ("\n" + notes if notes else "") + ("\n" + mark + tail if mark else ""))
 
 
 if __name__ == "__main__":
