@@ -283,8 +283,9 @@ def search(
         raise ValueError("tree: expected contiguous tensors with inplace=True (as init_tree makes them)")
     if prep is None:
         prep = F.build_prepared_graph(graph, dt)
-    # every n_p - stamp of this call is at most the largest visit count now + S
-    G = (int(t.n_visits.max()) if t.n_visits.numel() else 0) + S + 1
+    # every n_p - stamp of this call is at most the largest visit count now + S; the root has
+    # the most visits (every visit of a node is a visit of the root): an O(B) read
+    G = (int(t.n_visits[:, ROOT_INDEX].max()) if t.n_visits.numel() else 0) + S + 1
     if compile:  # table length in powers of two: a new length would recompile the step
         G = max(1024, 1 << (G - 1).bit_length())
     ctx = F.make_context(prep, value_weights.to(dt), gamma, G)
