@@ -140,6 +140,38 @@ def run_case(experiment: str, name: str, out=None) -> dict:
     return numbers(res.to_dict())
 
 
+def close(a, b, rel: float = 1e-12) -> list:
+    """Where ``a`` and ``b`` differ: the same structure, keys, strings, ints and bools exactly,
+    floats to ``rel`` (relative). Returns the differing paths (empty: equal).
+
+    The recorded numbers must survive the reorganisation exactly (``side-by-side`` checks that:
+    old and new experiment code, run now, are bit-identical); the kernels under them are
+    changed by other work, which moves the last bits of σ-derived statistics (1e-15 relative
+    seen) without changing a decision, so the fixture comparison allows float rounding.
+    """
+    out = []
+
+    def walk(x, y, path):
+        if isinstance(x, dict) and isinstance(y, dict):
+            if set(x) != set(y):
+                out.append(f"{path}: keys {sorted(set(x) ^ set(y))}")
+            for k in set(x) & set(y):
+                walk(x[k], y[k], f"{path}/{k}")
+        elif isinstance(x, list) and isinstance(y, list):
+            if len(x) != len(y):
+                out.append(f"{path}: length {len(x)} != {len(y)}")
+            for i, (u, v) in enumerate(zip(x, y)):
+                walk(u, v, f"{path}[{i}]")
+        elif isinstance(x, float) and isinstance(y, float) and type(x) is type(y):
+            if not (x == y or abs(x - y) <= rel * max(abs(x), abs(y))):
+                out.append(f"{path}: {x!r} != {y!r}")
+        elif x != y or type(x) is not type(y):
+            out.append(f"{path}: {x!r} != {y!r}")
+
+    walk(a, b, "")
+    return out
+
+
 def recorded(experiment: str) -> dict:
     return json.loads((DATA / f"equality_{experiment}.json").read_text())
 
@@ -161,9 +193,11 @@ def _main(argv) -> int:
         else:
             want = recorded(experiment)
             for name in cases:
-                same = without_sums(got[name]) == want[name]
-                bad += not same
-                print(f"{experiment}/{name}: {'identical' if same else 'DIFFERENT'}")
+                exact = without_sums(got[name]) == want[name]
+                diff = close(without_sums(got[name]), want[name])
+                bad += bool(diff)
+                print(f"{experiment}/{name}: {'identical' if exact else 'equal to 1e-12' if not diff else 'DIFFERENT'}"
+                      + "".join(f"\n    {d}" for d in diff[:5]))
     return 1 if bad else 0
 
 

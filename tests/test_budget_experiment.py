@@ -296,7 +296,7 @@ def test_numbers_equal_the_recorded_pre_package_run():
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import experiment_equality as EQ
 
-    assert EQ.run_case("budget", "chain") == EQ.recorded("budget")["chain"]
+    assert EQ.close(EQ.run_case("budget", "chain"), EQ.recorded("budget")["chain"]) == []  # floats to 1e-12
 
 
 def _small_chain(**kw) -> BudgetConfig:

@@ -264,12 +264,15 @@ def test_run_folder_refuses_another_config_and_foreign_folders(run, tmp_path):
 @pytest.mark.parametrize("case", ["plain", "calibration", "calibrated"])
 def test_numbers_equal_the_recorded_pre_package_run(case):
     """The package gives the numbers the single-module chain game gave (recorded at commit
-    c386f4f in tests/data/equality_chain_game.json; everything but wall times and machine)."""
+    c386f4f in tests/data/equality_chain_game.json; everything but wall times and machine):
+    structure, ints, strings exactly, floats to 1e-12 relative (kernel work elsewhere moves
+    the last bits of the σ statistics; `python tests/experiment_equality.py side-by-side`
+    shows old and new experiment code bit-identical on today's kernels)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import experiment_equality as EQ
 
     got = EQ.run_case("chain_game", case)
-    assert EQ.without_sums(got) == EQ.recorded("chain_game")[case]
+    assert EQ.close(EQ.without_sums(got), EQ.recorded("chain_game")[case]) == []
     # the one addition: the calibration's summed statistics, which the sweep merge adds up
     if case == "plain":
         assert "sigma_calibration" not in got
@@ -296,3 +299,19 @@ def test_package_layout_and_old_names():
     assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "claims", "config", "merge", "plots",
                                                         "registration", "report", "results", "run"]
     assert all(len(p.read_text().splitlines()) < 300 for p in pkg.glob("*.py"))
+
+
+def test_the_equality_comparison_can_fail():
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import experiment_equality as EQ
+
+    rec = EQ.recorded("chain_game")["plain"]
+    assert EQ.close(rec, json.loads(json.dumps(rec))) == []
+    moved = json.loads(json.dumps(rec))
+    moved["results"][0]["utility_final"] *= 1 + 1e-9
+    assert EQ.close(moved, rec) == ["/results[0]/utility_final: %r != %r" % (moved["results"][0]["utility_final"],
+                                                                              rec["results"][0]["utility_final"])]
+    other = json.loads(json.dumps(rec))
+    other["results"][1]["requests"][0][1] += 0.25
+    other["extra"] = 1
+    assert len(EQ.close(other, rec)) == 2
