@@ -109,6 +109,18 @@ def test_fused_prediction_and_adjoint_pieces():
         jw, gw = F.adjoint_vecs(lin, w)
         torch.testing.assert_close(jw, jt_vec(lin, w), rtol=1e-13, atol=1e-15)
         torch.testing.assert_close(gw, gt_vec(lin, w), rtol=1e-13, atol=1e-15)
+    # the covariance advance in row chunks: the same bits for any chunk, = J C J^T + s^2 G G^T
+    C = some_covariance(views, obj, ctx, g)
+    J, G = F.jacobians(lins[1])
+    want = J @ C @ J.transpose(-1, -2) + 0.04 * G @ G.transpose(-1, -2)
+    full = F.advance_covariance(C, lins[1], 0.2)
+    torch.testing.assert_close(full, want, rtol=1e-10, atol=1e-15)
+    for chunk in (1, 5, 7):
+        assert torch.equal(F.advance_covariance(C, lins[1], 0.2, chunk=chunk), full)
+    # the adjoint sigma in pair chunks: the same bits for any chunk
+    sig = F.gaussian_sigma(C, lins, infl, 0.2)
+    for chunk in (1, 5, 7):
+        assert torch.equal(F.gaussian_sigma(C, lins, infl, 0.2, chunk=chunk), sig)
 
 
 def test_masked_candidates_and_chain_structure():

@@ -29,6 +29,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from torchcomm._checks import broadcast_shapes
 from torchcomm.functional.belief import UncertaintyTable, predict_influence, safe_sqrt, zero_diagonal
 from torchcomm.functional.update import FLOOR
 
@@ -113,22 +114,7 @@ def jacobians(lin: Linearisation) -> tuple[Tensor, Tensor]:
     return N @ A, N @ B
 
 
-def advance_covariance(cov: Tensor, lin: Linearisation, noise_scale) -> Tensor:
-    """One step of the covariance: ``C' = J C J^T + s^2 G G^T``, kept within the simplex's bound.
-
-    ``C'`` is scaled down where its trace exceeds ``1 - |q|^2`` (the largest covariance trace of
-    a distribution on the simplex with mean ``q``); inactive for small noise. (Batched ``K x K``
-    matrix products; an elementwise ``O(K^2)`` form from the factors of ``J, G`` was measured
-    1.5x slower on the CPU at R = 64, K = 10 and is not used.)
-
-    Args:
-        cov: ``[..., K, K]`` covariance of ``q`` about the linearisation point.
-        lin: :class:`Linearisation` at the point.
-        noise_scale: ``s >= 0``.
-
-    Returns:
-        ``[..., K, K]``.
-    """
+def _advance(cov: Tensor, lin: Linearisation, noise_scale) -> Tensor:
     J, G = jacobians(lin)
     new = J @ cov @ J.transpose(-1, -2) + (noise_scale ** 2) * (G @ G.transpose(-1, -2))
     new = 0.5 * (new + new.transpose(-1, -2))  # exactly symmetric (float32 rounding is not)
@@ -142,7 +128,60 @@ def advance_covariance(cov: Tensor, lin: Linearisation, noise_scale) -> Tensor:
     return new * scale[..., None, None]
 
 
-def gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_scale) -> Tensor:
+def advance_covariance(cov: Tensor, lin: Linearisation, noise_scale, *, chunk: int | None = None) -> Tensor:
+    """One step of the covariance: ``C' = J C J^T + s^2 G G^T``, kept within the simplex's bound.
+
+    ``C'`` is scaled down where its trace exceeds ``1 - |q|^2`` (the largest covariance trace of
+    a distribution on the simplex with mean ``q``); inactive for small noise. Batched ``K x K``
+    matrix products, in chunks of rows so that the ``[rows, K, K]`` temporaries stay small
+    (fresh large allocations cost a page fault per 4 KiB on the CPU: at R = 256 the unchunked
+    step was dominated by them). (An elementwise ``O(K^2)`` form from the factors of ``J, G``
+    was measured 1.5x slower on the CPU at R = 64, K = 10 and is not used.)
+
+    Args:
+        cov: ``[..., K, K]`` covariance of ``q`` about the linearisation point.
+        lin: :class:`Linearisation` at the point (fields broadcastable to ``cov.shape[:-1]``).
+        noise_scale: ``s >= 0``.
+        chunk: rows (covariances) per chunk (default: temporaries of ``2^18`` entries); the
+            same numbers for any chunk.
+
+    Returns:
+        ``[..., K, K]``.
+    """
+    K = cov.shape[-1]
+    batch = broadcast_shapes(cov.shape[:-2], lin.q.shape[:-1])
+    M = 1
+    for n in batch:
+        M *= n
+    step = chunk if chunk is not None else max(1, (1 << 18) // (K * K))
+    if step >= M:
+        return _advance(cov, lin, noise_scale)
+    covf = cov.expand(*batch, K, K).reshape(M, K, K)
+    flat = [f.expand(*batch, K).reshape(M, K) for f in (lin.q, lin.new, lin.diag, lin.b, lin.act)]
+    k = lin.k
+    kf = k.expand(*batch, 1).reshape(M, 1) if k.dim() else k
+    outs = []
+    for r0 in range(0, M, step):
+        n = min(step, M - r0)
+        part = Linearisation(*(f.narrow(0, r0, n) for f in flat), kf.narrow(0, r0, n) if k.dim() else kf)
+        outs.append(_advance(covf.narrow(0, r0, n), part, noise_scale))
+    return torch.cat(outs, 0).view(*batch, K, K)
+
+
+def _flat_lin(lin: Linearisation, batch, M: int) -> Linearisation:
+    K = lin.q.shape[-1]
+    f = [x.expand(*batch, K).reshape(M, K) for x in (lin.q, lin.new, lin.diag, lin.b, lin.act)]
+    k = lin.k.expand(*batch, 1).reshape(M, 1) if lin.k.dim() else lin.k
+    return Linearisation(*f, k)
+
+
+def _narrow_lin(lin: Linearisation, r0: int, n: int) -> Linearisation:
+    k = lin.k.narrow(0, r0, n) if lin.k.dim() else lin.k
+    return Linearisation(*(x.narrow(0, r0, n) for x in lin[:5]), k)
+
+
+def gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_scale, *,
+                   chunk: int | None = None) -> Tensor:
     """The Gaussian σ table from the linearisations along the prediction.
 
     Node ``(t, tau)``: the belief is a point (``C = 0``) at step ``r = t - tau`` and takes
@@ -156,10 +195,31 @@ def gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_s
         lins: ``T`` linearisations along the prediction, fields ``[..., R, R, K]``.
         infl: ``[T, ..., R, R, K]`` influence vectors at steps ``t = 1..T``.
         noise_scale: ``s >= 0``.
+        chunk: pairs per chunk (every pair is independent; default: temporaries of ``2^18``
+            entries, so that they stay small at large R). The same numbers for any chunk.
 
     Returns:
         ``sigma [..., R, R, T, T+1]`` (``tau = 0`` and ``tau > t`` are 0; diagonal not zeroed).
     """
+    T, K = infl.shape[0], infl.shape[-1]
+    batch = infl.shape[1:-1]
+    M = 1
+    for n in batch:
+        M *= n
+    step = chunk if chunk is not None else max(1, (1 << 18) // (T * K))
+    if step < M:
+        infl_f = infl.reshape(T, M, K)
+        cov_f = cov.expand(*batch, K, K).reshape(M, K, K)
+        lins_f = [_flat_lin(lin, batch, M) for lin in lins]
+        outs = [_gaussian_sigma(cov_f.narrow(0, r0, min(step, M - r0)),
+                                [_narrow_lin(lin, r0, min(step, M - r0)) for lin in lins_f],
+                                infl_f.narrow(1, r0, min(step, M - r0)), noise_scale)
+                for r0 in range(0, M, step)]
+        return torch.cat(outs, 0).view(*batch, T, T + 1)
+    return _gaussian_sigma(cov, lins, infl, noise_scale)
+
+
+def _gaussian_sigma(cov: Tensor, lins: list[Linearisation], infl: Tensor, noise_scale) -> Tensor:
     T = infl.shape[0]
     s2 = noise_scale ** 2
     rest = infl.shape[1:-1]
