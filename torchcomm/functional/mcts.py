@@ -17,8 +17,8 @@ table is far too large to copy per simulation); :func:`torchcomm.mcts.search` wo
 unless asked otherwise.
 
 Why eager CPU cost is what it is (issue #8, measured in ``benchmarks/results_mcts.md``): a
-simulation is a few hundred small tensor ops (``~550`` aten dispatches at ``max_depth`` 29,
-``~310`` of them the rollout's ``~11`` per step), each costing microseconds of dispatch at
+simulation is a few hundred small tensor ops (``~580`` aten dispatches at ``max_depth`` 29,
+``~330`` of them the rollout's ``~11`` per step), each costing microseconds of dispatch at
 400 trees and cache-missing gathers at 4000, so the exact sequential search is bounded near
 the frozen baseline's speed, whatever the reshaping.
 
