@@ -121,6 +121,9 @@ class SearchContext(NamedTuple):
     weight_scale: Tensor  # [B] largest |value_weights| of each tree (1 where all are 0): softmax units
     walk_inf: Tensor  # [V + 1, A] walk_len with inf (not NaN) where no edge: rows stay sorted
     walk_inf_flat: Tensor  # [(V + 1) * A]
+    nibble_table: Tensor  # [B, 16, D4] reward_table with the nibble value first: the zero nibbles of a
+    #   path (most of them) read one contiguous row, so a lookup touches few cache lines
+    nibble_index: Tensor  # [B, D4] flat offset of nibble_table[b, 0, j]
 
 
 class Scratch(NamedTuple):
@@ -221,6 +224,8 @@ def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_e
         value_weights=w1,
         reward_table=table.contiguous(),
         table_base=torch.arange(B * D4, device=dev).view(B, D4) * 16,
+        nibble_table=table.transpose(1, 2).contiguous(),
+        nibble_index=(torch.arange(B, device=dev) * (16 * D4))[:, None] + torch.arange(D4, device=dev)[None, :],
         gamma_pow=gamma_pow,
         ar=torch.arange(B, device=dev),
         weight_scale=torch.where(wmax > 0, wmax, torch.ones((), dtype=dt, device=dev)),
@@ -627,7 +632,8 @@ def coverage_reward(ctx: SearchContext, seq: Tensor) -> Tensor:
     by = x[:, 0].view(torch.uint8)
     D4 = ctx.reward_table.shape[1]
     nib = torch.stack([by & 15, by >> 4], -1).view(B, -1)[:, :D4].long()
-    return _take(ctx.reward_table, ctx.table_base + nib).sum(-1)
+    # the same numbers as reward_table[b, j, nib] (a transposed copy), summed in the same order
+    return _take(ctx.nibble_table, torch.add(ctx.nibble_index, nib, alpha=D4)).sum(-1)
 
 
 def backup(tree: Tree, ctx: SearchContext, scratch: Scratch, path: Tensor, node: Tensor, reward: Tensor,
