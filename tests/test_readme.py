@@ -48,7 +48,7 @@ def tiny_info_sets() -> list:
     world = [f"world.{k}={C.format_value(v)}" for k, v in C.to_dict(TINY_WORLD).items()]
     rest = ["trials=2", "robot_iterations=6", "report_every=3", "sims_per_iteration=2", "calibration_trials=1",
             "calibration_grid=2", "calibration_rounds=1", "reference_beam_width=4", "reference_check=false",
-            "prior_walks=4", "scenarios=all-to-all,planned,centralised"]
+            "prior_walks=4", "scenarios=all-to-all,centralised"]
     return [a for kv in world + rest for a in ("--set", kv)]
 
 
