@@ -96,10 +96,10 @@ PY_REDUCE = {
     "runs/sw_api": [("ChainGameConfig(trials=20, iterations=50)",
                      "ChainGameConfig(trials=2, iterations=2, references=('none',))"),
                     ('"seed": range(4)', '"seed": range(2)')],
-    "runs/api_info": [("InfoGatheringConfig(trials=10)",
+    "runs/api_info": [("InfoGatheringConfig(trials=10, ",
                        "InfoGatheringConfig(world=TINY_WORLD, trials=2, robot_iterations=6, report_every=3, "
                        "sims_per_iteration=2, calibration_trials=1, calibration_grid=2, calibration_rounds=1, "
-                       "reference_beam_width=4, reference_check=False, prior_walks=4)"),
+                       "reference_beam_width=4, reference_check=False, prior_walks=4, "),
                       ("from torchcomm.experiment.info_gathering import ",
                        "from torchcomm.experiment.info_gathering import TINY_WORLD, ")],
 }
