@@ -71,7 +71,7 @@ from pathlib import Path
 import torch
 
 from torchcomm.comm import make_policy
-from torchcomm.decmcts import CANDIDATES, ROLLOUTS, DecMCTS, FirstContact, TrialCoverage, plan_reward, stack_graphs
+from torchcomm.decmcts import CANDIDATES, REINIT, ROLLOUTS, DecMCTS, FirstContact, TrialCoverage, plan_reward, stack_graphs
 from torchcomm.mcts import Graph
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
@@ -291,7 +291,7 @@ class InfoGatheringConfig:
         bad = [s for s in self.scenarios if s not in ALL_SCENARIOS]
         _require(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {ALL_SCENARIOS}, got {self.scenarios!r}")
         _require(len(set(self.scenarios)) == len(self.scenarios), f"scenarios: duplicates in {self.scenarios!r}")
-        _require(self.reinit in ("values", "uniform"), f"reinit: expected 'values' or 'uniform', got {self.reinit!r}")
+        _require(self.reinit in REINIT, f"reinit: expected one of {REINIT}, got {self.reinit!r}")
         _require(self.rollout in ROLLOUTS, f"rollout: expected one of {ROLLOUTS}, got {self.rollout!r}")
         _require(self.candidates in CANDIDATES, f"candidates: expected one of {CANDIDATES}, got {self.candidates!r}")
         _require(self.rollout_temperature > 0 and 0 <= self.rollout_epsilon <= 1,
