@@ -16,6 +16,11 @@ candidates, D = 200 disks), one trial, float32. Columns, all timed in the same r
     python benchmarks/bench_planner.py                     # full grid, writes docs/results_planner.md.table
     python benchmarks/bench_planner.py --quick             # a small grid, prints only
     python benchmarks/bench_planner.py --breakdown 64,8,64 # where the time of one config goes
+    python benchmarks/bench_planner.py --threads 1 --clock cpu ...  # CPU time: on a shared machine
+
+The breakdown times today's predict and influence (frozen), the joint conditional / influence
+kernel of this code (``predict_influence``), the particle cores and the Gaussian's phases
+(``predict_linearise``, adjoint σ, covariance advance) and the DP.
 """
 
 from __future__ import annotations

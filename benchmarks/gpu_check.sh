@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Prepared device check: on a machine with CUDA, run the device-parametrised tests on cuda
-# and the planner benchmark on cuda with both beliefs (particles: today's code, fused, compiled;
-# Gaussian) side by side, plus a breakdown of one large step. On a CPU-only machine it says so and exits 0
+# (both beliefs: tests/test_belief.py and tests/test_gaussian.py have test_device[cuda]) and the
+# planner benchmark on cuda with both beliefs (particles: today's code, fused, compiled;
+# Gaussian) side by side, plus a breakdown of one large step (the joint objective kernel, the
+# particle cores, the Gaussian's prediction / adjoint / advance, the DP; wall clock). On a CPU-only machine it says so and exits 0
 # without running anything (nothing to check there); any real failure exits non-zero.
 #
 # Usage (from the repository root):   bash benchmarks/gpu_check.sh
@@ -65,14 +67,14 @@ rc=${PIPESTATUS[0]}
 echo "== benchmark on cuda: bench_planner.py =="
 # both beliefs side by side with today's code (columns today / fused / fused+compile / gaussian);
 # the compiled column only at T = 8 (Triton compile per shape), no CPU loop reference
-timeout "$BENCH_TIMEOUT" "$PY" benchmarks/bench_planner.py --device cuda --robots 8,64,256 --horizons 4,8 \
+timeout "$BENCH_TIMEOUT" "$PY" benchmarks/bench_planner.py --device cuda --clock wall --robots 8,64,256 --horizons 4,8 \
   --particles 10,64 --compile-horizons 8 --today-max-robots 256 --loop-max-robots 0 \
   --out "$OUT_DIR/results_planner_cuda.md" 2>&1 | tee "$LOGS/bench_cuda.log" | tail -30
 rc=${PIPESTATUS[0]}
 [ "$rc" -eq 0 ] || { echo "gpu_check: cuda benchmark failed (rc=$rc)"; status=1; }
 
 echo "== where the time goes on cuda: R=256 T=8 P=64 =="
-timeout "$BENCH_TIMEOUT" "$PY" benchmarks/bench_planner.py --device cuda --breakdown 256,8,64 \
+timeout "$BENCH_TIMEOUT" "$PY" benchmarks/bench_planner.py --device cuda --clock wall --breakdown 256,8,64 \
   --out "$OUT_DIR/results_planner_cuda.md" 2>&1 | tee "$LOGS/bench_cuda_breakdown.log" | tail -15
 rc=${PIPESTATUS[0]}
 [ "$rc" -eq 0 ] || { echo "gpu_check: cuda breakdown failed (rc=$rc)"; status=1; }
