@@ -208,3 +208,36 @@ def test_check_views_against_the_objective():
         _check_views(torch.full((2, 3, 3, 4), 0.25), Chain(4, 4))
     with pytest.raises(ValueError, match="views: .*meta"):
         _check_views(torch.full((2, 4, 4, 4), 0.25, device="meta"))
+
+
+def test_run_team_carries_a_functional_planner_state():
+    # local_state: the planner state lives in TeamState.local, local_step returns it; same
+    # numbers as the stateful form (a step counter in a closure), and old 5-field TeamStates work
+    ch = Chain(3, 3)
+    q0 = torch.full((2, 3, 3), 1 / 3, dtype=torch.float64)
+    inner = gradient_step(ch, 0.5)
+    seen = []
+
+    def functional(n, state, beta):
+        seen.append(int(state.local))
+        q, ctx = inner(n, state, beta * (1 + state.local))  # the state changes the numbers
+        return q, ctx, state.local + 1
+
+    count = [0]
+
+    def stateful(n, state, beta):
+        q, ctx = inner(n, state, beta * (1 + count[0]))
+        count[0] += 1
+        return q, ctx
+
+    args = dict(iterations=4, beta_schedule=BetaSchedule(1.0, 0.9, 0.05), generator=torch.Generator().manual_seed(0))
+    a = run_team(ch, q0, RandomRequests(0.5), local_step=functional, local_state=torch.tensor(0), **args)
+    args["generator"] = torch.Generator().manual_seed(0)
+    b = run_team(ch, q0, RandomRequests(0.5), local_step=stateful, **args)
+    assert seen == [0, 1, 2, 3] and int(a.final.local) == 4 and b.final.local is None
+    assert torch.equal(a.utility, b.utility) and torch.equal(a.final.q, b.final.q)
+    s = init_team(q0, NoComm())
+    assert s.local is None and s._replace(local=1).local == 1
+    from torchcomm.team import TeamState
+
+    assert TeamState(*s[:5]).local is None  # the five-field constructor of before

@@ -72,6 +72,7 @@ class TeamState(NamedTuple):
     own_ctx: tuple  # objective context of each robot's own candidates, each [E, R, ...]
     copies: tuple  # i's copies of that context, each [E, R, R, ...] (diagonal: own)
     comm: object  # the policy's state
+    local: object = None  # the local planner's state (e.g. a DecMCTSState), when run_team carries it
 
 
 class TeamResult(NamedTuple):
@@ -99,13 +100,14 @@ def _copy_ctx(c: Tensor) -> Tensor:
     return c.unsqueeze(1).expand(c.shape[0], R, *c.shape[1:]).clone()
 
 
-def init_team(q0: Tensor, policy: CommPolicy, own_ctx: Sequence[Tensor] = ()) -> TeamState:
+def init_team(q0: Tensor, policy: CommPolicy, own_ctx: Sequence[Tensor] = (), local=None) -> TeamState:
     """A team whose copies are exact at the start (everyone knows everyone's ``q0``).
 
     Args:
         q0: ``[E, R, K]`` initial distributions.
         policy: the communication policy.
         own_ctx: objective context of each robot's candidates, each ``[E, R, ...]``.
+        local: the local planner's initial state (``TeamState.local``), if any.
 
     Returns:
         :class:`TeamState`.
@@ -122,7 +124,7 @@ def init_team(q0: Tensor, policy: CommPolicy, own_ctx: Sequence[Tensor] = ()) ->
             raise ValueError(f"own_ctx[{k}]: expected leading dims [E, R] = {tuple(q0.shape[:2])}, got {tuple(c.shape)}")
     views = _copy_ctx(q0)
     copies = tuple(_copy_ctx(c) for c in own_ctx)
-    return TeamState(q0, views, tuple(own_ctx), copies, policy.init(views))
+    return TeamState(q0, views, tuple(own_ctx), copies, policy.init(views), local)
 
 
 def apply_delivery(copies: Tensor, own: Tensor, delivered: Tensor) -> Tensor:
@@ -187,6 +189,7 @@ def run_team(
     generator: torch.Generator | None = None,
     callback: Callable[[int, TeamState, Tensor, Tensor, Tensor], None] | None = None,
     progress=None,
+    local_state=None,
 ) -> TeamResult:
     """Run the lock-step loop for ``iterations`` iterations.
 
@@ -196,7 +199,10 @@ def run_team(
         policy: the communication policy.
         iterations: number of iterations ``I >= 1``.
         local_step: ``(n, state, beta) -> (q, own_ctx)``: every robot's planning step
-            (e.g. :func:`gradient_step`, or Dec-MCTS).
+            (e.g. :func:`gradient_step`, or ``DecMCTS.local_step``). With ``local_state``
+            it is functional: ``(n, state, beta) -> (q, own_ctx, local)``, reading its
+            planner state from ``state.local`` and returning the next one (e.g.
+            :func:`torchcomm.decmcts.team_step`).
         beta_schedule: ``beta_schedule(n, steps, dtype=, device=) -> [steps]`` temperatures
             (e.g. :class:`BetaSchedule`).
         horizon: how many future temperatures the policy is given (its ``T``, ``>= 1``);
@@ -209,6 +215,9 @@ def run_team(
         callback: called as ``callback(n, state, utility [E], requests, delivered)`` after
             each iteration (logging).
         progress: optional tqdm-like object with ``update(1)``.
+        local_state: the local planner's initial state, carried in ``TeamState.local`` from
+            iteration to iteration (and in ``result.final.local``); ``None`` (default): the
+            planner keeps its own state and ``local_step`` returns ``(q, own_ctx)``.
 
     Returns:
         :class:`TeamResult`.
@@ -246,7 +255,8 @@ def run_team(
     if not callable(getattr(objective, "check", None)):
         raise ValueError(f"objective: expected an Objective, got {type(objective).__name__}")
     expected_global = _kernel(objective, "expected_global")
-    state = init_team(q0, policy, own_ctx)
+    state = init_team(q0, policy, own_ctx, local_state)
+    functional = local_state is not None
     objective.check(q0, *own_ctx)
     if callable(getattr(objective, "check_views", None)):
         objective.check_views(state.views, *state.copies)
@@ -254,12 +264,15 @@ def run_team(
     for n in range(iterations):
         betas = beta_schedule(n, horizon, dtype=q0.dtype, device=q0.device)
         decision = policy.decide(state.comm, state.views, *state.copies, betas=betas, generator=generator)
-        q, ctx = local_step(n, state, betas[0])
+        if functional:
+            q, ctx, local = local_step(n, state, betas[0])
+        else:
+            (q, ctx), local = local_step(n, state, betas[0]), None
         delivered = channel.deliver(decision.requests, generator=generator)
         views = apply_delivery(state.views, q, delivered)
         copies = tuple(apply_delivery(c, o, delivered) for c, o in zip(state.copies, ctx))
         comm = policy.observe(state.comm, decision, delivered, views)
-        state = TeamState(q, views, tuple(ctx), copies, comm)
+        state = TeamState(q, views, tuple(ctx), copies, comm, local)
         u = expected_global(q, *ctx)
         utils.append(u)
         reqs.append(decision.requests)
