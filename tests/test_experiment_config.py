@@ -158,9 +158,9 @@ def test_log_hparams_writes_into_the_writers_own_run(tmp_path):
 
 
 def test_one_shared_beta_config_and_the_mapping_of_info_gathering():
-    """One β-schedule dataclass for the chain game and both budget parts; information
-    gathering's own BetaConfig has the same fields, so switching it to the shared class keeps
-    its JSON and config hash (only its defaults differ: written at the field)."""
+    """One β-schedule dataclass for the chain game, both budget parts and information
+    gathering (its defaults written at the field); its JSON and config hash are those of the
+    former information-gathering class (same field names and values)."""
     import torch
 
     from torchcomm.experiment import beta as B
@@ -168,13 +168,21 @@ def test_one_shared_beta_config_and_the_mapping_of_info_gathering():
     from torchcomm.experiment import info_gathering as IG
     from torchcomm.team import BetaSchedule
 
-    assert BetaConfig is B.BetaConfig is BU.BetaConfig is BU.Beta
+    assert BetaConfig is B.BetaConfig is BU.BetaConfig is BU.Beta is IG.BetaConfig
     assert type(ChainGameConfig().beta) is type(BU.ChainBudgetConfig().beta) is type(BU.InfoBudgetConfig().beta)
-    assert [f.name for f in dataclasses.fields(IG.BetaConfig)] == [f.name for f in dataclasses.fields(B.BetaConfig)]
-    theirs = IG.BetaConfig()
+    assert type(IG.InfoGatheringConfig().beta) is B.BetaConfig
+    theirs = IG.InfoGatheringConfig().beta
+    assert (theirs.beta0, theirs.gamma, theirs.beta_min) == (0.05, 0.9, 0.002)
+
+    @dataclasses.dataclass(frozen=True)
+    class FormerBetaConfig:  # information gathering's own class before the switch
+        beta0: float = 0.05
+        gamma: float = 0.9
+        beta_min: float = 0.002
+
     mine = B.BetaConfig(theirs.beta0, theirs.gamma, theirs.beta_min)
-    assert C.to_dict(mine) == C.to_dict(theirs)
-    swapped = dataclasses.replace(IG.InfoGatheringConfig(), beta=mine)
+    assert C.to_dict(mine) == C.to_dict(FormerBetaConfig())
+    swapped = dataclasses.replace(IG.InfoGatheringConfig(), beta=FormerBetaConfig())
     assert C.config_hash(swapped) == C.config_hash(IG.InfoGatheringConfig())
     s = mine.schedule()
     ref = BetaSchedule(theirs.beta0, theirs.gamma, theirs.beta_min)

@@ -75,6 +75,7 @@ from torchcomm.decmcts import CANDIDATES, REINIT, ROLLOUTS, DecMCTS, FirstContac
 from torchcomm.mcts import Graph
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
+from torchcomm.experiment.beta import BetaConfig
 from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.config import require as _require
 from torchcomm.experiment.records import read_file
@@ -82,7 +83,7 @@ from torchcomm.experiment.runtime import open_run
 from torchcomm.schedule import plan as _plan_schedule
 from torchcomm.staleness import (CalibratedPlanner, MeasuredPolicy, calibration_record, plot_calibration,
                                  random_walk_cover)
-from torchcomm.team import BetaSchedule, run_team
+from torchcomm.team import run_team
 from sims.info_world import WorldConfig
 
 try:  # the paper protocol's environment (sims/info_world.py)
@@ -150,19 +151,6 @@ BELIEFS = ("particles", "gaussian") + CALIBRATED_BELIEFS
 
 
 @dataclasses.dataclass(frozen=True)
-class BetaConfig:
-    """Temperature schedule ``beta_n = max(beta_min, beta0 * gamma**n)`` (per lock-step iteration).
-
-    Utilities are fractions of the total weight (a path's conditional utility is a few
-    percent), so β starts at the scale of the utility differences and cools to a tenth.
-    """
-
-    beta0: float = 0.05
-    gamma: float = 0.9
-    beta_min: float = 0.002
-
-
-@dataclasses.dataclass(frozen=True)
 class InfoGatheringConfig:
     """Config of the information-gathering experiment (defaults: the full DESIGN §3 B run).
 
@@ -184,8 +172,10 @@ class InfoGatheringConfig:
         num_candidates: ``K``.
         reselect_every: re-select ``X̂`` every this many iterations (``τ_n`` = that times
             ``sims_per_iteration`` simulations).
-        reinit: re-initialisation of ``q`` on a changed candidate set, ``"values"``
-            (Boltzmann of the conditional utilities at β) or ``"uniform"``.
+        reinit: re-initialisation of ``q`` on a changed candidate set, one of
+            :data:`~torchcomm.decmcts.REINIT`: ``"carry"`` (default: kept candidates keep their
+            probability, new ones enter with ``1/K``), ``"values"`` (Boltzmann of the
+            conditional utilities at β, the paper's) or ``"uniform"``.
         max_depth: max edges per path; ``None``: ``ceil(budget / (0.6 * connection_radius))``
             (budget 60 -> 10, 120 -> 20: 95% of the PRM's edges are longer than 6).
         duct_gamma: D-UCT discount γ.
@@ -225,7 +215,11 @@ class InfoGatheringConfig:
             difference (``results.json["references"]["convergence"]``).
         rollout / rollout_temperature / rollout_epsilon / normalise_uct / candidates:
             Dec-MCTS search-strength options of :class:`~torchcomm.decmcts.DecMCTS` (see there;
-            the ablation is in ``docs/results_info_gathering.md``).
+            the ablation is in ``docs/info_gathering_strength.md``). The defaults (issue #8):
+            the ratio rollout, 16 simulations, ``candidates="beam"`` (the top ``K - 1`` nodes by
+            discounted mean plus a champion path, challenged every 5 iterations by a width-16
+            beam search under the robot's own view) with ``reinit="carry"``; the paper's
+            Dec-MCTS is ``--set rollout=uniform --set candidates=mean --set reinit=values``.
         device: torch device.
         dtype: ``"float32"`` or ``"float64"``.
         cache_worlds: keep generated worlds in ``out/worlds`` (resumed runs reuse them).
@@ -239,15 +233,15 @@ class InfoGatheringConfig:
     scenarios: tuple[str, ...] = ALL_SCENARIOS
     robot_iterations: int = 400
     report_every: int = 50
-    sims_per_iteration: int = 32
+    sims_per_iteration: int = 16
     num_candidates: int = 10
     reselect_every: int = 1
-    reinit: str = "values"
+    reinit: str = "carry"
     max_depth: int | None = None
     duct_gamma: float = 0.9
     c_p: float = 0.1
     alpha: float = 0.5
-    beta: BetaConfig = BetaConfig()
+    beta: BetaConfig = BetaConfig(0.05, 0.9, 0.002)
     noise_scale: float = 0.01
     particles: int = 10
     horizon: int = 4
@@ -273,7 +267,7 @@ class InfoGatheringConfig:
     rollout_temperature: float = 1.0
     rollout_epsilon: float = 0.0
     normalise_uct: bool = False
-    candidates: str = "mean"
+    candidates: str = "beam"
 
     def __post_init__(self):
         for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1), ("sims_per_iteration", 1),
@@ -660,7 +654,7 @@ def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed:
 
     t0 = time.perf_counter()
     res = run_team(objective, q0, policy, iterations=cfg.iterations, local_step=planner.local_step,
-                   beta_schedule=BetaSchedule(cfg.beta.beta0, cfg.beta.gamma, cfg.beta.beta_min), horizon=T,
+                   beta_schedule=cfg.beta.schedule(), horizon=T,
                    own_ctx=ctx, callback=cb, progress=bar,
                    generator=torch.Generator(device=dev).manual_seed(policy_seed))
     timing = {"run_s": time.perf_counter() - t0, "search_s": planner.timing["search_s"],
