@@ -15,6 +15,11 @@ DESIGN.md §4 layer 3, batched over trials. Shape letters: ``E`` trials, ``R`` r
 Metrics per iteration: ``E_q[g]`` under the robots' actual distributions, requests and
 deliveries.
 
+A functional planner keeps its state in the team state: with ``local_state`` (e.g.
+``torchcomm.decmcts.init(params)``) :func:`run_team` carries it in ``TeamState.local`` and
+``local_step`` returns the next one (``torchcomm.decmcts.team_step``); without it the planner
+keeps its own state (``DecMCTS.local_step``, :func:`gradient_step`), as before.
+
 :func:`run_team` validates its arguments once, before the loop; inside the loop it calls the
 objective's unchecked ``kernel_*`` methods and the kernels of :mod:`torchcomm.functional`.
 Every tensor it creates is on ``q0``'s device.
