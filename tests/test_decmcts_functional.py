@@ -6,13 +6,15 @@ the team loop create follows the inputs' device."""
 import pytest
 import torch
 
-from sims.info_world import make_world
+from sims.info_world import WorldConfig, make_world
 from torchcomm.comm import make_policy
 from torchcomm.decmcts import (DecMCTS, DecMCTSParams, DecMCTSState, TrialCoverage, init, initial, make_params,
                                plan_reward, plans, stack_graphs, step, team_step)
-from torchcomm.experiment.info_gathering import TINY_WORLD
 from torchcomm.team import BetaSchedule, TeamState, gradient_step, run_team
 
+#: the information-gathering experiment's TINY_WORLD (kept here: the planner tests do not import the experiments)
+TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15, num_robots=3,
+                         budget=25.0, min_reachable=8)
 ITERS = 6
 BETA = BetaSchedule(0.05, 0.9, 0.002)
 
