@@ -214,3 +214,28 @@ def test_unchecked_growth_equals_the_checked_search(batch, kw, donate):
         make_params(g, roots, 10.0, obj, iterations=2, gamma=0.3)
     with pytest.raises(ValueError, match="rollout_temperature"):
         make_params(g, roots, 10.0, obj, iterations=2, rollout="softmax", rollout_temperature=0.0)
+
+
+def test_wrapper_keeps_every_attribute_of_before(batch):
+    # the experiments and scripts read these from DecMCTS (names of before the functional split)
+    g, roots, W = batch
+    obj = TrialCoverage(W)
+    pl = DecMCTS(g, roots, 20.0, obj, iterations=3, sims_per_iteration=4, num_candidates=3, max_depth=5, alpha=0.3,
+                 reselect_every=2, reinit="carry", gamma=0.8, c_p=0.2, share_draws=2, candidates="hybrid",
+                 hybrid_margin=0.5, beam_width=3, beam_every=4, generator=torch.Generator().manual_seed(0))
+    E, R = roots.shape
+    assert (pl.E, pl.R, pl.K, pl.S, pl.iterations, pl.max_depth, pl.reselect_every) == (E, R, 3, 4, 3, 5, 2)
+    assert (pl.alpha, pl.reinit, pl.gamma, pl.c_p, pl.share) == (0.3, "carry", 0.8, 0.2, 2)
+    assert (pl.candidates, pl.hybrid_margin, pl.beam_width, pl.beam_every) == ("hybrid", 0.5, 3, 4)
+    assert pl.graph is g and pl.objective is obj and torch.equal(pl.roots, roots) and pl.generator is not None
+    assert pl.budget.shape == (E * R,) and pl.prepared is pl.params.prepared and pl.search_options == {}
+    assert pl.state.tree.num_nodes.shape == (E * R,) and pl.state.paths.shape == (E * R, 3, 6)
+    assert pl.state.cover.shape == (E * R, 3, g.vertex_cover.shape[1]) and pl.paths.shape == (E, R, 3, 6)
+    assert pl.changed_count.shape == pl.champion_changes.shape == (E, R) and pl.timing_beam_s == 0.0
+    assert pl.timing == {"search_s": 0.0, "select_s": 0.0, "update_s": 0.0}
+    q0, (c0,) = pl.initial()
+    assert pl.plans(q0).shape == (E, R, 6) and pl.candidate_costs().shape == (E, R, 3)
+    views, copies = q0[:, None].expand(-1, R, -1, -1), c0[:, None].expand(-1, R, -1, -1, -1)
+    assert pl.own_value_weights(views, copies).shape == (E, R, g.vertex_cover.shape[1])
+    cp, cc = pl._champion  # old private names, aliases this session
+    assert torch.equal(cp, pl.state.paths[:, 0]) and pl._node_cover.shape[:2] == (E * R, 3 * 4 + 1)
