@@ -511,3 +511,26 @@ def test_second_version_learns_and_measures_in_a_chain_run():
     assert bool((g[..., 1:] >= g[..., :-1]).all()) and bool(torch.isfinite(sf).all())
     far = torch.tensor([[abs(i - j) > 1 for j in range(R)] for i in range(R)])
     assert not bool(res.requests[..., far].any())  # non-neighbours: σ = 0 forever, never asked
+
+
+# ----------------------------------------------------------------------------- the package layout
+
+
+def test_package_reexports_and_variant_table():
+    """``torchcomm.staleness`` re-exports one object per name from its job modules; every entry of
+    CALIBRATED_VARIANTS builds a CalibratedPlanner whose options are the entry's (v1 = the defaults)."""
+    import torchcomm.staleness as st
+    from torchcomm.staleness import learn, measure, planner, report
+
+    for name in st.__all__:
+        homes = [m for m in (measure, report, learn, planner) if name in m.__all__]
+        assert len(homes) == 1 and getattr(homes[0], name) is getattr(st, name), name
+    assert st.CALIBRATED_BELIEFS == tuple(st.CALIBRATED_VARIANTS) and "calibrated_v1" in st.CALIBRATED_VARIANTS
+    obj = Chain(3, 3)
+    for name, kw in st.CALIBRATED_VARIANTS.items():
+        pol = CalibratedPlanner(obj, 2, 1e-3, **kw)
+        for k, v in kw.items():
+            attr = {"prior": "use_prior"}.get(k, k)
+            assert getattr(pol, attr) == v, (name, k)
+    v1 = CalibratedPlanner(obj, 2, 1e-3, **st.CALIBRATED_VARIANTS["calibrated_v1"])
+    assert (v1.staleness, v1.noise_fit, v1.forget, v1.prior_scale) == ("hazard", "mean", 1.0, False)

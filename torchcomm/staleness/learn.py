@@ -1,0 +1,326 @@
+"""The calibrated belief's learned parts: online estimators fed by the measured replies.
+
+Issue #9 (``docs/belief_calibration.md``). Shape letters (DESIGN §4): ``E`` trials, ``R``
+robots, ``K`` candidates, ``D`` reward disks, ``B`` staleness bins. Every estimate is per pair
+``(i, j)``, ``[E, R, R]`` float64, shrunk with ``shrink`` (``λ``) pseudo-replies towards
+observer ``i``'s pool over its teammates (:func:`pool`; decentralised: ``i`` pools only its own
+replies):
+
+- the hazard of a teammate's candidate set changing (:func:`hazard_mle`, interval-censored)
+  and the size ``m²`` of a change (:func:`estimates`);
+- the staleness curve ``g_i(τ)`` and the pair factors ``s_ij`` (:func:`curve`);
+- the noise multiplier ``κ²`` (:func:`estimates`) or the additive drift ``d²`` (:func:`drift`);
+- the never-heard prior ``m⁰²`` (:func:`prior_m2`, from :func:`substituted_local` with the prior
+  candidates of :func:`random_walk_cover`) and its learned factor ``c_i`` (:func:`prior_factor`);
+- the sums they are computed from: :func:`learn` adds one iteration's measured replies,
+  :func:`decay` forgets (the field names in :data:`LEARNED`).
+
+The functions take the learned sums as a
+:class:`~torchcomm.staleness.planner.CalibratedState` and the hyperparameters as keywords;
+:class:`~torchcomm.staleness.planner.CalibratedPlanner` calls them with its own.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from torchcomm._checks import check_int
+from torchcomm.staleness.measure import Measured, update_stats
+
+__all__ = ["substituted_local", "change_probability", "hazard_mle", "random_walk_cover", "pool", "estimates", "curve",
+           "drift", "prior_factor", "prior_m2", "LEARNED", "decay", "learn"]
+
+
+# ----------------------------------------------------------------------------- kernels
+
+
+def substituted_local(objective, views: Tensor, ctx: Sequence[Tensor], fresh_q: Tensor,
+                      fresh_ctx: Sequence[Tensor]) -> Tensor:
+    """``E_i[f^i]`` under view ``i`` with ``j``'s entry replaced by ``(fresh_q^j, fresh_ctx^j)``,
+    for every pair ``(i, j)`` at once.
+
+    Args:
+        objective: a deterministic :class:`~torchcomm.objectives.Objective`.
+        views: ``[E, R, R, K]`` the observers' views (e.g. their one-step predictions).
+        ctx: the views' context, each ``[E, R, R, K, ...]`` (e.g. coverage copies).
+        fresh_q: ``[E, R, K]`` the replacement of every robot ``j`` (its own distribution).
+        fresh_ctx: each ``[E, R, K, ...]``, the replacement context (its own candidates).
+
+    Returns:
+        ``[E, R, R]``: ``out[e, i, j]``. ``j = i`` replaces ``i``'s own entry.
+
+    Example:
+        >>> from torchcomm.objectives import Chain
+        >>> views = torch.full((1, 3, 3, 3), 1 / 3)
+        >>> fresh = torch.eye(3).unsqueeze(0)          # robot j surely picks action j
+        >>> out = substituted_local(Chain(3, 3), views, (), fresh, ())
+        >>> bool(torch.allclose(out[0, 0, 1], torch.tensor(1 / 3)))  # 1(x^1 = x^0 + 1), x^1 = 1
+        True
+    """
+    E, R = views.shape[0], views.shape[-2]
+    eye = torch.eye(R, dtype=torch.bool, device=views.device)  # [R(j), R(l)]
+
+    def sub(copy: Tensor, fresh: Tensor) -> Tensor:
+        # copy [E, R(i), R(l), ...], fresh [E, R(l), ...] -> [E, R(i), R(j), R(l), ...]
+        rest = copy.shape[3:]
+        m = eye.view(1, 1, R, R, *([1] * len(rest)))
+        f = fresh.to(copy.dtype) if copy.dtype != torch.bool else fresh
+        return torch.where(m, f.unsqueeze(1).unsqueeze(1), copy.unsqueeze(2))
+
+    fctx = []
+    for c, f in zip(ctx, fresh_ctx):
+        if c.dtype == torch.bool and f.dtype != torch.bool:
+            c = c.to(f.dtype)
+        fctx.append(sub(c.expand(E, R, R, *c.shape[3:]), f))
+    vs = sub(views, fresh_q)  # [E, R(i), R(j), R(l), K]
+    loc = objective.kernel_expected_local(vs, *fctx)  # [E, R(i), R(j), R(l)]
+    idx = torch.arange(R, device=views.device)
+    return loc[:, idx, :, idx].movedim(0, 1)  # l = i
+
+
+def change_probability(h: Tensor, tau) -> Tensor:
+    """``1 - (1 - h)^τ``: probability of at least one change in ``τ`` steps at hazard ``h``."""
+    return -torch.expm1(torch.as_tensor(tau, dtype=h.dtype, device=h.device) * torch.log1p(-h))
+
+
+def _hazard_grid(n: int, dtype, device) -> Tensor:
+    # logit-spaced hazards in (1e-4, 1 - 1e-4)
+    x = torch.linspace(math.log(1e-4 / (1 - 1e-4)), math.log((1 - 1e-4) / 1e-4), n, dtype=dtype, device=device)
+    return torch.sigmoid(x)
+
+
+def hazard_mle(changed: Tensor, same: Tensor, *, grid: int = 96) -> Tensor:
+    """Maximum-likelihood per-step hazard from interval-censored replies (grid search).
+
+    A reply of staleness ``τ`` (bin ``b = τ - 1``) shows whether the set changed at least once
+    in its ``τ`` steps; with a constant hazard ``h`` that has probability
+    ``1 - (1 - h)^τ``. The log-likelihood
+    ``Σ_b C_b log(1 - (1 - h)^{b+1}) + U_b (b + 1) log(1 - h)`` is maximised over a fixed
+    logit-spaced grid of ``h`` (batched, deterministic, no iteration count to tune).
+
+    Args:
+        changed: ``[..., B]`` (pseudo-)counts of replies that showed a change, per staleness bin.
+        same: ``[..., B]`` counts of replies that showed none.
+        grid: grid size.
+
+    Returns:
+        ``[...]`` hazards in ``(0, 1)``.
+
+    Example:
+        >>> hazard_mle(torch.tensor([30.0, 0.0]), torch.tensor([70.0, 0.0])).item()  # doctest: +ELLIPSIS
+        0.29...
+    """
+    B = changed.shape[-1]
+    h = _hazard_grid(grid, changed.dtype, changed.device)  # [G]
+    tau = torch.arange(1, B + 1, dtype=changed.dtype, device=changed.device)  # [B]
+    lp_change = torch.log(change_probability(h.unsqueeze(-1), tau).clamp_min(1e-300))  # [G, B]
+    lp_same = tau * torch.log1p(-h).unsqueeze(-1)  # [G, B]
+    ll = changed.unsqueeze(-2) * lp_change + same.unsqueeze(-2) * lp_same  # [..., G, B]
+    best = ll.sum(-1).argmax(-1)
+    return h[best]
+
+
+def random_walk_cover(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor, budget: Tensor, *,
+                      walks: int, max_depth: int, uniforms: Tensor | None = None,
+                      generator: torch.Generator | None = None) -> Tensor:
+    """Prior candidates of never-heard teammates: the mean cover of uniform random walks within budget.
+
+    ``p⁰[e, j, d]`` = share of ``walks`` random paths of robot ``j`` (from its start, each step a
+    uniformly chosen edge that fits the remaining budget, at most ``max_depth`` edges — the
+    rollout policy of the tree search) that visit disk ``d``. It is what the observer can know
+    about a teammate's future candidates before hearing from it: where it can go.
+
+    Args:
+        succ: int64 ``[V, A]`` successors (``-1`` = none), e.g. a stacked graph's.
+        edge_len: ``[V, A]`` edge lengths.
+        vertex_cover: bool ``[V, D]``.
+        roots: int64 ``[E, R]`` start vertices.
+        budget: ``[E, R]`` path-length budgets.
+        walks: ``W >= 1`` walks per robot.
+        max_depth: edges per walk.
+        uniforms: optional ``[max_depth, E, R, W, A]`` numbers in ``[0, 1)`` (the feasible
+            action with the largest number is taken); drawn step by step as ``[E*R*W, A]`` with
+            ``generator`` when omitted.
+        generator: random generator.
+
+    Returns:
+        ``[E, R, D]`` probabilities (``budget``'s dtype).
+    """
+    check_int("walks", walks, minimum=1)
+    check_int("max_depth", max_depth, minimum=0)
+    E, R = roots.shape
+    A = succ.shape[1]
+    if uniforms is not None and uniforms.shape != (max_depth, E, R, walks, A):
+        raise ValueError(f"uniforms: expected shape {(max_depth, E, R, walks, A)}, got {tuple(uniforms.shape)}")
+    v = roots.unsqueeze(-1).expand(E, R, walks).reshape(-1)
+    b = budget.to(edge_len.dtype).unsqueeze(-1).expand(E, R, walks).reshape(-1).clone()
+    cov = vertex_cover[v].clone()
+    for s in range(max_depth):
+        nxt, ln = succ[v], edge_len[v]  # [M, A]
+        ok = (nxt >= 0) & (ln <= b[:, None])
+        u = (torch.rand(ok.shape, generator=generator, device=succ.device) if uniforms is None
+             else uniforms[s].reshape(-1, A))  # drawn step by step: [E*R*W, A]
+        a = u.masked_fill(~ok, -1.0).argmax(-1, keepdim=True)
+        can = ok.any(-1)
+        b = torch.where(can, b - ln.gather(1, a).squeeze(1), b)
+        v = torch.where(can, nxt.gather(1, a).squeeze(1), v)
+        cov |= vertex_cover[v]
+    return cov.view(E, R, walks, -1).to(budget.dtype).mean(2)
+
+
+# ----------------------------------------------------------------------------- the estimators, all [E, R, R]
+
+
+def pool(x: Tensor) -> Tensor:
+    """Observer ``i``'s pool over its teammates ``j`` (off-diagonal sum), broadcast back to
+    ``x``'s shape ``[E, R, R, ...]``."""
+    R = x.shape[1]
+    off = ~torch.eye(R, dtype=torch.bool, device=x.device)
+    off = off.view(1, R, R, *([1] * (x.dim() - 3)))
+    return (x * off).sum(2, keepdim=True).expand_as(x)
+
+
+def estimates(state, prior_m2: Tensor | None = None, *, shrink: float, noise_fit: str, fit_noise: bool,
+              prior_scale: bool):
+    """``(kappa2, hazard, m2)``, each ``[E, R, R]`` float64 (the planner's equations)."""
+    lam = shrink
+    n_same, z2 = state.n_same, state.sum_z2_same
+    if noise_fit == "moment":  # κ² = Σ e² / Σ σ̃², λ pseudo-replies of the mean σ̃² at κ = 1
+        se, ss = state.sum_e2_same, state.sum_s2_same
+        pool_n, pool_e, pool_s = pool(n_same), pool(se), pool(ss)
+        pool_mean = pool_s / pool_n.clamp_min(1.0)
+        k2_pool = torch.where(pool_s > 0, (pool_e + lam * pool_mean) / (pool_s + lam * pool_mean),
+                              torch.ones_like(pool_s))
+        pair_mean = torch.where(n_same > 0, ss / n_same.clamp_min(1.0), pool_mean)
+        kappa2 = torch.where(ss + pair_mean > 0, (se + lam * k2_pool * pair_mean) / (ss + lam * pair_mean), k2_pool)
+    else:
+        pool_n, pool_z2 = pool(n_same), pool(z2)
+        k2_pool = (pool_z2 + lam * 1.0) / (pool_n + lam)
+        kappa2 = (z2 + lam * k2_pool) / (n_same + lam)
+    if not fit_noise or noise_fit == "drift":
+        kappa2 = torch.ones_like(z2)
+    hc, hs = state.hist_changed, state.hist_same
+    pc, ps = pool(hc), pool(hs)
+    pn = (pc + ps).sum(-1, keepdim=True)
+    w = lam / pn.clamp_min(1.0)
+    prior_b = torch.zeros_like(hc)
+    prior_b[..., 0] = 0.5  # Jeffreys-like: half a reply each way at tau = 1
+    hazard = hazard_mle(hc + w * pc + prior_b, hs + w * ps + prior_b)
+    n_ch = hc.sum(-1)
+    if prior_m2 is None:  # shrink towards observer i's pool of changed replies
+        pool_e2, pool_nc = pool(state.sum_e2_changed), pool(n_ch)
+        m2_0 = pool_e2 / (pool_nc + lam)
+    else:  # shrink towards the pair's own prior (scaled by c_i with prior_scale)
+        m2_0 = prior_m2 * prior_factor(state, shrink=shrink, prior_scale=prior_scale)
+    m2 = (state.sum_e2_changed + lam * m2_0) / (n_ch + lam)
+    return kappa2, hazard, m2
+
+
+def curve(state, prior_m2: Tensor | None = None, *, shrink: float) -> tuple:
+    """``(g, s)``: observer ``i``'s staleness curve ``g [E, R, R, B]`` (the same for every ``j``)
+    and the pair factors ``s [E, R, R]`` (``staleness="curve"``). With ``prior_m2`` the pair
+    factors shrink towards the pair's relative prior ``s⁰_ij = m⁰²_ij / mean_{j'≠i} m⁰²_ij'``
+    (0 for a teammate that cannot change ``i``'s utility), else towards 1."""
+    lam = shrink
+    n_b = state.hist_changed + state.hist_same  # [E, R, R, B]
+    e_b = state.sum_e2_bin
+    pe, pn = pool(e_b), pool(n_b)  # [E, R, R, B]
+    overall = pe.sum(-1, keepdim=True) / (pn.sum(-1, keepdim=True) + lam)
+    g = (pe + lam * overall) / (pn + lam)
+    g = torch.cummax(g, dim=-1).values  # staler is never expected to move less
+    M = g.mean(-1)
+    if prior_m2 is None:
+        s0 = torch.ones_like(M)
+    else:
+        R = M.shape[-1]
+        pm = prior_m2.double()
+        mean = pool(pm) / max(R - 1, 1)
+        s0 = torch.where(mean > 0, pm / mean.clamp_min(torch.finfo(pm.dtype).tiny), torch.zeros_like(pm))
+    denom = (n_b * g).sum(-1) + lam * M
+    s = torch.where(denom > 0, (e_b.sum(-1) + lam * M * s0) / denom.clamp_min(torch.finfo(g.dtype).tiny), s0)
+    return g, s
+
+
+def drift(state, *, shrink: float, noise_fit: str, fit_noise: bool) -> Tensor:
+    """``[E, R, R]`` float64: the fitted drift variance per step ``d²`` (0 unless
+    ``noise_fit="drift"`` and ``fit_noise``)."""
+    if not (fit_noise and noise_fit == "drift"):
+        return torch.zeros_like(state.sum_e2_changed)
+    lam = shrink
+    r2, nt = state.sum_r2_drift, state.sum_tau_drift
+    p = pool(r2) / (pool(nt) + lam)
+    return (r2 + lam * p) / (nt + lam)
+
+
+def prior_factor(state, *, shrink: float, prior_scale: bool) -> Tensor:
+    """``[E, R, R]`` float64: observer ``i``'s learned factor ``c_i`` on the prior (the same
+    for every ``j``; ``1`` without ``prior_scale``)."""
+    if not prior_scale:
+        return torch.ones_like(state.sum_e2_changed)
+    lam = shrink
+    a, b, n = pool(state.sum_e2_prior), pool(state.sum_m02_prior), pool(state.n_prior)
+    M = b / n.clamp_min(1.0)
+    return torch.where(b > 0, (a + lam * M) / (b + lam * M).clamp_min(torch.finfo(b.dtype).tiny), torch.ones_like(b))
+
+
+def prior_m2(objective, views: Tensor, ctx: Sequence[Tensor], prior_ctx: Sequence[Tensor]) -> Tensor:
+    """``[E, R, R]`` float64: ``m⁰²`` of every pair under the views ``[E, R, R, K]`` (0 on the
+    diagonal): the squared change of ``E_i[f^i]`` when ``j``'s copy is replaced by a uniform
+    ``q`` over its prior candidates ``prior_ctx`` (each ``[E, R, K, ...]``)."""
+    E, R, _, K = views.shape
+    q = torch.full((E, R, K), 1.0 / K, dtype=views.dtype, device=views.device)
+    pc = tuple(p.to(views.dtype) if p.dtype == torch.bool else p for p in prior_ctx)
+    sub = substituted_local(objective, views, ctx, q, pc)
+    loc = objective.kernel_expected_local(views, *ctx).diagonal(dim1=-2, dim2=-1)  # [E, R]: j at i's copy
+    d = (sub - loc.unsqueeze(-1)).double()
+    m2 = d * d
+    m2 = m2 * (~torch.eye(R, dtype=torch.bool, device=views.device))
+    return m2
+
+
+#: the learned counts and sums that ``forget`` discounts every iteration
+LEARNED = ("hist_changed", "hist_same", "sum_e2_changed", "sum_z2_same", "n_same", "sum_e2_same", "sum_s2_same",
+           "sum_e2_prior", "sum_m02_prior", "n_prior", "sum_r2_drift", "sum_tau_drift", "sum_e2_bin")
+
+
+def decay(state, forget: float):
+    """Every :data:`LEARNED` sum of ``state`` times ``forget`` (exponential forgetting)."""
+    return state._replace(**{k: getattr(state, k) * forget for k in LEARNED})
+
+
+def learn(state, m: Measured, bins: int):
+    """Add the measured replies ``m`` to the learned sums and the calibration statistics of
+    ``state`` (its ``pending`` holds what the last decision predicted). Pure: a new state."""
+    st = state
+    p = st.pending
+    stats = update_stats(st.stats, m.e, p.sigma, m.tau, m.mask, m.tol)
+    B = bins
+    onehot = torch.nn.functional.one_hot((m.tau.clamp(1, B) - 1).long(), B).double()
+    e2 = m.e.double() ** 2
+    ch = m.changed & m.mask
+    same = ~m.changed & m.mask
+    sref = p.sigma_ref.double()
+    pos = same & (sref > 0)
+    z2 = torch.where(pos, e2 / torch.where(pos, sref, torch.ones_like(sref)) ** 2, torch.zeros_like(e2))
+    zero = torch.zeros_like(e2)
+    if p.prior_m2 is not None:  # changed replies with a positive prior: evidence on c_i
+        pm = p.prior_m2.double()
+        wp = ch & (pm > 0)
+        prior_sums = dict(sum_e2_prior=st.sum_e2_prior + torch.where(wp, e2, zero),
+                          sum_m02_prior=st.sum_m02_prior + torch.where(wp, pm, zero),
+                          n_prior=st.n_prior + wp.double())
+    else:
+        prior_sums = {}
+    return st._replace(stats=stats, hist_changed=st.hist_changed + onehot * ch.double().unsqueeze(-1),
+                       hist_same=st.hist_same + onehot * same.double().unsqueeze(-1),
+                       sum_e2_changed=st.sum_e2_changed + torch.where(ch, e2, zero),
+                       sum_z2_same=st.sum_z2_same + z2, n_same=st.n_same + pos.double(),
+                       sum_e2_same=st.sum_e2_same + torch.where(pos, e2, zero),
+                       sum_s2_same=st.sum_s2_same + torch.where(pos, sref * sref, zero),
+                       sum_r2_drift=st.sum_r2_drift + torch.where(same, (e2 - sref * sref).clamp_min(0.0), zero),
+                       sum_tau_drift=st.sum_tau_drift + torch.where(same, m.tau.double(), zero),
+                       sum_e2_bin=st.sum_e2_bin + onehot * torch.where(m.mask, e2, zero).unsqueeze(-1), **prior_sums)

@@ -1,0 +1,303 @@
+"""The calibrated belief: :class:`CalibratedPlanner` and its state (issue #9).
+
+``planned(T, θ)`` with a belief that models what makes a copy stale
+(``docs/belief_calibration.md``): today's particle table plus (1) a learned model of how a
+copy's move grows with its staleness — a hazard of the teammate's candidate set changing times
+the size of a change, or a staleness curve — folded into every DAG node; (2) the noise scale
+fitted online per pair from the observed ``z``; (3) a prior for never-heard teammates from how
+much their reachable candidates could change the observer's utility (no first-contact rule).
+The estimators are :mod:`torchcomm.staleness.learn`; the replies are measured by
+:func:`torchcomm.staleness.measure.measure_replies`. :data:`CALIBRATED_VARIANTS` names the
+versions and their ablations.
+
+Shape letters (DESIGN §4): ``E`` trials, ``R`` robots, ``K`` candidates, ``P`` particles,
+``T`` horizon, ``B`` staleness bins.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import Tensor
+
+from torchcomm._checks import check_int, check_positive, check_tensor
+from torchcomm.belief import point_belief, uncertainty_table
+from torchcomm.comm import CommPolicy
+from torchcomm.schedule import plan
+from torchcomm.staleness import learn as _learn_mod
+from torchcomm.staleness.learn import change_probability
+from torchcomm.staleness.measure import (TAU_BINS, CalibrationStats, MemoDecision, Measured, Pending, init_stats,
+                                         measure_replies, one_step_prediction)
+
+__all__ = ["CalibratedState", "CalibratedPlanner", "CALIBRATED_VARIANTS", "CALIBRATED_BELIEFS"]
+
+#: Issue #9's calibrated belief (:class:`CalibratedPlanner`, keyword arguments) and its
+#: ablations, one part off each (``docs/belief_calibration.md``). ``calibrated``: the second
+#: version — the staleness curve learned from the replies, the noise scale fitted by moments, the
+#: never-heard prior with a learned scale, exponential forgetting; ``calibrated_v1``: the first
+#: version (a candidate-change hazard times a change size, the noise by the mean of z², the raw
+#: prior, no forgetting: the constructor's defaults); ``calibrated_first_contact``: every part
+#: plus the first-contact rule (the rule is the experiment's, not the planner's).
+CALIBRATED_VARIANTS = {
+    "calibrated": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_no_change": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, change=False),
+    "calibrated_no_fit": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, fit_noise=False),
+    "calibrated_no_prior": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, prior=False),
+    "calibrated_no_prior_scale": dict(staleness="curve", noise_fit="moment", prior_scale=False, forget=0.95),
+    "calibrated_no_forget": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=1.0),
+    "calibrated_hazard": dict(staleness="hazard", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_v1": dict(),
+}
+#: The names of :data:`CALIBRATED_VARIANTS`.
+CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
+
+
+class CalibratedState(NamedTuple):
+    """State of :class:`CalibratedPlanner` (trial dim ``E``; ``B`` staleness bins)."""
+
+    particles: Tensor  # [E, R, R, P, K]  the particle beliefs (advanced at the reference noise)
+    age: Tensor  # int64 [E, R, R]  iterations since the copy in use was fresh
+    heard: Tensor  # bool [E, R, R]  i has had a reply from j (or knew j's candidates from the start)
+    pending: object  # Pending | None  the last decision's predictions
+    stats: CalibrationStats  # [E, R, R, B]  calibration of the full sigma
+    hist_changed: Tensor  # [E, R, R, B]  replies that showed a candidate-set change, per staleness
+    hist_same: Tensor  # [E, R, R, B]  replies that showed none
+    sum_e2_changed: Tensor  # [E, R, R]  sum of e^2 over changed replies
+    sum_z2_same: Tensor  # [E, R, R]  sum of (e / sigma_ref)^2 over unchanged replies with sigma_ref > 0
+    n_same: Tensor  # [E, R, R]  their count
+    sum_e2_same: Tensor | None = None  # [E, R, R]  sum of e^2 over those replies (noise_fit="moment")
+    sum_s2_same: Tensor | None = None  # [E, R, R]  sum of sigma_ref^2 over those replies
+    sum_e2_prior: Tensor | None = None  # [E, R, R]  sum of e^2 over changed replies with a prior (prior_scale)
+    sum_m02_prior: Tensor | None = None  # [E, R, R]  sum of the prior m0^2 at those replies
+    n_prior: Tensor | None = None  # [E, R, R]  their count
+    sum_r2_drift: Tensor | None = None  # [E, R, R]  sum of max(e^2 - sigma_ref^2, 0) over unchanged replies (drift)
+    sum_tau_drift: Tensor | None = None  # [E, R, R]  sum of their staleness tau
+    sum_e2_bin: Tensor | None = None  # [E, R, R, B]  sum of e^2 over every measured reply, per staleness bin (curve)
+
+
+class CalibratedPlanner(CommPolicy):
+    """``planned(T, θ)`` with a belief that models what makes a copy stale (issue #9).
+
+    Per pair ``(i, j)`` and node ``(t, τ)`` of the DAG (``docs/belief_calibration.md``)::
+
+        σ²[t-1, τ] = κ²_ij σ̃²[t-1, τ] + H_ij(τ_eff) m²_ij          (heard from j)
+        σ²[t-1, t] = κ²_ij σ̃²[t-1, t] + m⁰²_ij                      (never heard, τ = t)
+
+    ``σ̃`` is today's particle table at the reference noise ``noise_scale``; ``κ_ij`` the noise
+    multiplier fitted from the unchanged replies' ``z̃ = e / σ̃`` (``κ² = mean z̃²``, the
+    Gaussian MLE of a scale); ``H(τ) = 1 - (1 - h_ij)^τ`` with ``h_ij`` the interval-censored
+    MLE of the per-step hazard of ``j``'s candidate set changing; ``m²_ij`` the mean squared
+    ``e`` of the replies that showed a change; ``τ_eff = τ`` for ``τ < t`` and
+    ``age_ij + t`` for ``τ = t``; ``m⁰_ij = |E_i[f^i | j <- prior] - E_i[f^i | j <- copy]|``
+    with ``prior_ctx`` the teammates' prior candidates (e.g. the mean cover of random
+    reachable paths). Pair estimates are shrunk with ``shrink`` pseudo-replies towards observer
+    ``i``'s pool over all its teammates (decentralised: ``i`` only pools its own replies) — ``m²``
+    towards the pair's own prior ``m⁰²`` when ``prior_ctx`` is given (an isolated teammate stays
+    at 0 after it was heard).
+
+    Args:
+        objective: deterministic objective.
+        horizon: ``T``.
+        theta: bound ``θ`` (number or tensor broadcastable to ``[E, R, R]``).
+        num_particles: ``P``.
+        alpha: step of the modelled ``Q``.
+        noise_scale: the reference noise ``s0`` of the particles (the fitted scale is
+            ``κ_ij s0``; ``κ = 1`` before any reply).
+        mask: valid-candidate mask.
+        prior_ctx: optional tuple of ``[E, R, K, ...]`` prior candidates of every robot (used
+            with a uniform ``q``); without it never-heard teammates use the pooled change model.
+        change: model candidate-set changes (ablation switch).
+        fit_noise: fit ``κ`` (ablation switch; ``False`` keeps ``κ = 1``).
+        prior: use ``prior_ctx`` for never-heard teammates (ablation switch).
+        shrink: pseudo-replies of the observer's pool in every pair estimate.
+        bins: staleness bins ``B``.
+        noise_fit: ``"mean"`` (default): ``κ² = mean z̃²`` over the unchanged replies (the
+            Gaussian MLE of a scale; one reply with a tiny ``σ̃`` can make it explode);
+            ``"moment"``: ``κ² = Σ e² / Σ σ̃²`` over them (the moment estimator: ``κ σ̃`` has the
+            replies' mean square whatever the spread of ``σ̃``), pooled and shrunk alike;
+            ``"drift"``: ``κ = 1`` and an additive drift ``d²_ij τ_eff`` in every node, fitted from
+            the unchanged replies' residual ``d² = Σ max(e² − σ̃², 0) / Σ τ`` (what moves a copy
+            whose candidates did not change beyond the modelled noise, e.g. the teammate's replies
+            from others; bounded by the observed moves, so it cannot explode), shrunk towards the
+            observer's pool (prior 0).
+        staleness: how the learned move grows with the staleness ``τ``: ``"hazard"`` (default):
+            ``H(τ) m²`` (a per-step hazard of a candidate-set change times the size of a change);
+            ``"curve"``: ``s_ij g_i(τ)``, with ``g_i(τ)`` observer ``i``'s mean squared move of
+            the replies of staleness ``τ`` over all its teammates (per bin, shrunk towards its
+            overall mean, made non-decreasing in ``τ``) and ``s_ij`` the pair's factor
+            ``(Σ e² + λ M s⁰_ij) / (Σ_b n_b g_i(b) + λ M)`` (``M`` the mean of ``g_i``, ``s⁰`` the
+            pair's relative prior ``m⁰²_ij / mean_j' m⁰²_ij'``, 1 without a prior) — no change
+            model in between: the curve is learned from every reply, changed or not. Both need
+            candidate sets (a context): without one only the noise term applies.
+        forget: every learned count and sum is multiplied by this each iteration (exponential
+            forgetting, ``1`` = none, the default): the moves of a Dec-MCTS teammate shrink as its
+            search converges, and a cumulative mean lags behind.
+        prior_scale: learn observer ``i``'s factor ``c_i`` between the prior and the moves it
+            sees, ``c_i = (Σ e² + λ M) / (Σ m⁰² + λ M)`` over its changed replies with a prior
+            (``M`` their mean ``m⁰²``; ``c = 1`` before any), and use ``c_i m⁰²`` as the
+            never-heard prior and as the shrinkage target of ``m²`` (``False``: ``c = 1``, today).
+    """
+
+    name = "planned"
+
+    def __init__(self, objective, horizon: int, theta, num_particles: int = 10, alpha: float = 0.5,
+                 noise_scale: float = 0.1, mask: Tensor | None = None, prior_ctx: Sequence[Tensor] | None = None,
+                 change: bool = True, fit_noise: bool = True, prior: bool = True, shrink: float = 2.0,
+                 bins: int = TAU_BINS, noise_fit: str = "mean", forget: float = 1.0, prior_scale: bool = False,
+                 staleness: str = "hazard"):
+        self.objective = objective
+        self.horizon = check_int("horizon", horizon, minimum=1)
+        check_positive("theta", theta, allow_zero=True, allow_inf=True)
+        self.theta = theta
+        self.num_particles = check_int("num_particles", num_particles, minimum=1)
+        check_positive("alpha", alpha)
+        check_positive("noise_scale", noise_scale)
+        check_positive("shrink", shrink)
+        self.alpha, self.noise_scale, self.shrink = float(alpha), float(noise_scale), float(shrink)
+        self.mask = mask
+        self.prior_ctx = None if prior_ctx is None else tuple(prior_ctx)
+        self.change, self.fit_noise, self.use_prior = bool(change), bool(fit_noise), bool(prior)
+        self.bins = check_int("bins", bins, minimum=1)
+        if noise_fit not in ("mean", "moment", "drift"):
+            raise ValueError(f"noise_fit: expected 'mean', 'moment' or 'drift', got {noise_fit!r}")
+        if not (isinstance(forget, (int, float)) and 0 < forget <= 1):
+            raise ValueError(f"forget: expected a number in (0, 1], got {forget!r}")
+        self.noise_fit, self.forget, self.prior_scale = noise_fit, float(forget), bool(prior_scale)
+        if staleness not in ("hazard", "curve"):
+            raise ValueError(f"staleness: expected 'hazard' or 'curve', got {staleness!r}")
+        self.staleness = staleness
+
+    def __repr__(self) -> str:
+        extra = "" if (self.noise_fit, self.forget, self.prior_scale, self.staleness) == ("mean", 1.0, False, "hazard") \
+            else (f", noise_fit={self.noise_fit!r}, forget={self.forget}, prior_scale={self.prior_scale}, "
+                  f"staleness={self.staleness!r}")
+        return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
+                f"noise_scale={self.noise_scale}, change={self.change}, fit_noise={self.fit_noise}, "
+                f"prior={self.use_prior and self.prior_ctx is not None}{extra})")
+
+    def init(self, views):
+        check_tensor("views", views, min_dim=4, floating=True)
+        if views.dim() != 4 or views.shape[1] != views.shape[2]:
+            raise ValueError(f"views: expected shape [E, R, R, K], got {tuple(views.shape)}")
+        shape = views.shape[:-1]
+        dev = views.device
+        R = views.shape[1]
+        heard = torch.ones(shape, dtype=torch.bool, device=dev)
+        if self.use_prior and self.prior_ctx is not None:
+            heard = torch.eye(R, dtype=torch.bool, device=dev).expand(shape).clone()
+        z = torch.zeros(shape, dtype=torch.float64, device=dev)
+        zb = torch.zeros((*shape, self.bins), dtype=torch.float64, device=dev)
+        return CalibratedState(point_belief(views, self.num_particles), torch.zeros(shape, dtype=torch.int64, device=dev),
+                               heard, None, init_stats(shape, self.bins, device=dev), zb, zb.clone(), z, z.clone(),
+                               z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(),
+                               zb.clone())
+
+    # -- the learned quantities, all [E, R, R] -----------------------------------------
+
+    # -- the learned quantities, all [E, R, R] (torchcomm.staleness.learn) ---------------
+
+    def _pool(self, x: Tensor) -> Tensor:
+        """Observer i's pool over its teammates j (off-diagonal sum), broadcast back to [E, R, R]."""
+        return _learn_mod.pool(x)
+
+    def estimates(self, state: CalibratedState, prior_m2: Tensor | None = None):
+        """``(kappa2, hazard, m2)``, each ``[E, R, R]`` float64 (:func:`~torchcomm.staleness.learn.estimates`)."""
+        return _learn_mod.estimates(state, prior_m2, shrink=self.shrink, noise_fit=self.noise_fit,
+                                    fit_noise=self.fit_noise, prior_scale=self.prior_scale)
+
+    def curve(self, state: CalibratedState, prior_m2: Tensor | None = None) -> tuple:
+        """``(g [E, R, R, B], s [E, R, R])``: the staleness curve and the pair factors
+        (:func:`~torchcomm.staleness.learn.curve`)."""
+        return _learn_mod.curve(state, prior_m2, shrink=self.shrink)
+
+    def drift(self, state: CalibratedState) -> Tensor:
+        """``[E, R, R]`` float64: the drift variance per step ``d²`` (:func:`~torchcomm.staleness.learn.drift`)."""
+        return _learn_mod.drift(state, shrink=self.shrink, noise_fit=self.noise_fit, fit_noise=self.fit_noise)
+
+    def prior_factor(self, state: CalibratedState) -> Tensor:
+        """``[E, R, R]`` float64: observer ``i``'s factor ``c_i`` on the prior
+        (:func:`~torchcomm.staleness.learn.prior_factor`)."""
+        return _learn_mod.prior_factor(state, shrink=self.shrink, prior_scale=self.prior_scale)
+
+    def _prior_m2(self, views, ctx):
+        """``[E, R, R]`` float64: m⁰² of every pair under the current views (0 on the diagonal), or None."""
+        if not (self.use_prior and self.prior_ctx is not None):
+            return None
+        return _learn_mod.prior_m2(self.objective, views, ctx, self.prior_ctx)
+
+    def decide(self, state, views, *ctx, betas=1.0, generator=None):
+        st = state
+        measured = None
+        if st.pending is not None and self.forget < 1.0:
+            st = self._decay(st)
+        if st.pending is not None and bool(st.pending.delivered.any()):
+            measured = measure_replies(self.objective, st.pending, views, ctx)
+            st = self._learn(st, measured)
+        T = self.horizon
+        table = uncertainty_table(views, st.particles, self.objective, *ctx, alpha=self.alpha, betas=betas,
+                                  noise_scale=self.noise_scale, horizon=T, mask=self.mask, generator=generator)
+        prior_m2 = None
+        if self.use_prior and self.prior_ctx is not None:
+            pctx = self.objective.prepare(*ctx, dtype=views.dtype) if hasattr(self.objective, "prepare") else ctx
+            prior_m2 = self._prior_m2(views, tuple(pctx))
+        kappa2, hazard, m2 = self.estimates(st, prior_m2)
+        sig2 = kappa2[..., None, None] * table.sigma.double() ** 2  # [E, R, R, T, T+1]
+        if self.change and ctx:  # candidate sets: without them (the chain game) only the noise moves a copy
+            t = torch.arange(1, T + 1, dtype=torch.float64, device=views.device).view(T, 1)
+            tau = torch.arange(0, T + 1, dtype=torch.float64, device=views.device).view(1, T + 1)
+            eff = torch.where(tau >= t, st.age.double()[..., None, None] + t, tau.expand(T, T + 1))  # [E, R, R, T, T+1]
+            valid = (tau <= t).to(torch.float64)
+            if self.staleness == "curve":
+                g, sf = self.curve(st, prior_m2)  # [E, R, R, B], [E, R, R]
+                b = (eff.clamp(1, self.bins) - 1).long()  # [E, R, R, T, T+1]
+                gb = torch.gather(g.unsqueeze(-2).expand(*g.shape[:-1], T, self.bins), -1, b)  # [E, R, R, T, T+1]
+                ch = sf[..., None, None] * gb * valid
+            else:
+                ch = change_probability(hazard[..., None, None], eff) * m2[..., None, None] * valid
+            if prior_m2 is not None:
+                never = ~st.heard
+                col = (tau == t).expand(T, T + 1)  # the no-reply nodes
+                p0 = prior_m2 * self.prior_factor(st) if self.prior_scale else prior_m2
+                ch = torch.where(never[..., None, None] & col, p0[..., None, None].expand_as(ch), ch)
+            ch[..., 0] = 0.0
+            sig2 = sig2 + ch
+        if self.fit_noise and self.noise_fit == "drift":
+            t = torch.arange(1, T + 1, dtype=torch.float64, device=views.device).view(T, 1)
+            tau = torch.arange(0, T + 1, dtype=torch.float64, device=views.device).view(1, T + 1)
+            eff = torch.where(tau >= t, st.age.double()[..., None, None] + t, tau.expand(T, T + 1))
+            dr = self.drift(st)[..., None, None] * eff * (tau <= t).to(torch.float64)
+            dr[..., 0] = 0.0
+            sig2 = sig2 + dr
+        R = views.shape[1]
+        eye = torch.eye(R, dtype=torch.bool, device=views.device)
+        sigma = sig2.sqrt().to(views.dtype).masked_fill(eye[..., None, None], 0.0)
+        schedule, cost = plan(sigma, self.theta)
+        requests = schedule[..., 0] & ~eye
+        pv, loc = one_step_prediction(self.objective, views, ctx, self.alpha, betas, self.mask)
+        memo = (st, pv, tuple(ctx), loc, sigma[..., 0, 1], table.sigma[..., 0, 1], prior_m2)
+        return MemoDecision(requests, sigma, schedule, cost, table.advanced, memo=memo)
+
+
+    #: the learned counts and sums that ``forget`` discounts every iteration
+    _LEARNED = _learn_mod.LEARNED
+
+    def _decay(self, st: CalibratedState) -> CalibratedState:
+        return _learn_mod.decay(st, self.forget)
+
+    def _learn(self, st: CalibratedState, m: Measured) -> CalibratedState:
+        return _learn_mod.learn(st, m, self.bins)
+
+    def observe(self, state, decision, delivered, views):
+        if delivered.shape != views.shape[:-1]:
+            raise ValueError(f"delivered: expected shape {tuple(views.shape[:-1])}, got {tuple(delivered.shape)}")
+        st, pv, ctx, loc, s1, sref, prior_m2 = decision.memo
+        point = views.unsqueeze(-2).expand_as(decision.advanced)
+        particles = torch.where(delivered[..., None, None], point, decision.advanced)
+        pending = Pending(pv, ctx, loc, s1, sref, st.age, delivered, prior_m2)
+        age = torch.where(delivered, 0, st.age + 1)
+        return st._replace(particles=particles, age=age, heard=st.heard | delivered, pending=pending)
+
+    def stats(self, state) -> CalibrationStats:
+        return state.stats
