@@ -240,6 +240,42 @@ def test_calibrated_planner_runs_and_keeps_non_neighbours_silent(tmp_path):
         ChainGameConfig(calibrated=True, belief="gaussian")
 
 
+def test_calibrated_variant_config_field():
+    """``calibrated_variant`` names a version of CalibratedPlanner (the staleness package's table);
+    the default is the first version, a non-default needs ``calibrated``, unknown names and the
+    information-gathering-only first-contact rule are refused, naming the field."""
+    from torchcomm.experiment.chain_game.run import _planned_policy
+    from torchcomm.objectives import Chain
+    from torchcomm.staleness import CALIBRATED_VARIANTS
+
+    assert ChainGameConfig().calibrated_variant == "calibrated_v1"
+    for bad, cal in (("calibrated_v3", True), ("calibrated_first_contact", True), ("calibrated", False)):
+        with pytest.raises(ValueError, match="calibrated_variant"):
+            ChainGameConfig(calibrated=cal, calibrated_variant=bad)
+    obj = Chain(4, 4)
+    for name in ("calibrated_v1", "calibrated", "calibrated_no_fit", "calibrated_no_forget"):
+        pol = _planned_policy(ChainGameConfig(calibrated=True, calibrated_variant=name), obj, 1e-3)
+        want = {"noise_fit": "mean", "forget": 1.0, "fit_noise": True, **CALIBRATED_VARIANTS[name]}
+        assert (pol.noise_fit, pol.forget, pol.fit_noise) == (want["noise_fit"], want["forget"], want["fit_noise"]), name
+    cli = subprocess.run([sys.executable, "scripts/chain_game.py", "--set", "calibrated=true", "--set",
+                          "calibrated_variant=calibrated", "--print-config"], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert cli.returncode == 0, cli.stderr
+    assert json.loads(cli.stdout)["calibrated_variant"] == "calibrated"
+
+
+def test_second_calibrated_version_runs_and_differs_from_the_first():
+    """The second version (moment noise fit, forgetting) runs in the chain game, is measured and
+    labelled, and plans differently from the first on the same seeds."""
+    kw = dict(TINY, thetas=(1e-3,), references=("none",))
+    v1 = run_chain_game(ChainGameConfig(calibrated=True, **kw), progress=False)
+    v2 = run_chain_game(ChainGameConfig(calibrated=True, calibrated_variant="calibrated", **kw), progress=False)
+    assert v2.sigma_calibration["planner"] == "calibrated (calibrated)" and v2.sigma_calibration["n"] > 0
+    a, b = v1.sweep[0], v2.sweep[0]
+    assert a.requests_per_iteration != b.requests_per_iteration or a.utility_mean != b.utility_mean
+    assert v1.sigma_calibration["z_std"] != v2.sigma_calibration["z_std"]
+
+
 def test_run_folder_refuses_another_config_and_foreign_folders(run, tmp_path):
     """The shared runtime: another config or a non-empty foreign folder is refused before
     anything is written (the README's two API examples used to overwrite each other)."""
@@ -272,6 +308,8 @@ def test_numbers_equal_the_recorded_pre_package_run(case):
     import experiment_equality as EQ
 
     got = EQ.run_case("chain_game", case)
+    # the config gained a field after the recording; at its default it is the recorded planner
+    assert got["config"].pop("calibrated_variant") == "calibrated_v1"
     assert EQ.close(EQ.without_sums(got), EQ.recorded("chain_game")[case]) == []
     # the one addition: the calibration's summed statistics, which the sweep merge adds up
     if case == "plain":

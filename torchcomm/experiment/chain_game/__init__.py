@@ -29,7 +29,8 @@ Choices (config fields, written with every run):
 - ``calibrated = False``: with ``True`` the θ sweep runs
   :class:`torchcomm.staleness.CalibratedPlanner` (issue #9: noise scale fitted online per pair;
   the chain game has no candidate sets, so no change model and no prior apply) and is always
-  measured.
+  measured; ``calibrated_variant = "calibrated_v1"`` picks the version by its name in
+  :data:`torchcomm.staleness.CALIBRATED_VARIANTS` (``"calibrated"``: the second version).
 
 Measured per θ and per reference policy (:class:`PolicyResult`): ``E_q[g]`` per iteration
 (mean and sample std over trials), the communication rate ``delivered / (R (R-1) I)``

@@ -61,6 +61,14 @@ class ChainGameConfig:
         belief: ``"particles"`` (today's) or another belief of the planner (passed as ``belief=``).
         calibration: measure the calibration of σ (``sigma_calibration`` in results.json).
         calibrated: run :class:`torchcomm.staleness.CalibratedPlanner` instead of today's planner.
+        calibrated_variant: which version of it (with ``calibrated``): a name of
+            :data:`torchcomm.staleness.CALIBRATED_VARIANTS` — ``"calibrated_v1"`` (the first
+            version, default), ``"calibrated"`` (the second) or one of its ablations. The chain
+            game has no candidate sets and no never-heard teammates, so only the noise fit
+            (``noise_fit``, ``fit_noise``) and ``forget`` act here: ``calibrated``,
+            ``calibrated_no_change``, ``calibrated_no_prior``, ``calibrated_no_prior_scale`` and
+            ``calibrated_hazard`` run the same planner; ``calibrated_first_contact`` is refused
+            (the rule belongs to the information-gathering experiment).
         device: torch device of the batch (``"cpu"``, ``"cuda"``).
         dtype: ``"float32"`` or ``"float64"``.
     """
@@ -85,6 +93,7 @@ class ChainGameConfig:
     belief: str = "particles"
     calibration: bool = False
     calibrated: bool = False
+    calibrated_variant: str = "calibrated_v1"
     device: str = "cpu"
     dtype: str = "float64"  # theta = 0 means "any sigma > 0": float64 keeps sigma ~1e-12 near convergence
 
@@ -115,6 +124,14 @@ class ChainGameConfig:
         _require(isinstance(self.belief, str) and self.belief, f"belief: expected a belief name, got {self.belief!r}")
         _require(not (self.calibrated and self.belief != "particles"),
                  f"belief: the calibrated planner uses the particle table, got belief={self.belief!r} with calibrated=True")
+        from torchcomm.staleness import CALIBRATED_VARIANTS
+
+        variants = tuple(v for v in CALIBRATED_VARIANTS if v != "calibrated_first_contact")
+        _require(self.calibrated_variant in variants,
+                 f"calibrated_variant: expected one of {variants}, got {self.calibrated_variant!r}")
+        _require(self.calibrated or self.calibrated_variant == "calibrated_v1",
+                 f"calibrated_variant: a calibrated-planner version needs calibrated=True, got "
+                 f"calibrated_variant={self.calibrated_variant!r} with calibrated=False")
         _require(self.dtype in DTYPES, f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
         _require(isinstance(self.device, str) and self.device, f"device: expected a device string, got {self.device!r}")
 

@@ -76,11 +76,11 @@ def _rows_from(name, policy, theta, utility, requests, delivered, confidence, R)
 
 def _planned_policy(cfg: ChainGameConfig, objective, theta):
     """The sweep's policy: today's planner (measured if ``cfg.calibration``) or the calibrated one."""
-    from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy
+    from torchcomm.staleness import CALIBRATED_VARIANTS, CalibratedPlanner, MeasuredPolicy
 
     if cfg.calibrated:
         return CalibratedPlanner(objective, cfg.horizon, theta, num_particles=cfg.particles, alpha=cfg.alpha,
-                                 noise_scale=cfg.noise_scale)
+                                 noise_scale=cfg.noise_scale, **CALIBRATED_VARIANTS[cfg.calibrated_variant])
     kw = dict(objective=objective, horizon=cfg.horizon, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
               noise_scale=cfg.noise_scale)
     if cfg.belief != "particles":
@@ -107,7 +107,9 @@ def _calibration(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict:
         per[r.name] = calibration_record(stats, select=sel.to(stats.n.device))
     nearest = min(rows, key=lambda r: abs(math.log(r.theta) - math.log(cfg.report_theta))
                   if r.theta > 0 and cfg.report_theta > 0 else (0.0 if r.theta == cfg.report_theta else math.inf))
-    planner = "calibrated" if cfg.calibrated else f"today ({cfg.belief})"
+    planner = f"today ({cfg.belief})"
+    if cfg.calibrated:  # the first version keeps its old label
+        planner = "calibrated" if cfg.calibrated_variant == "calibrated_v1" else f"calibrated ({cfg.calibrated_variant})"
     return {"planner": planner, "theta": nearest.theta, **per[nearest.name], "rows": per,
             "definition": "e = E_i[f^i | fresh q^j] - E_i[f^i | i's noiseless one-step prediction of q^j]; "
                           "z = e / sigma[i, j, t=1, tau=1] of the table decided the step the reply was requested; "
