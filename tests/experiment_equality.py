@@ -4,13 +4,21 @@ is reorganised (issue #10: "same config -> same numbers in results.json").
 The numbers of each case were recorded with the code before the experiments became packages
 (commit c386f4f) into ``tests/data/equality_<experiment>.json``; ``tests/test_chain_game.py``
 and ``tests/test_budget_experiment.py`` rerun the cases and compare. Only the wall-time and
-machine entries (``timing``, ``environment``, the kernel-gap seconds) are left out.
+machine entries (``timing``, ``environment``, the kernel-gap seconds, the information-gathering
+``time_s`` entries) are left out.
+
+The information-gathering cases (:func:`info_cases`: the default config reduced, paper and
+worlds protocol, and two tiny ones) were recorded with the single module of commit 383b198
+(:data:`INFO_COMMIT`) into ``tests/data/equality_info_gathering.json``, before it became a
+package; ``tests/test_info_gathering.py`` reruns the tiny ones.
 
 Re-record (only when a change of the numbers is intended, and say so in the commit):
 
     .venv/bin/python tests/experiment_equality.py record        # writes tests/data/equality_*.json
     .venv/bin/python tests/experiment_equality.py compare       # reruns and compares, exit 1 on a difference
     .venv/bin/python tests/experiment_equality.py side-by-side  # the old modules (git) vs the packages, now
+    .venv/bin/python tests/experiment_equality.py compare info_gathering   # one experiment only
+    .venv/bin/python tests/experiment_equality.py side-by-side-info        # the single info-gathering module (git) vs the package
 """
 
 from __future__ import annotations
@@ -41,6 +49,24 @@ def budget_cases() -> dict:
                               chain=ChainBudgetConfig(trials=4, iterations=8, channels=("perfect", "broadcast-contention"),
                                                       theta_grid=(1e-4, 1e-3, 1e-2), calibration_trials=2),
                               gap=GapConfig(sizes=((3, 2), (4, 3)), tables=6, dual_iterations=5)),
+    }
+
+
+def info_cases() -> dict:
+    """Reduced runs of the default information-gathering config (every scenario and reference,
+    the default paper world, θ calibrated): the paper protocol and the worlds protocol."""
+    from torchcomm.experiment.info_gathering import TINY_WORLD, InfoGatheringConfig
+
+    small = dict(trials=2, robot_iterations=48, report_every=24, calibration_trials=2, calibration_rounds=1,
+                 reference_beam_width=64, reference_check=False)
+    tiny = dict(world=TINY_WORLD, trials=2, robot_iterations=12, report_every=6, sims_per_iteration=4,
+                calibration_trials=2, calibration_grid=3, calibration_rounds=1, reference_beam_width=32)
+    return {
+        "paper": InfoGatheringConfig(**small),
+        "worlds": InfoGatheringConfig(protocol="worlds", **small),
+        # small enough for the test suite: the reference check, and the calibrated belief's prior
+        "tiny": InfoGatheringConfig(**tiny),
+        "tiny_calibrated_worlds": InfoGatheringConfig(protocol="worlds", belief="calibrated", **tiny),
     }
 
 
@@ -103,13 +129,50 @@ def side_by_side(commit: str = "c386f4f") -> list:
     return out
 
 
+#: the last commit with the information-gathering experiment as one module (before the package)
+INFO_COMMIT = "383b198"
+
+
+def info_side_by_side(commit: str = INFO_COMMIT, names=None) -> list:
+    """Run the information-gathering cases with the single module of ``commit`` and with
+    today's package, now, on the same library code: ``[(case, identical)]``."""
+    import torch
+
+    from torchcomm.experiment import config as C
+    from torchcomm.experiment.info_gathering import run_info_gathering
+
+    torch.set_num_threads(1)
+    old = old_module(commit, "torchcomm/experiment/info_gathering.py", "old_info_gathering")
+    out = []
+    for name, cfg in info_cases().items():
+        if names and name not in names:
+            continue
+        rn = f"equality_info_gathering_{name}"
+        new = numbers(run_info_gathering(cfg, progress=False, run_name=rn).to_dict())
+        was = numbers(old.run_info_gathering(C.from_dict(old.InfoGatheringConfig, C.to_dict(cfg)), progress=False,
+                                             run_name=rn).to_dict())
+        out.append((f"info_gathering/{name}", new == was))
+    return out
+
+
 def numbers(d: dict) -> dict:
     """A results dict without its wall-time and machine entries."""
     out = {k: v for k, v in d.items() if k not in VOLATILE}
     if "kernel_gap" in out:  # the budget's gap rows carry their own seconds
         out["kernel_gap"] = [{k: v for k, v in g.items() if k not in ("lagrangian_s", "exact_s")}
                              for g in out["kernel_gap"]]
+    if out.get("experiment") == "info_gathering":  # wall times inside: scenarios, calibrations, references
+        out = _without(out, "time_s")
     return json.loads(json.dumps(out))
+
+
+def _without(d, key: str):
+    """``d`` with every entry ``key`` removed, at any depth."""
+    if isinstance(d, dict):
+        return {k: _without(v, key) for k, v in d.items() if k != key}
+    if isinstance(d, list):
+        return [_without(v, key) for v in d]
+    return d
 
 
 def without_sums(d: dict) -> dict:
@@ -133,6 +196,10 @@ def run_case(experiment: str, name: str, out=None) -> dict:
         from torchcomm.experiment.chain_game import run_chain_game
 
         res = run_chain_game(chain_cases()[name], out=out, progress=False, run_name=run_name)
+    elif experiment == "info_gathering":
+        from torchcomm.experiment.info_gathering import run_info_gathering
+
+        res = run_info_gathering(info_cases()[name], out=out, progress=False, run_name=run_name)
     else:
         from torchcomm.experiment.budget import run_budget
 
@@ -179,12 +246,21 @@ def recorded(experiment: str) -> dict:
 def _main(argv) -> int:
     mode = argv[0] if argv else "compare"
     bad = 0
+    if mode == "side-by-side-info":
+        for case, same in info_side_by_side(names=argv[1:]):
+            bad += not same
+            print(f"{case}: {'identical' if same else 'DIFFERENT'} (old single-module code vs the package, now)")
+        return 1 if bad else 0
     if mode == "side-by-side":
         for case, same in side_by_side(*argv[1:]):
             bad += not same
             print(f"{case}: {'identical' if same else 'DIFFERENT'} (old single-module code vs the package, now)")
         return 1 if bad else 0
-    for experiment, cases in (("chain_game", chain_cases()), ("budget", budget_cases())):
+    only = argv[1:]  # optional experiment names
+    for experiment, cases in (("chain_game", chain_cases), ("budget", budget_cases), ("info_gathering", info_cases)):
+        if only and experiment not in only:
+            continue
+        cases = cases()
         got = {name: run_case(experiment, name) for name in cases}
         if mode == "record":
             DATA.mkdir(exist_ok=True)
@@ -193,8 +269,11 @@ def _main(argv) -> int:
         else:
             want = recorded(experiment)
             for name in cases:
-                exact = without_sums(got[name]) == want[name]
-                diff = close(without_sums(got[name]), want[name])
+                # the chain game's calibration gained "sums" after its recording; the information
+                # gathering's had them when it was recorded
+                g = got[name] if experiment == "info_gathering" else without_sums(got[name])
+                exact = g == want[name]
+                diff = close(g, want[name])
                 bad += bool(diff)
                 print(f"{experiment}/{name}: {'identical' if exact else 'equal to 1e-12' if not diff else 'DIFFERENT'}"
                       + "".join(f"\n    {d}" for d in diff[:5]))
