@@ -417,3 +417,87 @@ def test_calibration_report_tables_read_run_folders(tiny_run):
     d = res.claims["paired_differences_points"]["planned - random"]
     assert f"{d['mean'][-1]:+.2f} ± {d['se'][-1]:.2f}" in row
     assert "| random p = 0.2 |" in text
+
+
+# ----------------------------------------------------------------------------- the package (issue #10)
+
+
+@pytest.mark.parametrize("case", ["tiny", "tiny_calibrated_worlds"])
+def test_numbers_equal_the_single_module_recording(case):
+    """Issue #10 "same config -> same numbers": the package reproduces the numbers the single
+    module (commit 383b198) recorded in tests/data/equality_info_gathering.json (everything but
+    wall times and machine). The two reduced default-config runs (paper and worlds protocol)
+    are compared by `python tests/experiment_equality.py compare info_gathering`; old and new
+    code side by side by `... side-by-side-info`."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import experiment_equality as EQ
+
+    got = EQ.run_case("info_gathering", case)
+    want = EQ.recorded("info_gathering")[case]
+    assert EQ.close(got, want) == []
+    assert C.config_hash(EQ.info_cases()[case]) == C.config_hash(C.from_dict(InfoGatheringConfig, want["config"]))
+
+
+def test_default_config_hash_unchanged():
+    """The package's config is the module's: same JSON, same hash (recorded before the split)."""
+    assert C.config_hash(InfoGatheringConfig()) == "c440c3e0"
+
+
+#: every name the single module torchcomm/experiment/info_gathering.py defined or imported
+#: (commit 383b198), stdlib modules and torch aside
+OLD_NAMES = (
+    "EXPERIMENT SCENARIOS REFERENCES ALL_SCENARIOS PROTOCOLS TINY_WORLD CALIBRATION_OFFSET CALIBRATED_VARIANTS "
+    "CALIBRATED_BELIEFS BELIEFS InfoGatheringConfig ScenarioResult InfoGatheringResults _worlds _Batch "
+    "reachable_overlap prior_cover _policy _FirstAction _Timed _search_options _run _fmt _rates calibrate "
+    "_environment _progress _plan_solo _references _scenario_result _corr _ratio _strength compute_claims "
+    "CALIBRATION_TARGETS FIRST_ACTION_TARGET _within run_info_gathering _run_all plot_reward plot_paths "
+    "write_outputs _calibrations calibration_table _write_tensorboard make_policy CANDIDATES REINIT ROLLOUTS "
+    "DecMCTS FirstContact TrialCoverage plan_reward stack_graphs Graph BetaConfig ConfigError read_file open_run "
+    "CalibratedPlanner MeasuredPolicy calibration_record plot_calibration random_walk_cover run_team WorldConfig "
+    "PAPER_SEED PAPER_WORLD").split()
+
+
+def test_package_layout_and_old_names():
+    """One package, one job per module (each < 400 lines); every old name still importable,
+    the old sweep adapter an alias; the registry finds the package (no BUILTIN entry)."""
+    import torchcomm.experiment.info_gathering as IG
+    from torchcomm.experiment import _info_gathering_sweep as old_adapter
+    from torchcomm.experiment import registry
+    from torchcomm.experiment import sweep as S
+
+    missing = [n for n in OLD_NAMES + list(IG.__all__) if not hasattr(IG, n)]
+    assert not missing
+    assert IG.EXPERIMENT == "info_gathering"
+    for n in ("merge_info_gathering", "ig_name", "run", "chunk_config", "summary_rows", "_merge_sigma_calibration"):
+        assert hasattr(old_adapter, n), n
+    assert old_adapter.merge_info_gathering is IG.merge_info_gathering is S.merge_info_gathering
+    assert old_adapter.EXPERIMENT is registry.get_experiment("info_gathering") is IG.registration.EXPERIMENT
+    assert IG.registration.EXPERIMENT.run.__module__ == "torchcomm.experiment.info_gathering.registration"
+    assert "info_gathering" not in registry.BUILTIN and "info_gathering" in registry.experiments()
+    pkg = Path(IG.__file__).parent
+    assert sorted(p.stem for p in pkg.glob("*.py")) == [
+        "__init__", "calibration", "claims", "config", "merge", "plots", "policies", "references", "registration",
+        "report", "results", "run", "scenario", "worlds"]
+    sizes = {p.name: len(p.read_text().splitlines()) for p in pkg.glob("*.py")}
+    assert max(sizes.values()) < 400, sizes
+
+
+def test_planner_swapped_on_the_package_is_used(monkeypatch):
+    """scripts/info_ablation.py passes a variant's Dec-MCTS keywords by setting the package's
+    ``DecMCTS``: the runs must build their planners through it, as the single module did."""
+    import torchcomm.experiment.info_gathering as IG
+
+    calls = []
+    original = IG.DecMCTS
+
+    def planner(*a, **k):
+        calls.append(k["sims_per_iteration"])
+        return original(*a, **k)
+
+    monkeypatch.setattr(IG, "DecMCTS", planner)
+    cfg = InfoGatheringConfig(world=TINY_WORLD, trials=1, robot_iterations=3, report_every=3, sims_per_iteration=2,
+                              scenarios=("none",))
+    run_info_gathering(cfg, progress=False)
+    assert calls == [2]

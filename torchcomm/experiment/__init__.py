@@ -18,11 +18,13 @@ Modules, one job each:
   :mod:`~torchcomm.experiment.progress`, :mod:`~torchcomm.experiment.sweep` — the sweep:
   plan, merge statistics, chunk records, local/Ray backends, progress, run and results.
 - :mod:`~torchcomm.experiment.beta` — the β-schedule config shared by the experiments.
-- the experiments, each registering itself with the registry: the packages
+- the experiments, one package each, each registering itself with the registry:
   :mod:`~torchcomm.experiment.chain_game` (config, run, results, merge, claims, plots, report,
-  registration) and :mod:`~torchcomm.experiment.budget` (config, envs, run, stats, gap,
-  results, plots, report, registration), and the module
-  :mod:`~torchcomm.experiment.info_gathering` (its sweep adapter ``_info_gathering_sweep``).
+  registration), :mod:`~torchcomm.experiment.budget` (config, envs, run, stats, gap,
+  results, plots, report, registration) and :mod:`~torchcomm.experiment.info_gathering`
+  (config, worlds, policies, scenario, calibration, references, claims, results, merge, run,
+  plots, report, registration). ``_chain_game_sweep`` and ``_info_gathering_sweep`` are the
+  old adapters' names, kept as aliases.
 """
 
 from torchcomm.experiment.config import (

@@ -1,155 +1,17 @@
-"""Sweep adapter of the information-gathering experiment: its merge, run, chunk config and
-summary for the generic sweep, and its registration. Importing this module registers
-``info_gathering``.
+"""Old home of the information-gathering sweep adapter, kept as an alias for this session: the
+code is in :mod:`torchcomm.experiment.info_gathering.merge` and ``.registration``."""
 
-This is the experiment's own code (moved out of ``sweep.py``, which now knows no
-experiment); it lives here only until the information-gathering package takes it: move
-this file's body into ``torchcomm/experiment/info_gathering`` and point
-``torchcomm.experiment.registry.BUILTIN["info_gathering"]`` at that module — no other change.
-"""
-
-from __future__ import annotations
-
-import dataclasses
-import json
-
-from torchcomm.experiment import config as _config
-from torchcomm.experiment import logging as _log
-from torchcomm.experiment.errors import SweepError
-from torchcomm.experiment.registry import Experiment, register
-from torchcomm.experiment.stats import pooled_std_n1, sum_tree, weighted_mean
+from torchcomm.experiment.info_gathering.merge import (  # noqa: F401
+    _merge_sigma_calibration,
+    ig_name,
+    merge_info_gathering,
+)
+from torchcomm.experiment.info_gathering.registration import (  # noqa: F401
+    EXPERIMENT,
+    _experiment,
+    chunk_config,
+    run,
+    summary_rows,
+)
 
 __all__ = ["merge_info_gathering", "ig_name", "EXPERIMENT"]
-
-
-def merge_info_gathering(results: list, trials: list, cfg) -> dict:
-    """Merge information-gathering chunk results (``InfoGatheringResults.to_dict()``).
-
-    Chunks hold consecutive trial ranges (chunk seeds ``seed + first trial``: the big run's
-    worlds). Per scenario: curves and rates are trial-weighted means, ``*_std`` pooled
-    sample stds, the ``*_by_trial`` lists and ``overlap`` are concatenated in trial order,
-    ``example_paths`` come from the chunk holding ``example_trial``, times are summed. Each
-    chunk calibrates its own θ on its own calibration worlds unless ``planned_theta`` /
-    ``greedy_theta`` are set: the merged ``theta`` is then the trial-weighted mean and
-    ``calibration[s]["chunks"]`` keeps every chunk's calibration — fix θ for a sweep whose
-    chunks must share one. The claims are recomputed on the merged numbers.
-    """
-    if len(results) == 1:
-        return results[0]
-    import torch
-
-    from torchcomm.experiment import info_gathering as ig
-
-    first = results[0]
-    for key in ("counts", "count_iterations"):
-        if any(r[key] != first[key] for r in results):
-            raise SweepError(f"info_gathering merge: chunks differ in {key!r}")
-    names = [list(r["scenarios"]) for r in results]
-    if any(n != names[0] for n in names):
-        raise SweepError(f"info_gathering merge: chunks have different scenarios: {names}")
-    starts = [sum(trials[:k]) for k in range(len(trials))]
-    holder = next(k for k, (a, n) in enumerate(zip(starts, trials)) if a <= cfg.example_trial < a + n)
-    scen = {}
-    for s in names[0]:
-        parts = [r["scenarios"][s] for r in results]
-        row = {"name": s}
-        thetas = [p["theta"] for p in parts]
-        row["theta"] = None if None in thetas else (thetas[0] if len(set(thetas)) == 1 else weighted_mean(thetas, trials))
-        row["comm_rate"] = weighted_mean([p["comm_rate"] for p in parts], trials)
-        for m in ("reward_percent", "reward_percent_curve"):
-            row[f"{m}_mean"] = weighted_mean([p[f"{m}_mean"] for p in parts], trials)
-            row[f"{m}_std"] = pooled_std_n1([p[f"{m}_mean"] for p in parts], [p[f"{m}_std"] for p in parts], trials)
-        for key in ("request_rates", "delivered_rates", "requests_per_iteration"):
-            row[key] = weighted_mean([p[key] for p in parts], trials)
-        for key in ("request_rates_by_trial", "reward_percent_final_by_trial"):  # [E, ...]: trials first
-            row[key] = [x for p in parts for x in p[key]]
-        if "reward_percent_by_trial" in parts[0]:  # [counts][E]: trials second
-            row["reward_percent_by_trial"] = [[x for p in parts for x in p["reward_percent_by_trial"][j]]
-                                              for j in range(len(parts[0]["reward_percent_by_trial"]))]
-        row["example_paths"] = parts[holder]["example_paths"]
-        if "sigma_calibration" in parts[0]:  # planned / greedy: the calibration sums add up
-            row["sigma_calibration"] = _merge_sigma_calibration([p.get("sigma_calibration") for p in parts])
-        row["time_s"] = sum_tree([p["time_s"] for p in parts])
-        extra = set(parts[0]) - set(row)
-        if extra:
-            raise SweepError(f"info_gathering merge: unknown scenario fields {sorted(extra)}")
-        scen[s] = {k: row[k] for k in parts[0]}  # the field order of ScenarioResult
-    calibration = {}
-    for s in dict.fromkeys(k for r in results for k in r["calibration"]):
-        chunks = [r["calibration"].get(s) for r in results]
-        calibration[s] = {"theta": scen[s]["theta"] if s in scen else None, "chunks": chunks}
-        if s in scen:
-            calibration[s]["evaluation_rate"] = scen[s]["comm_rate"]
-            calibration[s]["within_tolerance"] = abs(scen[s]["comm_rate"] - cfg.target_rate) <= cfg.rate_tolerance
-    overlap = [x for r in results for x in r["overlap"]]
-    try:
-        objs = {k: ig.ScenarioResult.from_dict(v) for k, v in scen.items()}
-        claims = _log.to_jsonable(ig.compute_claims(cfg, objs, torch.tensor(overlap, dtype=torch.float64)))
-        claims = json.loads(json.dumps(claims, allow_nan=False))
-    except (AttributeError, TypeError, KeyError, ValueError):  # the claims helper changed: keep the chunks'
-        claims = {"chunks": [r["claims"] for r in results]}
-    extra = set(first) - {"experiment", "run_name", "config", "counts", "count_iterations", "scenarios",
-                          "calibration", "overlap", "claims", "timing", "environment"}
-    if extra:
-        raise SweepError(f"info_gathering merge: unknown result fields {sorted(extra)}")
-    timing = sum_tree([r.get("timing", {}) for r in results])
-    timing["chunks"] = len(results)
-    return {"experiment": first.get("experiment", "info_gathering"), "run_name": ig_name(cfg),
-            "config": _config.to_dict(cfg), "counts": first["counts"], "count_iterations": first["count_iterations"],
-            "scenarios": scen, "calibration": calibration, "overlap": overlap, "claims": claims, "timing": timing,
-            "environment": first.get("environment", {})}
-
-
-def _merge_sigma_calibration(parts: list):
-    """Merge the chunks' ``sigma_calibration`` records (None for scenarios that measure nothing):
-    the per-τ sums add, the summary is recomputed; the first-action counts add."""
-    if all(p is None for p in parts):
-        return None
-    if any(p is None for p in parts):
-        raise SweepError("info_gathering merge: some chunks have a sigma_calibration record and some do not")
-    from torchcomm.staleness import merge_calibration_records
-
-    try:
-        out = merge_calibration_records(parts)
-    except ValueError as e:
-        raise SweepError(f"info_gathering merge: sigma_calibration: {e}") from None
-    fa = [p.get("first_action") for p in parts]
-    if all(f is not None for f in fa):
-        d, n = sum(f["n_differ"] for f in fa), sum(f["n_pair_iterations"] for f in fa)
-        out["first_action"] = {"n_differ": d, "n_pair_iterations": n, "rate": d / n if n else None}
-    return out
-
-
-def ig_name(cfg) -> str:
-    """Deterministic run name of a chunk (no date)."""
-    return f"info_gathering_{cfg.scenario}_{_config.config_hash(cfg)}"
-
-
-def run(cfg):
-    """Run one chunk (no progress bar, deterministic run name)."""
-    from torchcomm.experiment.info_gathering import run_info_gathering
-
-    return run_info_gathering(cfg, progress=False, run_name=ig_name(cfg))
-
-
-def chunk_config(point_cfg, trials: int, seed: int, start: int):
-    """A chunk's config: its trials and seed, and ``example_trial`` moved into its range (or 0)."""
-    ex = point_cfg.example_trial - start
-    return dataclasses.replace(point_cfg, trials=trials, seed=seed, example_trial=ex if 0 <= ex < trials else 0)
-
-
-def summary_rows(merged: dict) -> list:
-    """The ``results.csv`` rows of a merged point (one per scenario)."""
-    return [{"scenario": k, "theta": v["theta"], "comm_rate": v["comm_rate"],
-             "reward_percent_final": v["reward_percent_mean"][-1], "reward_percent_final_std": v["reward_percent_std"][-1]}
-            for k, v in merged["scenarios"].items()]
-
-
-def _experiment() -> Experiment:
-    from torchcomm.experiment.info_gathering import InfoGatheringConfig
-
-    return Experiment("info_gathering", InfoGatheringConfig, run, merge_info_gathering, seeds="trials",
-                      chunk_config=chunk_config, summary_rows=summary_rows)
-
-
-EXPERIMENT = register(_experiment())

@@ -6,10 +6,9 @@ An experiment registers itself from its own package with
 imported. A name ``x`` is looked up as the module ``torchcomm.experiment.x`` (an experiment
 package: ``chain_game``, ``budget``), imported on first use, which registers ``x`` — so a new
 experiment needs no edit here; :func:`experiments` lists the registered names and the
-experiment packages found beside this module. :data:`BUILTIN` names the experiments whose
-registering module has another name: today only ``info_gathering`` (its adapter
-``torchcomm.experiment._info_gathering_sweep``); when it becomes a package its entry is
-deleted — no other change.
+experiment packages found beside this module (``budget``, ``chain_game``, ``info_gathering``).
+:data:`BUILTIN` names experiments whose registering module has another name: none today (kept
+for an experiment that lives elsewhere).
 
 Example:
     >>> "chain_game" in experiments()
@@ -39,9 +38,7 @@ SEED_STRIDE = 1_000_000
 
 #: name -> module whose import registers that experiment, where it is not the package
 #: ``torchcomm.experiment.<name>`` itself (imported on first use).
-BUILTIN = {
-    "info_gathering": "torchcomm.experiment._info_gathering_sweep",
-}
+BUILTIN: dict = {}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,183 @@
+"""The information-gathering experiment (DESIGN §3 B) as a Python API.
+
+``R = 8`` Dubins robots plan paths on a PRM of ``V = 1000`` configurations with batched
+Dec-MCTS (:class:`torchcomm.decmcts.DecMCTS`); a communication policy decides who asks whom
+for a fresh copy of ``(X̂^j, q^j)``. Five scenarios: ``all-to-all``, ``random`` (each pair
+with ``p = 0.2``), ``planned`` (``T = 4``), ``greedy`` (``T = 1``) — both with ``θ``
+calibrated to a target communication rate — and ``none``. Two **references** bound them
+(:data:`REFERENCES`, :mod:`torchcomm.centralised`, beyond the paper): ``centralised``
+(sequential greedy with full knowledge, a beam search per robot) and ``independent`` (every
+robot's best solo path); their gap is the coordination potential.
+
+**Protocols.** ``protocol="paper"`` (default, the paper's Fig. 3): one environment,
+``make_world(cfg.world, cfg.paper_seed)`` (``sims.info_world.PAPER_WORLD`` / ``PAPER_SEED``),
+and ``trials`` trials that differ only by their planner draws (scenarios are compared by
+paired per-trial differences: trial ``t`` of every scenario reads the same tree-search
+stream). ``protocol="worlds"``: one generated world per trial (seeds ``seed + t``), a
+generalisation table.
+
+**Batching.** The ``trials`` of the worlds protocol are stacked into one disjoint graph
+(:func:`torchcomm.decmcts.stack_graphs`: vertex ids offset by ``e * V``); the paper
+protocol's trials all index the one world's graph. Either way one scenario is one
+:func:`torchcomm.team.run_team` call over ``E = trials`` with ``B = E * R`` trees. The
+calibration runs ``G`` values of θ × ``C`` calibration trials as one batch of ``G * C``
+trials with a per-trial ``θ`` tensor ``[G*C, 1, 1]``.
+
+**Iteration counts.** The paper counts iterations summed over the robots. One lock-step
+iteration is ``R`` robot-iterations (every robot grows its tree by ``sims_per_iteration``
+simulations, re-selects, updates ``q``), so a run of ``robot_iterations = 400`` is
+``400 / R = 50`` lock-step iterations. The reward reported at count ``c`` (``c = 50, 100,
+..., 400``) is measured after lock-step iteration ``n = ceil(c / R)``, the first at which the
+team has done at least ``c`` robot-iterations (``R = 8``: ``n = 7, 13, 19, 25, 32, 38, 44,
+50``, i.e. ``56, 104, ..., 400``). The full per-lock-step curve is in ``results.json`` too.
+
+**Reward.** Total weight of the disks covered by the union of the robots' current argmax
+plans (:func:`torchcomm.decmcts.plan_reward`), in % of the world's total weight.
+
+**θ calibration** (:func:`calibrate`): a batched G-ary search in ``log θ`` on calibration
+trials disjoint from the evaluation: for the worlds protocol, worlds with seeds
+``seed + 100000 + c`` (evaluation: ``seed + t``); for the paper protocol, ``C`` trials of
+the same environment whose planner seeds (``seed + 50000 + round``) differ from the
+evaluation's (``seed + 1``). Each round evaluates ``G`` log-spaced θ strictly inside the current
+bracket (one batched run), keeps the adjacent pair whose rates straddle the target, and the
+final θ interpolates the rate linearly in ``log θ`` inside the last bracket; it is then
+verified by one more run on the ``C`` calibration worlds (``verified_rate``). Within a round,
+the ``G`` copies of a world share their tree-search random numbers (``share_draws``), so the
+rates of neighbouring θ differ by their communication, not by search luck.
+
+**Seeds** (common random numbers): evaluation world ``t`` uses seed ``seed + t`` (paper:
+the one world ``paper_seed``); the tree searches of every scenario use ``seed + 1`` (trial
+``t`` reads rows ``t`` of that stream); the policy/channel of scenario ``k`` (index in
+:data:`SCENARIOS`) use ``seed + 2 + k``. Calibration runs use ``seed + 50000 + round``.
+
+
+Modules, one job each (everything public, and the private names other code uses, is
+re-exported here):
+
+- :mod:`~torchcomm.experiment.info_gathering.config` — :class:`InfoGatheringConfig`, the
+  scenarios, references, protocols, beliefs, :data:`TINY_WORLD`.
+- :mod:`~torchcomm.experiment.info_gathering.worlds` — worlds (generated, cached), the trials'
+  batch, :func:`reachable_overlap`, :func:`prior_cover`.
+- :mod:`~torchcomm.experiment.info_gathering.policies` — a scenario's communication policy and
+  its measuring wrappers; the Dec-MCTS search options.
+- :mod:`~torchcomm.experiment.info_gathering.scenario` — one scenario over a batch (``_run``),
+  its rates and :class:`ScenarioResult`.
+- :mod:`~torchcomm.experiment.info_gathering.calibration` — :func:`calibrate` (θ to the target rate).
+- :mod:`~torchcomm.experiment.info_gathering.references` — the ``centralised`` / ``independent`` rows.
+- :mod:`~torchcomm.experiment.info_gathering.claims` — :func:`compute_claims` and the targets.
+- :mod:`~torchcomm.experiment.info_gathering.results` — :class:`ScenarioResult`,
+  :class:`InfoGatheringResults`.
+- :mod:`~torchcomm.experiment.info_gathering.merge` — :func:`merge_info_gathering` (the sweep's
+  chunks of a point), :func:`ig_name`.
+- :mod:`~torchcomm.experiment.info_gathering.run` — :func:`run_info_gathering` in the shared run folder.
+- :mod:`~torchcomm.experiment.info_gathering.plots`, :mod:`~torchcomm.experiment.info_gathering.report` —
+  figures; the run-folder outputs (:func:`write_outputs`, :func:`calibration_table`).
+- :mod:`~torchcomm.experiment.info_gathering.registration` — registers ``info_gathering`` with
+  :mod:`torchcomm.experiment.registry` on import (the sweep finds it there).
+
+Example:
+    >>> from sims.info_world import WorldConfig
+    >>> cfg = InfoGatheringConfig(world=TINY_WORLD, trials=2, robot_iterations=8, report_every=4,
+    ...                           sims_per_iteration=4, scenarios=("all-to-all", "none", "centralised"))
+    >>> res = run_info_gathering(cfg, progress=False)
+    >>> sorted(res.scenarios), res.counts
+    (['all-to-all', 'centralised', 'none'], [4, 8])
+"""
+
+# the names the experiment's single module imported (importable from it before the split;
+# ``DecMCTS`` is also the hook scripts/info_ablation.py sets, see scenario._planner_class)
+from torchcomm.comm import make_policy  # noqa: E402,F401
+from torchcomm.decmcts import (  # noqa: E402,F401
+    CANDIDATES,
+    REINIT,
+    ROLLOUTS,
+    DecMCTS,
+    FirstContact,
+    TrialCoverage,
+    plan_reward,
+    stack_graphs,
+)
+from torchcomm.experiment.config import ConfigError  # noqa: E402,F401
+from torchcomm.experiment.records import read_file  # noqa: E402,F401
+from torchcomm.experiment.runtime import open_run  # noqa: E402,F401
+from torchcomm.mcts import Graph  # noqa: E402,F401
+from torchcomm.staleness import (  # noqa: E402,F401
+    CalibratedPlanner,
+    MeasuredPolicy,
+    calibration_record,
+    plot_calibration,
+    random_walk_cover,
+)
+from torchcomm.team import run_team  # noqa: E402,F401
+from sims.info_world import WorldConfig  # noqa: E402,F401
+
+from torchcomm.experiment.info_gathering.config import (  # noqa: E402
+    ALL_SCENARIOS,
+    BELIEFS,
+    CALIBRATED_BELIEFS,
+    CALIBRATED_VARIANTS,
+    CALIBRATION_OFFSET,
+    EXPERIMENT,
+    PAPER_SEED,
+    PAPER_WORLD,
+    PROTOCOLS,
+    REFERENCES,
+    SCENARIOS,
+    TINY_WORLD,
+    BetaConfig,
+    InfoGatheringConfig,
+)
+from torchcomm.experiment.info_gathering.results import InfoGatheringResults, ScenarioResult  # noqa: E402
+from torchcomm.experiment.info_gathering.worlds import _Batch, _worlds, prior_cover, reachable_overlap  # noqa: E402
+from torchcomm.experiment.info_gathering.policies import _FirstAction, _policy, _search_options, _Timed  # noqa: E402
+from torchcomm.experiment.info_gathering.scenario import _plan_solo, _rates, _run, _scenario_result  # noqa: E402
+from torchcomm.experiment.info_gathering.calibration import calibrate  # noqa: E402
+from torchcomm.experiment.info_gathering.references import _references  # noqa: E402
+from torchcomm.experiment.info_gathering.claims import (  # noqa: E402
+    CALIBRATION_TARGETS,
+    FIRST_ACTION_TARGET,
+    _corr,
+    _ratio,
+    _strength,
+    _within,
+    compute_claims,
+)
+from torchcomm.experiment.info_gathering.plots import plot_paths, plot_reward  # noqa: E402
+from torchcomm.experiment.info_gathering.report import (  # noqa: E402
+    _calibrations,
+    _fmt,
+    _write_tensorboard,
+    calibration_table,
+    write_outputs,
+)
+from torchcomm.experiment.info_gathering.run import _environment, _progress, _run_all, run_info_gathering  # noqa: E402
+from torchcomm.experiment.info_gathering.merge import ig_name, merge_info_gathering  # noqa: E402
+from torchcomm.experiment.info_gathering import registration  # noqa: E402,F401  (registers "info_gathering")
+
+__all__ = [
+    "EXPERIMENT",
+    "SCENARIOS",
+    "REFERENCES",
+    "ALL_SCENARIOS",
+    "PROTOCOLS",
+    "TINY_WORLD",
+    "BetaConfig",
+    "InfoGatheringConfig",
+    "ScenarioResult",
+    "InfoGatheringResults",
+    "run_info_gathering",
+    "calibrate",
+    "compute_claims",
+    "write_outputs",
+    "reachable_overlap",
+    "BELIEFS",
+    "CALIBRATED_BELIEFS",
+    "CALIBRATED_VARIANTS",
+    "CALIBRATION_TARGETS",
+    "calibration_table",
+    "prior_cover",
+    "plot_reward",
+    "plot_paths",
+    "merge_info_gathering",
+    "ig_name",
+]

@@ -1,0 +1,273 @@
+"""The information-gathering experiment's config: :class:`InfoGatheringConfig` and the names it
+draws on (scenarios, references, protocols, beliefs, the tiny test world)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from torchcomm.decmcts import CANDIDATES, REINIT, ROLLOUTS
+from torchcomm.experiment.beta import BetaConfig
+from torchcomm.experiment.config import require as _require
+from sims.info_world import WorldConfig
+
+try:  # the paper protocol's environment (sims/info_world.py)
+    from sims.info_world import PAPER_SEED, PAPER_WORLD
+except ImportError:  # pragma: no cover - until the world module ships it
+    PAPER_WORLD, PAPER_SEED = WorldConfig(start_spread=0.15, budget=120.0), 0
+
+__all__ = ["EXPERIMENT", "SCENARIOS", "REFERENCES", "ALL_SCENARIOS", "PROTOCOLS", "TINY_WORLD", "CALIBRATION_OFFSET",
+           "CALIBRATED_VARIANTS", "CALIBRATED_BELIEFS", "BELIEFS", "PAPER_WORLD", "PAPER_SEED", "BetaConfig",
+           "InfoGatheringConfig"]
+
+EXPERIMENT = "info_gathering"
+SCENARIOS = ("all-to-all", "random", "planned", "greedy", "none")
+#: Centralised references (not communication policies): rows of every table beside the five.
+REFERENCES = ("centralised", "independent")
+ALL_SCENARIOS = SCENARIOS + REFERENCES
+#: ``paper``: one fixed environment, trials = planner seeds; ``worlds``: one generated world per trial.
+PROTOCOLS = ("paper", "worlds")
+#: A small world for tests and quick looks (``--set`` overrides build on the full defaults).
+TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15,
+                         num_robots=3, budget=25.0, min_reachable=8)
+CALIBRATION_OFFSET = 100000  # calibration world seeds: seed + CALIBRATION_OFFSET + c
+#: Issue #9's calibrated belief (:class:`torchcomm.staleness.CalibratedPlanner`, keyword arguments)
+#: and its ablations, one part off each (``docs/belief_calibration.md``). ``calibrated``: the
+#: staleness curve learned from the replies, the noise scale fitted by moments, the never-heard
+#: prior with a learned scale, exponential forgetting; ``calibrated_v1``: the first version (a
+#: candidate-change hazard times a change size, the noise by the mean of z², the raw prior, no
+#: forgetting); ``calibrated_first_contact``: every part plus the first-contact rule.
+CALIBRATED_VARIANTS = {
+    "calibrated": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_no_change": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, change=False),
+    "calibrated_no_fit": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, fit_noise=False),
+    "calibrated_no_prior": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, prior=False),
+    "calibrated_no_prior_scale": dict(staleness="curve", noise_fit="moment", prior_scale=False, forget=0.95),
+    "calibrated_no_forget": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=1.0),
+    "calibrated_hazard": dict(staleness="hazard", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_v1": dict(),
+}
+CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
+#: The planned / greedy policies' belief models (config field ``belief``): today's particles
+#: (the paper's, default) and the Gaussian belief, both with the first-contact rule, and
+#: :data:`CALIBRATED_BELIEFS`.
+BELIEFS = ("particles", "gaussian") + CALIBRATED_BELIEFS
+
+
+@dataclasses.dataclass(frozen=True)
+class InfoGatheringConfig:
+    """Config of the information-gathering experiment (defaults: the full DESIGN §3 B run).
+
+    Attributes:
+        protocol: ``"paper"`` (default): one fixed environment ``make_world(world, paper_seed)``
+            and ``trials`` planner seeds (the paper's Fig. 3 protocol; scenarios compared by
+            paired per-seed differences); ``"worlds"``: one generated world per trial
+            (seeds ``seed .. seed + trials - 1``), a generalisation table.
+        world: the world generator's choices (``world.num_robots`` is ``R``); the default is
+            the paper environment's config (``sims.info_world.PAPER_WORLD``).
+        paper_seed: the seed of the paper protocol's one environment (``PAPER_SEED``).
+        trials: evaluation trials (planner seeds, or worlds for ``protocol="worlds"``).
+        seed: base seed (see the module docstring for how it is split).
+        scenarios: which of :data:`ALL_SCENARIOS` to run (the five policies and the two
+            centralised references of :data:`REFERENCES`).
+        robot_iterations: iterations summed over the robots (``R`` per lock-step iteration).
+        report_every: report the reward every this many robot-iterations.
+        sims_per_iteration: MCTS simulations per robot per lock-step iteration.
+        num_candidates: ``K``.
+        reselect_every: re-select ``X̂`` every this many iterations (``τ_n`` = that times
+            ``sims_per_iteration`` simulations).
+        reinit: re-initialisation of ``q`` on a changed candidate set, one of
+            :data:`~torchcomm.decmcts.REINIT`: ``"carry"`` (default: kept candidates keep their
+            probability, new ones enter with ``1/K``), ``"values"`` (Boltzmann of the
+            conditional utilities at β, the paper's) or ``"uniform"``.
+        max_depth: max edges per path; ``None``: ``ceil(budget / (0.6 * connection_radius))``
+            (budget 60 -> 10, 120 -> 20: 95% of the PRM's edges are longer than 6).
+        duct_gamma: D-UCT discount γ.
+        c_p: D-UCT exploration constant (rewards are fractions of the total weight).
+        alpha: step size of Eq. 2 (robots and the planner's model of them).
+        beta: temperature schedule.
+        noise_scale: std of the belief noise on the conditional utilities (utilities are
+            fractions of the total weight, a robot's candidates differ by ~0.01).
+        particles: ``P``.
+        horizon: ``T`` of ``planned`` (``greedy`` is ``T = 1``).
+        random_p: delivery probability of ``random``.
+        target_rate: communication rate θ is calibrated to.
+        planned_theta / greedy_theta: fixed θ (skip the calibration) or ``None``.
+        calibration_trials: ``C`` calibration worlds (disjoint seeds).
+        calibration_grid: ``G`` θ values per calibration round (one batched run).
+        calibration_rounds: rounds of the G-ary search.
+        theta_range: initial bracket ``(lo, hi)`` of θ (the default brackets 20%; a target of
+            5% needs ``hi ~ 1e-1``; ``at_range_edge`` in the calibration record flags it).
+        rate_tolerance: |calibrated rate - target| above this is flagged in the results.
+        example_trial: trial drawn in ``paths.png``.
+        belief: the planned/greedy policies' belief model, one of :data:`BELIEFS`:
+            ``"particles"`` (the paper's, default) or ``"gaussian"`` — today's belief, with the
+            first-contact rule (:class:`~torchcomm.decmcts.FirstContact`) — or ``"calibrated"``
+            (issue #9, :class:`~torchcomm.staleness.CalibratedPlanner`: a staleness curve learned
+            from the replies, noise fitted online, a never-heard prior from ``prior_walks``
+            random walks with a learned scale, forgetting; no first-contact rule) and its
+            variants / ablations of :data:`CALIBRATED_VARIANTS` (one part off each).
+            Whatever the belief, ``planned`` and ``greedy`` are measured
+            (:class:`~torchcomm.staleness.MeasuredPolicy`, no decision changes):
+            ``results.json`` → ``scenarios[s]["sigma_calibration"]``.
+        prior_walks: random walks per robot of the calibrated beliefs' never-heard prior.
+        calibrated_theta_range: initial θ bracket of the calibrated beliefs (their σ are in the
+            same units, but larger: ~1e-3–1e-2); ``theta_range`` is the other beliefs'.
+        reference_beam_width: beam width of the ``centralised`` / ``independent`` references
+            (``torchcomm.centralised``; converged when doubling it moves the reward < 0.3 points).
+        reference_check: also run the references at twice the beam width and record the
+            difference (``results.json["references"]["convergence"]``).
+        rollout / rollout_temperature / rollout_epsilon / normalise_uct / candidates:
+            Dec-MCTS search-strength options of :class:`~torchcomm.decmcts.DecMCTS` (see there;
+            the ablation is in ``docs/info_gathering_strength.md``). The defaults (issue #8):
+            the ratio rollout, 16 simulations, ``candidates="beam"`` (the top ``K - 1`` nodes by
+            discounted mean plus a champion path, challenged every 5 iterations by a width-16
+            beam search under the robot's own view) with ``reinit="carry"``; the paper's
+            Dec-MCTS is ``--set rollout=uniform --set candidates=mean --set reinit=values``.
+        device: torch device.
+        dtype: ``"float32"`` or ``"float64"``.
+        cache_worlds: keep generated worlds in ``out/worlds`` (resumed runs reuse them).
+    """
+
+    protocol: str = "paper"
+    world: WorldConfig = PAPER_WORLD
+    paper_seed: int = PAPER_SEED
+    trials: int = 50
+    seed: int = 0
+    scenarios: tuple[str, ...] = ALL_SCENARIOS
+    robot_iterations: int = 400
+    report_every: int = 50
+    sims_per_iteration: int = 16
+    num_candidates: int = 10
+    reselect_every: int = 1
+    reinit: str = "carry"
+    max_depth: int | None = None
+    duct_gamma: float = 0.9
+    c_p: float = 0.1
+    alpha: float = 0.5
+    beta: BetaConfig = BetaConfig(0.05, 0.9, 0.002)
+    noise_scale: float = 0.01
+    particles: int = 10
+    horizon: int = 4
+    random_p: float = 0.2
+    target_rate: float = 0.2
+    planned_theta: float | None = None
+    greedy_theta: float | None = None
+    calibration_trials: int = 8
+    calibration_grid: int = 4
+    calibration_rounds: int = 2
+    theta_range: tuple[float, ...] = (1e-7, 1e-3)
+    rate_tolerance: float = 0.03
+    example_trial: int = 0
+    device: str = "cpu"
+    dtype: str = "float32"
+    cache_worlds: bool = True
+    belief: str = "particles"
+    prior_walks: int = 64
+    calibrated_theta_range: tuple[float, ...] = (1e-5, 1.0)
+    reference_beam_width: int = 2048
+    reference_check: bool = True
+    rollout: str = "ratio"
+    rollout_temperature: float = 1.0
+    rollout_epsilon: float = 0.0
+    normalise_uct: bool = False
+    candidates: str = "beam"
+
+    def __post_init__(self):
+        for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1), ("sims_per_iteration", 1),
+                         ("num_candidates", 1), ("reselect_every", 1), ("particles", 1),
+                         ("horizon", 1), ("calibration_trials", 1), ("calibration_grid", 1),
+                         ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0), ("paper_seed", 0),
+                         ("reference_beam_width", 1), ("prior_walks", 1)):
+            v = getattr(self, name)
+            _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"{name}: expected an int >= {lo}, got {v!r}")
+        v = self.max_depth
+        _require(v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 1),
+                 f"max_depth: expected None or an int >= 1, got {v!r}")
+        _require(self.protocol in PROTOCOLS, f"protocol: expected one of {PROTOCOLS}, got {self.protocol!r}")
+        _require(self.belief in BELIEFS, f"belief: expected one of {BELIEFS}, got {self.belief!r}")
+        bad = [s for s in self.scenarios if s not in ALL_SCENARIOS]
+        _require(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {ALL_SCENARIOS}, got {self.scenarios!r}")
+        _require(len(set(self.scenarios)) == len(self.scenarios), f"scenarios: duplicates in {self.scenarios!r}")
+        _require(self.reinit in REINIT, f"reinit: expected one of {REINIT}, got {self.reinit!r}")
+        _require(self.rollout in ROLLOUTS, f"rollout: expected one of {ROLLOUTS}, got {self.rollout!r}")
+        _require(self.candidates in CANDIDATES, f"candidates: expected one of {CANDIDATES}, got {self.candidates!r}")
+        _require(self.rollout_temperature > 0 and 0 <= self.rollout_epsilon <= 1,
+                 f"rollout_temperature > 0 and rollout_epsilon in [0, 1] expected, got {self.rollout_temperature}, "
+                 f"{self.rollout_epsilon}")
+        _require(0.5 < self.duct_gamma <= 1, f"duct_gamma: expected a number in (0.5, 1], got {self.duct_gamma!r}")
+        _require(self.c_p >= 0 and self.alpha > 0 and self.noise_scale >= 0,
+              f"c_p >= 0, alpha > 0, noise_scale >= 0 expected, got {self.c_p}, {self.alpha}, {self.noise_scale}")
+        b = self.beta
+        _require(b.beta0 > 0 and b.beta_min > 0 and 0 < b.gamma <= 1, f"beta: expected beta0 > 0, beta_min > 0, gamma in (0, 1], got {b!r}")
+        _require(0 <= self.random_p <= 1 and 0 < self.target_rate < 1, f"random_p in [0, 1], target_rate in (0, 1) expected, got {self.random_p}, {self.target_rate}")
+        for name in ("planned_theta", "greedy_theta"):
+            v = getattr(self, name)
+            _require(v is None or v >= 0, f"{name}: expected None or >= 0, got {v!r}")
+        for name in ("theta_range", "calibrated_theta_range"):
+            v = getattr(self, name)
+            _require(len(v) == 2 and 0 < v[0] < v[1], f"{name}: expected (lo, hi) with 0 < lo < hi, got {v!r}")
+        _require(self.example_trial < self.trials, f"example_trial: expected < trials ({self.trials}), got {self.example_trial}")
+        _require(self.report_every <= self.robot_iterations,
+                 f"report_every: expected <= robot_iterations ({self.robot_iterations}) so that at least one count is "
+                 f"reported, got {self.report_every}")
+        _require(self.dtype in ("float32", "float64"), f"dtype: expected float32 or float64, got {self.dtype!r}")
+
+    @property
+    def robots(self) -> int:
+        return self.world.num_robots
+
+    @property
+    def theta_bracket(self) -> tuple:
+        """The initial θ bracket of the calibration: ``calibrated_theta_range`` for the
+        calibrated beliefs, else ``theta_range``."""
+        return tuple(self.calibrated_theta_range if self.belief in CALIBRATED_BELIEFS else self.theta_range)
+
+    @property
+    def iterations(self) -> int:
+        """Lock-step iterations: ``ceil(robot_iterations / R)``."""
+        return -(-self.robot_iterations // self.robots)
+
+    @property
+    def counts(self) -> list:
+        """Reported robot-iteration counts ``report_every, 2 * report_every, ..``."""
+        return list(range(self.report_every, self.robot_iterations + 1, self.report_every))
+
+    @property
+    def count_iterations(self) -> list:
+        """The lock-step iteration (1-based) each reported count is measured after."""
+        return [-(-c // self.robots) for c in self.counts]
+
+    @property
+    def scenario(self) -> str:
+        return f"R{self.robots}V{self.world.num_vertices}" + ("" if self.protocol == "paper" else "_worlds")
+
+    @property
+    def depth(self) -> int:
+        """The max edges per path in use (``max_depth``, or its default from the budget)."""
+        if self.max_depth is not None:
+            return self.max_depth
+        return max(1, math.ceil(self.world.budget / (0.6 * self.world.connection_radius)))
+
+    @property
+    def policies(self) -> tuple:
+        """The communication scenarios of :attr:`scenarios` (those in :data:`SCENARIOS`)."""
+        return tuple(s for s in SCENARIOS if s in self.scenarios)
+
+    @property
+    def references(self) -> tuple:
+        """The reference scenarios of :attr:`scenarios` (those in :data:`REFERENCES`)."""
+        return tuple(s for s in REFERENCES if s in self.scenarios)
+
+    def world_seeds(self) -> list:
+        """Evaluation world seeds: ``[paper_seed]`` (paper) or ``seed .. seed + trials - 1``."""
+        if self.protocol == "paper":
+            return [self.paper_seed]
+        return [self.seed + k for k in range(self.trials)]
+
+    def calibration_seeds(self) -> list:
+        """Calibration world seeds: the paper world (its planner seeds differ), else disjoint worlds."""
+        if self.protocol == "paper":
+            return [self.paper_seed]
+        return [self.seed + CALIBRATION_OFFSET + c for c in range(self.calibration_trials)]

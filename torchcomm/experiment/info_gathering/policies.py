@@ -1,0 +1,107 @@
+"""The communication policy of a scenario (:func:`_policy`), the pass-through wrappers that
+measure it (:class:`_FirstAction`, :class:`_Timed`) and the Dec-MCTS search options of a config."""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from torchcomm.comm import make_policy
+from torchcomm.decmcts import FirstContact
+from torchcomm.experiment.info_gathering.config import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS, InfoGatheringConfig
+from torchcomm.experiment.info_gathering.worlds import _Batch, prior_cover
+from torchcomm.schedule import plan as _plan_schedule
+from torchcomm.staleness import CalibratedPlanner
+
+__all__: list = []
+
+
+def _policy(name: str, cfg: InfoGatheringConfig, objective, theta, batch: "_Batch | None" = None):
+    if name == "random":
+        return make_policy("random", p=cfg.random_p)
+    if name in ("planned", "greedy"):
+        T = cfg.horizon if name == "planned" else 1
+        if cfg.belief in CALIBRATED_BELIEFS:
+            if batch is None:
+                raise ValueError(f"batch: the {cfg.belief!r} belief needs the trials' batch for its prior, got None")
+            p0 = prior_cover(cfg, batch)  # [E, R, D] -> every prior candidate covers p0: [E, R, K, D]
+            pctx = (p0.unsqueeze(2).expand(*p0.shape[:2], cfg.num_candidates, p0.shape[-1]).contiguous(),)
+            b = cfg.belief
+            pol = CalibratedPlanner(objective, T, theta, num_particles=cfg.particles, alpha=cfg.alpha,
+                                    noise_scale=cfg.noise_scale, prior_ctx=pctx, **CALIBRATED_VARIANTS[b])
+            return FirstContact(pol) if b == "calibrated_first_contact" else pol
+        kw = dict(objective=objective, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
+                  noise_scale=cfg.noise_scale)
+        if cfg.belief != "particles":  # the option is new: pass it only when asked for
+            kw["belief"] = cfg.belief
+        if name == "planned":
+            kw["horizon"] = cfg.horizon
+        return FirstContact(make_policy(name, **kw))
+    return make_policy(name)
+
+
+class _FirstAction:
+    """Pass-through: counts, over off-diagonal pair-iterations, how often the horizon-``T`` DP's
+    first action differs from the ``T = 1`` DP (greedy) on the first row of the same σ table."""
+
+    def __init__(self, policy, theta):
+        self.policy, self.theta = policy, theta
+        self.differ, self.pairs = 0, 0
+        self.horizon = getattr(policy, "horizon", None)
+
+    def init(self, views):
+        return self.policy.init(views)
+
+    def decide(self, state, views, *ctx, betas=1.0, generator=None):
+        d = self.policy.decide(state, views, *ctx, betas=betas, generator=generator)
+        if d.sigma is not None and d.schedule is not None:
+            R = views.shape[-2]
+            off = ~torch.eye(R, dtype=torch.bool, device=views.device)
+            if d.sigma.shape[-2] > 1:
+                g, _ = _plan_schedule(d.sigma[..., :1, :2], self.theta)
+                self.differ += int(((g[..., 0] != d.schedule[..., 0]) & off).sum())
+            self.pairs += int(off.sum()) * (d.requests.numel() // (R * R))
+        return d
+
+    def observe(self, state, decision, delivered, views):
+        return self.policy.observe(state, decision, delivered, views)
+
+    def record(self) -> dict:
+        return {"n_differ": self.differ, "n_pair_iterations": self.pairs,
+                "rate": self.differ / self.pairs if self.pairs else None}
+
+
+class _Timed:
+    """Adds the time of ``decide`` to ``self.seconds`` (the comm planner's share)."""
+
+    def __init__(self, policy):
+        self.policy, self.seconds = policy, 0.0
+
+    def __getattr__(self, k):
+        return getattr(self.policy, k)
+
+    def init(self, views):
+        return self.policy.init(views)
+
+    def decide(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return self.policy.decide(*a, **k)
+        finally:
+            self.seconds += time.perf_counter() - t
+
+    def observe(self, *a, **k):
+        return self.policy.observe(*a, **k)
+
+
+def _search_options(cfg: InfoGatheringConfig) -> dict:
+    """The Dec-MCTS search-strength keyword arguments of ``cfg`` (only those it sets)."""
+    out = {}
+    if cfg.rollout != "uniform":
+        out.update(rollout=cfg.rollout, rollout_temperature=cfg.rollout_temperature, rollout_epsilon=cfg.rollout_epsilon)
+    if cfg.normalise_uct:
+        out["normalise_uct"] = True
+    if cfg.candidates != "mean":
+        out["candidates"] = cfg.candidates
+    return out

@@ -1,0 +1,137 @@
+"""The run folder's outputs (:func:`write_outputs`): ``results.md`` with the σ calibration table,
+the figures, TensorBoard runs, and ``results.json`` last."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from torchcomm.experiment import config as _config
+from torchcomm.experiment import logging as _log
+from torchcomm.experiment.info_gathering.claims import CALIBRATION_TARGETS
+from torchcomm.experiment.info_gathering.config import EXPERIMENT, REFERENCES
+from torchcomm.experiment.info_gathering.plots import plot_paths, plot_reward
+from torchcomm.experiment.info_gathering.results import InfoGatheringResults
+from torchcomm.staleness import plot_calibration
+
+__all__ = ["write_outputs", "calibration_table"]
+
+
+def _fmt(x, spec: str = ".3f") -> str:
+    return "—" if x is None else format(x, spec)
+
+
+def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboard: bool = True,
+                  figures: bool = True) -> Path:
+    """Write ``config.json``, ``results.json``, ``results.md``, ``reward.png``, ``paths.png``,
+    ``requests_<scenario>.png``, ``calibration.png`` (σ calibration of planned / greedy) and
+    TensorBoard runs ``tb/<scenario>/`` into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = results.config
+    if not (out / "config.json").exists():  # a run folder has it from the start
+        _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=results.run_name)
+    (out / "results.json").unlink(missing_ok=True)  # written last: a folder without it is unfinished
+    md = [f"# {results.run_name}", "", "Reward collected (% of total, mean ± std over "
+          f"{cfg.trials} trials) after each count of robot-iterations.", "", results.table(), ""]
+    cal = _calibrations(results)
+    if cal:
+        md += [f"Calibration of σ at the delivered replies (belief `{cfg.belief}`; targets: z_std in "
+               f"{list(CALIBRATION_TARGETS['z_std'])}, coverage in {list(CALIBRATION_TARGETS['coverage_1sigma'])}).",
+               "", calibration_table(results), ""]
+    _log.write_text(out / "results.md", "\n".join(md))
+    figs = {}
+    if figures or tensorboard:
+        figs["reward"] = plot_reward(results)
+        if worlds is None:
+            from sims.info_world import make_world
+
+            worlds = {cfg.example_trial: make_world(cfg.world, cfg.seed + cfg.example_trial)}
+        figs["paths"] = plot_paths(results, worlds[cfg.example_trial])
+        for s, r in results.scenarios.items():
+            if s != "none" and s not in REFERENCES:
+                figs[f"requests_{s}"] = _log.matrix_figure(r.request_rates, fmt="{:.2f}",
+                                                           title=f"{s}: request rate (requester x replier)")
+        cal = _calibrations(results)
+        if cal:
+            figs["calibration"] = plot_calibration(
+                cal, title=f"{results.run_name}: z = e / σ at delivered replies (belief {cfg.belief!r})")
+    if figures:
+        _log.write_figures(out, figs)
+    if tensorboard:
+        _write_tensorboard(results, out / "tb", figs)
+    _log.write_json(out / "results.json", results.to_dict())
+    return out
+
+
+def _calibrations(results: InfoGatheringResults) -> dict:
+    """``{scenario: sigma_calibration}`` of the scenarios that measured at least one reply."""
+    return {s: r.sigma_calibration for s, r in results.scenarios.items()
+            if getattr(r, "sigma_calibration", None) and r.sigma_calibration.get("n")}
+
+
+def calibration_table(results: InfoGatheringResults, taus: int = 8) -> str:
+    """Markdown: per measured scenario the calibration totals and ``z_std / coverage / n`` by τ."""
+    cal = _calibrations(results)
+    head = ("| scenario | z_std | z_rms | coverage | share σ=0 | σ=0, e≠0 | n | first action ≠ greedy | "
+            + " | ".join(f"τ={t}" for t in range(1, taus + 1)) + " |")
+    lines = [head, "|" + "---|" * (8 + taus)]
+    for s, c in cal.items():
+        bt = {b["tau"]: b for b in c["by_tau"]}
+        fa = (c.get("first_action") or {}).get("rate")
+        cells = ["—" if t not in bt else f"{_fmt(bt[t]['z_std'], '.2f')} / {_fmt(bt[t]['coverage_1sigma'], '.2f')} / "
+                 f"{bt[t]['n']}" for t in range(1, taus + 1)]
+        lines.append(f"| {s} | {_fmt(c['z_std'], '.2f')} | {_fmt(c['z_rms'], '.2f')} | {_fmt(c['coverage_1sigma'], '.2f')} | "
+                     f"{_fmt(c['share_sigma0'], '.3f')} | {_fmt(c['share_sigma0_e_nonzero'], '.3f')} | {c['n']} | "
+                     f"{'—' if fa is None else format(fa, '.2%')} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) -> None:
+    cfg = results.config
+    R = cfg.robots
+    hp = _config.to_dict(cfg)
+    for s, r in results.scenarios.items():
+        w = _log.open_writer(logdir / s)
+        try:
+            for n, (m, sd) in enumerate(zip(r.reward_percent_curve_mean, r.reward_percent_curve_std)):
+                w.add_scalar("reward/percent", m, R * (n + 1))
+                w.add_scalar("reward/percent_std", sd, R * (n + 1))
+                if r.comm_rate is not None:  # step = robot-iterations; perfect channel: delivered = requested
+                    w.add_scalar("comm/rate", r.requests_per_iteration[n] / (R * (R - 1)), R * (n + 1))
+            for i in range(R):
+                for j in range(R):
+                    if i != j and r.comm_rate is not None:
+                        w.add_scalar(f"comm/requests/{i}_{j}", r.request_rates[i][j], 0)
+            for k, v in r.time_s.items():
+                w.add_scalar(f"time/{k}", v, 0)
+            sc = getattr(r, "sigma_calibration", None)
+            if sc and sc.get("n"):  # step 0: the totals; step tau: the staleness bins
+                for k in ("z_std", "z_rms", "z_mean", "coverage_1sigma", "share_sigma0", "share_sigma0_e_nonzero"):
+                    if sc.get(k) is not None:
+                        w.add_scalar(f"calibration/{k}", sc[k], 0)
+                w.add_scalar("calibration/n", sc["n"], 0)
+                for b in sc["by_tau"]:
+                    for k in ("z_std", "coverage_1sigma"):
+                        if b.get(k) is not None:
+                            w.add_scalar(f"calibration/{k}_by_tau", b[k], b["tau"])
+                    w.add_scalar("calibration/n_by_tau", b["n"], b["tau"])
+                fa = (sc.get("first_action") or {}).get("rate")
+                if fa is not None:
+                    w.add_scalar("calibration/first_action_differs_from_greedy", fa, 0)
+            if f"requests_{s}" in figs:
+                _log.log_figure(w, "requests/matrix", figs[f"requests_{s}"])
+            metrics = {"reward/final_percent": r.reward_percent_mean[-1]}
+            if r.comm_rate is not None:
+                metrics["comm/rate_overall"] = r.comm_rate
+            _log.log_hparams(w, {**hp, "policy": s, "theta": -1.0 if r.theta is None else r.theta,
+                                 "run_name": results.run_name}, metrics)
+        finally:
+            w.close()
+    if figs:
+        w = _log.open_writer(logdir / "summary")
+        try:
+            for k in ("reward", "paths", "calibration"):
+                if k in figs:
+                    _log.log_figure(w, f"figures/{k}", figs[k])
+        finally:
+            w.close()

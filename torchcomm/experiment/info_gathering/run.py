@@ -1,0 +1,190 @@
+"""Running the experiment: :func:`run_info_gathering` in the shared run folder (lock, checksummed
+partial records, resume, results last): worlds, calibrations, references, scenarios, claims."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from torchcomm.experiment import config as _config
+from torchcomm.experiment.config import ConfigError
+from torchcomm.experiment.info_gathering.calibration import calibrate
+from torchcomm.experiment.info_gathering.claims import compute_claims
+from torchcomm.experiment.info_gathering.config import EXPERIMENT, SCENARIOS, InfoGatheringConfig
+from torchcomm.experiment.info_gathering.references import _references
+from torchcomm.experiment.info_gathering.report import _fmt, write_outputs
+from torchcomm.experiment.info_gathering.results import InfoGatheringResults, ScenarioResult
+from torchcomm.experiment.info_gathering.scenario import _plan_solo, _run, _scenario_result
+from torchcomm.experiment.info_gathering.worlds import _Batch, _worlds, reachable_overlap
+from torchcomm.experiment.runtime import open_run
+
+__all__ = ["run_info_gathering"]
+
+
+def _environment(cfg) -> dict:
+    return {"torch": torch.__version__, "device": cfg.device, "threads": torch.get_num_threads(),
+            "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "processor": platform.processor()}
+
+
+def _progress(progress, total: int):
+    if progress is False:
+        return None, False
+    if progress is None or progress is True:
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=EXPERIMENT, unit="it", disable=None if progress is None else False,
+                    leave=False), True
+    return progress, False
+
+
+def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progress=None, *,
+                       run_name: str | None = None, log=None) -> InfoGatheringResults:
+    """Run the information-gathering experiment; write the run folder if ``out`` is given.
+
+    A killed run resumes: finished calibrations, references and scenarios are kept in
+    ``out/partial`` as checksummed records (:mod:`torchcomm.experiment.runtime`) and are not
+    redone. The folder is locked while the run holds it; a folder of another experiment or
+    config is refused before anything is written; an edited, truncated or foreign record, or
+    a damaged cached world, raises an error naming the file; ``results.json`` is written last.
+
+    Args:
+        cfg: the config (default: the full experiment).
+        out: run folder (``config.json``, ``results.json``, ``results.md``, PNGs, ``tb/``).
+        progress: ``None`` (tqdm on a TTY), ``True``/``False``, or a tqdm-like object.
+        run_name: override the generated run name.
+        log: optional ``print``-like callable for progress lines.
+
+    Returns:
+        :class:`InfoGatheringResults` (the same numbers as ``out/results.json``).
+    """
+    cfg = cfg or InfoGatheringConfig()
+    if not isinstance(cfg, InfoGatheringConfig):
+        raise ConfigError(f"cfg: expected an InfoGatheringConfig, got {type(cfg).__name__}")
+    name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
+    out = None if out is None else Path(out)
+    # The shared run-folder runtime: a lock; a folder of another experiment or config refused
+    # before anything is written; config.json first, results.json last; checksummed
+    # checkpoint records (an edited, truncated or foreign one is an error naming the file).
+    with open_run(out, EXPERIMENT, cfg, run_name=name) as run:
+        results, worlds = _run_all(cfg, name, out, run, progress, log)
+        if out is not None:
+            write_outputs(results, out, worlds=worlds)
+    return results
+
+
+def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
+    """The body of :func:`run_info_gathering` inside its open run folder ``run``."""
+    cache = (out / "worlds") if (out is not None and cfg.cache_worlds) else None
+    t_start = time.perf_counter()
+    timing = {"worlds_s": 0.0, "calibration_s": {}, "scenarios_s": {}}
+    dtype, dev = getattr(torch, cfg.dtype), torch.device(cfg.device)
+    load_partial, save_partial = run.read_record, run.write_record
+
+    t = time.perf_counter()
+    eval_seeds = cfg.world_seeds()
+    worlds = _worlds(cfg, eval_seeds, cache)
+    timing["worlds_s"] += time.perf_counter() - t
+    calib_seeds = cfg.calibration_seeds()
+    # paper: the same environment, planner seeds seed + 50000 + round (evaluation: seed + 1)
+    assert cfg.protocol == "paper" or not set(calib_seeds) & set(eval_seeds)
+    need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None]
+    n_runs = len(cfg.policies) + len(need_cal) * (cfg.calibration_rounds + 1)
+    bar, owned = _progress(progress, total=cfg.iterations * n_runs)
+    calibration, scen, solo = {}, {}, {}
+    references = {}
+    try:
+        if need_cal:
+            t = time.perf_counter()
+            cal_worlds = _worlds(cfg, calib_seeds, cache)
+            timing["worlds_s"] += time.perf_counter() - t
+            for s in need_cal:
+                got = load_partial(f"calibration_{s}")
+                if got is None:
+                    if bar is not None and hasattr(bar, "set_description"):
+                        bar.set_description(f"{EXPERIMENT} calibrate {s}")
+                    got = calibrate(cfg, s, cal_worlds, bar=bar, log=log)
+                    save_partial(f"calibration_{s}", got)
+                elif bar is not None:
+                    bar.update(cfg.iterations * (cfg.calibration_rounds + 1))
+                calibration[s] = got
+                timing["calibration_s"][s] = got["time_s"]
+        batch = _Batch(worlds, 1, dtype, dev, trials=cfg.trials if cfg.protocol == "paper" else None)
+        if cfg.references:
+            got = load_partial("references")
+            if got is None:
+                if bar is not None and hasattr(bar, "set_description"):
+                    bar.set_description(f"{EXPERIMENT} references")
+                got = _references(cfg, batch, log=log)
+                save_partial("references", got)
+            references = got
+            for s in cfg.references:
+                scen[s] = ScenarioResult.from_dict(got["scenarios"][s])
+                timing["scenarios_s"][s] = scen[s].time_s
+        for k, s in enumerate(SCENARIOS):
+            if s not in cfg.scenarios:
+                continue
+            got = load_partial(f"scenario_{s}")
+            if got is not None and ("plan_solo_fraction" not in got
+                                    or (s in ("planned", "greedy") and not got.get("sigma_calibration"))):
+                got = None  # a record of an older version: redo it
+            if got is None:
+                theta = None
+                if s in ("planned", "greedy"):
+                    theta = getattr(cfg, f"{s}_theta")
+                    theta = calibration[s]["theta"] if theta is None else theta
+                if bar is not None and hasattr(bar, "set_description"):
+                    bar.set_description(f"{EXPERIMENT} {s}")
+                measured = {} if s in ("planned", "greedy") else None
+                reward, res, planner, tm = _run(cfg, batch, s, theta, cfg.seed + 2 + k, bar=bar, measure=measured)
+                got = dataclasses.asdict(_scenario_result(cfg, s, theta, reward, res, planner, tm, batch))
+                if measured:
+                    got["sigma_calibration"] = measured["sigma_calibration"]
+                got["plan_solo_fraction"] = _plan_solo(planner, res.final.q, batch.weights).tolist()
+                save_partial(f"scenario_{s}", got)
+                if log is not None:
+                    sc = got.get("sigma_calibration") or {}
+                    extra = "" if not sc else (f"; σ calibration z_std {_fmt(sc.get('z_std'))} coverage "
+                                               f"{_fmt(sc.get('coverage_1sigma'))} n {sc.get('n')}")
+                    log(f"{s}: final {got['reward_percent_mean'][-1]:.1f}% rate {100 * got['comm_rate']:.1f}% "
+                        f"in {tm['run_s']:.0f} s{extra}")
+            elif bar is not None:
+                bar.update(cfg.iterations)
+            got = dict(got)
+            solo[s] = got.pop("plan_solo_fraction")
+            scen[s] = ScenarioResult.from_dict(got)
+            timing["scenarios_s"][s] = scen[s].time_s
+    finally:
+        if owned and bar is not None:
+            bar.close()
+    for s in calibration:
+        calibration[s]["evaluation_rate"] = scen[s].comm_rate
+        calibration[s]["within_tolerance"] = abs(scen[s].comm_rate - cfg.target_rate) <= cfg.rate_tolerance
+    t = time.perf_counter()
+    overlap = reachable_overlap(worlds)
+    if overlap.shape[0] != cfg.trials:  # paper protocol: every trial has the one world's overlaps
+        overlap = overlap.expand(cfg.trials, -1, -1)
+    timing["overlap_s"] = time.perf_counter() - t
+    ref_solo = references.get("solo_fraction") if references else None
+    claims = compute_claims(cfg, scen, overlap, solo=solo, reference_solo=ref_solo)
+    if references:
+        claims["references"] = {k: v for k, v in references.items() if k != "scenarios"}
+    sc = timing["scenarios_s"].values()
+    timing["breakdown_s"] = {
+        "worlds": timing["worlds_s"],
+        "calibration": sum(timing["calibration_s"].values()),
+        "tree_search": sum(v["search_s"] for v in sc),
+        "candidates_and_q_update": sum(v["select_update_s"] for v in sc),
+        "comm_planner": sum(v["planner_s"] for v in sc),
+        "scenario_runs": sum(v["run_s"] for v in sc),
+        "references": sum(timing["scenarios_s"][s]["run_s"] for s in cfg.references),
+    }
+    timing["total_s"] = time.perf_counter() - t_start
+    results = InfoGatheringResults(name, cfg, cfg.counts, cfg.count_iterations, scen, calibration,
+                                   overlap.tolist(), claims, timing, _environment(cfg))
+    return results, worlds
