@@ -422,13 +422,14 @@ def test_calibration_report_tables_read_run_folders(tiny_run):
 # ----------------------------------------------------------------------------- the package (issue #10)
 
 
-@pytest.mark.parametrize("case", ["tiny", "tiny_calibrated_worlds"])
+@pytest.mark.parametrize("case", ["tiny", "tiny_calibrated_worlds", "paper"])
 def test_numbers_equal_the_single_module_recording(case):
     """Issue #10 "same config -> same numbers": the package reproduces the numbers the single
     module (commit 383b198) recorded in tests/data/equality_info_gathering.json (everything but
-    wall times and machine). The two reduced default-config runs (paper and worlds protocol)
-    are compared by `python tests/experiment_equality.py compare info_gathering`; old and new
-    code side by side by `... side-by-side-info`."""
+    wall times and machine). ``paper`` is the default config reduced (R = 8, V = 1000, every
+    scenario and reference, θ calibrated); its worlds-protocol twin is compared by
+    `python tests/experiment_equality.py compare info_gathering`; old and new code side by side
+    by `... side-by-side-info`."""
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
