@@ -534,3 +534,10 @@ def test_package_reexports_and_variant_table():
             assert getattr(pol, attr) == v, (name, k)
     v1 = CalibratedPlanner(obj, 2, 1e-3, **st.CALIBRATED_VARIANTS["calibrated_v1"])
     assert (v1.staleness, v1.noise_fit, v1.forget, v1.prior_scale) == ("hazard", "mean", 1.0, False)
+    from pathlib import Path
+
+    pkg = Path(st.__file__).parent
+    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "learn", "measure", "planner", "report"]
+    assert all(len(p.read_text().splitlines()) < 400 for p in pkg.glob("*.py"))
+    for old in ("_Pending", "_measure", "_prediction", "_MeasureState", "_tol", "_summ", "_hazard_grid"):
+        assert hasattr(st, old), old  # the single module's private names still resolve
