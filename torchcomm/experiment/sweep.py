@@ -94,8 +94,8 @@ __all__ = [
 _MOVED = {
     "merge_chain_game": ("torchcomm.experiment.chain_game.merge", "merge_chain_game"),
     "_chain_name": ("torchcomm.experiment.chain_game.merge", "chain_name"),
-    "merge_info_gathering": ("torchcomm.experiment._info_gathering_sweep", "merge_info_gathering"),
-    "_ig_name": ("torchcomm.experiment._info_gathering_sweep", "ig_name"),
+    "merge_info_gathering": ("torchcomm.experiment.info_gathering.merge", "merge_info_gathering"),
+    "_ig_name": ("torchcomm.experiment.info_gathering.merge", "ig_name"),
 }
 
 

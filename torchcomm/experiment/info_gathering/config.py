@@ -9,6 +9,7 @@ import math
 from torchcomm.decmcts import CANDIDATES, REINIT, ROLLOUTS
 from torchcomm.experiment.beta import BetaConfig
 from torchcomm.experiment.config import require as _require
+from torchcomm.staleness import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS
 from sims.info_world import WorldConfig
 
 try:  # the paper protocol's environment (sims/info_world.py)
@@ -31,24 +32,8 @@ PROTOCOLS = ("paper", "worlds")
 TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15,
                          num_robots=3, budget=25.0, min_reachable=8)
 CALIBRATION_OFFSET = 100000  # calibration world seeds: seed + CALIBRATION_OFFSET + c
-#: Issue #9's calibrated belief (:class:`torchcomm.staleness.CalibratedPlanner`, keyword arguments)
-#: and its ablations, one part off each (``docs/belief_calibration.md``). ``calibrated``: the
-#: staleness curve learned from the replies, the noise scale fitted by moments, the never-heard
-#: prior with a learned scale, exponential forgetting; ``calibrated_v1``: the first version (a
-#: candidate-change hazard times a change size, the noise by the mean of z², the raw prior, no
-#: forgetting); ``calibrated_first_contact``: every part plus the first-contact rule.
-CALIBRATED_VARIANTS = {
-    "calibrated": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
-    "calibrated_no_change": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, change=False),
-    "calibrated_no_fit": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, fit_noise=False),
-    "calibrated_no_prior": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, prior=False),
-    "calibrated_no_prior_scale": dict(staleness="curve", noise_fit="moment", prior_scale=False, forget=0.95),
-    "calibrated_no_forget": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=1.0),
-    "calibrated_hazard": dict(staleness="hazard", noise_fit="moment", prior_scale=True, forget=0.95),
-    "calibrated_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
-    "calibrated_v1": dict(),
-}
-CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
+# Issue #9's calibrated belief and its ablations (:data:`torchcomm.staleness.CALIBRATED_VARIANTS`,
+# keyword arguments of :class:`~torchcomm.staleness.CalibratedPlanner`; docs/belief_calibration.md).
 #: The planned / greedy policies' belief models (config field ``belief``): today's particles
 #: (the paper's, default) and the Gaussian belief, both with the first-contact rule, and
 #: :data:`CALIBRATED_BELIEFS`.
