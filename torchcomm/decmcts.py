@@ -78,7 +78,8 @@ from torch import Tensor
 
 from torchcomm._checks import check_int, check_positive, check_tensor
 from torchcomm.comm import CommPolicy
-from torchcomm.mcts import Graph, PreparedGraph, Tree, init_tree, path_cost, prepare_graph, search, top_candidates
+from torchcomm.mcts import (Graph, PreparedGraph, Tree, init_tree, path_cost, prepare_graph, rollout_policy, search,
+                            top_candidates)
 from torchcomm.objectives import Coverage, exclusive_prod
 from torchcomm.functional import mcts as F
 from torchcomm.functional.update import q_update as functional_q_update
@@ -489,7 +490,7 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
     sim = None
     if set(opts) <= _UNCHECKED_OPTIONS:  # the search's own checks, once here instead of every step
         sim = F.SimOptions(two_cp=2.0 * float(c_p), first=False, normalise=bool(opts.get("normalise_uct", False)),
-                           policy=_rollout_policy(opts.get("rollout", "uniform"), opts.get("rollout_temperature", 1.0),
+                           policy=rollout_policy(opts.get("rollout", "uniform"), opts.get("rollout_temperature", 1.0),
                                                   opts.get("rollout_epsilon", 0.1)), reward=None)
     return DecMCTSParams(graph, prepare_graph(graph, dt), roots, bud, objective, E, R, K, S, iterations,
                          reselect_every, max_depth, float(alpha), reinit, float(gamma), float(c_p), share, candidates,
@@ -498,23 +499,6 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
 
 #: search options :func:`step` runs through the unchecked simulation kernels (others: :func:`search`)
 _UNCHECKED_OPTIONS = {"rollout", "rollout_temperature", "rollout_epsilon", "normalise_uct"}
-
-
-def _rollout_policy(rollout, temperature, epsilon):
-    # the rollout callable of torchcomm.mcts.search for these arguments, checked as search checks them
-    if callable(rollout):
-        return rollout
-    if rollout == "uniform":
-        return None
-    if rollout == "softmax":
-        if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not temperature > 0:
-            raise ValueError(f"rollout_temperature: expected a number > 0, got {temperature!r}")
-        return F.softmax_policy(float(temperature))
-    if rollout == "greedy":
-        if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float)) or not (0.0 <= epsilon <= 1.0):
-            raise ValueError(f"rollout_epsilon: expected a number in [0, 1], got {epsilon!r}")
-        return F.epsilon_greedy_policy(float(epsilon))
-    raise ValueError(f"rollout: expected 'uniform', 'softmax', 'greedy' or a callable, got {rollout!r}")
 
 
 def _grow(p: DecMCTSParams, tree: Tree, vw: Tensor, u: Tensor | None, generator) -> Tree:

@@ -68,7 +68,7 @@ from .functional import mcts as F
 from .functional.mcts import (NO_ACTION, NO_NODE, NO_PARENT, NO_VERTEX, ROOT_INDEX, UNVISITED, Graph, PreparedGraph,
                               Tree)
 
-__all__ = ["Graph", "PreparedGraph", "Tree", "check_graph", "init_tree", "prepare_graph", "search", "edge_stats",
+__all__ = ["Graph", "PreparedGraph", "Tree", "check_graph", "init_tree", "prepare_graph", "search", "edge_stats", "rollout_policy",
            "top_candidates", "path_cost", "ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED"]
 
 
@@ -267,7 +267,7 @@ def search(
     check_positive("c_p", c_p, allow_zero=True)
     if expand not in ("random", "first"):
         raise ValueError(f"expand: expected 'random' or 'first', got {expand!r}")
-    policy = _policy(rollout, rollout_temperature, rollout_epsilon)
+    policy = rollout_policy(rollout, rollout_temperature, rollout_epsilon)
     if reward is not None and not callable(reward):
         raise ValueError(f"reward: expected a callable paths [B, H] -> [B] or None, got {type(reward).__name__}")
     if uniforms is not None:
@@ -310,8 +310,21 @@ def search(
 _POLICIES: dict = {}
 
 
-def _policy(rollout, temperature, epsilon):
-    """The rollout policy callable for ``search``'s arguments (cached: compiled steps reuse it)."""
+def rollout_policy(rollout, temperature: float = 1.0, epsilon: float = 0.1):
+    """The rollout policy callable of :func:`search`'s ``rollout`` arguments, checked.
+
+    Args:
+        rollout: ``"uniform"`` (returns ``None``: the kernels' uniform draw), ``"softmax"``,
+            ``"greedy"`` or a callable (returned as is).
+        temperature: of ``"softmax"``, a number ``> 0``.
+        epsilon: of ``"greedy"``, a number in ``[0, 1]``.
+
+    Returns:
+        The policy (one cached callable per name and value: compiled steps reuse it) or ``None``.
+
+    Raises:
+        ValueError: an unknown name or a value out of range, naming the argument.
+    """
     if callable(rollout):
         return rollout
     if rollout == "uniform":
@@ -331,6 +344,9 @@ def _policy(rollout, temperature, epsilon):
     if key not in _POLICIES:
         _POLICIES[key] = maker()
     return _POLICIES[key]
+
+
+_policy = rollout_policy  # the former private name
 
 
 _COMPILED: dict = {}

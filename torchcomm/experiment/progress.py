@@ -1,12 +1,13 @@
 """Progress of a sweep: a tqdm bar over chunks on a TTY (or when forced), else one log line
-per chunk; and the default status logger (stderr)."""
+per chunk; an experiment's iteration bar (:func:`iteration_bar`); and the default status logger
+(stderr)."""
 
 from __future__ import annotations
 
 import sys
 import time
 
-__all__ = ["Progress", "stderr_log"]
+__all__ = ["Progress", "iteration_bar", "stderr_log"]
 
 
 class Progress:
@@ -36,6 +37,28 @@ class Progress:
     def close(self):
         if self.bar is not None:
             self.bar.close()
+
+
+def iteration_bar(progress, total: int, desc: str):
+    """An experiment's bar over its iterations: ``(bar, owned)``.
+
+    Args:
+        progress: ``None`` (a tqdm bar on a TTY only), ``True`` (always), ``False`` (never) or a
+            bar of the caller's (returned as is, not owned).
+        total: iterations the bar counts.
+        desc: the bar's label (the experiment's name).
+
+    Returns:
+        ``(bar or None, owned)``: ``owned`` says the caller made it and must close it.
+    """
+    if progress is False:
+        return None, False
+    if progress is None or progress is True:
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=desc, unit="it", disable=None if progress is None else False,
+                    leave=False), True
+    return progress, False
 
 
 def stderr_log(msg: str) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 
 from torchcomm.comm import make_channel, make_policy
+from torchcomm.experiment.progress import iteration_bar
 from torchcomm.experiment import config as _config
 from torchcomm.experiment.chain_game.config import DTYPES, EXPERIMENT, ChainGameConfig, subseed, theta_label
 from torchcomm.experiment.chain_game.report import write_outputs
@@ -39,14 +40,7 @@ def check_device(cfg: ChainGameConfig) -> torch.device:
 
 def _progress(progress, total: int):
     """``(bar, owned)``: ``None`` = tqdm on a TTY only, ``True`` always, ``False`` never, or a bar."""
-    if progress is False:
-        return None, False
-    if progress is None or progress is True:
-        from tqdm.auto import tqdm
-
-        return tqdm(total=total, desc=EXPERIMENT, unit="it", disable=None if progress is None else False,
-                    leave=False), True
-    return progress, False
+    return iteration_bar(progress, total, EXPERIMENT)
 
 
 def _rows_from(name, policy, theta, utility, requests, delivered, confidence, R) -> PolicyResult:

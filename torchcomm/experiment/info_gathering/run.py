@@ -11,6 +11,7 @@ from pathlib import Path
 
 import torch
 
+from torchcomm.experiment.progress import iteration_bar
 from torchcomm.experiment import config as _config
 from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.info_gathering.calibration import calibrate
@@ -33,14 +34,8 @@ def _environment(cfg) -> dict:
 
 
 def _progress(progress, total: int):
-    if progress is False:
-        return None, False
-    if progress is None or progress is True:
-        from tqdm.auto import tqdm
-
-        return tqdm(total=total, desc=EXPERIMENT, unit="it", disable=None if progress is None else False,
-                    leave=False), True
-    return progress, False
+    """``(bar, owned)``: ``None`` = tqdm on a TTY only, ``True`` always, ``False`` never, or a bar."""
+    return iteration_bar(progress, total, EXPERIMENT)
 
 
 def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progress=None, *,
