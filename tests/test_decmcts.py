@@ -485,3 +485,66 @@ def test_beam_candidates_champion_is_best_of_tree_and_beam(worlds):
         assert torch.equal(g.vertex_cover[champ].any(0), pl.state.cover[b, K - 1])
         assert val == pytest.approx(max(best, float(bv[b])), abs=1e-6)
     assert (pl.candidate_costs() <= TINY.budget + 1e-4).all() and pl.timing_beam_s > 0
+
+
+#: every name importable from the single module torchcomm/decmcts.py before the package split
+#: (issue #10; ``dir()`` of that module at commit 5522930, dunders left out)
+_OLD_NAMES = [
+    "CANDIDATES", "CommPolicy", "Coverage", "DecMCTS", "DecMCTSParams", "DecMCTSState", "F", "FirstContact", "Graph",
+    "NamedTuple", "PreparedGraph", "REINIT", "ROLLOUTS", "Sequence", "Tensor", "Tree", "TrialCoverage",
+    "_ContactState", "_RATIO_POLICIES", "_State", "_UNCHECKED_OPTIONS", "_add", "_best_rollouts", "_grow",
+    "_with_champion", "annotations", "candidate_costs", "check_int", "check_positive", "check_tensor", "dataclasses",
+    "exclusive_prod", "functional_q_update", "init", "init_tree", "initial", "lookahead_policy", "make_params", "math",
+    "own_value_weights", "path_cost", "plan_reward", "plans", "prepare_graph", "ratio_policy", "reinitialise_q",
+    "rollout_policy", "search", "stack_graphs", "step", "team_step", "time", "top_candidates", "torch"]
+
+#: the package's modules, one job each, and where each defined name lives
+_LAYOUT = {
+    "objective": ["TrialCoverage", "stack_graphs", "plan_reward"],
+    "rollouts": ["ROLLOUTS", "_RATIO_POLICIES", "ratio_policy", "lookahead_policy"],
+    "candidates": ["REINIT", "CANDIDATES", "reinitialise_q", "_add", "_with_champion", "_best_rollouts"],
+    "planner": ["DecMCTSState", "_State", "DecMCTSParams", "make_params", "_UNCHECKED_OPTIONS", "_grow", "init",
+                "initial", "own_value_weights", "step", "plans", "candidate_costs", "team_step"],
+    "wrapper": ["DecMCTS"],
+    "first_contact": ["_ContactState", "FirstContact"],
+}
+
+
+def test_package_layout_one_job_per_module_each_under_400_lines():
+    import importlib
+    import pathlib
+
+    import torchcomm.decmcts as pkg
+
+    root = pathlib.Path(pkg.__file__).parent
+    files = sorted(p.stem for p in root.glob("*.py"))
+    assert files == sorted(["__init__", *_LAYOUT])
+    for p in root.glob("*.py"):
+        n = len(p.read_text().splitlines())
+        assert n < 400, f"{p.name}: {n} lines"
+    for mod, names in _LAYOUT.items():
+        m = importlib.import_module(f"torchcomm.decmcts.{mod}")
+        for name in names:
+            obj = getattr(m, name)
+            assert getattr(pkg, name) is obj, name  # re-exported, the same object (no copy)
+            if callable(obj) and hasattr(obj, "__module__"):
+                assert obj.__module__ == m.__name__, name  # defined there, once
+        assert set(getattr(m, "__all__", [])) <= set(pkg.__all__)
+
+
+def test_every_old_name_is_importable_from_the_package():
+    import torchcomm.decmcts as pkg
+
+    missing = [n for n in _OLD_NAMES if not hasattr(pkg, n)]
+    assert missing == []
+    ns = {}
+    exec("from torchcomm.decmcts import " + ", ".join(_OLD_NAMES), ns)
+    assert all(ns[n] is getattr(pkg, n) for n in _OLD_NAMES)
+    assert pkg._State is pkg.DecMCTSState
+    # the ratio-policy cache is one dict: a policy made through the package is the one the planner uses
+    from torchcomm.decmcts import rollouts
+
+    assert pkg._RATIO_POLICIES is rollouts._RATIO_POLICIES
+    eps = 0.0123
+    pol = pkg.ratio_policy(eps)
+    assert rollouts.ratio_policy(eps) is pol and rollouts._RATIO_POLICIES[eps] is pol

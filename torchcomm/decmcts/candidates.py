@@ -1,0 +1,169 @@
+"""Candidate rules of Dec-MCTS: how ``X̂^i`` is re-selected (top ``K`` by discounted mean,
+best rollouts by exact value, the hybrid / beam champion) and how ``q^i`` is carried over or
+re-initialised when the set changes (steps 3 and 4 of :mod:`torchcomm.decmcts.planner`).
+
+Shape letters (DESIGN.md §4): ``B = E*R`` trees, ``K`` candidates, ``H`` max sequence length,
+``N`` tree nodes, ``D`` reward disks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor
+
+from torchcomm.mcts import Tree
+
+if TYPE_CHECKING:  # annotations only (the planner imports this module)
+    from torchcomm.decmcts.planner import DecMCTSParams
+
+__all__ = ["REINIT", "CANDIDATES", "reinitialise_q"]
+
+REINIT = ("values", "uniform", "carry")
+#: candidate rules by name (the experiment configs accept exactly these); see :class:`DecMCTS`
+CANDIDATES = ("mean", "value", "hybrid", "beam")
+
+
+def reinitialise_q(q: Tensor, old_paths: Tensor, new_paths: Tensor, cond: Tensor, beta, reinit: str = "values"
+                   ) -> tuple[Tensor, Tensor]:
+    """``q`` over a re-selected candidate set (step 4 of :mod:`torchcomm.decmcts.planner`).
+
+    A new candidate is *found* when its path equals an old candidate's (the first such old
+    candidate is its match). When every new candidate is found the set is unchanged and ``q``
+    is carried over (permuted to the new order, duplicates renormalised); otherwise it is
+    re-initialised by ``reinit``: ``"values"`` ``softmax(cond / beta)``, ``"uniform"`` ``1/K``,
+    ``"carry"`` the match's old probability for a found candidate and ``1/K`` for a new one,
+    renormalised.
+
+    Args:
+        q: ``[B, K]`` distributions over the old candidates.
+        old_paths: int64 ``[B, K, H]`` old candidate paths.
+        new_paths: int64 ``[B, K, H]`` new candidate paths.
+        cond: ``[B, K]`` conditional utilities of the new candidates (for ``"values"``).
+        beta: temperature, a number or a tensor broadcasting against ``[B, K]``.
+        reinit: one of :data:`REINIT`.
+
+    Returns:
+        ``(q [B, K], changed bool [B])``.
+
+    Example:
+        >>> old = torch.tensor([[[0, 1], [0, 2]]])
+        >>> new = torch.tensor([[[0, 2], [0, 3]]])            # [0, 2] kept, [0, 3] new
+        >>> q, changed = reinitialise_q(torch.tensor([[0.8, 0.2]]), old, new, torch.zeros(1, 2), 1.0, "carry")
+        >>> q, changed
+        (tensor([[0.2857, 0.7143]]), tensor([True]))
+    """
+    if reinit not in REINIT:
+        raise ValueError(f"reinit: expected one of {REINIT}, got {reinit!r}")
+    K = q.shape[-1]
+    same = (new_paths[:, :, None, :] == old_paths[:, None, :, :]).all(-1)  # [B, K(new), K(old)]
+    found = same.any(-1)
+    changed = ~found.all(-1)  # [B]
+    match = same.long().argmax(-1)  # first old candidate with the same path
+    carried = q.gather(1, match) * found
+    carried = carried / carried.sum(-1, keepdim=True).clamp_min(1e-30)
+    if reinit == "values":
+        fresh = torch.softmax(cond / beta, -1)
+    elif reinit == "carry":
+        fresh = torch.where(found, q.gather(1, match), torch.full_like(q, 1.0 / K))
+        fresh = fresh / fresh.sum(-1, keepdim=True)
+    else:
+        fresh = torch.full_like(q, 1.0 / K)
+    return torch.where(changed[:, None], fresh, carried), changed
+
+
+def _add(timing: dict | None, key: str, seconds: float) -> None:
+    if timing is not None:
+        timing[key] = timing.get(key, 0.0) + seconds
+
+
+def _with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, vw: Tensor, paths: Tensor,
+                   cover: Tensor, valid: Tensor, cp: Tensor, cc: Tensor, *, beam: bool = False,
+                   timing: dict | None = None):
+    """``candidates="hybrid"``: the last of the ``K`` discounted-mean candidates is replaced
+    by the robot's *champion*, the best node rollout seen so far.
+
+    The champion starts as the stay-at-start path. At every re-selection the tree's best
+    node rollout under the current view ``vw [B, D]`` (:func:`_best_rollouts`) replaces
+    it only when it is clearly better: ``value(best) > (1 + hybrid_margin) *
+    value(champion)``, both under the current view (so the champion, hence the candidate
+    set, changes only on a real improvement and ``q`` is not re-initialised for noise).
+    ``beam`` (``candidates="beam"``): a beam search under the current view challenges too.
+
+    Args:
+        paths, cover, valid: ``[B, K, H]``, ``[B, K, D]``, ``[B, K]`` from
+            :func:`~torchcomm.mcts.top_candidates`.
+        cp, cc: the champion ``[B, H]``, ``[B, D]``.
+
+    Returns:
+        ``(paths, cover, valid, cp, cc, better [B], upto)`` with slot ``K - 1`` the champion
+        (valid), the new champion and which rows replaced it.
+    """
+    B, K, H = paths.shape
+    bp, bc, _, upto = _best_rollouts(p, tree, node_cover, upto, vw, 1)
+    bv = (bc[:, 0].to(vw.dtype) * vw).sum(-1)
+    if beam:
+        from torchcomm.centralised import best_paths
+
+        t = time.perf_counter()
+        zp, _ = best_paths(p.graph, p.roots.reshape(-1), p.budget, vw.clamp(min=0), beam_width=p.beam_width,
+                           max_depth=p.max_depth)
+        zc = p.graph.vertex_cover[zp.clamp(min=0)] & (zp >= 0)[..., None]
+        zc = zc.any(-2)
+        zv = (zc.to(vw.dtype) * vw).sum(-1)
+        use = zv > bv
+        bp = torch.where(use[:, None, None], zp[:, None, :], bp)
+        bc = torch.where(use[:, None, None], zc[:, None, :], bc)
+        bv = torch.where(use, zv, bv)
+        _add(timing, "beam_s", time.perf_counter() - t)
+    cv = (cc.to(vw.dtype) * vw).sum(-1)
+    better = bv > (1.0 + p.hybrid_margin) * cv
+    cp = torch.where(better[:, None], bp[:, 0], cp)
+    cc = torch.where(better[:, None], bc[:, 0], cc)
+    last = torch.arange(K, device=paths.device) == K - 1
+    paths = torch.where(last[None, :, None], cp[:, None, :], paths)
+    cover = torch.where(last[None, :, None], cc[:, None, :], cover)
+    return paths, cover, valid | last[None, :], cp, cc, better, upto
+
+
+def _best_rollouts(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, vw: Tensor, k: int | None = None):
+    """The ``k`` (default ``K``) distinct-node rollouts of highest exact value under ``vw [B, D]``.
+
+    The covers of the nodes' rollouts are kept incrementally in ``node_cover [B, N, D]``
+    (written in place for the nodes created since ``upto``), so each call costs one
+    ``[B, N, D] x [B, D]`` product.
+
+    Returns:
+        ``(paths [B, K, H], cover [B, K, D], valid [B, K], upto)`` as
+        :func:`~torchcomm.mcts.top_candidates` (the root's stay-at-start path competes
+        like any node) and the new fill mark.
+    """
+    B, N, H = tree.rollout.shape
+    D = p.graph.vertex_cover.shape[1]
+    hi = int(tree.num_nodes.max())
+    lo = upto  # every tree has all its nodes below lo covered
+    if hi > lo:
+        seq = tree.rollout[:, lo:hi]  # [B, n, H] (unused nodes: all -1, empty cover)
+        c = p.graph.vertex_cover[seq.clamp(min=0)] & (seq >= 0)[..., None]
+        node_cover[:, lo:hi] = c.any(-2)
+        # trees grow at different rates (a terminal leaf expands nothing): redo from the slowest
+        upto = int(tree.num_nodes.min())
+    used = torch.arange(hi, device=vw.device)[None, :] < tree.num_nodes[:, None]  # [B, hi]
+    val = torch.cat([torch.einsum("bnd,bd->bn", node_cover[:, a:min(a + 512, hi)].to(vw.dtype), vw)
+                     for a in range(0, hi, 512)], 1)  # chunks: no [B, N, D] float copy
+    key = torch.where(used, val, torch.full_like(val, -math.inf))
+    K = p.K if k is None else k
+    kk = min(K, hi)
+    top = key.topk(kk, dim=1)  # ties: any order (values equal)
+    idx = top.indices
+    valid = torch.isfinite(top.values)
+    if kk < K:
+        idx = torch.cat([idx, idx[:, :1].expand(B, K - kk)], 1)
+        valid = torch.cat([valid, torch.zeros(B, K - kk, dtype=torch.bool, device=valid.device)], 1)
+    paths = tree.rollout.gather(1, idx[..., None].expand(B, K, H))
+    cover = node_cover.gather(1, idx[..., None].expand(B, K, D))
+    paths = torch.where(valid[..., None], paths, torch.full_like(paths, -1))
+    return paths, cover & valid[..., None], valid, upto
