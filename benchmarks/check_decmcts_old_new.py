@@ -13,7 +13,7 @@ tmp = tempfile.NamedTemporaryFile("w", suffix=".py", delete=False)
 tmp.write(subprocess.run(["git", "show", f"{args.commit}:torchcomm/decmcts.py"], check=True, capture_output=True, text=True).stdout)
 tmp.close()
 spec = importlib.util.spec_from_file_location("decmcts_orig", tmp.name)
-old = importlib.util.module_from_spec(spec); spec.loader.exec_module(old)
+old = importlib.util.module_from_spec(spec); sys.modules[spec.name] = old; spec.loader.exec_module(old)  # registered: dataclasses need it
 old.TrialCoverage = new.TrialCoverage
 from sims.info_world import make_world
 from sims.info_world import WorldConfig
