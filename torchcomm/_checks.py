@@ -63,7 +63,7 @@ def check_distribution(name: str, q: Tensor, *, mask: Tensor | None = None, atol
         raise ValueError(f"{name}: expected non-negative probabilities, got min {float(q.min()):.3g}")
     if atol is None:
         atol = 1e-4 if q.dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-8
-    s = q.sum(-1)
+    s = q.detach().sum(-1)  # a boundary check: no graph, no autograd warning
     err = (s - 1).abs().max() if s.numel() else torch.tensor(0.0)
     if float(err) > atol * max(1, q.shape[-1]):
         raise ValueError(f"{name}: expected each [..., K] row to sum to 1, got sums off by up to {float(err):.3g}")
