@@ -681,3 +681,67 @@ def test_bitset_cover_gives_the_nibble_reward():
         assert torch.equal(F.coverage_reward(ctx, seq), want)
         dense = (cover[seq.clamp(max=V - 1)] & (seq < V)[..., None]).any(1)
         torch.testing.assert_close(want, (dense.double() * w).sum(-1), rtol=1e-12, atol=1e-12)
+
+
+# every name importable from the former single module torchcomm/functional/mcts.py (before the
+# issue #10 split), public and private, with the module of the package that now defines it
+_OLD_FUNCTIONAL_MCTS_NAMES = {
+    "tree": ["ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED", "UNKNOWN", "Graph", "Tree"],
+    "graph": ["PreparedGraph", "_NIB_SHIFT", "build_prepared_graph"],
+    "context": ["SearchContext", "Scratch", "SimOptions", "make_context"],
+    "indexing": ["_SMALL", "_take", "_put", "_pick", "_searchsorted_count", "_compare_count"],
+    "selection": ["best_children", "select"],
+    "scratch": ["make_scratch", "tree_scratch"],
+    "expansion": ["expand"],
+    "policies": ["uniform_policy", "marginal_values", "softmax_policy", "epsilon_greedy_policy"],
+    "rollouts": ["rollout"],
+    "reward": ["assemble_sequence", "coverage_reward"],
+    "backprop": ["backup"],
+    "simulation": ["simulate", "walk_and_score"],
+}
+
+
+def test_functional_mcts_layout_one_job_per_module_and_every_old_name():
+    # issue #10: the package reads as the architecture (one job per module, each < 300 lines) and
+    # re-exports every name of the former module as the very object its defining module holds
+    import importlib
+    import typing
+    from pathlib import Path
+
+    import torchcomm.functional as TF
+    from torchcomm.functional import mcts as F
+
+    pkg = Path(F.__file__).parent
+    mods = sorted(p.stem for p in pkg.glob("*.py") if p.stem != "__init__")
+    assert mods == sorted(_OLD_FUNCTIONAL_MCTS_NAMES)
+    for p in pkg.glob("*.py"):
+        assert len(p.read_text().splitlines()) < 300, p.name
+    seen = set()
+    for mod, names in _OLD_FUNCTIONAL_MCTS_NAMES.items():
+        m = importlib.import_module(f"torchcomm.functional.mcts.{mod}")
+        for name in names:
+            assert name not in seen, name
+            seen.add(name)
+            assert getattr(F, name) is getattr(m, name), (mod, name)
+            obj = getattr(m, name)
+            if callable(obj) and hasattr(obj, "__module__"):
+                assert obj.__module__ == m.__name__, (mod, name)  # defined there, not re-imported
+        public = [n for n in names if not n.startswith("_")]
+        assert sorted(getattr(m, "__all__")) == sorted(public), mod
+    # the old module's __all__, unchanged, and its incidental imports
+    assert sorted(F.__all__) == sorted(n for names in _OLD_FUNCTIONAL_MCTS_NAMES.values() for n in names
+                                       if not n.startswith("_"))
+    assert (F.math, F.torch, F.Tensor, F.Callable, F.NamedTuple) == (math, torch, torch.Tensor, typing.Callable,
+                                                                     typing.NamedTuple)
+    assert TF.mcts is F
+    # the modules that composed the search share one object per kernel (no copies)
+    from torchcomm.functional.mcts import backprop, expansion, simulation
+
+    assert simulation.select is F.select and simulation.expand is F.expand and simulation.backup is F.backup
+    assert simulation.rollout is F.rollout and simulation.coverage_reward is F.coverage_reward
+    assert backprop.best_children is F.best_children and expansion._take is F._take is backprop._take
+    # the checked layer and the planner still hold the same objects
+    import torchcomm.mcts as M
+    from torchcomm.decmcts import planner
+
+    assert M.F is F and planner.F is F and M._take is F._take and M.Graph is F.Graph
