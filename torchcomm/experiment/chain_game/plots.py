@@ -6,6 +6,7 @@ from __future__ import annotations
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.chain_game.config import theta_label as _theta_label
 from torchcomm.experiment.chain_game.results import ChainGameResults, PolicyResult
+from torchcomm.staleness import plot_calibration  # one calibration figure for both experiments (re-exported)
 
 __all__ = ["plot_utility", "plot_requests", "plot_calibration", "plot_requests_per_iteration", "row_label"]
 
@@ -57,38 +58,6 @@ def plot_requests(results: ChainGameResults, row: PolicyResult | None = None):
     """Heat map of the mean request counts per trial (requester x replier): a ``Figure``."""
     row = row or results.report_row() or results.rows[0]
     return _log.matrix_figure(row.requests, title=f"requests per trial, {_label(row)}")
-
-
-def plot_calibration(summaries: dict, *, title: str = ""):
-    """Calibration by staleness τ: std of ``z = e / σ`` and the share ``|e| <= σ``, one line per
-    summary (``{label: calibration_summary(...)}``), with the target bands of issue #9: a ``Figure``."""
-    from matplotlib import colormaps
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(10, 4), dpi=100)
-    a1, a2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    for k, (label, sm) in enumerate(summaries.items()):
-        color = colormaps["viridis"](k / max(1, len(summaries) - 1) * 0.9)
-        bt = [b for b in sm["by_tau"] if b["n"] > 0]
-        zs = [(b["tau"], b["z_std"]) for b in bt if b["z_std"] is not None]
-        if zs:
-            a1.plot(*zip(*zs), marker="o", color=color, label=f"{label} (all: {sm['z_std']:.2f})" if sm["z_std"] else label)
-        a2.plot([b["tau"] for b in bt], [b["coverage_1sigma"] for b in bt], marker="o", color=color,
-                label=f"{label} (all: {sm['coverage_1sigma']:.2f})")
-    a1.axhspan(0.8, 1.25, color="tab:green", alpha=0.15)
-    a2.axhspan(0.6, 0.76, color="tab:green", alpha=0.15)
-    a1.set_yscale("log")
-    a1.set_xlabel("staleness τ of the reply (iterations)")
-    a1.set_ylabel("std of z = e / σ (σ > 0)")
-    a2.set_xlabel("staleness τ of the reply (iterations)")
-    a2.set_ylabel("share of replies with |e| ≤ σ")
-    a2.set_ylim(0, 1)
-    for a in (a1, a2):
-        a.grid(alpha=0.3)
-        a.legend(fontsize=6)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return fig
 
 
 def plot_requests_per_iteration(results: ChainGameResults):
