@@ -58,7 +58,7 @@ from torchcomm.experiment.errors import RecordError, RunError, RunFolderError
 
 __all__ = ["RUN_FORMAT", "CONFIG_FILE", "RESULTS_FILE", "LOCK_FILE", "PARTIAL_DIR", "RunError", "RunFolderError",
            "RecordError", "subseed", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
-           "open_run",
+           "open_run", "begin_outputs",
            "read_run_config", "config_diff"]
 
 RUN_FORMAT = "torchcomm.run/1"
@@ -395,6 +395,22 @@ class NoRunFolder:
 
     def write_results(self, obj: Any, name: str = RESULTS_FILE) -> None:
         return None
+
+
+def begin_outputs(out, config, experiment: str, run_name: str) -> Path:
+    """Start writing an experiment's outputs into ``out``: the folder, its ``config.json`` (a run
+    folder has it from the start; a bare folder gets it now) and no ``results.json`` until the
+    caller writes it last, so a folder without it is unfinished.
+
+    Returns:
+        ``out`` as a :class:`~pathlib.Path`.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / CONFIG_FILE).exists():
+        _config.save_config(config, out / CONFIG_FILE, experiment=experiment, run_name=run_name)
+    (out / RESULTS_FILE).unlink(missing_ok=True)
+    return out
 
 
 def open_run(path, experiment: str, config, **kwargs) -> "RunFolder | NoRunFolder":

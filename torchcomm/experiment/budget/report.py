@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from torchcomm.experiment.runtime import begin_outputs
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.budget.config import EXPERIMENT
@@ -63,11 +64,7 @@ def write_outputs(res: BudgetResults, out) -> Path:
     Returns:
         the run folder.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if not (out / "config.json").exists():  # a run folder has it from the start
-        _config.save_config(res.config, out / "config.json", experiment=EXPERIMENT, run_name=res.run_name)
-    (out / "results.json").unlink(missing_ok=True)
+    out = begin_outputs(out, res.config, EXPERIMENT, res.run_name)  # results.json is written last
     _log.write_csv(out / "results.csv", res.summary_rows())
     _log.write_text(out / "tables.md", markdown_tables(res))
     figs = {}

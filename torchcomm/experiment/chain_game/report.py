@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+from torchcomm.experiment.runtime import begin_outputs
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.chain_game.config import EXPERIMENT
@@ -55,12 +56,8 @@ def write_outputs(results: ChainGameResults, out, *, tensorboard: bool = True, f
     Returns:
         the run folder.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     cfg = results.config
-    if not (out / "config.json").exists():  # a run folder has it from the start
-        _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=results.run_name)
-    (out / "results.json").unlink(missing_ok=True)  # written last: a folder without it is unfinished
+    out = begin_outputs(out, cfg, EXPERIMENT, results.run_name)  # results.json is written last
     _log.write_csv(out / "results.csv", results.summary_rows())
     _log.write_text(out / "requests.md", requests_markdown(results))
     figs = {}

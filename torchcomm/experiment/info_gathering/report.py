@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from torchcomm.experiment.runtime import begin_outputs
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.info_gathering.claims import CALIBRATION_TARGETS
@@ -25,12 +26,8 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
     """Write ``config.json``, ``results.json``, ``results.md``, ``reward.png``, ``paths.png``,
     ``requests_<scenario>.png``, ``calibration.png`` (σ calibration of planned / greedy) and
     TensorBoard runs ``tb/<scenario>/`` into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     cfg = results.config
-    if not (out / "config.json").exists():  # a run folder has it from the start
-        _config.save_config(cfg, out / "config.json", experiment=EXPERIMENT, run_name=results.run_name)
-    (out / "results.json").unlink(missing_ok=True)  # written last: a folder without it is unfinished
+    out = begin_outputs(out, cfg, EXPERIMENT, results.run_name)  # results.json is written last
     md = [f"# {results.run_name}", "", "Reward collected (% of total, mean ± std over "
           f"{cfg.trials} trials) after each count of robot-iterations.", "", results.table(), ""]
     cal = _calibrations(results)
