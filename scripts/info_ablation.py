@@ -84,17 +84,89 @@ def _planner_kwargs(overrides: list) -> tuple[list, dict]:
     return rest, kw
 
 
+def _recording(original, kw: dict, log: list):
+    """A ``DecMCTS`` factory for the experiment's hook: the variant's keywords win over the
+    experiment's own; every planner built is appended to ``log`` and keeps the team state its
+    last step planned under (``last_team``) and that step's ``q`` (``last_q``). Reading them
+    changes no decision and no random draw."""
+
+    class Recording(original):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **{**k, **kw})
+            self.last_team = self.last_q = None
+            log.append(self)
+
+        def local_step(self, n, state, beta):
+            q, ctx = super().local_step(n, state, beta)
+            self.last_team, self.last_q = state, q
+            return q, ctx
+
+    Recording.__name__ = Recording.__qualname__ = original.__name__
+    return Recording
+
+
+def own_view_measures(planner, *, beam_width: int, max_depth: int) -> dict:
+    """Each robot's final plan against the best path under the robot's own (last) view.
+
+    The view is the team state of the planner's last step (for ``none``: the never-heard view,
+    copies that stay at the start). With ``vw [E, R, D]`` the robot's own value weights under it
+    and ``W`` the full weights, per robot and trial:
+
+    * ``view_ratio`` = vw-value of the plan / vw-value of the best path under vw (beam search of
+      ``beam_width``): how well the search does under the view it has (1 = optimal);
+    * ``ceiling_full`` = full-weight value (fraction of the total) of that best path: what a
+      perfect search under the view would be worth;
+    * ``plan_full`` = full-weight value of the plan.
+
+    Identical ``(root, vw)`` rows (every trial of the paper protocol's ``none``) are searched once.
+    """
+    import torch
+
+    from torchcomm import centralised as CE
+
+    E, R, K = planner.E, planner.R, planner.K
+    team = planner.last_team
+    vw = planner.own_value_weights(team.views, team.copies[0]).clamp(min=0)  # [E, R, D]
+    W = planner.objective.weights  # [E, D]
+    D = W.shape[-1]
+    cover = planner.state.cover.view(E, R, K, D)
+    k = planner.last_q.argmax(-1)
+    c = cover.gather(2, k[..., None, None].expand(E, R, 1, D)).squeeze(2).to(W.dtype)  # [E, R, D]
+    plan_view = (c * vw).sum(-1)
+    plan_full = (c * W[:, None]).sum(-1) / W.sum(-1, keepdim=True)
+    roots, bud = planner.roots.reshape(-1), planner.budget.reshape(-1)
+    rows = torch.cat([roots[:, None].to(vw.dtype), bud[:, None].to(vw.dtype), vw.reshape(E * R, D)], 1)
+    uniq, inv = torch.unique(rows, dim=0, return_inverse=True)
+    first = torch.full((uniq.shape[0],), E * R, dtype=torch.int64).scatter_reduce(
+        0, inv, torch.arange(E * R), reduce="amin")
+    p, v = CE.best_paths(planner.graph, roots[first], bud[first], vw.reshape(E * R, D)[first],
+                         beam_width=beam_width, max_depth=max_depth)
+    best_view = v[inv].view(E, R)
+    pc = CE.path_cover(planner.graph.vertex_cover, p).to(W.dtype)[inv].view(E, R, D)
+    ceiling_full = (pc * W[:, None]).sum(-1) / W.sum(-1, keepdim=True)
+    ok = best_view > 0
+    ratio = torch.where(ok, plan_view / torch.where(ok, best_view, torch.ones_like(best_view)), torch.ones_like(best_view))
+    return {"view_ratio": ratio.double().tolist(), "plan_full": plan_full.double().tolist(),
+            "ceiling_full": ceiling_full.double().tolist(), "searched_views": int(uniq.shape[0]),
+            "beam_width": beam_width}
+
+
+def _mean(x) -> float:
+    import torch
+
+    return float(torch.tensor(x, dtype=torch.float64).mean())
+
+
 def run_variant(base: InfoGatheringConfig, overrides: list) -> dict:
+    import torch
+
     import torchcomm.experiment.info_gathering as IG
 
     overrides, kw = _planner_kwargs(overrides)
     cfg = C.apply_overrides(base, overrides)
     original = IG.DecMCTS
-    if kw:  # the experiment builds its planners through its module's DecMCTS name
-        def planner(*a, **k):  # the variant's keywords win over the experiment's own
-            return original(*a, **{**k, **kw})
-
-        IG.DecMCTS = planner
+    built: list = []
+    IG.DecMCTS = _recording(original, kw, built)  # the experiment builds its planners through this name
     load0 = _load()
     t = time.perf_counter()
     try:
@@ -109,13 +181,32 @@ def run_variant(base: InfoGatheringConfig, overrides: list) -> dict:
     for s in sc:
         row[s] = sc[s].reward_percent_mean[-1]
         row[f"{s}_first"] = sc[s].reward_percent_mean[0]
+        row[f"{s}_by_trial"] = sc[s].reward_percent_final_by_trial
         if sc[s].comm_rate is not None:
             row[f"{s}_comm_rate"] = sc[s].comm_rate
     row["timing"] = res.timing.get("breakdown_s")
+    row["scenario_time_s"] = {s: sc[s].time_s for s in sc}
     row["total_s"] = res.timing.get("total_s")
     row["a2a_over_centralised"] = st.get("all-to-all_over_centralised", {}).get("mean")
     row["none_solo_ratio"] = st.get("none_solo_ratio", {}).get("mean")
     row["a2a_solo_ratio"] = st.get("all-to-all_solo_ratio", {}).get("mean")
+    # the planners built, in the experiment's scenario order (no calibration run: no planned / greedy)
+    ran = [s for s in IG.SCENARIOS if s in cfg.scenarios]
+    if "none" in ran and len(built) == len(ran) and "independent" in sc:
+        m = own_view_measures(built[ran.index("none")], beam_width=cfg.reference_beam_width, max_depth=cfg.depth)
+        solo = res.claims.get("references", {}).get("solo_fraction")
+        solo = torch.tensor(solo, dtype=torch.float64) if solo is not None else None
+        ceil = torch.tensor(m["ceiling_full"], dtype=torch.float64)
+        plan = torch.tensor(m["plan_full"], dtype=torch.float64)
+        row["none_view_ratio"] = _mean(m["view_ratio"])
+        row["none_view_ratio_min"] = float(torch.tensor(m["view_ratio"]).min())
+        row["none_plan_over_view_best"] = float((plan / ceil).mean())
+        if solo is not None:
+            row["none_view_ceiling"] = float((ceil / solo).mean())
+            row["none_plan_solo_by_robot"] = (plan / solo).mean(0).tolist()
+        row["none_own_view"] = m
+    elif "none" in ran:
+        row["none_view_ratio"] = None  # planned / greedy calibrations also build planners: not attributed
     return row
 
 
@@ -153,6 +244,25 @@ def none_ceiling(beam_width: int = 2048) -> dict:
     return {"per_robot": r.tolist(), "mean": float(r.mean()), "beam_width": beam_width}
 
 
+def paired(rows: dict, key: str, base: str) -> dict:
+    """``{variant: (mean, se)}`` of the per-trial difference ``variant - base`` of scenario
+    ``key``'s final reward (points; the trials share seeds, so the difference is paired)."""
+    import math
+
+    import torch
+
+    out = {}
+    if base not in rows or f"{key}_by_trial" not in rows[base]:
+        return out
+    b = torch.tensor(rows[base][f"{key}_by_trial"], dtype=torch.float64)
+    for name, r in rows.items():
+        if name == base or f"{key}_by_trial" not in r:
+            continue
+        d = torch.tensor(r[f"{key}_by_trial"], dtype=torch.float64) - b
+        out[name] = (float(d.mean()), float(d.std() / math.sqrt(d.numel())) if d.numel() > 1 else 0.0)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=10)
@@ -163,12 +273,13 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=None, help="JSON file for the rows")
     p.add_argument("--none-ceiling", action="store_true",
                    help="print the best solo ratio a no-comm robot can reach on the paper world, then exit")
+    p.add_argument("--ceiling-width", type=int, default=2048, help="beam width of --none-ceiling")
     args = p.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
     if args.none_ceiling:
-        print(json.dumps(none_ceiling()))
+        print(json.dumps(none_ceiling(args.ceiling_width)))
         return 0
     base = C.apply_overrides(InfoGatheringConfig(), [f"trials={args.trials}", f"scenarios={args.scenarios}",
                                                      "reference_check=false"] + args.overrides)
@@ -176,23 +287,30 @@ def main(argv=None) -> int:
     rows = {}
     print(f"base: protocol={base.protocol} trials={base.trials} sims={base.sims_per_iteration} "
           f"depth={base.depth} beam={base.reference_beam_width} overrides={args.overrides}", flush=True)
-    print("| variant | all-to-all | none | a2a/centralised | none solo ratio | a2a @first | centralised | "
-          "independent | wall s | search s | load |", flush=True)
-    print("|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+    print("| variant | all-to-all | none | a2a/centralised | none solo ratio | none ÷ own-view best | "
+          "own-view ceiling | a2a @first | centralised | independent | wall s | search s | load |", flush=True)
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+
+    def f(x, fmt="{:.1f}"):
+        return "—" if x is None else fmt.format(x)
+
     for name, ov in variants:
         r = run_variant(base, ov)
         rows[name] = r
-
-        def f(x, fmt="{:.1f}"):
-            return "—" if x is None else fmt.format(x)
-
         print(f"| {name} | {f(r.get('all-to-all'))} | {f(r.get('none'))} | {f(r['a2a_over_centralised'], '{:.3f}')} | "
-              f"{f(r['none_solo_ratio'], '{:.3f}')} | {f(r.get('all-to-all_first'))} | {f(r.get('centralised'))} | "
-              f"{f(r.get('independent'))} | {r['wall_s']:.0f} | {r['search_s']:.0f} | "
+              f"{f(r['none_solo_ratio'], '{:.3f}')} | {f(r.get('none_view_ratio'), '{:.3f}')} | "
+              f"{f(r.get('none_view_ceiling'), '{:.3f}')} | {f(r.get('all-to-all_first'))} | "
+              f"{f(r.get('centralised'))} | {f(r.get('independent'))} | {r['wall_s']:.0f} | {r['search_s']:.0f} | "
               f"{f(r['load'][0])}–{f(r['load'][1])} |", flush=True)
         if args.out is not None:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps({"base": C.to_dict(base), "rows": rows}, indent=1))
+    first = next(iter(rows), None)
+    for key in ("all-to-all", "none"):
+        d = paired(rows, key, first)
+        if d:
+            print(f"paired {key} - {first} (points, mean ± SE over {base.trials} trials): "
+                  + "; ".join(f"{n} {m:+.2f} ± {se:.2f}" for n, (m, se) in d.items()), flush=True)
     return 0
 
 
