@@ -268,3 +268,42 @@ def test_paper_world_meets_its_overlap_thresholds():
     off = J - torch.eye(R, dtype=J.dtype)
     assert float(off.max()) >= 0.9
     assert float((off.sum(1) / (R - 1)).min()) <= 0.5
+
+
+# ----------------------------------------------------------------------------- bit-identical worlds
+# (issue #10: the fixture was recorded from the one-module sims/info_world.py before its split)
+
+
+def _fixture_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).with_name("data") / "make_info_world_fixture.py"
+    spec = importlib.util.spec_from_file_location("make_info_world_fixture", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_worlds_match_the_recorded_fixture():
+    import json
+
+    fx = _fixture_module()
+    rows = json.loads(fx.FIXTURE.read_text())["worlds"]
+    cases = fx.cases()
+    assert [(r["name"], r["seed"]) for r in rows] == [(n, s) for n, _, s in cases]
+    for (name, cfg, seed), row in zip(cases, rows):
+        got = fx.fingerprint(make_world(cfg, seed))
+        assert got == row["fingerprint"], f"{name} seed {seed}: {[k for k in got if got[k] != row['fingerprint'].get(k)]}"
+
+
+def test_the_fixture_check_can_fail():
+    import dataclasses
+
+    fx = _fixture_module()
+    w = make_world(SMALL, seed=3)
+    ref = fx.fingerprint(w)
+    nudged = dataclasses.replace(w, weights=w.weights.clone())
+    nudged.weights[0] = torch.nextafter(nudged.weights[0], torch.tensor(math.inf))
+    assert fx.fingerprint(nudged)["weights"] != ref["weights"]
+    assert fx.fingerprint(make_world(SMALL, seed=4))["vertices"] != ref["vertices"]
