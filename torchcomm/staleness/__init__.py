@@ -10,7 +10,9 @@ The package, one job per module (every name is re-exported here):
 - :mod:`torchcomm.staleness.learn`: the online estimators of the calibrated belief (hazard,
   staleness curve, pair factors, noise fit, drift, the never-heard prior) and their kernels;
 - :mod:`torchcomm.staleness.planner`: :class:`CalibratedPlanner`, :class:`CalibratedState`,
-  :data:`CALIBRATED_VARIANTS`.
+  :data:`CALIBRATED_VARIANTS`;
+- :mod:`torchcomm.staleness.budget`: per-step request budgets instead of the θ rule
+  (:func:`team_budget_plan`, :func:`share_budgets`; ``CalibratedPlanner(budget_share=...)``).
 
 Issue #9, DESIGN §6 "Calibration is the belief's test". Shape letters (DESIGN §4): ``E`` trials
 (any leading batch ``...``), ``R`` robots, ``K`` candidates, ``P`` particles, ``T`` horizon,
@@ -42,7 +44,9 @@ objective context) reach a policy only there (``observe`` is given the views, no
 """
 
 from torchcomm.staleness.measure import (TAU_BINS, CalibrationStats, MemoDecision, Measured, MeasuredPolicy, Pending,
-                                         init_stats, measure_replies, one_step_prediction, set_changed, update_stats)
+                                         RecordedStats, init_stats, measure_replies, one_step_prediction, set_changed,
+                                         update_stats)
+from torchcomm.staleness.budget import first_action_differs, share_budgets, team_budget_plan, unheard_fill
 from torchcomm.staleness.report import (calibration_record, calibration_summary, merge_calibration_records,
                                         plot_calibration)
 from torchcomm.staleness.learn import change_probability, hazard_mle, random_walk_cover, substituted_local
@@ -78,4 +82,9 @@ __all__ = [
     "one_step_prediction",
     "CALIBRATED_VARIANTS",
     "CALIBRATED_BELIEFS",
+    "RecordedStats",
+    "share_budgets",
+    "team_budget_plan",
+    "unheard_fill",
+    "first_action_differs",
 ]

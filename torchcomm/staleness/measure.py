@@ -31,7 +31,7 @@ from torchcomm._checks import check_int, check_positive, check_tensor
 from torchcomm.belief import predict
 from torchcomm.comm import CommPolicy
 
-__all__ = ["TAU_BINS", "CalibrationStats", "init_stats", "update_stats", "set_changed", "MemoDecision", "Pending",
+__all__ = ["TAU_BINS", "CalibrationStats", "RecordedStats", "init_stats", "update_stats", "set_changed", "MemoDecision", "Pending",
            "Measured", "measure_replies", "one_step_prediction", "MeasuredPolicy"]
 
 #: Default number of staleness bins ``B`` (replies staler than ``B`` iterations share the last).
@@ -49,6 +49,13 @@ class CalibrationStats(NamedTuple):
     zero_surprise: Tensor  # [..., R, R, B]  sigma = 0 but e != 0
     sum_e2: Tensor  # [..., R, R, B]  sum of e^2
     sum_s2: Tensor  # [..., R, R, B]  sum of sigma^2
+
+
+class RecordedStats(CalibrationStats):
+    """:class:`CalibrationStats` plus ``planner``: the measured planner's own JSON-ready record
+    (:meth:`MeasuredPolicy.stats`; :func:`~torchcomm.staleness.report.calibration_record` writes it)."""
+
+    planner: dict | None = None
 
 
 def init_stats(shape: Sequence[int], bins: int = TAU_BINS, *, dtype=torch.float64, device=None) -> CalibrationStats:
@@ -264,7 +271,15 @@ class MeasuredPolicy(CommPolicy):
                              None, torch.zeros(views.shape[:-1], dtype=torch.int64, device=views.device))
 
     def stats(self, state) -> CalibrationStats:
-        return state.stats
+        """The accumulated statistics; a :class:`RecordedStats` carrying the wrapped planner's own
+        record when it has one (``planner_record(state)``, e.g. a budget planner's first actions)."""
+        record = getattr(self.policy, "planner_record", None)
+        rec = record(state.inner) if callable(record) else None
+        if rec is None:
+            return state.stats
+        out = RecordedStats(*state.stats)
+        out.planner = rec
+        return out
 
     def decide(self, state, views, *ctx, betas=1.0, generator=None):
         stats = state.stats

@@ -24,7 +24,8 @@ from torch import Tensor
 from torchcomm._checks import check_int, check_positive, check_tensor
 from torchcomm.belief import point_belief, uncertainty_table
 from torchcomm.comm import CommPolicy
-from torchcomm.schedule import plan
+from torchcomm.schedule import BUDGET_METHODS, plan
+from torchcomm.staleness.budget import first_action_differs, share_budgets, team_budget_plan, unheard_fill
 from torchcomm.staleness import learn as _learn_mod
 from torchcomm.staleness.learn import change_probability
 from torchcomm.staleness.measure import (TAU_BINS, CalibrationStats, MemoDecision, Measured, Pending, init_stats,
@@ -38,7 +39,9 @@ __all__ = ["CalibratedState", "CalibratedPlanner", "CALIBRATED_VARIANTS", "CALIB
 #: never-heard prior with a learned scale, exponential forgetting; ``calibrated_v1``: the first
 #: version (a candidate-change hazard times a change size, the noise by the mean of z², the raw
 #: prior, no forgetting: the constructor's defaults); ``calibrated_first_contact``: every part
-#: plus the first-contact rule (the rule is the experiment's, not the planner's).
+#: plus the first-contact rule (the rule is the experiment's, not the planner's);
+#: ``calibrated_budget`` / ``particles_budget``: the calibrated belief / today's particles
+#: (never-heard teammates first, within the budget) under a per-step request budget of 20%.
 CALIBRATED_VARIANTS = {
     "calibrated": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
     "calibrated_no_change": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, change=False),
@@ -49,6 +52,11 @@ CALIBRATED_VARIANTS = {
     "calibrated_hazard": dict(staleness="hazard", noise_fit="moment", prior_scale=True, forget=0.95),
     "calibrated_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
     "calibrated_v1": dict(),
+    # per-step request budgets instead of the θ rule (DESIGN §6; torchcomm.staleness.budget): every
+    # requester asks 20% of its teammates per iteration (the experiment's target traffic), those of
+    # largest accumulated σ; no θ calibration (run with a fixed planned_theta / greedy_theta)
+    "calibrated_budget": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, budget_share=0.2),
+    "particles_budget": dict(change=False, fit_noise=False, prior=False, budget_share=0.2, unheard_sigma=1.0),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
@@ -75,6 +83,9 @@ class CalibratedState(NamedTuple):
     sum_r2_drift: Tensor | None = None  # [E, R, R]  sum of max(e^2 - sigma_ref^2, 0) over unchanged replies (drift)
     sum_tau_drift: Tensor | None = None  # [E, R, R]  sum of their staleness tau
     sum_e2_bin: Tensor | None = None  # [E, R, R, B]  sum of e^2 over every measured reply, per staleness bin (curve)
+    n: Tensor | None = None  # int64 []  iteration counter (the budgets of budget_share)
+    fa_differ: Tensor | None = None  # [E]  pair-iterations whose first action differs from the one-step budget plan
+    fa_pairs: Tensor | None = None  # [E]  off-diagonal pair-iterations counted
 
 
 class CalibratedPlanner(CommPolicy):
@@ -138,6 +149,20 @@ class CalibratedPlanner(CommPolicy):
             sees, ``c_i = (Σ e² + λ M) / (Σ m⁰² + λ M)`` over its changed replies with a prior
             (``M`` their mean ``m⁰²``; ``c = 1`` before any), and use ``c_i m⁰²`` as the
             never-heard prior and as the shrinkage target of ``m²`` (``False``: ``c = 1``, today).
+        budget_share: ``None`` (default): ask where ``σ > θ`` (the DP of :func:`~torchcomm.schedule.plan`).
+            A number in ``(0, 1]``: a per-step request budget instead (DESIGN §6 "budgets swap
+            objective and constraint", :mod:`torchcomm.staleness.budget`): every requester asks
+            ``b = budget_share · (R - 1)`` teammates per iteration (fractional budgets alternate),
+            those that minimise its accumulated σ over the horizon — the traffic is
+            ``budget_share`` by construction and ``theta`` is not used. The decision's
+            ``schedule`` is then ``None`` (the θ-rule's first-action probes do not apply); the
+            horizon-``T`` first actions are compared with the one-step budget plan in the state
+            (:meth:`planner_record`).
+        budget_method: :data:`torchcomm.schedule.BUDGET_METHODS` (``"auto"``: exact on small problems).
+        unheard_sigma: ``None`` (default) or a number ``> 0``: the "no reply since the start" node of
+            a never-heard teammate gets this σ in the budget plan (never-heard teammates are asked
+            first, within the budget: today's first-contact rule without extra requests); the σ
+            reported and measured is the belief's own. Only with ``budget_share``.
     """
 
     name = "planned"
@@ -146,7 +171,8 @@ class CalibratedPlanner(CommPolicy):
                  noise_scale: float = 0.1, mask: Tensor | None = None, prior_ctx: Sequence[Tensor] | None = None,
                  change: bool = True, fit_noise: bool = True, prior: bool = True, shrink: float = 2.0,
                  bins: int = TAU_BINS, noise_fit: str = "mean", forget: float = 1.0, prior_scale: bool = False,
-                 staleness: str = "hazard"):
+                 staleness: str = "hazard", budget_share: float | None = None, budget_method: str = "auto",
+                 unheard_sigma: float | None = None):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -168,11 +194,26 @@ class CalibratedPlanner(CommPolicy):
         if staleness not in ("hazard", "curve"):
             raise ValueError(f"staleness: expected 'hazard' or 'curve', got {staleness!r}")
         self.staleness = staleness
+        if budget_share is not None and not (isinstance(budget_share, (int, float)) and not isinstance(budget_share, bool)
+                                             and 0 < budget_share <= 1):
+            raise ValueError(f"budget_share: expected None or a number in (0, 1], got {budget_share!r}")
+        if budget_method not in BUDGET_METHODS:
+            raise ValueError(f"budget_method: expected one of {BUDGET_METHODS}, got {budget_method!r}")
+        if unheard_sigma is not None:
+            check_positive("unheard_sigma", unheard_sigma)
+            if budget_share is None:
+                raise ValueError("unheard_sigma: expected None without budget_share (the θ rule has FirstContact), "
+                                 f"got {unheard_sigma!r}")
+        self.budget_share = None if budget_share is None else float(budget_share)
+        self.budget_method = budget_method
+        self.unheard_sigma = None if unheard_sigma is None else float(unheard_sigma)
 
     def __repr__(self) -> str:
         extra = "" if (self.noise_fit, self.forget, self.prior_scale, self.staleness) == ("mean", 1.0, False, "hazard") \
             else (f", noise_fit={self.noise_fit!r}, forget={self.forget}, prior_scale={self.prior_scale}, "
                   f"staleness={self.staleness!r}")
+        if self.budget_share is not None:
+            extra += f", budget_share={self.budget_share}, unheard_sigma={self.unheard_sigma}"
         return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
                 f"noise_scale={self.noise_scale}, change={self.change}, fit_noise={self.fit_noise}, "
                 f"prior={self.use_prior and self.prior_ctx is not None}{extra})")
@@ -185,14 +226,16 @@ class CalibratedPlanner(CommPolicy):
         dev = views.device
         R = views.shape[1]
         heard = torch.ones(shape, dtype=torch.bool, device=dev)
-        if self.use_prior and self.prior_ctx is not None:
+        if (self.use_prior and self.prior_ctx is not None) or self.unheard_sigma is not None:
             heard = torch.eye(R, dtype=torch.bool, device=dev).expand(shape).clone()
         z = torch.zeros(shape, dtype=torch.float64, device=dev)
         zb = torch.zeros((*shape, self.bins), dtype=torch.float64, device=dev)
         return CalibratedState(point_belief(views, self.num_particles), torch.zeros(shape, dtype=torch.int64, device=dev),
                                heard, None, init_stats(shape, self.bins, device=dev), zb, zb.clone(), z, z.clone(),
                                z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(), z.clone(),
-                               zb.clone())
+                               zb.clone(), n=torch.zeros((), dtype=torch.int64, device=dev),
+                               fa_differ=torch.zeros(shape[:-2], dtype=torch.float64, device=dev),
+                               fa_pairs=torch.zeros(shape[:-2], dtype=torch.float64, device=dev))
 
     # -- the learned quantities, all [E, R, R] -----------------------------------------
 
@@ -273,12 +316,42 @@ class CalibratedPlanner(CommPolicy):
         R = views.shape[1]
         eye = torch.eye(R, dtype=torch.bool, device=views.device)
         sigma = sig2.sqrt().to(views.dtype).masked_fill(eye[..., None, None], 0.0)
-        schedule, cost = plan(sigma, self.theta)
-        requests = schedule[..., 0] & ~eye
+        if self.budget_share is None:
+            schedule, cost = plan(sigma, self.theta)
+            requests = schedule[..., 0] & ~eye
+        else:
+            schedule, cost, requests, st = self._plan_budget(st, sigma)
         pv, loc = one_step_prediction(self.objective, views, ctx, self.alpha, betas, self.mask)
         memo = (st, pv, tuple(ctx), loc, sigma[..., 0, 1], table.sigma[..., 0, 1], prior_m2)
         return MemoDecision(requests, sigma, schedule, cost, table.advanced, memo=memo)
 
+
+    def _plan_budget(self, st: CalibratedState, sigma: Tensor):
+        """(None, cost [E, R, R], requests [E, R, R], state with the first-action counts) of the budget plan."""
+        R, T = sigma.shape[-4], sigma.shape[-2]
+        n = st.n if st.n is not None else torch.zeros((), dtype=torch.int64, device=sigma.device)
+        bud = share_budgets(self.budget_share, n, sigma.shape[:-3], T, device=sigma.device)  # [E, R, T]
+        s = sigma if self.unheard_sigma is None else unheard_fill(sigma, st.heard, self.unheard_sigma)
+        sched = team_budget_plan(s, bud, method=self.budget_method)  # [E, R, R, T]
+        requests = sched[..., 0]
+        if T > 1:
+            differ = first_action_differs(s, bud, requests, method=self.budget_method).double()
+        else:
+            differ = torch.zeros(sigma.shape[:-4], dtype=torch.float64, device=sigma.device)
+        fd = differ if st.fa_differ is None else st.fa_differ + differ
+        fp = (0 if st.fa_pairs is None else st.fa_pairs) + float(R * (R - 1))
+        return None, sched.sum(-1), requests, st._replace(fa_differ=fd, fa_pairs=fp)
+
+    def planner_record(self, state) -> dict | None:
+        """JSON-ready record of the budget plan (``None`` without ``budget_share``): its share and
+        how often the horizon-``T`` first action differs from the one-step budget plan's
+        (``budget_first_action``: ``n_differ``, ``n_pair_iterations``, ``rate``)."""
+        if self.budget_share is None or getattr(state, "fa_pairs", None) is None:
+            return None
+        d, p = float(state.fa_differ.sum()), float(torch.as_tensor(state.fa_pairs).sum())
+        return {"budget_share": self.budget_share, "unheard_sigma": self.unheard_sigma,
+                "budget_first_action": {"n_differ": int(round(d)), "n_pair_iterations": int(round(p)),
+                                        "rate": d / p if p else None}}
 
     #: the learned counts and sums that ``forget`` discounts every iteration
     _LEARNED = _learn_mod.LEARNED
@@ -297,7 +370,8 @@ class CalibratedPlanner(CommPolicy):
         particles = torch.where(delivered[..., None, None], point, decision.advanced)
         pending = Pending(pv, ctx, loc, s1, sref, st.age, delivered, prior_m2)
         age = torch.where(delivered, 0, st.age + 1)
-        return st._replace(particles=particles, age=age, heard=st.heard | delivered, pending=pending)
+        n = None if st.n is None else st.n + 1
+        return st._replace(particles=particles, age=age, heard=st.heard | delivered, pending=pending, n=n)
 
     def stats(self, state) -> CalibrationStats:
         return state.stats

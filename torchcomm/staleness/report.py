@@ -68,7 +68,9 @@ def calibration_record(stats: CalibrationStats, select: Tensor | None = None) ->
         select: optional bool mask broadcastable to ``[..., R, R]``.
 
     Returns:
-        the summary dict with ``"sums": {field: [B floats]}`` added (JSON-ready).
+        the summary dict with ``"sums": {field: [B floats]}`` added (JSON-ready), and
+        ``"planner"`` when ``stats`` is a :class:`~torchcomm.staleness.measure.RecordedStats`
+        with a record (e.g. a budget planner's first-action counts).
     """
     sums = {}
     for name, f in zip(CalibrationStats._fields, stats):
@@ -76,7 +78,11 @@ def calibration_record(stats: CalibrationStats, select: Tensor | None = None) ->
         if select is not None:
             x = x * select.detach().cpu().to(x.dtype).unsqueeze(-1)
         sums[name] = x.reshape(-1, x.shape[-1]).sum(0).tolist()
-    return {**_summary_of_sums(sums), "sums": sums}
+    out = {**_summary_of_sums(sums), "sums": sums}
+    planner = getattr(stats, "planner", None)  # RecordedStats: the planner's own record
+    if planner is not None:
+        out["planner"] = planner
+    return out
 
 
 def _summary_of_sums(sums: dict) -> dict:
@@ -104,7 +110,16 @@ def merge_calibration_records(records: Sequence[dict]) -> dict:
     if len(B) != 1:
         raise ValueError(f"records: expected the same number of staleness bins, got {sorted(B)}")
     sums = {k: [sum(v) for v in zip(*(r["sums"][k] for r in records))] for k in CalibrationStats._fields}
-    return {**_summary_of_sums(sums), "sums": sums}
+    out = {**_summary_of_sums(sums), "sums": sums}
+    planners = [r.get("planner") for r in records]
+    if any(p is not None for p in planners):
+        if any(p is None for p in planners):
+            raise ValueError("records: expected a 'planner' record in all of them or in none")
+        fa = [p.get("budget_first_action") or {} for p in planners]
+        d, n = sum(f.get("n_differ", 0) for f in fa), sum(f.get("n_pair_iterations", 0) for f in fa)
+        out["planner"] = {**planners[0], "budget_first_action": {"n_differ": d, "n_pair_iterations": n,
+                                                                 "rate": d / n if n else None}}
+    return out
 
 
 def plot_calibration(summaries: dict, *, title: str = ""):

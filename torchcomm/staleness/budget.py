@@ -1,0 +1,126 @@
+"""Per-step request budgets for the staleness-aware planner (DESIGN §6 "budgets swap objective and constraint").
+
+Instead of "ask whenever ``σ > θ``" (a threshold to calibrate to a traffic target), requester
+``i`` spends a fixed number of requests ``b_n`` at every iteration ``n`` on the teammates whose
+uncertainty it reduces most: it minimises its accumulated uncertainty over the horizon,
+``Σ_j Σ_t σ_ij[t-1, τ_j(t)]``, subject to ``Σ_j a_j[s] <= b_{n+s}`` at every step ``s``
+(:func:`torchcomm.schedule.plan_budget`; receding horizon: only ``s = 0`` is executed). With
+``b = share · (R - 1)`` requests per requester per iteration (fractional budgets alternate,
+:func:`torchcomm.budgeted.step_budgets`) the traffic is ``share`` by construction — no θ
+calibration — and no requester can starve: every one of them asks ``b_n`` teammates at every
+iteration as long as some of its teammates' σ is positive.
+
+Shape letters (DESIGN §4): ``E`` trials (any leading batch ``...``), ``R`` robots, ``T`` horizon.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchcomm.budgeted import off_diagonal_index, step_budgets
+from torchcomm.schedule import plan_budget
+
+__all__ = ["share_budgets", "team_budget_plan", "unheard_fill", "first_action_differs"]
+
+
+def share_budgets(share: float, n: Tensor, shape, steps: int, *, device=None) -> Tensor:
+    """Integer request budgets of iterations ``n .. n + steps - 1`` for every requester.
+
+    ``b = share · (R - 1)`` requests per requester per iteration, made integer by
+    :func:`~torchcomm.budgeted.step_budgets` (the first ``N`` iterations allow ``ceil(N b)``).
+
+    Args:
+        share: the share of a requester's ``R - 1`` teammates asked per iteration, in ``[0, 1]``.
+        n: int64 ``[]`` the current iteration.
+        shape: ``(..., R)`` the requesters.
+        steps: ``>= 1`` iterations.
+
+    Returns:
+        int64 ``[..., R, steps]``.
+
+    Example:
+        >>> share_budgets(0.2, torch.tensor(0), (1, 8), 5)[0, 0].tolist()  # 1.4 requests per iteration
+        [2, 1, 2, 1, 1]
+    """
+    R = shape[-1]
+    b = torch.full(tuple(shape), float(share) * (R - 1), dtype=torch.float64, device=device)
+    return step_budgets(b, n, steps)
+
+
+def team_budget_plan(sigma: Tensor, budgets: Tensor, *, method: str = "auto", iterations: int = 40) -> Tensor:
+    """Every requester's least-uncertainty schedule within its per-step budgets.
+
+    Requester ``i``'s ``R - 1`` teammates' tables go into :func:`torchcomm.schedule.plan_budget`
+    (least ``Σ_j Σ_t σ_ij[t-1, τ_j(t)]`` with ``Σ_j a_ij[s] <= budgets[i, s]``, ties to fewer
+    requests); the diagonal is never asked.
+
+    Args:
+        sigma: ``[..., R, R, T, T+1]`` the uncertainty tables (requester x teammate; entries
+            ``τ > t`` and the diagonal are ignored).
+        budgets: int64 ``[..., R, T]`` requests per requester and step.
+        method, iterations: as :func:`torchcomm.schedule.plan_budget`.
+
+    Returns:
+        bool ``[..., R, R, T]``: ``schedule[..., i, j, s]`` = ``i`` asks ``j`` at step ``s``.
+
+    Example:
+        >>> nan = float("nan")
+        >>> s = torch.zeros(1, 3, 3, 1, 2)
+        >>> s[0, 0, 2, 0, 1] = 0.5; s[0, 0, 1, 0, 1] = 0.1  # robot 0: teammate 2 drifts most
+        >>> team_budget_plan(s, torch.ones(1, 3, 1, dtype=torch.int64))[0, 0, :, 0].tolist()
+        [False, False, True]
+    """
+    R, T = sigma.shape[-4], sigma.shape[-2]
+    idx = off_diagonal_index(R, sigma.device)  # [R, R-1]
+    off = sigma.gather(-3, idx[..., None, None].expand(*sigma.shape[:-3], R - 1, T, T + 1))  # [..., R, R-1, T, T+1]
+    # entries tau > t are unused: zero them so that no NaN of an unused node reaches the kernel
+    used = torch.ones(T, T + 1, dtype=torch.bool, device=sigma.device).tril(1)  # [t-1, tau]: tau <= t
+    off = torch.where(used, off, torch.zeros((), dtype=off.dtype, device=off.device))
+    out = plan_budget(off, budgets, method=method, iterations=iterations)  # requests [..., R, R-1, T]
+    sched = torch.zeros((*sigma.shape[:-2], T), dtype=torch.bool, device=sigma.device)
+    return sched.scatter(-2, idx[..., None].expand(*out.requests.shape), out.requests)
+
+
+def unheard_fill(sigma: Tensor, heard: Tensor, value: float) -> Tensor:
+    """``sigma`` with every "no reply since the start" node of a never-heard pair set to ``value``.
+
+    The node ``τ = t`` (no reply within the horizon) of pair ``(i, j)`` with ``heard[i, j]``
+    False gets ``value``, so that a budget planner asks never-heard teammates first, within the
+    budget (the first-contact rule of :class:`torchcomm.decmcts.FirstContact`, but without
+    extra requests).
+
+    Args:
+        sigma: ``[..., R, R, T, T+1]``.
+        heard: bool ``[..., R, R]``.
+        value: the uncertainty of a never-heard copy.
+
+    Returns:
+        ``[..., R, R, T, T+1]`` (a new tensor).
+    """
+    T = sigma.shape[-2]
+    t = torch.arange(1, T + 1, device=sigma.device).unsqueeze(-1)
+    tau = torch.arange(T + 1, device=sigma.device)
+    fill = (~heard)[..., None, None] & (tau == t)
+    return torch.where(fill, torch.full_like(sigma, float(value)), sigma)
+
+
+def first_action_differs(sigma: Tensor, budgets: Tensor, requests: Tensor, *, method: str = "auto",
+                         iterations: int = 40) -> Tensor:
+    """Per trial, the off-diagonal pairs whose first action differs from the one-step (greedy) budget plan.
+
+    Greedy = :func:`team_budget_plan` on the first row of the same tables (``sigma[..., :1, :2]``)
+    with the first step's budget: the ``b_n`` teammates of largest one-step σ.
+
+    Args:
+        sigma: ``[..., R, R, T, T+1]``.
+        budgets: int64 ``[..., R, T]``.
+        requests: bool ``[..., R, R]`` the horizon-``T`` plan's first action.
+
+    Returns:
+        int64 ``[...]``.
+    """
+    greedy = team_budget_plan(sigma[..., :1, :2], budgets[..., :1], method=method, iterations=iterations)[..., 0]
+    R = sigma.shape[-4]
+    off = ~torch.eye(R, dtype=torch.bool, device=sigma.device)
+    return ((greedy != requests) & off).sum((-1, -2))
