@@ -307,3 +307,28 @@ def test_the_fixture_check_can_fail():
     nudged.weights[0] = torch.nextafter(nudged.weights[0], torch.tensor(math.inf))
     assert fx.fingerprint(nudged)["weights"] != ref["weights"]
     assert fx.fingerprint(make_world(SMALL, seed=4))["vertices"] != ref["vertices"]
+
+
+def test_the_split_modules_are_reexported_as_the_same_objects():
+    # issue #10: sims/info_world.py (551 lines) was split along its jobs; every old name stays
+    import sims.info_world as iw
+    from sims import prm, world_io, world_plot, world_types
+
+    same = {"WorldConfig": world_types.WorldConfig, "World": world_types.World, "free_points": prm.free_points,
+            "save_world": world_io.save_world, "load_world": world_io.load_world, "plot_world": world_plot.plot_world,
+            "_sample_free": prm.sample_free, "_edges": prm.dubins_edges, "_dead_ends": prm.dead_ends,
+            "_pad": prm.pad_successors, "_graph": prm.successor_graph, "_cover": prm.disk_cover,
+            "_flat": prm.flat_edges, "_TENSORS": world_io.WORLD_TENSORS, "_curves": world_plot.edge_curves,
+            "_path_list": world_plot.path_lists, "_positive": world_types.check_number, "_int": world_types.check_int}
+    for name, obj in same.items():
+        assert getattr(iw, name) is obj, name
+    assert set(iw.__all__) == {"WorldConfig", "World", "make_world", "save_world", "load_world", "plot_world",
+                               "free_points", "PAPER_WORLD", "PAPER_SEED", "paper_world"}
+    assert all(hasattr(iw, n) for n in iw.__all__)
+
+
+def test_sims_modules_stay_small():
+    from pathlib import Path
+
+    sizes = {p.name: len(p.read_text().splitlines()) for p in (Path(__file__).parents[1] / "sims").glob("*.py")}
+    assert sizes and max(sizes.values()) <= 500, sizes
