@@ -520,10 +520,10 @@ def test_package_reexports_and_variant_table():
     """``torchcomm.staleness`` re-exports one object per name from its job modules; every entry of
     CALIBRATED_VARIANTS builds a CalibratedPlanner whose options are the entry's (v1 = the defaults)."""
     import torchcomm.staleness as st
-    from torchcomm.staleness import learn, measure, planner, report
+    from torchcomm.staleness import budget, learn, measure, planner, report
 
     for name in st.__all__:
-        homes = [m for m in (measure, report, learn, planner) if name in m.__all__]
+        homes = [m for m in (measure, report, learn, planner, budget) if name in m.__all__]
         assert len(homes) == 1 and getattr(homes[0], name) is getattr(st, name), name
     assert st.CALIBRATED_BELIEFS == tuple(st.CALIBRATED_VARIANTS) and "calibrated_v1" in st.CALIBRATED_VARIANTS
     obj = Chain(3, 3)
@@ -537,7 +537,7 @@ def test_package_reexports_and_variant_table():
     from pathlib import Path
 
     pkg = Path(st.__file__).parent
-    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "learn", "measure", "planner", "report"]
+    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "budget", "learn", "measure", "planner", "report"]
     assert all(len(p.read_text().splitlines()) < 400 for p in pkg.glob("*.py"))
     for old in ("_Pending", "_measure", "_prediction", "_MeasureState", "_tol", "_summ", "_hazard_grid"):
         assert hasattr(st, old), old  # the single module's private names still resolve
