@@ -47,6 +47,10 @@ from torchcomm.schedule import plan  # noqa: E402
 from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy, calibration_summary, random_walk_cover  # noqa: E402
 from torchcomm.team import BetaSchedule, run_team  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the report helper beside this script
+from calibration_tables import cg_tables, claims_table, ig_figure, ig_tables, markdown  # noqa: E402,F401
+from calibration_tables import fmt as _f  # noqa: E402
+
 SCENARIOS = ("random", "today", "calibrated", "calibrated_greedy", "today_greedy", "calibrated_no_fit",
              "calibrated_no_change", "calibrated_no_prior", "calibrated_first_contact")
 
@@ -258,188 +262,6 @@ def figure(out: Path, title: str = "") -> Path:
     return out / "calibration.png"
 
 
-def _f(x, fmt="{:.3f}"):
-    return "—" if x is None else fmt.format(x)
-
-
-def markdown(out: Path) -> str:
-    """The tables of ``docs/belief_calibration.md`` from ``out/results.json``."""
-    res = json.loads((out / "results.json").read_text())
-    counts = res["counts"]
-    show = sorted({min(1, len(counts) - 1), min(3, len(counts) - 1), len(counts) - 1})
-    lines = ["| scenario | θ | comm rate | reward @ " + " / ".join(str(counts[i]) for i in show)
-             + " | z_std | z_rms | coverage ±1σ | share σ=0 | σ=0, e≠0 | n | first actions ≠ greedy | "
-             "rate: top-quartile overlap / zero overlap (n pairs), Spearman | requests 1st / 2nd half |",
-             "|---" * 12 + "|"]
-    for name, sc in res["scenarios"].items():
-        c = sc.get("sigma_calibration") or {}
-        rw = sc["reward_mean"]
-        lines.append(
-            f"| {name} | {_f(sc['theta'], '{:.3g}')} | {100 * sc['comm_rate']:.1f}% | "
-            f"{' / '.join(f'{rw[i]:.2f}' for i in show)} | {_f(c.get('z_std'), '{:.2f}')} | {_f(c.get('z_rms'), '{:.2f}')} | "
-            f"{_f(c.get('coverage_1sigma'), '{:.2f}')} | {_f(c.get('share_sigma0'), '{:.2f}')} | "
-            f"{_f(c.get('share_sigma0_e_nonzero'), '{:.2f}')} | {c.get('n', '—')} | "
-            f"{_f(sc['first_action_diff_rate'], '{:.2%}')} | {sc['request_rate_top_quartile_overlap']:.3f} / "
-            f"{_f(sc['request_rate_zero_overlap'])} ({sc['n_zero_overlap_pairs']}), "
-            f"{_f(sc['request_rate_overlap_spearman'], '{:.2f}')} | "
-            f"{sc['requests_first_half']:.1f} / {sc['requests_second_half']:.1f} |")
-    lines += ["", "Paired differences (percentage points of the total reward, mean ± SE over the evaluation worlds):", "",
-              "| pair | " + " | ".join(str(c) for c in counts) + " |", "|---" * (len(counts) + 1) + "|"]
-    for k, v in res["paired_differences"].items():
-        lines.append(f"| {k} | " + " | ".join(f"{d['mean']:+.2f} ± {_f(d['se'], '{:.2f}')}" for d in v) + " |")
-    lines += ["", "Calibration by staleness τ (z_std / coverage / n):", "",
-              "| scenario | " + " | ".join(f"τ={t}" for t in range(1, 9)) + " |", "|---" * 9 + "|"]
-    for name, sc in res["scenarios"].items():
-        c = sc.get("sigma_calibration")
-        if not c:
-            continue
-        bt = {b["tau"]: b for b in c["by_tau"]}
-        cells = []
-        for t in range(1, 9):
-            b = bt.get(t)
-            cells.append("—" if b is None else f"{_f(b['z_std'], '{:.2f}')} / {b['coverage_1sigma']:.2f} / {b['n']}")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def ig_tables(folders, random_from=None, greedy=True) -> str:
-    """The claims and calibration tables of ``docs/belief_calibration.md`` from information-gathering
-    run folders (``scripts/info_gathering.py --set belief=...``), one row per folder.
-
-    ``random_from``: the folder whose ``random`` scenario every planned row is paired with (the
-    random scenario reads the same seeds in every run, so it is the same whatever the belief);
-    default: each folder's own.
-    """
-    import torch as _t
-
-    def load(f):
-        return json.loads((Path(f) / "results.json").read_text())
-
-    ref = load(random_from) if random_from else None
-    lines = []
-    first = load(folders[0])
-    counts = first["counts"]
-    head = ("| belief | θ | comm rate | planned reward @ 400 | " + " | ".join(f"planned − random @ {c}" for c in counts)
-            + " | planned − greedy @ 400 | first action ≠ greedy | asked: most isolated / mean | Spearman(overlap, rate) "
-              "| requests 1st / 2nd half |")
-    lines += [head, "|" + "---|" * (9 + len(counts))]
-    cal_rows = []
-    for f in folders:
-        d = load(f)
-        b = d["config"]["belief"]
-        sc = d["scenarios"]
-        if "planned" not in sc:
-            continue
-        p = sc["planned"]
-        rnd = (ref or d)["scenarios"].get("random")
-        cells = []
-        for k in range(len(counts)):
-            if rnd is None:
-                cells.append("—")
-                continue
-            x = _t.tensor(p["reward_percent_by_trial"][k], dtype=_t.float64) - _t.tensor(
-                rnd["reward_percent_by_trial"][k], dtype=_t.float64)
-            cells.append(f"{float(x.mean()):+.2f} ± {float(x.std() / math.sqrt(x.numel())):.2f}")
-        g = sc.get("greedy")
-        if g is not None:
-            x = _t.tensor(p["reward_percent_final_by_trial"], dtype=_t.float64) - _t.tensor(
-                g["reward_percent_final_by_trial"], dtype=_t.float64)
-            hg = f"{float(x.mean()):+.2f} ± {float(x.std() / math.sqrt(x.numel())):.2f}"
-        else:
-            hg = "—"
-        c = p.get("sigma_calibration") or {}
-        fa = (c.get("first_action") or {}).get("rate")
-        ov = d["claims"].get("planned_overlap_vs_requests", {})
-        early = d["claims"].get("planned_more_requests_early", {})
-        sp = (ov.get("pair_corr") or {}).get("spearman")
-        lines.append(
-            f"| {b} | {p['theta']:.3g} | {100 * p['comm_rate']:.1f}% | {p['reward_percent_mean'][-1]:.2f} | "
-            + " | ".join(cells) + f" | {hg} | {_f(fa, '{:.2%}')} | {_f(ov.get('asked_rate_most_isolated'))} / "
-            f"{_f(ov.get('asked_rate_mean'))} | {_f(sp, '{:.2f}')} | "
-            f"{_f(early.get('requests_per_iteration_first_half_excl_iteration0'), '{:.1f}')} / "
-            f"{_f(early.get('requests_per_iteration_second_half'), '{:.1f}')} |")
-        cal_rows.append((b, c))
-    if ref is not None or "random" in first["scenarios"]:
-        r = (ref or first)["scenarios"]["random"]
-        lines.append(f"| random p = {(ref or first)['config']['random_p']} | — | {100 * r['comm_rate']:.1f}% | "
-                     f"{r['reward_percent_mean'][-1]:.2f} |" + " |" * (len(counts) + 5))
-    lines += ["", "| belief | z_std | z_rms | coverage ±1σ | share σ=0 | σ=0, e≠0 | n | τ=1 | τ=2 | τ=3 | τ=4 | τ=5–8 |",
-              "|" + "---|" * 12]
-    for b, c in cal_rows:
-        if not c.get("n"):
-            lines.append(f"| {b} | — | — | — | — | — | 0 |" + " |" * 5)
-            continue
-        bt = {x["tau"]: x for x in c["by_tau"]}
-        cells = []
-        for t in (1, 2, 3, 4):
-            x = bt.get(t)
-            cells.append("—" if x is None else f"{_f(x['z_std'], '{:.2f}')} / {x['coverage_1sigma']:.2f} / {x['n']}")
-        late = [x for x in c["by_tau"] if 5 <= x["tau"] <= 8]
-        n_late = sum(x["n"] for x in late)
-        cov_late = sum(x["coverage_1sigma"] * x["n"] for x in late) / n_late if n_late else None
-        cells.append("—" if not n_late else f"cov {cov_late:.2f} / {n_late}")
-        lines.append(f"| {b} | {_f(c['z_std'], '{:.2f}')} | {_f(c['z_rms'], '{:.2f}')} | {_f(c['coverage_1sigma'], '{:.2f}')} | "
-                     f"{_f(c['share_sigma0'], '{:.3f}')} | {_f(c['share_sigma0_e_nonzero'], '{:.3f}')} | {c['n']} | "
-                     + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def cg_tables(folders, near: float = 0.2) -> str:
-    """Chain-game rows (``scripts/chain_game.py --set calibration=true`` / ``calibrated=true``): per
-    folder the θ with traffic nearest ``near``, its utility against ``random``, calibration, and
-    the chain claims (non-neighbours never asked, ends asked more per neighbour, fewer requests
-    late, the largest traffic cut keeping >= 99% of θ = 0's final utility)."""
-    lines = ["| belief | θ (traffic ≈ 20%) | comm rate | E[g] final | AUC | random: E[g] final / AUC | z_std | coverage | n "
-             "| non-neighbours asked | asked per neighbour: ends / middle | requests 1st / 2nd half | "
-             "largest cut with ≥ 99% utility |", "|" + "---|" * 13]
-    for f in folders:
-        d = json.loads((Path(f) / "results.json").read_text())
-        cfg = d["config"]
-        label = Path(f).name.replace("chain_", "")
-        rows = {r["name"]: r for r in d["results"]}
-        planned = [r for r in d["results"] if r["policy"] == "planned"]
-        rnd = next((r for r in d["results"] if r["policy"] == "random"), None)
-        best = min(planned, key=lambda r: abs(r["comm_rate"] - near))
-        cal = (d.get("sigma_calibration") or {}).get("rows", {}).get(best["name"], {})
-        req = best["requests"]
-        R = len(req)
-        non = sum(req[i][j] for i in range(R) for j in range(R) if abs(i - j) > 1)
-        # how often robot j is asked, per neighbour asking (requests are requester x replier)
-        ends = [sum(req[i][j] for i in range(R) if abs(i - j) == 1) / (1 if j in (0, R - 1) else 2) for j in range(R)]
-        e_mean = (ends[0] + ends[-1]) / 2
-        m_mean = sum(ends[1:-1]) / max(1, R - 2)
-        rpi = best["requests_per_iteration"]
-        h = len(rpi) // 2
-        base = next(r for r in planned if r["theta"] == 0)
-        cut = None
-        for r in planned:
-            if r["utility_final"] >= 0.99 * base["utility_final"]:
-                c = 1 - r["comm_rate"] / base["comm_rate"]
-                cut = c if cut is None or c > cut else cut
-        lines.append(
-            f"| {label} | {best['theta']:.3g} | {100 * best['comm_rate']:.1f}% | {best['utility_final']:.3f} | "
-            f"{best['utility_auc']:.3f} | {_f(rnd and rnd['utility_final'])} / {_f(rnd and rnd['utility_auc'])} | "
-            f"{_f(cal.get('z_std'), '{:.2f}')} | {_f(cal.get('coverage_1sigma'), '{:.2f}')} | {cal.get('n', '—')} | "
-            f"{non:.0f} | {e_mean:.1f} / {m_mean:.1f} | {sum(rpi[:h]):.1f} / {sum(rpi[h:]):.1f} | "
-            f"{'—' if cut is None else format(cut, '.0%')} |")
-    return "\n".join(lines)
-
-
-def ig_figure(folders, out: Path, title: str) -> Path:
-    """One calibration figure (z std and coverage by τ) of the planned scenario of every folder."""
-    from torchcomm.staleness import plot_calibration
-
-    summ = {}
-    for f in folders:
-        d = json.loads((Path(f) / "results.json").read_text())
-        c = (d["scenarios"].get("planned") or {}).get("sigma_calibration")
-        if c and c.get("n"):
-            summ[d["config"]["belief"]] = c
-    fig = plot_calibration(summ, title=title)
-    fig.savefig(out)
-    return out
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=None)
@@ -451,9 +273,14 @@ def main(argv=None):
                     help="print the claims / calibration tables of information-gathering run folders")
     ap.add_argument("--random-from", type=Path, default=None, help="with --ig-report: the folder of the random row")
     ap.add_argument("--ig-figure", type=Path, default=None, help="with --ig-report: also write this calibration figure")
+    ap.add_argument("--claims", nargs="+", type=Path, default=None,
+                    help="print the claims table (per belief, paired within each run) of information-gathering runs")
     ap.add_argument("--cg-report", nargs="+", type=Path, default=None,
                     help="print the chain-game claims / calibration table of chain-game run folders")
     args = ap.parse_args(argv)
+    if args.claims:
+        print(claims_table(args.claims))
+        return 0
     if args.cg_report:
         print(cg_tables(args.cg_report))
         return 0

@@ -41,7 +41,8 @@ __all__ = ["CalibratedState", "CalibratedPlanner", "CALIBRATED_VARIANTS", "CALIB
 #: prior, no forgetting: the constructor's defaults); ``calibrated_first_contact``: every part
 #: plus the first-contact rule (the rule is the experiment's, not the planner's);
 #: ``calibrated_budget`` / ``particles_budget``: the calibrated belief / today's particles
-#: (never-heard teammates first, within the budget) under a per-step request budget of 20%.
+#: (never-heard teammates first, within the budget) under a per-step request budget of 20%;
+#: ``calibrated_budget_first_contact``: the calibrated belief, never-heard teammates first.
 CALIBRATED_VARIANTS = {
     "calibrated": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
     "calibrated_no_change": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, change=False),
@@ -56,6 +57,8 @@ CALIBRATED_VARIANTS = {
     # requester asks 20% of its teammates per iteration (the experiment's target traffic), those of
     # largest accumulated σ; no θ calibration (run with a fixed planned_theta / greedy_theta)
     "calibrated_budget": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, budget_share=0.2),
+    "calibrated_budget_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                            budget_share=0.2, unheard_sigma=1.0),
     "particles_budget": dict(change=False, fit_noise=False, prior=False, budget_share=0.2, unheard_sigma=1.0),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
