@@ -539,5 +539,14 @@ def test_package_reexports_and_variant_table():
     pkg = Path(st.__file__).parent
     assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "budget", "learn", "measure", "planner", "report"]
     assert all(len(p.read_text().splitlines()) < 400 for p in pkg.glob("*.py"))
-    for old in ("_Pending", "_measure", "_prediction", "_MeasureState", "_tol", "_summ", "_hazard_grid"):
-        assert hasattr(st, old), old  # the single module's private names still resolve
+    olds = {"_Pending": "Pending", "_measure": "measure_replies", "_prediction": "one_step_prediction",
+            "_MeasureState": "MeasureState", "_tol": "rounding_tolerance", "_own": "own_views", "_own_ctx": "own_context",
+            "_summ": "summary_of_totals", "_summary_of_sums": "summary_of_sums", "_hazard_grid": "hazard_grid"}
+    for old, new in olds.items():  # the single module's private names still resolve, to the public objects
+        assert getattr(st, old) is getattr(st, new), old
+    import ast
+
+    for p in pkg.glob("*.py"):  # issue #10: no _private name imported across modules
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                assert not [a.name for a in node.names if a.name.startswith("_")], (p.name, node.module)

@@ -52,11 +52,14 @@ from torchcomm.staleness.report import (calibration_record, calibration_summary,
 from torchcomm.staleness.learn import change_probability, hazard_mle, random_walk_cover, substituted_local
 from torchcomm.staleness.planner import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS, CalibratedPlanner, CalibratedState
 
-# old private names of the single module (kept working this session)
-from torchcomm.staleness.measure import (_MeasureState, _Pending, _measure, _own, _own_ctx,  # noqa: F401
-                                         _prediction, _tol)
-from torchcomm.staleness.report import _summ, _summary_of_sums  # noqa: F401
-from torchcomm.staleness.learn import _hazard_grid  # noqa: F401
+from torchcomm.staleness.measure import MeasureState, own_context, own_views, rounding_tolerance
+from torchcomm.staleness.report import summary_of_sums, summary_of_totals
+from torchcomm.staleness.learn import hazard_grid
+
+# old private names of the single module (kept working this session; issue #10: public names above)
+_MeasureState, _Pending, _measure, _prediction = MeasureState, Pending, measure_replies, one_step_prediction
+_own, _own_ctx, _tol = own_views, own_context, rounding_tolerance
+_summ, _summary_of_sums, _hazard_grid = summary_of_totals, summary_of_sums, hazard_grid
 
 __all__ = [
     "TAU_BINS",
@@ -87,4 +90,11 @@ __all__ = [
     "team_budget_plan",
     "unheard_fill",
     "first_action_differs",
+    "MeasureState",
+    "own_views",
+    "own_context",
+    "rounding_tolerance",
+    "summary_of_totals",
+    "summary_of_sums",
+    "hazard_grid",
 ]

@@ -31,7 +31,8 @@ from torch import Tensor
 from torchcomm._checks import check_int
 from torchcomm.staleness.measure import Measured, update_stats
 
-__all__ = ["substituted_local", "change_probability", "hazard_mle", "random_walk_cover", "pool", "estimates", "curve",
+__all__ = ["substituted_local", "change_probability", "hazard_grid", "hazard_mle", "random_walk_cover", "pool",
+           "estimates", "curve",
            "drift", "prior_factor", "prior_m2", "LEARNED", "decay", "learn"]
 
 
@@ -87,8 +88,8 @@ def change_probability(h: Tensor, tau) -> Tensor:
     return -torch.expm1(torch.as_tensor(tau, dtype=h.dtype, device=h.device) * torch.log1p(-h))
 
 
-def _hazard_grid(n: int, dtype, device) -> Tensor:
-    # logit-spaced hazards in (1e-4, 1 - 1e-4)
+def hazard_grid(n: int, dtype, device) -> Tensor:
+    """``[n]``: the hazards of :func:`hazard_mle`'s search, logit-spaced in ``(1e-4, 1 - 1e-4)``."""
     x = torch.linspace(math.log(1e-4 / (1 - 1e-4)), math.log((1 - 1e-4) / 1e-4), n, dtype=dtype, device=device)
     return torch.sigmoid(x)
 
@@ -115,7 +116,7 @@ def hazard_mle(changed: Tensor, same: Tensor, *, grid: int = 96) -> Tensor:
         0.29...
     """
     B = changed.shape[-1]
-    h = _hazard_grid(grid, changed.dtype, changed.device)  # [G]
+    h = hazard_grid(grid, changed.dtype, changed.device)  # [G]
     tau = torch.arange(1, B + 1, dtype=changed.dtype, device=changed.device)  # [B]
     lp_change = torch.log(change_probability(h.unsqueeze(-1), tau).clamp_min(1e-300))  # [G, B]
     lp_same = tau * torch.log1p(-h).unsqueeze(-1)  # [G, B]
@@ -324,3 +325,6 @@ def learn(state, m: Measured, bins: int):
                        sum_r2_drift=st.sum_r2_drift + torch.where(same, (e2 - sref * sref).clamp_min(0.0), zero),
                        sum_tau_drift=st.sum_tau_drift + torch.where(same, m.tau.double(), zero),
                        sum_e2_bin=st.sum_e2_bin + onehot * torch.where(m.mask, e2, zero).unsqueeze(-1), **prior_sums)
+
+
+_hazard_grid = hazard_grid  # old private name (kept working this session)

@@ -32,7 +32,8 @@ from torchcomm.belief import predict
 from torchcomm.comm import CommPolicy
 
 __all__ = ["TAU_BINS", "CalibrationStats", "RecordedStats", "init_stats", "update_stats", "set_changed", "MemoDecision", "Pending",
-           "Measured", "measure_replies", "one_step_prediction", "MeasuredPolicy"]
+           "Measured", "measure_replies", "one_step_prediction", "MeasuredPolicy", "MeasureState", "own_views",
+           "own_context", "rounding_tolerance"]
 
 #: Default number of staleness bins ``B`` (replies staler than ``B`` iterations share the last).
 TAU_BINS = 12
@@ -65,7 +66,8 @@ def init_stats(shape: Sequence[int], bins: int = TAU_BINS, *, dtype=torch.float6
     return CalibrationStats(*(z.clone() for _ in CalibrationStats._fields))
 
 
-def _tol(a: Tensor, b: Tensor) -> Tensor:
+def rounding_tolerance(a: Tensor, b: Tensor) -> Tensor:
+    """``[...]``: ``|a - b|`` below this is rounding, not a move (``256 ε (|a| + |b|)``)."""
     # |e| below this is rounding, not a move: both terms are sums of O(K D) products
     return 256 * torch.finfo(a.dtype).eps * (a.abs() + b.abs() + torch.finfo(a.dtype).tiny)
 
@@ -171,13 +173,15 @@ class Measured(NamedTuple):
     mask: Tensor  # bool [E, R, R]  the measured replies
 
 
-def _own(views: Tensor) -> Tensor:
+def own_views(views: Tensor) -> Tensor:
+    """``[..., R, K]``: every robot's own distribution, the diagonal of ``views [..., R, R, K]``."""
     R = views.shape[-2]
     idx = torch.arange(R, device=views.device)
     return views[..., idx, idx, :]
 
 
-def _own_ctx(c: Tensor) -> Tensor:
+def own_context(c: Tensor) -> Tensor:
+    """``[E, R, K, ...]``: every robot's own context, the diagonal of copies ``[E, R, R, K, ...]``."""
     R = c.shape[1]
     idx = torch.arange(R, device=c.device)
     return c[:, idx, idx]
@@ -208,7 +212,7 @@ def measure_replies(objective, pending: Pending, views: Tensor, ctx: tuple) -> M
                               tuple(c.expand(E, R, R, *c.shape[3:]) for c in ctx))
     else:
         changed = torch.zeros_like(mask)
-    return Measured(e, _tol(fresh, pred), pending.age + 1, changed & mask, mask)
+    return Measured(e, rounding_tolerance(fresh, pred), pending.age + 1, changed & mask, mask)
 
 
 def one_step_prediction(objective, views, ctx, alpha, betas, mask):
@@ -222,7 +226,9 @@ def one_step_prediction(objective, views, ctx, alpha, betas, mask):
     return pv, loc.diagonal(dim1=-2, dim2=-1)
 
 
-class _MeasureState(NamedTuple):
+class MeasureState(NamedTuple):
+    """State of :class:`MeasuredPolicy`."""
+
     inner: object  # the wrapped policy's state
     stats: CalibrationStats  # [E, R, R, B]
     pending: object  # Pending | None: the last decision's predictions
@@ -267,7 +273,7 @@ class MeasuredPolicy(CommPolicy):
         check_tensor("views", views, min_dim=4, floating=True)
         if views.dim() != 4:
             raise ValueError(f"views: expected shape [E, R, R, K], got {tuple(views.shape)}")
-        return _MeasureState(self.policy.init(views), init_stats(views.shape[:-1], self.bins, device=views.device),
+        return MeasureState(self.policy.init(views), init_stats(views.shape[:-1], self.bins, device=views.device),
                              None, torch.zeros(views.shape[:-1], dtype=torch.int64, device=views.device))
 
     def stats(self, state) -> CalibrationStats:
@@ -298,7 +304,9 @@ class MeasuredPolicy(CommPolicy):
         d, stats, pv, ctx, loc, s1 = decision.memo
         inner = self.policy.observe(state.inner, d, delivered, views)
         pending = Pending(pv, ctx, loc, s1, s1, state.age, delivered)
-        return _MeasureState(inner, stats, pending, torch.where(delivered, 0, state.age + 1))
+        return MeasureState(inner, stats, pending, torch.where(delivered, 0, state.age + 1))
 
 
-_Pending, _measure, _prediction = Pending, measure_replies, one_step_prediction  # old private names
+# old private names (kept working this session)
+_Pending, _measure, _prediction = Pending, measure_replies, one_step_prediction
+_MeasureState, _own, _own_ctx, _tol = MeasureState, own_views, own_context, rounding_tolerance

@@ -14,10 +14,12 @@ from torch import Tensor
 
 from torchcomm.staleness.measure import CalibrationStats
 
-__all__ = ["calibration_summary", "calibration_record", "merge_calibration_records", "plot_calibration"]
+__all__ = ["calibration_summary", "calibration_record", "merge_calibration_records", "plot_calibration",
+           "summary_of_totals", "summary_of_sums"]
 
 
-def _summ(n, n_pos, sum_z, sum_z2, covered, zero_surprise, sum_e2, sum_s2) -> dict:
+def summary_of_totals(n, n_pos, sum_z, sum_z2, covered, zero_surprise, sum_e2, sum_s2) -> dict:
+    """The report numbers (``n``, ``z_std``, ``coverage_1sigma``, ...) of one set of summed statistics."""
     n, n_pos = float(n), float(n_pos)
     out = {"n": int(round(n)), "n_sigma_positive": int(round(n_pos))}
     if n_pos > 0:
@@ -52,9 +54,9 @@ def calibration_summary(stats: CalibrationStats, select: Tensor | None = None) -
         if select is not None:
             x = x * select.detach().cpu().to(x.dtype).unsqueeze(-1)
         fields.append(x.reshape(-1, x.shape[-1]).sum(0))  # [B]
-    out = _summ(*(f.sum() for f in fields))
+    out = summary_of_totals(*(f.sum() for f in fields))
     B = fields[0].shape[0]
-    out["by_tau"] = [dict(tau=b + 1, last_bin_open=(b == B - 1), **_summ(*(f[b] for f in fields))) for b in range(B)
+    out["by_tau"] = [dict(tau=b + 1, last_bin_open=(b == B - 1), **summary_of_totals(*(f[b] for f in fields))) for b in range(B)
                      if float(fields[0][b]) > 0]
     return out
 
@@ -78,18 +80,19 @@ def calibration_record(stats: CalibrationStats, select: Tensor | None = None) ->
         if select is not None:
             x = x * select.detach().cpu().to(x.dtype).unsqueeze(-1)
         sums[name] = x.reshape(-1, x.shape[-1]).sum(0).tolist()
-    out = {**_summary_of_sums(sums), "sums": sums}
+    out = {**summary_of_sums(sums), "sums": sums}
     planner = getattr(stats, "planner", None)  # RecordedStats: the planner's own record
     if planner is not None:
         out["planner"] = planner
     return out
 
 
-def _summary_of_sums(sums: dict) -> dict:
+def summary_of_sums(sums: dict) -> dict:
+    """:func:`calibration_summary` of the per-bin sums of a record (``{field: [B floats]}``)."""
     fields = [torch.tensor(sums[k], dtype=torch.float64) for k in CalibrationStats._fields]
-    out = _summ(*(f.sum() for f in fields))
+    out = summary_of_totals(*(f.sum() for f in fields))
     B = fields[0].shape[0]
-    out["by_tau"] = [dict(tau=b + 1, last_bin_open=(b == B - 1), **_summ(*(f[b] for f in fields))) for b in range(B)
+    out["by_tau"] = [dict(tau=b + 1, last_bin_open=(b == B - 1), **summary_of_totals(*(f[b] for f in fields))) for b in range(B)
                      if float(fields[0][b]) > 0]
     return out
 
@@ -110,7 +113,7 @@ def merge_calibration_records(records: Sequence[dict]) -> dict:
     if len(B) != 1:
         raise ValueError(f"records: expected the same number of staleness bins, got {sorted(B)}")
     sums = {k: [sum(v) for v in zip(*(r["sums"][k] for r in records))] for k in CalibrationStats._fields}
-    out = {**_summary_of_sums(sums), "sums": sums}
+    out = {**summary_of_sums(sums), "sums": sums}
     planners = [r.get("planner") for r in records]
     if any(p is not None for p in planners):
         if any(p is None for p in planners):
@@ -157,3 +160,5 @@ def plot_calibration(summaries: dict, *, title: str = ""):
     fig.tight_layout()
     return fig
 
+
+_summ, _summary_of_sums = summary_of_totals, summary_of_sums  # old private names (kept working this session)
