@@ -203,7 +203,55 @@ def test_budget_options_reject_bad_input():
             CalibratedPlanner(obj, 2, 1e-3, budget_share=bad)
     with pytest.raises(ValueError, match="budget_method"):
         CalibratedPlanner(obj, 2, 1e-3, budget_share=0.2, budget_method="greedy")
-    with pytest.raises(ValueError, match="unheard_sigma"):
-        CalibratedPlanner(obj, 2, 1e-3, unheard_sigma=1.0)
+    with pytest.raises(ValueError, match="max_age"):
+        CalibratedPlanner(obj, 2, 1e-3, budget_share=0.2, max_age=5)
+    with pytest.raises(ValueError, match="max_age"):
+        CalibratedPlanner(obj, 2, 1e-3, max_age=0)
     with pytest.raises(ValueError, match="unheard_sigma"):
         CalibratedPlanner(obj, 2, 1e-3, budget_share=0.2, unheard_sigma=-1.0)
+
+
+def test_floor_asks_every_pair_that_can_move_before_it_is_max_age_old():
+    """θ = inf (the DP never asks): with max_age the requests are exactly the pairs whose copy
+    would be max_age old at the next step and whose one-step σ is positive (a loop over the
+    decisions); non-neighbours of the chain (σ = 0) are never asked."""
+    obj = Chain(5, 5)
+    pol = CalibratedPlanner(obj, 2, math.inf, 6, 0.5, 0.1, change=False, fit_noise=False, prior=False, max_age=3)
+    seen = []
+
+    class Spy:
+        horizon = 2
+
+        def init(self, v):
+            return pol.init(v)
+
+        def decide(self, s, v, *c, betas=1.0, generator=None):
+            d = pol.decide(s, v, *c, betas=betas, generator=generator)
+            seen.append((d, s.age.clone()))
+            return d
+
+        def observe(self, s, d, dl, v):
+            return pol.observe(s, d, dl, v)
+
+    res = _chain_run(Spy())
+    assert int(res.requests.sum()) > 0
+    for d, age in seen:
+        for e, i, j in itertools.product(range(3), range(5), range(5)):
+            want = i != j and int(age[e, i, j]) + 1 >= 3 and float(d.sigma[e, i, j, 0, 1]) > 0
+            assert bool(d.requests[e, i, j]) == want
+            if abs(i - j) > 1:
+                assert not bool(d.requests[e, i, j])
+    # with the θ rule, unheard_sigma > θ asks every never-heard teammate at once (the first-contact rule)
+    D, K, R = 4, 2, 3
+    cov = TrialCoverage(torch.ones(1, D, dtype=torch.float64))
+    own = torch.zeros(1, R, K, D, dtype=torch.bool)
+    for r in range(R):
+        own[0, r, :, r] = True
+    copies = own.unsqueeze(1).expand(1, R, R, K, D).clone()
+    views = torch.full((1, R, R, K), 0.5, dtype=torch.float64)
+    fc = CalibratedPlanner(cov, 2, 1e-3, 4, 0.5, 0.01, change=False, fit_noise=False, prior=False, unheard_sigma=1.0)
+    st = fc.init(views)
+    d = fc.decide(st, views, copies, betas=0.1, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(d.requests[0], ~torch.eye(R, dtype=torch.bool)) and float(d.sigma.abs().max()) == 0.0
+    st = fc.observe(st, d, d.requests, views)
+    assert not bool(fc.decide(st, views, copies, betas=0.1, generator=torch.Generator().manual_seed(1)).requests.any())

@@ -60,6 +60,11 @@ CALIBRATED_VARIANTS = {
     "calibrated_budget_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                             budget_share=0.2, unheard_sigma=1.0),
     "particles_budget": dict(change=False, fit_noise=False, prior=False, budget_share=0.2, unheard_sigma=1.0),
+    # a floor rate per pair for the θ rule (exploration): no pair whose copy can move E[f^i] goes
+    # unheard for more than 10 iterations (10% of the traffic, half the 20% target: a choice made
+    # before any run, not tuned); θ is calibrated as for the others
+    "calibrated_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, max_age=10),
+    "particles_floor": dict(change=False, fit_noise=False, prior=False, unheard_sigma=1.0, max_age=10),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
@@ -163,9 +168,15 @@ class CalibratedPlanner(CommPolicy):
             (:meth:`planner_record`).
         budget_method: :data:`torchcomm.schedule.BUDGET_METHODS` (``"auto"``: exact on small problems).
         unheard_sigma: ``None`` (default) or a number ``> 0``: the "no reply since the start" node of
-            a never-heard teammate gets this σ in the budget plan (never-heard teammates are asked
-            first, within the budget: today's first-contact rule without extra requests); the σ
-            reported and measured is the belief's own. Only with ``budget_share``.
+            a never-heard teammate gets this σ in the plan (with ``budget_share``: never-heard
+            teammates are asked first, within the budget; with the θ rule and ``unheard_sigma > θ``:
+            each is asked at once, the first-contact rule); the σ reported and measured is the
+            belief's own.
+        max_age: ``None`` (default) or an int ``>= 1``: a floor rate per pair for the θ rule —
+            ``i`` also asks every teammate whose copy would be ``max_age`` iterations old at the
+            next step and whose one-step σ is positive (a teammate that cannot move ``E[f^i]`` is
+            never asked), so no such pair is starved. The floor's requests are not in the
+            decision's ``schedule`` (the DP's), only in ``requests``. Not with ``budget_share``.
     """
 
     name = "planned"
@@ -175,7 +186,7 @@ class CalibratedPlanner(CommPolicy):
                  change: bool = True, fit_noise: bool = True, prior: bool = True, shrink: float = 2.0,
                  bins: int = TAU_BINS, noise_fit: str = "mean", forget: float = 1.0, prior_scale: bool = False,
                  staleness: str = "hazard", budget_share: float | None = None, budget_method: str = "auto",
-                 unheard_sigma: float | None = None):
+                 unheard_sigma: float | None = None, max_age: int | None = None):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -204,9 +215,11 @@ class CalibratedPlanner(CommPolicy):
             raise ValueError(f"budget_method: expected one of {BUDGET_METHODS}, got {budget_method!r}")
         if unheard_sigma is not None:
             check_positive("unheard_sigma", unheard_sigma)
-            if budget_share is None:
-                raise ValueError("unheard_sigma: expected None without budget_share (the θ rule has FirstContact), "
-                                 f"got {unheard_sigma!r}")
+        if max_age is not None:
+            check_int("max_age", max_age, minimum=1)
+            if budget_share is not None:
+                raise ValueError(f"max_age: expected None with budget_share (a floor of the θ rule), got {max_age!r}")
+        self.max_age = max_age
         self.budget_share = None if budget_share is None else float(budget_share)
         self.budget_method = budget_method
         self.unheard_sigma = None if unheard_sigma is None else float(unheard_sigma)
@@ -320,8 +333,11 @@ class CalibratedPlanner(CommPolicy):
         eye = torch.eye(R, dtype=torch.bool, device=views.device)
         sigma = sig2.sqrt().to(views.dtype).masked_fill(eye[..., None, None], 0.0)
         if self.budget_share is None:
-            schedule, cost = plan(sigma, self.theta)
+            s = sigma if self.unheard_sigma is None else unheard_fill(sigma, st.heard, self.unheard_sigma)
+            schedule, cost = plan(s, self.theta)
             requests = schedule[..., 0] & ~eye
+            if self.max_age is not None:  # the floor: no copy that can move E[f^i] gets older than max_age
+                requests = requests | ((st.age + 1 >= self.max_age) & (sigma[..., 0, 1] > 0) & ~eye)
         else:
             schedule, cost, requests, st = self._plan_budget(st, sigma)
         pv, loc = one_step_prediction(self.objective, views, ctx, self.alpha, betas, self.mask)
