@@ -391,3 +391,80 @@ def test_chunked_trees_equal_one_call(monkeypatch):
     for fn, ref in zip((centralised, independent), full):
         got = fn(graph, roots, 2.0, weights, beam_width=8, max_depth=4)
         assert all(torch.equal(a, b) for a, b in zip(got, ref))
+
+
+# ----------------------------------------------------------------------------- device
+# (issue #10 point 2) With ``torch.device("meta")`` as the default device, every factory call
+# that names no device makes a meta tensor; the inputs are on the CPU, so such a tensor raises
+# when mixed with them or turns the outputs into meta tensors. The searches must give CPU outputs
+# identical to the plain run: every tensor they create follows the inputs' device (the hash codes
+# of the dedupe included, torchcomm.functional.centralised.hash_codes).
+
+
+def test_the_meta_device_check_can_fail():
+    import torchcomm.functional.centralised as F
+
+    def old_hash_codes(n, *, salt, device=None):  # the pre-fix version: a generator and a draw on no device
+        g = torch.Generator().manual_seed(0x5EED + salt)
+        z = torch.randint(-(2**62), 2**62, (n + 1,), generator=g, dtype=torch.int64) * 2 + 1
+        z[n] = 0
+        return z.to(device)
+
+    assert torch.equal(old_hash_codes(7, salt=1), F.hash_codes(7, salt=1))  # same table on the CPU
+    with torch.device("meta"):
+        with pytest.raises((RuntimeError, NotImplementedError)):
+            int(old_hash_codes(7, salt=1, device=torch.device("cpu")).sum())
+
+
+@pytest.mark.parametrize("rank", ["projected", "value"])
+def test_every_created_tensor_follows_the_inputs_device(tiny_world, rank):
+    w = tiny_world
+    g = Graph(w.succ, w.edge_len, w.vertex_cover)
+    R = w.starts.numel()
+    vw = torch.rand(R, w.weights.numel(), generator=torch.Generator().manual_seed(0)) * w.weights
+    args = (g, w.starts[None], float(w.budget), w.weights[None])
+    kw = dict(beam_width=8, max_depth=6, rank=rank)
+    ref = (best_paths(g, w.starts, float(w.budget), vw, **kw), centralised(*args, **kw), independent(*args, **kw))
+    with torch.device("meta"):
+        got = (best_paths(g, w.starts, float(w.budget), vw, **kw), centralised(*args, **kw), independent(*args, **kw))
+        val = path_value(w.vertex_cover, got[1].paths, w.weights[None])
+    outs = [*got[0], *got[1], *got[2], val]
+    assert all(x.device.type == "cpu" for x in outs)
+    for a, b in zip(ref, got):
+        assert all(torch.equal(x, y) for x, y in zip(a, b))
+    assert torch.equal(val, ref[1].reward)
+
+
+def test_decmcts_beam_candidates_follow_the_inputs_device():
+    # DecMCTS's candidates="beam" calls best_paths every beam_every iterations (the rule the
+    # planner's own device test, tests/test_decmcts_functional.py, leaves out)
+    from sims.info_world import make_world
+    from torchcomm.comm import make_policy
+    from torchcomm.decmcts import DecMCTS, TrialCoverage, stack_graphs
+    from torchcomm.experiment.info_gathering import TINY_WORLD
+    from torchcomm.team import BetaSchedule, run_team
+
+    ws = [make_world(TINY_WORLD, s) for s in range(2)]
+    g, V = stack_graphs([w.succ for w in ws], [w.edge_len for w in ws], [w.vertex_cover for w in ws])
+    roots = torch.stack([w.starts + e * V for e, w in enumerate(ws)])
+    W = torch.stack([w.weights for w in ws])
+
+    def run():
+        obj = TrialCoverage(W)
+        pl = DecMCTS(g, roots, TINY_WORLD.budget, obj, iterations=4, sims_per_iteration=4, max_depth=6,
+                     num_candidates=4, candidates="beam", reinit="carry", rollout="ratio", beam_width=4, beam_every=2,
+                     generator=torch.Generator().manual_seed(3))
+        q0, ctx = pl.initial()
+        res = run_team(obj, q0, make_policy("all-to-all"), iterations=4, local_step=pl.local_step,
+                       beta_schedule=BetaSchedule(0.05, 0.9, 0.002), own_ctx=ctx,
+                       generator=torch.Generator().manual_seed(1))
+        return pl, res
+
+    pl_ref, ref = run()
+    with torch.device("meta"):
+        pl, res = run()
+    assert int(pl.champion_changes.sum()) > 0  # the beam champion took part
+    for x in (res.final.q, res.utility, pl.paths, pl.state.champion_paths, pl.state.champion_cover):
+        assert x.device.type == "cpu"
+    assert torch.equal(res.final.q, ref.final.q) and torch.equal(pl.paths, pl_ref.paths)
+    assert torch.equal(pl.state.champion_paths, pl_ref.state.champion_paths)

@@ -26,7 +26,9 @@ The search kernels (:func:`beam_init`, :func:`beam_step`, :func:`beam_search`,
 :func:`projected_beam_search`) write into no input, call no ``.item()`` and branch on no
 data (the loop over depth is static); they have not been run under ``vmap`` or
 ``torch.compile`` (not needed by their callers; untested there). :func:`sparse_cover` and
-:func:`beam_graph` are one-off preparation and read the tensor sizes on the host.
+:func:`beam_graph` are one-off preparation and read the tensor sizes on the host. Every
+tensor is created on the inputs' device (the hash codes too, :func:`hash_codes`; tested with
+``torch.device("meta")`` as the default device in tests/test_centralised.py).
 """
 
 from __future__ import annotations
@@ -81,15 +83,20 @@ def sparse_cover(vertex_cover: Tensor) -> Tensor:
 def hash_codes(n: int, *, salt: int, device=None) -> Tensor:
     """``int64 [n + 1]`` fixed random codes (entry ``n`` = 0, the padding); ``salt`` picks the table.
 
+    Drawn on ``device`` (None: the CPU) by a generator of that device seeded from ``salt``, so
+    no tensor is made elsewhere and moved: the table is fixed per device type (the CPU's is the
+    one of every earlier version). The codes only decide which duplicates a bucket collision of
+    the dedupe keeps (:func:`_dedupe`); any table gives correct searches.
+
     Example:
         >>> z = hash_codes(3, salt=0)
-        >>> z.shape, int(z[3])
-        (torch.Size([4]), 0)
+        >>> z.shape, int(z[3]), bool((z[:3] % 2 == 1).all())
+        (torch.Size([4]), 0, True)
     """
-    g = torch.Generator().manual_seed(0x5EED + salt)
-    z = torch.randint(-(2**62), 2**62, (n + 1,), generator=g, dtype=torch.int64) * 2 + 1
-    z[n] = 0
-    return z.to(device)
+    dev = torch.device("cpu") if device is None else torch.device(device)
+    g = torch.Generator(device=dev).manual_seed(0x5EED + salt)
+    z = torch.randint(-(2**62), 2**62, (n + 1,), generator=g, dtype=torch.int64, device=dev) * 2 + 1
+    return torch.where(torch.arange(n + 1, device=dev) == n, torch.zeros((), dtype=torch.int64, device=dev), z)
 
 
 def _xor_last(codes: Tensor) -> Tensor:
