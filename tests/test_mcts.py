@@ -713,7 +713,8 @@ def test_functional_mcts_layout_one_job_per_module_and_every_old_name():
 
     pkg = Path(F.__file__).parent
     mods = sorted(p.stem for p in pkg.glob("*.py") if p.stem != "__init__")
-    assert mods == sorted(_OLD_FUNCTIONAL_MCTS_NAMES)
+    # the native backend's modules (not re-exported by the package: they import numba)
+    assert mods == sorted([*_OLD_FUNCTIONAL_MCTS_NAMES, "native", "native_duct", "native_kernels"])
     for p in pkg.glob("*.py"):
         assert len(p.read_text().splitlines()) < 300, p.name
     seen = set()

@@ -58,6 +58,7 @@ Opt-in search levers (defaults keep the behaviour above): ``rollout="greedy"`` /
 from __future__ import annotations
 
 import math
+import os
 from typing import Callable
 
 import torch
@@ -65,6 +66,7 @@ from torch import Tensor
 
 from ._checks import check_int, check_positive, check_same_device, check_tensor
 from .functional import mcts as F
+from .functional.mcts.native import native_available, native_simulations, unsupported
 from .functional.mcts import (NO_ACTION, NO_NODE, NO_PARENT, NO_VERTEX, ROOT_INDEX, UNVISITED, Graph, PreparedGraph,
                               Tree)
 
@@ -176,6 +178,7 @@ def search(
     normalise_uct: bool = False,
     reward: Callable[[Tensor], Tensor] | None = None,
     compile: bool = False,
+    backend: str = "auto",
 ) -> Tree:
     """Run ``num_simulations`` D-UCT simulations in every tree of the batch.
 
@@ -223,6 +226,12 @@ def search(
         compile: run each simulation through ``torch.compile`` (Inductor; a one-off compile
             per configuration, then several times faster; results equal to the eager path up
             to floating-point rounding).
+        backend: ``"torch"`` (the eager / compiled tensor kernels), ``"numba"`` (the native
+            CPU loops of :mod:`torchcomm.functional.mcts.native`: bit-identical trees, several
+            times faster; ``ValueError`` naming the option it does not support) or ``"auto"``
+            (default: ``"numba"`` when it supports the call and numba is importable, else
+            ``"torch"``). Native: CPU, no gradients, the coverage reward, ``rollout`` uniform /
+            greedy / Dec-MCTS ratio, ``compile=False``.
 
     Returns:
         The grown ``Tree`` (sharing ``tree``'s tensors when ``inplace``).
@@ -270,6 +279,8 @@ def search(
     policy = rollout_policy(rollout, rollout_temperature, rollout_epsilon)
     if reward is not None and not callable(reward):
         raise ValueError(f"reward: expected a callable paths [B, H] -> [B] or None, got {type(reward).__name__}")
+    if backend not in ("auto", "torch", "numba"):
+        raise ValueError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
     if uniforms is not None:
         check_tensor("uniforms", uniforms, floating=True)
         if tuple(uniforms.shape) != (S, B, H):
@@ -295,6 +306,10 @@ def search(
     step = _compiled(opts) if compile else F.simulate
     if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see _pick)
         uniforms = uniforms.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)
+    grad = value_weights.requires_grad or t.cost.requires_grad
+    if backend != "torch" and resolve_backend(backend, t, ctx, opts, compile=compile, grad=grad) == "numba":
+        native_simulations(t, ctx, scratch, opts, S, uniforms=uniforms, generator=generator)
+        return t
     # Eager on CPU: size the depth loops by the deepest node (one scalar read per simulation,
     # outside the kernels; identical results). Compiled or on an accelerator: fixed trip.
     adaptive = not compile and dev.type == "cpu"
@@ -305,6 +320,31 @@ def search(
         else:
             step(t, ctx, scratch, u, opts)
     return t
+
+
+def resolve_backend(backend: str, tree: Tree, ctx: F.SearchContext, opts: F.SimOptions, *, compile: bool = False,
+                    grad: bool = False) -> str:
+    """``"numba"`` or ``"torch"``: the backend a search with these options runs on.
+
+    ``"auto"`` (or the environment variable ``TORCHCOMM_MCTS_BACKEND``: ``torch`` / ``numba``
+    override it, for side-by-side checks of whole experiments) picks ``"numba"`` when :func:`torchcomm.functional.mcts.native.unsupported` finds
+    nothing and the native kernels pass their self-check here, else ``"torch"``; ``"numba"``
+    raises ``ValueError`` naming the unsupported option (or why numba cannot run).
+    """
+    if backend == "auto" and os.environ.get("TORCHCOMM_MCTS_BACKEND", "auto") in ("torch", "numba"):
+        backend = os.environ["TORCHCOMM_MCTS_BACKEND"]  # a process-wide choice (A/B checks)
+    if backend == "torch":
+        return "torch"
+    why = unsupported(tree, ctx, opts, compile=compile, grad=grad)
+    if why is None:
+        why = native_available(tree.cost.dtype)
+        if why is not None:
+            why = f"backend: {why}"
+    if why is None:
+        return "numba"
+    if backend == "numba":
+        raise ValueError(f"backend='numba': {why}")
+    return "torch"
 
 
 _POLICIES: dict = {}

@@ -36,7 +36,6 @@ Every robot of every trial owns one tree; all ``B = E*R`` trees move through one
 The plan of robot ``i`` is its candidate ``argmax_k q^i[k]``.
 
 **Functional form** (mctx / TorchRL style, DESIGN §6): :func:`make_params` validates the
-**Functional form** (mctx / TorchRL style, DESIGN §6): :func:`make_params` validates the
 static configuration once (a frozen :class:`DecMCTSParams`), :func:`init` makes the
 :class:`DecMCTSState` (trees, candidates and covers, champion, node covers, counters) and
 :func:`step` ``(params, state, n, team, beta, *, generator) -> (state, q, ctx)`` is one
@@ -61,8 +60,9 @@ from torchcomm.decmcts.objective import TrialCoverage
 from torchcomm.decmcts.rollouts import ROLLOUTS, lookahead_policy, ratio_policy
 from torchcomm.functional import mcts as F
 from torchcomm.functional.update import q_update as functional_q_update
-from torchcomm.mcts import (Graph, PreparedGraph, Tree, init_tree, path_cost, prepare_graph, rollout_policy, search,
-                            top_candidates)
+from torchcomm.functional.mcts.native import native_simulations
+from torchcomm.mcts import (Graph, PreparedGraph, Tree, init_tree, path_cost, prepare_graph, resolve_backend,
+                            rollout_policy, search, top_candidates)
 
 __all__ = ["DecMCTSParams", "DecMCTSState", "make_params", "init", "initial", "step", "team_step",
            "own_value_weights", "plans", "candidate_costs"]
@@ -119,6 +119,8 @@ class DecMCTSParams:
     #: the simulation options of the search, resolved and validated once (``None``: search
     #: options beyond the rollout ones were given, each step then calls the checked search)
     sim_options: F.SimOptions | None = None
+    #: search backend (``"auto"``, ``"torch"``, ``"numba"``; see :func:`torchcomm.mcts.search`)
+    backend: str = "auto"
 
 
 def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *, iterations: int,
@@ -127,7 +129,7 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
                 c_p: float = 0.1, share_draws: int = 1, rollout: str = "uniform", rollout_temperature: float = 1.0,
                 rollout_epsilon: float = 0.1, normalise_uct: bool = False, search_options: dict | None = None,
                 candidates: str = "mean", rollout_top: int = 8, hybrid_margin: float = 0.0, beam_width: int = 16,
-                beam_every: int = 5, donate: bool = True) -> DecMCTSParams:
+                beam_every: int = 5, donate: bool = True, backend: str = "auto") -> DecMCTSParams:
     """Validate Dec-MCTS's configuration once (the arguments of :class:`DecMCTS`).
 
     Every tensor made here is on ``roots``' device (``budget`` [B] in the weights' dtype).
@@ -136,6 +138,9 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
         donate: :func:`step` may overwrite its input state's tree and node covers (the
             trees grow in place, as :class:`DecMCTS` does); ``False``: :func:`step` never
             modifies its input (one tree copy per step, same results).
+        backend: the search backend, ``"auto"`` (default: the native numba loops where they
+            support the options, e.g. not ``rollout="softmax"`` / ``"ratio2"``; bit-identical
+            trees), ``"torch"`` or ``"numba"`` (``ValueError`` at the first step if unsupported).
 
     Returns:
         :class:`DecMCTSParams`.
@@ -194,6 +199,8 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
         raise ValueError(f"share_draws: expected a divisor of E={E}, got {share_draws}")
     if not isinstance(donate, bool):
         raise ValueError(f"donate: expected a bool, got {donate!r}")
+    if backend not in ("auto", "torch", "numba"):
+        raise ValueError(f"backend: expected 'auto', 'torch' or 'numba', got {backend!r}")
     if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not (0.5 < gamma <= 1.0):
         raise ValueError(f"gamma: expected a number in (0.5, 1], got {gamma!r}")
     check_positive("c_p", c_p, allow_zero=True)
@@ -204,7 +211,7 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
                                                   opts.get("rollout_epsilon", 0.1)), reward=None)
     return DecMCTSParams(graph, prepare_graph(graph, dt), roots, bud, objective, E, R, K, S, iterations,
                          reselect_every, max_depth, float(alpha), reinit, float(gamma), float(c_p), share, candidates,
-                         float(hybrid_margin), beam_width, beam_every, opts, donate, sim)
+                         float(hybrid_margin), beam_width, beam_every, opts, donate, sim, backend)
 
 
 #: search options :func:`step` runs through the unchecked simulation kernels (others: :func:`search`)
@@ -224,6 +231,9 @@ def _grow(p: DecMCTSParams, tree: Tree, vw: Tensor, u: Tensor | None, generator)
     scratch = F.tree_scratch(t, p.prepared, ctx, p.sim_options, p.gamma)
     if u is not None:  # a cast may round up to 1: keep u < 1
         u = u.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)
+    if p.backend != "torch" and resolve_backend(p.backend, t, ctx, p.sim_options, grad=vw.requires_grad) == "numba":
+        native_simulations(t, ctx, scratch, p.sim_options, p.S, uniforms=u, generator=generator)
+        return t
     adaptive = dev.type == "cpu"  # eager on CPU: depth loops sized by the deepest node (as search)
     for s in range(p.S):
         us = u[s] if u is not None else torch.rand(B, H, generator=generator, dtype=dt, device=dev)
@@ -272,7 +282,6 @@ def own_value_weights(params: DecMCTSParams, views: Tensor, copies: Tensor) -> T
     return vw[:, idx, idx, :]
 
 
-
 def step(params: DecMCTSParams, state: DecMCTSState, n: int, team, beta: Tensor, *,
          generator: torch.Generator | None = None, timing: dict | None = None
          ) -> tuple[DecMCTSState, Tensor, tuple[Tensor]]:
@@ -307,8 +316,9 @@ def step(params: DecMCTSParams, state: DecMCTSState, n: int, team, beta: Tensor,
     if p.sim_options is not None:
         tree = _grow(p, state.tree, vw, u, generator)
     else:
+        extra = {} if p.backend == "auto" else {"backend": p.backend}
         tree = search(state.tree, p.prepared, vw, p.S, gamma=p.gamma, c_p=p.c_p, uniforms=u, generator=generator,
-                      inplace=p.donate, **p.search_options)
+                      inplace=p.donate, **extra, **p.search_options)
     t1 = time.perf_counter()
     q = team.q.reshape(B, K)
     paths, cover = state.paths, state.cover

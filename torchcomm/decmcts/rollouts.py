@@ -56,6 +56,7 @@ def ratio_policy(epsilon: float = 0.1):
         return torch.where(u < eps, uni, best)
 
     policy.uses_cover = True
+    policy.native = ("ratio", eps)  # the native backend's twin (torchcomm.functional.mcts.native)
     _RATIO_POLICIES[eps] = policy
     return policy
 

@@ -70,6 +70,8 @@ class DecMCTS:
             team miscoordinates.
         hybrid_margin: ``>= 0``, of ``candidates="hybrid"`` / ``"beam"``.
         beam_width, beam_every: ``>= 1``, of ``candidates="beam"``.
+        backend: the search backend: ``"auto"`` (default; the native numba loops where they support
+            the options, bit-identical trees), ``"torch"`` or ``"numba"`` (see :func:`make_params`).
 
     Attributes:
         params: the :class:`DecMCTSParams` (the static configuration; its fields ``E``, ``R``,
@@ -88,7 +90,8 @@ class DecMCTS:
                  c_p: float = 0.1, share_draws: int = 1, generator: torch.Generator | None = None,
                  rollout: str = "uniform", rollout_temperature: float = 1.0, rollout_epsilon: float = 0.1,
                  normalise_uct: bool = False, search_options: dict | None = None, candidates: str = "mean",
-                 rollout_top: int = 8, hybrid_margin: float = 0.0, beam_width: int = 16, beam_every: int = 5):
+                 rollout_top: int = 8, hybrid_margin: float = 0.0, beam_width: int = 16, beam_every: int = 5,
+                 backend: str = "auto"):
         self.params = make_params(graph, roots, budget, objective, iterations=iterations,
                                   sims_per_iteration=sims_per_iteration, num_candidates=num_candidates, alpha=alpha,
                                   reselect_every=reselect_every, reinit=reinit, max_depth=max_depth, gamma=gamma,
@@ -96,7 +99,7 @@ class DecMCTS:
                                   rollout_temperature=rollout_temperature, rollout_epsilon=rollout_epsilon,
                                   normalise_uct=normalise_uct, search_options=search_options, candidates=candidates,
                                   rollout_top=rollout_top, hybrid_margin=hybrid_margin, beam_width=beam_width,
-                                  beam_every=beam_every)
+                                  beam_every=beam_every, backend=backend)
         self.generator = generator
         self.state = init(self.params)
         self.timing = {"search_s": 0.0, "select_s": 0.0, "update_s": 0.0}

@@ -90,4 +90,5 @@ def epsilon_greedy_policy(epsilon: float) -> Callable:
         return torch.where(u < eps, uni, greedy)
 
     policy.uses_cover = True
+    policy.native = ("greedy", eps)  # the native backend's twin (torchcomm.functional.mcts.native)
     return policy
