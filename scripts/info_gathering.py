@@ -12,7 +12,8 @@ Usage:
 Scenarios: all-to-all, random, planned, greedy, none (communication policies) and centralised,
 independent (references with full knowledge / no coordination, beyond the paper).
 Protocols: ``paper`` (default; one fixed environment, ``world`` with ``paper_seed``; trials differ
-by their planner seeds) or ``worlds`` (one generated world per trial, seeds ``seed + t``).
+by their planner draws) or ``worlds`` (one generated world per trial, world ``t`` from the hashed
+sub-seed ``subseed(seed, "world", t)``; torchcomm.experiment.runtime).
 
 Precedence: defaults < --config FILE.json < a flag per config key (--trials, --scenarios, --protocol, ...) < --set key=value.
 Beliefs of planned / greedy (``--set belief=...``): particles (default), gaussian, calibrated,

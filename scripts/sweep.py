@@ -11,8 +11,9 @@ Usage:
 Grid values: ``a,b,c``, an integer range ``start:stop[:step]`` (stop excluded) or a JSON list;
 a list-valued field takes one value per point (``thetas=1e-4,1e-3``; the chain game also
 takes ``theta``). Base config: defaults < --config FILE.json < --trials/--seed/--device <
---set key=value. Each chunk of ``--chunk-trials`` trials gets seed ``seed + k * 1e6`` and
-is recorded atomically in ``OUT/chunks/``; merged numbers go to ``OUT/results.json`` and
+--set key=value. Each chunk of ``--chunk-trials`` trials keeps the point's seed and gets
+``trial_offset`` = its first trial (hashed sub-seeds: its per-trial draws are the whole run's,
+its batched draws its own; torchcomm.experiment.runtime) and is recorded atomically in ``OUT/chunks/``; merged numbers go to ``OUT/results.json`` and
 ``OUT/results.csv``. Exit status: 0 done, 1 a chunk failed, 2 bad input or a run folder
 that is not this sweep's (one line on stderr; nothing written), 130 interrupted (re-run to
 resume). ``--print-config`` prints the resolved base config.

@@ -19,6 +19,14 @@ Re-record (only when a change of the numbers is intended, and say so in the comm
     .venv/bin/python tests/experiment_equality.py side-by-side  # the old modules (git) vs the packages, now
     .venv/bin/python tests/experiment_equality.py compare info_gathering   # one experiment only
     .venv/bin/python tests/experiment_equality.py side-by-side-info        # the single info-gathering module (git) vs the package
+    .venv/bin/python tests/experiment_equality.py seed-scheme fixture      # info fixture: additive seeds (13fee86) vs hashed
+    .venv/bin/python tests/experiment_equality.py seed-scheme BEFORE/results.json AFTER/results.json NAME
+
+**The seed scheme changed once, on purpose** (hashed sub-seeds, commit after 13fee86): the
+information-gathering fixture was re-recorded then (its configs unchanged; the comparison of
+the old and new numbers is ``seed-scheme fixture`` and ``docs/seed_scheme_comparison.md``).
+The chain-game and budget fixtures did not move (their streams were hashed already; the
+budget's Dec-MCTS worlds, which were not, have no fixture).
 """
 
 from __future__ import annotations
@@ -120,11 +128,12 @@ def side_by_side(commit: str = "c386f4f") -> list:
         rn = f"equality_{experiment}_{name}"
         if experiment == "chain_game":
             new = run_chain_game(cfg, progress=False, run_name=rn).to_dict()
-            old = old_cg.run_chain_game(C.from_dict(old_cg.ChainGameConfig, C.to_dict(cfg)), progress=False,
+            old = old_cg.run_chain_game(C.from_dict(old_cg.ChainGameConfig, C.identity_dict(cfg)), progress=False,
                                         run_name=rn).to_dict()
         else:
             new = run_budget(cfg, progress=False, run_name=rn).to_dict()
-            old = old_bu.run_budget(C.from_dict(old_bu.BudgetConfig, C.to_dict(cfg)), progress=False, run_name=rn).to_dict()
+            old = old_bu.run_budget(C.from_dict(old_bu.BudgetConfig, C.identity_dict(cfg)), progress=False,
+                                    run_name=rn).to_dict()
         out.append((f"{experiment}/{name}", without_sums(numbers(new)) == numbers(old)))
     return out
 
@@ -149,15 +158,34 @@ def info_side_by_side(commit: str = INFO_COMMIT, names=None) -> list:
             continue
         rn = f"equality_info_gathering_{name}"
         new = numbers(run_info_gathering(cfg, progress=False, run_name=rn).to_dict())
-        was = numbers(old.run_info_gathering(C.from_dict(old.InfoGatheringConfig, C.to_dict(cfg)), progress=False,
+        was = numbers(old.run_info_gathering(C.from_dict(old.InfoGatheringConfig, C.identity_dict(cfg)), progress=False,
                                              run_name=rn).to_dict())
         out.append((f"info_gathering/{name}", new == was))
     return out
 
 
+def _config_class(experiment):
+    if experiment == "chain_game":
+        from torchcomm.experiment.chain_game import ChainGameConfig as cls
+    elif experiment == "info_gathering":
+        from torchcomm.experiment.info_gathering import InfoGatheringConfig as cls
+    elif experiment == "budget":
+        from torchcomm.experiment.budget import BudgetConfig as cls
+    else:
+        return None
+    return cls
+
+
 def numbers(d: dict) -> dict:
-    """A results dict without its wall-time and machine entries."""
+    """A results dict without its wall-time and machine entries; its ``config`` as the config's
+    identity (fields added since the recording, at their defaults, left out:
+    :func:`torchcomm.experiment.config.added_field`)."""
     out = {k: v for k, v in d.items() if k not in VOLATILE}
+    cls = _config_class(out.get("experiment"))
+    if cls is not None and isinstance(out.get("config"), dict):
+        from torchcomm.experiment.config import stored_identity
+
+        out["config"] = stored_identity(cls, json.loads(json.dumps(out["config"])))
     if "kernel_gap" in out:  # the budget's gap rows carry their own seconds
         out["kernel_gap"] = [{k: v for k, v in g.items() if k not in ("lagrangian_s", "exact_s")}
                              for g in out["kernel_gap"]]
@@ -243,6 +271,110 @@ def recorded(experiment: str) -> dict:
     return json.loads((DATA / f"equality_{experiment}.json").read_text())
 
 
+#: the last commit with the additive seeds (``seed + t``, ``seed + 1``, ``seed + 2 + k``, ...)
+SEED_SCHEME_COMMIT = "13fee86"
+#: paired differences compared by :func:`seed_scheme_comparison` (when both scenarios ran)
+PAIRS = (("all-to-all", "planned"), ("planned", "random"), ("planned", "greedy"), ("greedy", "random"),
+         ("random", "none"), ("planned", "none"), ("all-to-all", "random"))
+
+
+def _mean_se(xs) -> tuple:
+    n = len(xs)
+    m = sum(xs) / n
+    if n < 2:
+        return m, float("nan")
+    var = sum((x - m) ** 2 for x in xs) / (n - 1)
+    return m, (var / n) ** 0.5
+
+
+def _z(a: tuple, b: tuple) -> float:
+    se = (a[1] ** 2 + b[1] ** 2) ** 0.5
+    if se != se:  # nan: a single trial
+        return float("nan")
+    if se == 0:
+        return 0.0 if a[0] == b[0] else float("inf")
+    return (b[0] - a[0]) / se
+
+
+def seed_scheme_comparison(before: dict, after: dict, name: str = "") -> tuple:
+    """Compare an information-gathering result of the additive seeds (``before``) with the same
+    config's result under the hashed sub-seeds (``after``): ``(markdown lines, summary dict)``.
+
+    Checked: the configs' identities are equal (only the seeds changed, never a setting); every
+    scenario's reward at every reported count, its communication rate, and the paired
+    per-trial differences of :data:`PAIRS`, as ``after - before`` in units of the combined
+    standard error (independent draws: ``z = (m_a - m_b) / sqrt(se_a² + se_b²)``). With
+    different random numbers the two are independent samples of the same distribution, so
+    about 5% of the |z| exceed 2 by chance; ``summary["over_2"]`` counts them.
+    """
+    nb, na = numbers(before), numbers(after)
+    same_config = nb.get("config") == na.get("config")
+    lines = [f"### {name or na.get('run_name', '')}", "",
+             f"config identical (only the seed scheme differs): **{same_config}**", "",
+             "| what | count | before mean ± SE | after mean ± SE | z (after − before) |", "|---|---|---|---|---|"]
+    zs = []
+    sb, sa = nb["scenarios"], na["scenarios"]
+    counts = na.get("counts") or []
+    for s in [k for k in sa if k in sb]:
+        rb, ra = sb[s].get("reward_percent_by_trial"), sa[s].get("reward_percent_by_trial")
+        if not rb or not ra:
+            continue
+        for i, c in enumerate(counts):
+            a, b = _mean_se(rb[i]), _mean_se(ra[i])
+            z = _z(a, b)
+            zs.append(z)
+            if i in (0, len(counts) // 2, len(counts) - 1):
+                lines.append(f"| {s} | {c} | {a[0]:.2f} ± {a[1]:.2f} | {b[0]:.2f} ± {b[1]:.2f} | {z:+.2f} |")
+        if sb[s].get("comm_rate") is not None and sb[s].get("request_rates_by_trial"):
+            def rate(d):
+                return [sum(sum(r) for r in m) / (len(m) * (len(m) - 1)) for m in d["request_rates_by_trial"]]
+            a, b = _mean_se(rate(sb[s])), _mean_se(rate(sa[s]))
+            z = _z(a, b)
+            zs.append(z)
+            lines.append(f"| {s} request rate | — | {a[0]:.4f} ± {a[1]:.4f} | {b[0]:.4f} ± {b[1]:.4f} | {z:+.2f} |")
+    for x, y in PAIRS:
+        if not all(k in sb and k in sa and sb[k].get("reward_percent_by_trial") for k in (x, y)):
+            continue
+        for i, c in enumerate(counts):
+            d_b = [u - v for u, v in zip(sb[x]["reward_percent_by_trial"][i], sb[y]["reward_percent_by_trial"][i])]
+            d_a = [u - v for u, v in zip(sa[x]["reward_percent_by_trial"][i], sa[y]["reward_percent_by_trial"][i])]
+            a, b = _mean_se(d_b), _mean_se(d_a)
+            z = _z(a, b)
+            zs.append(z)
+            if i in (0, len(counts) // 2, len(counts) - 1):
+                lines.append(f"| {x} − {y} (paired) | {c} | {a[0]:+.2f} ± {a[1]:.2f} | {b[0]:+.2f} ± {b[1]:.2f} | {z:+.2f} |")
+    finite = [z for z in zs if z == z]
+    over = sum(abs(z) > 2 for z in finite)
+    summary = {"config_identical": same_config, "comparisons": len(finite), "over_2": over,
+               "max_abs_z": max((abs(z) for z in finite), default=float("nan"))}
+    if nb.get("config", {}).get("protocol") == "paper":
+        # the paper protocol's environment (paper_seed) is kept: its deterministic references
+        # (beam searches on the one world) must be bit-identical
+        refs = [k for k in ("centralised", "independent") if k in sb and k in sa]
+        same = all(sb[k]["reward_percent_by_trial"] == sa[k]["reward_percent_by_trial"] for k in refs)
+        summary["paper_references_identical"] = same
+        lines += ["", f"paper protocol, the references on the kept environment ({', '.join(refs) or 'none run'}): "
+                  f"**{'bit-identical' if same else 'DIFFERENT'}**"]
+    trials = len(next((v["reward_percent_final_by_trial"] for v in sa.values()
+                       if v.get("reward_percent_final_by_trial")), []))
+    if trials < 10:
+        lines += ["", f"({trials} trials: the standard errors of so few trials are not informative; the z "
+                  "column is shown for completeness, the 50-trial reruns are the statistical comparison.)"]
+    lines += ["", f"{len(finite)} comparisons (every count; the table shows the first, middle and last): "
+              f"{over} with |z| > 2 (expected by chance: about {0.05 * len(finite):.1f}), max |z| "
+              f"{summary['max_abs_z']:.2f}.", ""]
+    return lines, summary
+
+
+def _recorded_at(commit: str, experiment: str) -> dict:
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "show", f"{commit}:tests/data/equality_{experiment}.json"], cwd=root,
+                         capture_output=True, text=True, check=True).stdout
+    return json.loads(src)
+
+
 def _main(argv) -> int:
     mode = argv[0] if argv else "compare"
     bad = 0
@@ -250,6 +382,20 @@ def _main(argv) -> int:
         for case, same in info_side_by_side(names=argv[1:]):
             bad += not same
             print(f"{case}: {'identical' if same else 'DIFFERENT'} (old single-module code vs the package, now)")
+        return 1 if bad else 0
+    if mode == "seed-scheme":
+        # seed-scheme BEFORE AFTER [NAME]: two results.json of one config, additive vs hashed seeds;
+        # seed-scheme-fixture: the info-gathering fixture of SEED_SCHEME_COMMIT vs today's file
+        if argv[1:2] == ["fixture"]:
+            was, now = _recorded_at(SEED_SCHEME_COMMIT, "info_gathering"), recorded("info_gathering")
+            pairs = [(f"fixture {k}", was[k], now[k]) for k in sorted(now)]
+        else:
+            pairs = [(argv[3] if len(argv) > 3 else argv[2], json.loads(Path(argv[1]).read_text()),
+                      json.loads(Path(argv[2]).read_text()))]
+        for name, b, a in pairs:
+            lines, summary = seed_scheme_comparison(b, a, name)
+            print("\n".join(lines))
+            bad += not summary["config_identical"] or not summary.get("paper_references_identical", True)
         return 1 if bad else 0
     if mode == "side-by-side":
         for case, same in side_by_side(*argv[1:]):

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from torchcomm.experiment import config as C
+from torchcomm.experiment.runtime import subseed
 from torchcomm.experiment.info_gathering import (
     ALL_SCENARIOS,
     REFERENCES,
@@ -44,9 +45,12 @@ def test_counts_map_to_lock_step_iterations():
 
 
 def test_calibration_hits_target_rate():
-    # 20 lock-step iterations: the first-contact requests alone are 5% of the traffic
-    cfg = InfoGatheringConfig(**{**TINY, "calibration_grid": 4, "robot_iterations": 60, "protocol": "worlds"})
-    worlds = _worlds(cfg, [cfg.seed + 100000 + c for c in range(3)], None)
+    # 20 lock-step iterations: the first-contact requests alone are 5% of the traffic; the bracket
+    # reaches 1e-2 so that the target lies inside it on these calibration worlds
+    cfg = InfoGatheringConfig(**{**TINY, "calibration_grid": 4, "robot_iterations": 60, "protocol": "worlds",
+                                 "calibration_trials": 3, "theta_range": (1e-7, 1e-2)})
+    worlds = _worlds(cfg, cfg.calibration_seeds(), None)
+    assert len(worlds) == 3 and not set(cfg.calibration_seeds()) & set(cfg.world_seeds())
     cal = calibrate(cfg, "greedy", worlds)
     assert cfg.theta_range[0] < cal["theta"] < cfg.theta_range[1]
     assert len(cal["history"]) == 8
@@ -55,7 +59,8 @@ def test_calibration_hits_target_rate():
     assert abs(cal["verified_rate"] - cfg.target_rate) <= 0.05
     # the verification is an ordinary run of the calibrated θ on the calibration worlds
     _, res, _, _ = _run(cfg, _Batch(worlds, 1, torch.float32, torch.device("cpu")), "greedy", cal["theta"],
-                        cfg.seed + 50000 + cfg.calibration_rounds)
+                        cfg.calibration_policy_seed("greedy", cfg.calibration_rounds),
+                        search_seed=cfg.calibration_search_seed("greedy"))
     assert float(_rates(res).mean()) == pytest.approx(cal["verified_rate"])
 
 
@@ -78,7 +83,12 @@ def test_calibration_seeds_disjoint_and_results_schema(tiny_run):
     for p in ("planned", "greedy"):  # paper protocol: the same world, other planner seeds
         cal = d["calibration"][p]
         assert cal["calibration_seeds"] == [cfg.paper_seed] and cal["trials"] == cfg.calibration_trials
-        assert cfg.seed + 1 not in cal["calibration_planner_seeds"] and cal["evaluation_planner_seed"] == cfg.seed + 1
+        # hashed sub-seeds: the calibration's streams are not the evaluation's
+        assert cal["evaluation_planner_seed"] == cfg.search_seed() == subseed(cfg.seed, "search")
+        assert cal["calibration_search_seed"] == subseed(cfg.seed, "calibration", p, "search") != cfg.search_seed()
+        assert cal["calibration_planner_seeds"] == [subseed(cfg.seed, "calibration", p, "round", r)
+                                                    for r in range(cfg.calibration_rounds + 1)]
+        assert not {cfg.policy_seed(s) for s in SCENARIOS} & set(cal["calibration_planner_seeds"])
     assert d["counts"] == [6, 12] and d["count_iterations"] == [2, 4]
     assert "breakdown_s" in d["timing"] and "tree_search" in d["timing"]["breakdown_s"]
     again = InfoGatheringResults.load(out)
@@ -231,7 +241,15 @@ def test_protocol_config_checks():
     cfg = InfoGatheringConfig()
     assert cfg.protocol == "paper" and cfg.scenarios == ALL_SCENARIOS and cfg.world_seeds() == [cfg.paper_seed]
     w = C.apply_overrides(cfg, ["protocol=worlds", "trials=3"])
-    assert w.world_seeds() == [0, 1, 2] and w.scenario.endswith("_worlds")
+    assert w.world_seeds() == [subseed(0, "world", t) for t in range(3)] and w.scenario.endswith("_worlds")
+    # a chunk of trials 1.. holds the whole run's worlds 1..; the paper world is the environment's identity
+    assert dataclasses.replace(w, trials=2, trial_offset=1).world_seeds() == w.world_seeds()[1:]
+    assert dataclasses.replace(cfg, trial_offset=5).world_seeds() == [cfg.paper_seed]
+    # a scenario's policy stream is keyed by its name, the batched streams by the first trial
+    assert cfg.policy_seed("random") == subseed(cfg.seed, "policy", "random") != cfg.policy_seed("planned")
+    assert dataclasses.replace(cfg, trial_offset=2).search_seed() == subseed(cfg.seed, "search", "offset", 2)
+    with pytest.raises(C.ConfigError, match="trial_offset"):
+        InfoGatheringConfig(trial_offset=-1)
     assert C.apply_overrides(cfg, ["world.budget=120"]).depth == 20 and C.apply_overrides(cfg, ["world.budget=60"]).depth == 10
 
 

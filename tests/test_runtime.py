@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from torchcomm.experiment import config as C
 from torchcomm.experiment import records as REC
 from torchcomm.experiment import runtime as RT
 from torchcomm.experiment.errors import RecordError, RunError, RunFolderError
@@ -92,6 +93,47 @@ def test_folder_of_another_experiment_or_config_is_refused_before_writing(tmp_pa
     with pytest.raises(RunFolderError, match="is not empty and holds no config.json"):
         RT.RunFolder(other, "toy", ToyConfig()).open()
     assert [p.name for p in other.iterdir()] == ["sweep.json"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ToyConfigLater:
+    """:class:`ToyConfig` after a release added fields (the identity rule of ``added_field``)."""
+
+    trials: int = 4
+    seed: int = 0
+    thetas: tuple[float, ...] = (0.0, 1e-3)
+    inner: Inner = Inner()
+    trial_offset: int = C.added_field(0)
+    mode: str = C.added_field("a")
+
+
+def test_added_fields_at_their_defaults_keep_the_hash_and_old_folders_resume(tmp_path):
+    """A field added since a folder was written, at its default, changes neither the config hash
+    nor the folder check: the old folder resumes and its checksummed records are still this
+    run's; a real difference (an added field set, or any other value) is refused naming it."""
+    assert C.config_hash(ToyConfigLater(), 16) == C.config_hash(ToyConfig(), 16)
+    assert C.identity_dict(ToyConfigLater()) == C.to_dict(ToyConfig())
+    assert C.config_hash(ToyConfigLater(trial_offset=2)) != C.config_hash(ToyConfig())
+    out = _finished(tmp_path)  # written by the old class: config.json without the new fields
+    assert "trial_offset" not in json.loads((out / "config.json").read_text())["config"]
+    with RT.RunFolder(out, "toy", ToyConfigLater()) as run:
+        assert run.new is False and run.records()["part_b"] == {"x": [2.0]}  # records still check
+    snap = _snapshot(out)
+    for cfg, msg in ((ToyConfigLater(mode="b"), "mode: None -> 'b'"), (ToyConfigLater(trial_offset=3), "trial_offset"),
+                     (ToyConfigLater(trials=5), "trials: 4 -> 5")):
+        with pytest.raises(RunFolderError, match=f"another config of toy \\({msg}"):
+            RT.RunFolder(out, "toy", cfg).open()
+    assert _snapshot(out) == snap
+    # a new folder stores every field; the later class reads it back as its own run, while code
+    # older than the field (which cannot know what it means) refuses it
+    new = tmp_path / "new"
+    with RT.RunFolder(new, "toy", ToyConfigLater()) as run:
+        run.write_record("part_a", {"x": 1})
+    assert json.loads((new / "config.json").read_text())["config"]["mode"] == "a"
+    with RT.RunFolder(new, "toy", ToyConfigLater()) as run:
+        assert run.read_record("part_a") == {"x": 1}
+    with pytest.raises(RunFolderError, match="mode: 'a' -> None"):
+        RT.RunFolder(new, "toy", ToyConfig()).open()
 
 
 def test_out_that_is_a_file_or_unwritable(tmp_path):

@@ -51,8 +51,10 @@ def test_plan_points_chunks_and_hash():
                                              "theta=1e-3,seed=1"]
     p = plan.points[3]
     assert p.config.thetas == (1e-3,) and p.config.seed == 1 and p.trials == 5
-    assert [(c.trials, c.seed) for c in p.chunks] == [(2, 1), (2, 1 + S.SEED_STRIDE), (1, 1 + 2 * S.SEED_STRIDE)]
-    assert [c.config.trials for c in p.chunks] == [2, 2, 1]
+    # chunks carry a trial offset, not a shifted seed (the one seeding scheme)
+    assert [(c.trials, c.seed, c.offset) for c in p.chunks] == [(2, 1, 0), (2, 1, 2), (1, 1, 4)]
+    assert [(c.config.trials, c.config.seed, c.config.trial_offset) for c in p.chunks] == [(2, 1, 0), (2, 1, 2), (1, 1, 4)]
+    assert p.chunks[0].config is not p.config and p.chunks[0].hash == C.config_hash(p.chunks[0].config, 16)
     # the hash names the resolved plan, not its spelling; anything that changes numbers changes it
     same = S.plan_sweep("chain_game", dataclasses.replace(TINY, trials=5),
                         grid=[("thetas", [1e-4, 1e-3]), ("seed", [0, 1])], chunk_trials=2)
@@ -193,6 +195,26 @@ def test_one_chunk_is_the_plain_run(device, tmp_path):
         ref = json.loads(json.dumps(ref))
         assert numbers == {k: v for k, v in ref.items() if k not in ("timing", "environment")}
         assert numbers["config"]["device"] == str(device)
+
+
+def test_two_chunks_hold_the_big_runs_trials():
+    """A chunk carries a trial offset: its q0 are rows offset.. of the big run's "q0" stream, so
+    the rows that draw nothing else (all-to-all, none: deterministic given q0) merge to the
+    1-chunk run's numbers; the planned rows draw from the chunk's own batched streams."""
+    base = ChainGameConfig(trials=5, iterations=6, thetas=(1e-2,), references=("all-to-all", "none"))
+    torch.set_num_threads(1)
+    whole = run_chain_game(base, progress=False)
+    plan = S.plan_sweep("chain_game", base, chunk_trials=3)
+    parts = [run_chain_game(c.config, progress=False).to_dict() for c in plan.points[0].chunks]
+    assert [c.config.trial_offset for c in plan.points[0].chunks] == [0, 3]
+    from torchcomm.experiment.chain_game import ChainGameResults
+    merged = ChainGameResults.from_dict(S.merge_chain_game(parts, [3, 2], base))
+    for ref in ("all-to-all", "none"):
+        a, b = merged.row(policy=ref), whole.row(policy=ref)
+        assert a.utility_mean == pytest.approx(b.utility_mean, rel=1e-12, abs=1e-12)
+        assert a.utility_std == pytest.approx(b.utility_std, rel=1e-9, abs=1e-12)
+    # the chunks' planned streams are their own (batch_subseed): not the big run's draws
+    assert merged.row(theta=1e-2).comm_rate != whole.row(theta=1e-2).comm_rate
 
 
 def test_chunked_sweep_on_device_files_and_resume(device, tmp_path):
@@ -492,18 +514,24 @@ class _NoTrials:
 
 
 def test_info_gathering_chunks_hold_the_big_runs_worlds(tmp_path):
-    """Trial-range chunks evaluate exactly the big run's worlds (the reachable-overlap matrices
-    depend on the worlds only); the merged curve statistics are those of all trials."""
+    """Trial-offset chunks evaluate exactly the big run's worlds (the reachable-overlap matrices
+    and the deterministic centralised reference depend on the worlds only, trial by trial);
+    the merged curve statistics are those of all trials."""
     ig = pytest.importorskip("torchcomm.experiment.info_gathering")
-    base = ig.InfoGatheringConfig(world=ig.TINY_WORLD, trials=3, robot_iterations=6, report_every=3,
-                                  sims_per_iteration=3, scenarios=("all-to-all", "none"), example_trial=2)
+    base = ig.InfoGatheringConfig(world=ig.TINY_WORLD, protocol="worlds", trials=3, robot_iterations=6, report_every=3,
+                                  sims_per_iteration=3, scenarios=("all-to-all", "none", "centralised"), example_trial=2,
+                                  reference_beam_width=8, reference_check=False)
     plan = S.plan_sweep("info_gathering", base, chunk_trials=2)
-    assert [(c.seed, c.trials, c.config.example_trial) for c in plan.points[0].chunks] == [(0, 2, 0), (2, 1, 0)]
+    assert [(c.seed, c.offset, c.trials, c.config.trial_offset, c.config.example_trial)
+            for c in plan.points[0].chunks] == [(0, 0, 2, 0, 0), (0, 2, 1, 2, 0)]
+    assert plan.points[0].chunks[1].config.world_seeds() == base.world_seeds()[2:]
     res = S.run_sweep(plan, tmp_path / "ig", progress=False, log=False)
     merged = res.points[0]["results"]
     torch.set_num_threads(1)
     whole = json.loads(json.dumps(ig.run_info_gathering(base, progress=False).to_dict()))
     assert merged["overlap"] == whole["overlap"]
+    c, w = merged["scenarios"]["centralised"], whole["scenarios"]["centralised"]
+    assert c["reward_percent_final_by_trial"] == w["reward_percent_final_by_trial"]
     assert ig.InfoGatheringResults.from_dict(merged).config == base
     for s in base.scenarios:
         m = merged["scenarios"][s]
@@ -516,7 +544,7 @@ def test_info_gathering_chunks_hold_the_big_runs_worlds(tmp_path):
         assert m["reward_percent_mean"][-1] == pytest.approx(float(fin.mean()))
         assert m["reward_percent_std"][-1] == pytest.approx(float(fin.std()))
     assert merged["claims"]["final_reward_percent"]["none"] == merged["scenarios"]["none"]["reward_percent_mean"][-1]
-    assert res.summary_rows()[0]["scenario"] == "all-to-all"
+    assert {r["scenario"] for r in res.summary_rows()} == set(base.scenarios)
 
 
 def test_cli_ray_backend_starts_and_stops_its_own_ray(tmp_path, finished):

@@ -50,6 +50,10 @@ __all__ = [
     "apply_overrides",
     "to_overrides",
     "config_hash",
+    "added_field",
+    "ADDED",
+    "identity_dict",
+    "stored_identity",
     "run_name",
     "save_config",
     "load_config",
@@ -316,9 +320,96 @@ def to_overrides(cfg, prefix: str = "") -> list[str]:
     return out
 
 
+#: ``dataclasses.field`` metadata key of a field added to a config after its hash was fixed
+#: (:func:`added_field`).
+ADDED = "torchcomm.added_field"
+
+
+def added_field(default, **kwargs):
+    """A config field added after runs of the config exist: part of the config's identity
+    (its hash, the run-folder check) only where its value differs from ``default``.
+
+    **The identity rule.** A config's identity is :func:`identity_dict`: every field, except
+    the fields declared with ``added_field`` whose value equals their default. A config whose
+    added fields are all at their defaults therefore has exactly the hash it had before those
+    fields existed — run folders and checkpoint records written before the field was added
+    stay valid and resume — and a config that sets one to another value is another config.
+    Declare every field added to a released config this way (plain fields of a new config
+    need not be).
+
+    Args:
+        default: the field's default (an immutable value).
+        **kwargs: passed to :func:`dataclasses.field`.
+
+    Example:
+        >>> @dataclasses.dataclass(frozen=True)
+        ... class Old:
+        ...     trials: int = 2
+        >>> @dataclasses.dataclass(frozen=True)
+        ... class New:
+        ...     trials: int = 2
+        ...     offset: int = added_field(0)
+        >>> config_hash(New()) == config_hash(Old()) != config_hash(New(offset=1))
+        True
+    """
+    meta = dict(kwargs.pop("metadata", None) or {})
+    meta[ADDED] = True
+    return dataclasses.field(default=default, metadata=meta, **kwargs)
+
+
+def _json_value(v):
+    if dataclasses.is_dataclass(v):
+        return to_dict(v)
+    if isinstance(v, (tuple, list)):
+        return [_json_value(x) for x in v]
+    return v
+
+
+def identity_dict(cfg) -> dict:
+    """:func:`to_dict` without the :func:`added_field` fields that are at their defaults:
+    what :func:`config_hash` hashes and the run-folder check compares."""
+    out = {}
+    for f in _fields(type(cfg)):
+        v = getattr(cfg, f.name)
+        if f.metadata.get(ADDED) and f.default is not dataclasses.MISSING and v == f.default:
+            continue
+        if dataclasses.is_dataclass(v):
+            out[f.name] = identity_dict(v)
+        elif isinstance(v, (tuple, list)):
+            out[f.name] = list(v)
+        else:
+            out[f.name] = v
+    return out
+
+
+def stored_identity(cls, values):
+    """The identity (:func:`identity_dict`) of a stored config mapping of class ``cls``,
+    without building it: the :func:`added_field` keys whose stored value equals the field's
+    default are dropped (keys absent from the mapping stay absent). Anything else —
+    unknown keys, missing plain keys, other values — is kept as stored, so a comparison
+    with :func:`identity_dict` of a config shows it."""
+    if not isinstance(values, Mapping) or not _is_dataclass_type(cls):
+        return values
+    hints = _hints(cls)
+    by_name = {f.name: f for f in _fields(cls)}
+    out = {}
+    for k, v in values.items():
+        f = by_name.get(k)
+        if f is not None and f.metadata.get(ADDED) and f.default is not dataclasses.MISSING \
+                and json.loads(json.dumps(_json_value(f.default), default=str)) == v:
+            continue
+        if f is not None and _is_dataclass_type(hints.get(k)):
+            v = stored_identity(hints[k], v)
+        out[k] = v
+    return out
+
+
 def config_hash(cfg, length: int = 8) -> str:
-    """Short stable hash of a config's JSON (sorted keys)."""
-    blob = json.dumps(to_dict(cfg), sort_keys=True, default=str)
+    """Short stable hash of a config's identity (:func:`identity_dict`) as JSON (sorted keys).
+
+    For a config without :func:`added_field` fields (or with all of them at their defaults)
+    this is the hash of the whole :func:`to_dict`, as it always was."""
+    blob = json.dumps(identity_dict(cfg), sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:length]
 
 

@@ -9,16 +9,20 @@ errors). A list-valued field takes one value per point: ``--grid thetas=1e-4,1e-
 experiment's ``aliases`` add grid keys (the chain game's ``theta`` for ``thetas``). Every
 point of ``N`` trials is split into chunks of ``chunk_trials`` (the last one smaller;
 ``None``: one chunk). Chunk ``k`` is the point's config with ``trials = its size`` and
-``seed = seed + k * seed_stride`` (``seeds="stride"``; chunk 0 keeps the point's seed, so a
-one-chunk point *is* the plain run of its config) or ``seed + first trial``
-(``seeds="trials"``). The plan knows experiments only through the registry.
+``trial_offset = its first trial``, the seed unchanged (``seeds="offset"``, every built-in
+experiment): its per-trial streams are the whole run's (hashed sub-seeds keyed by the
+trial's index, :mod:`torchcomm.experiment.runtime`), its batched streams its own; a
+one-chunk point *is* the plain run of its config. Legacy experiments without a
+``trial_offset`` field shift the seed instead (``seeds="stride"``: ``seed + k *
+seed_stride``; ``seeds="trials"``: ``seed + first trial``). The plan knows experiments only
+through the registry.
 
 Example:
     >>> from torchcomm.experiment.chain_game import ChainGameConfig
     >>> base = ChainGameConfig(trials=3, iterations=2, references=("none",))
     >>> plan = plan_sweep("chain_game", base, grid=[("theta", ["0", "1e-2"])], chunk_trials=2)
-    >>> [(p.name, [(c.seed, c.trials) for c in p.chunks]) for p in plan.points]
-    [('theta=0', [(0, 2), (1000000, 1)]), ('theta=1e-2', [(0, 2), (1000000, 1)])]
+    >>> [(p.name, [(c.seed, c.offset, c.trials) for c in p.chunks]) for p in plan.points]
+    [('theta=0', [(0, 0, 2), (0, 2, 1)]), ('theta=1e-2', [(0, 0, 2), (0, 2, 1)])]
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ class Chunk:
     trials: int
     seed: int
     hash: str  # config_hash(config, 16)
+    offset: int = 0  # the chunk's first trial in its point (``seeds="offset"``: its trial_offset)
 
     @property
     def key(self) -> str:
@@ -97,7 +102,8 @@ class SweepPlan:
                 "threads": self.threads, "seeds": self.experiment.seeds, "seed_stride": self.experiment.seed_stride,
                 "base": _config.to_dict(self.base),
                 "points": [{"index": p.index, "name": p.name, "trials": p.trials,
-                            "chunks": [{"key": c.key, "trials": c.trials, "seed": c.seed, "chunk_hash": c.hash}
+                            "chunks": [{"key": c.key, "trials": c.trials, "seed": c.seed, "trial_offset": c.offset,
+                                        "chunk_hash": c.hash}
                                        for c in p.chunks]} for p in self.points]}
 
     def describe(self) -> str:
@@ -105,7 +111,8 @@ class SweepPlan:
                  f"{sum(p.trials for p in self.points)} trials, threads={self.threads}"]
         for p in self.points:
             lines.append(f"  [{p.index}] {p.name}: {p.trials} trials in {len(p.chunks)} chunks "
-                         f"(seeds {', '.join(str(c.seed) for c in p.chunks)})")
+                         f"(trials from {', '.join(str(c.offset) for c in p.chunks)}; seeds "
+                         f"{', '.join(str(c.seed) for c in p.chunks)})")
         return "\n".join(lines)
 
 
@@ -209,14 +216,20 @@ def _split(exp: Experiment, point: int, cfg, chunk_trials: int | None) -> tuple:
     sizes = [size] * (n // size) + ([n % size] if n % size else [])
     chunks = []
     for k, m in enumerate(sizes):
-        seed = cfg.seed + (k * exp.seed_stride if exp.seeds == "stride" else sum(sizes[:k]))
+        start = sum(sizes[:k])
+        if exp.seeds == "offset":
+            seed, offset = cfg.seed, cfg.trial_offset + start
+        else:  # legacy: a shifted seed
+            seed, offset = cfg.seed + (k * exp.seed_stride if exp.seeds == "stride" else start), 0
         c = cfg
         if k or m != n:
             if exp.chunk_config is not None:
-                c = exp.chunk_config(cfg, m, seed, sum(sizes[:k]))
+                c = exp.chunk_config(cfg, m, seed, start)
+            elif exp.seeds == "offset":
+                c = dataclasses.replace(cfg, trials=m, trial_offset=offset)
             else:
                 c = dataclasses.replace(cfg, trials=m, seed=seed)
-        chunks.append(Chunk(point, k, c, m, seed, _config.config_hash(c, 16)))
+        chunks.append(Chunk(point, k, c, m, seed, _config.config_hash(c, 16), offset))
     return tuple(chunks)
 
 

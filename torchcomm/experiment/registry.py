@@ -29,12 +29,16 @@ from typing import Any, Callable, Mapping
 from torchcomm.experiment import config as _config
 from torchcomm.experiment.errors import SweepError
 
-__all__ = ["SEED_STRIDE", "BUILTIN", "Experiment", "register", "get_experiment", "experiments", "unregister"]
+__all__ = ["SEED_STRIDE", "SEED_MODES", "BUILTIN", "Experiment", "register", "get_experiment", "experiments", "unregister"]
 
-#: Default seed step between the chunks of a point: the chain game uses seeds ``seed ..
-#: seed + 4`` inside one run, and grids over ``seed`` use small steps, so a large step keeps
-#: every chunk's generators apart from every other chunk's and point's.
+#: Seed step between the chunks of a point of a legacy experiment (``seeds="stride"``, a config
+#: without ``trial_offset``): grids over ``seed`` use small steps, so a large step keeps every
+#: chunk's generators apart from every other chunk's and point's. The built-in experiments
+#: carry a trial offset instead (``seeds="offset"``).
 SEED_STRIDE = 1_000_000
+
+#: How the chunks of a sweep point are told apart (:attr:`Experiment.seeds`).
+SEED_MODES = ("offset", "stride", "trials")
 
 #: name -> module whose import registers that experiment, where it is not the package
 #: ``torchcomm.experiment.<name>`` itself (imported on first use).
@@ -54,14 +58,18 @@ class Experiment:
         merge: ``(chunk result dicts in chunk order, their trial counts, point config) ->
             merged dict``; default :func:`torchcomm.experiment.stats.merge_stacked`.
         aliases: grid keys that stand for config keys (``{"theta": "thetas"}``).
-        seed_stride: seed step between chunks of a point (``seeds="stride"``).
-        seeds: ``"stride"`` — chunk ``k`` runs ``seed + k * seed_stride`` (for experiments
-            that draw all trials from one generator); ``"trials"`` — chunk ``k`` runs
-            ``seed + (trials of the chunks before it)``, for experiments whose trial ``t``
-            is seeded ``seed + t`` (the chunks then hold exactly the big run's trials).
+        seed_stride: seed step between chunks of a point (legacy ``seeds="stride"`` only).
+        seeds: how a chunk's trials are told apart. ``"offset"`` (the default when the config
+            has a ``trial_offset`` field; every built-in experiment): chunk ``k`` keeps the
+            point's ``seed`` and gets ``trial_offset`` = its first trial, so its per-trial
+            streams (hashed sub-seeds keyed by the trial's index) are the whole run's and its
+            batched streams its own (:func:`~torchcomm.experiment.runtime.batch_subseed`).
+            Legacy, for configs without ``trial_offset``: ``"stride"`` — chunk ``k`` runs
+            ``seed + k * seed_stride``; ``"trials"`` — chunk ``k`` runs ``seed + (trials of
+            the chunks before it)``.
         chunk_config: optional ``(point config, trials, seed, first trial) -> chunk config``
-            when more than ``trials`` and ``seed`` change (fields that index trials, like the
-            info-gathering ``example_trial``).
+            when more than ``trials`` and ``trial_offset`` (or ``seed``) change (fields that
+            index trials, like the info-gathering ``example_trial``).
         summary_rows: optional ``merged dict -> [flat dict]`` for ``results.csv``.
         volatile: keys of a result dict that vary from run to run (wall times) and are left
             out of ``SweepResults.numbers``.
@@ -78,7 +86,7 @@ class Experiment:
     merge: Callable[[list, list, Any], dict] | None = None
     aliases: Mapping[str, str] = dataclasses.field(default_factory=dict)
     seed_stride: int = SEED_STRIDE
-    seeds: str = "stride"
+    seeds: str | None = None
     chunk_config: Callable[[Any, int, int, int], Any] | None = None
     summary_rows: Callable[[dict], list] | None = None
     volatile: tuple = ("timing", "environment")
@@ -87,8 +95,13 @@ class Experiment:
 
     def __post_init__(self):
         keys = set(_config.flat_keys(self.config_cls))
-        if self.seeds not in ("stride", "trials"):
-            raise SweepError(f"experiment {self.name!r}: seeds: expected 'stride' or 'trials', got {self.seeds!r}")
+        if self.seeds is None:
+            object.__setattr__(self, "seeds", "offset" if "trial_offset" in keys else "stride")
+        if self.seeds not in SEED_MODES:
+            raise SweepError(f"experiment {self.name!r}: seeds: expected one of {SEED_MODES}, got {self.seeds!r}")
+        if self.seeds == "offset" and "trial_offset" not in keys:
+            raise SweepError(f"experiment {self.name!r}: seeds='offset' needs a trial_offset field in "
+                             f"{self.config_cls.__name__}")
         if self.splittable and self.trials_of is not None and self.chunk_config is None:
             raise SweepError(f"experiment {self.name!r}: a splittable experiment with trials_of needs a chunk_config "
                              "(how a chunk's trials and seed are set)")

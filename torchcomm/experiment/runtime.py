@@ -20,8 +20,18 @@ A run folder belongs to one experiment and one config. :class:`RunFolder` (or
    foreign one raises a :class:`~torchcomm.experiment.errors.RecordError` naming the file,
    never merged.
 
-Seeds: every random stream of a run takes ``subseed(seed, stream)``, a hash of the base
-seed and the stream's name, so streams of neighbouring base seeds never coincide.
+Seeds (the one scheme of every experiment): every random stream of a run takes
+``subseed(seed, stream, *parts)``, a SHA-256 hash of the base seed and the stream's name
+(``"q0"``, ``"search"``, ``"policy/random"``, ``"world/7"``): streams of neighbouring base
+seeds never coincide (unlike ``seed + k``), and adding a stream, a scenario or a trial moves
+no other stream. What a stream draws for is named, never positioned: a per-trial stream is
+keyed by the trial's index (``subseed(seed, "world", t)``), a scenario's by its name
+(``subseed(seed, "policy", name)``). A batched stream of trials (one generator for a whole
+batch) is keyed by the batch's first trial, :func:`batch_subseed`: a sweep chunk holding
+trials ``o .. o + m - 1`` of a point (``trial_offset = o``) draws its per-trial environment
+(worlds, initial distributions) exactly as the whole run does, and its batched draws from
+streams of its own; offset 0 is the plain run. The environment seed of the paper protocol
+(``paper_seed``) is the environment's identity, not a stream: it is kept as it is.
 
 Example:
     >>> import dataclasses, tempfile, pathlib
@@ -57,7 +67,7 @@ from torchcomm.experiment import records as _records
 from torchcomm.experiment.errors import RecordError, RunError, RunFolderError
 
 __all__ = ["RUN_FORMAT", "CONFIG_FILE", "RESULTS_FILE", "LOCK_FILE", "PARTIAL_DIR", "RunError", "RunFolderError",
-           "RecordError", "subseed", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
+           "RecordError", "subseed", "batch_subseed", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
            "open_run", "begin_outputs",
            "read_run_config", "config_diff"]
 
@@ -70,16 +80,18 @@ PARTIAL_DIR = "partial"
 IGNORED = (LOCK_FILE, ".sweep.lock", ".ray")
 
 
-def subseed(seed: int, stream: str) -> int:
+def subseed(seed: int, stream: str, *parts) -> int:
     """The seed of one random stream of a run: a hash of the base seed and the stream's name.
 
     Streams of runs with different base seeds never coincide (unlike ``seed + k``), and
-    adding a stream does not move the others. Identical to the former
-    ``torchcomm.experiment.chain_game.subseed``.
+    adding a stream does not move the others. ``parts`` extend the name, joined with ``/``:
+    ``subseed(s, "world", 3) == subseed(s, "world/3")``. With no ``parts`` it is identical to
+    the former ``torchcomm.experiment.chain_game.subseed``.
 
     Args:
         seed: the run's base seed.
-        stream: the stream's name (``"q0"``, ``"planned"``, ``"world/3"``).
+        stream: the stream's name (``"q0"``, ``"planned"``, ``"world"``).
+        *parts: more of the name (a trial index, a scenario name, a round).
 
     Returns:
         an int in ``[0, 2**63)`` (a valid ``torch.Generator.manual_seed``).
@@ -89,9 +101,32 @@ def subseed(seed: int, stream: str) -> int:
         True
         >>> 0 <= subseed(7, "planned") < 2**63
         True
+        >>> subseed(0, "world", 3) == subseed(0, "world/3") != subseed(0, "world", 4)
+        True
     """
-    digest = hashlib.sha256(f"{seed}:{stream}".encode()).digest()
+    name = "/".join([str(stream), *(str(p) for p in parts)])
+    digest = hashlib.sha256(f"{seed}:{name}".encode()).digest()
     return int.from_bytes(digest[:8], "little") & (2**63 - 1)
+
+
+def batch_subseed(seed: int, stream: str, *parts, offset: int = 0) -> int:
+    """The seed of a stream that one generator draws for a whole batch of trials, the batch
+    starting at trial ``offset`` of the run (a sweep chunk's ``trial_offset``).
+
+    ``offset = 0`` (a plain run, a sweep's first chunk) is ``subseed(seed, stream, *parts)``;
+    any other offset adds ``"offset", offset`` to the name, so the chunks of a sweep draw
+    from distinct streams (a batch's draws depend on its size: a chunk cannot replay the
+    whole run's batched draws, only its per-trial ones).
+
+    Example:
+        >>> batch_subseed(0, "search") == subseed(0, "search")
+        True
+        >>> batch_subseed(0, "search", offset=2) == subseed(0, "search", "offset", 2)
+        True
+    """
+    if not isinstance(offset, int) or isinstance(offset, bool) or offset < 0:
+        raise ValueError(f"offset: expected an int >= 0, got {offset!r}")
+    return subseed(seed, stream, *parts) if offset == 0 else subseed(seed, stream, *parts, "offset", offset)
 
 
 @contextlib.contextmanager
@@ -181,9 +216,12 @@ def check_run_folder(path, experiment: str, config, *, flag: str = "--out", igno
         if old.get("experiment") != experiment:
             raise RunFolderError(f"{flag} {path} holds a run of {old.get('experiment')!r}, not {experiment!r} "
                                  f"({manifest}); use another {flag}; nothing was written")
-        want = _records.normalize(_config.to_dict(config))
-        if old["config"] != want:
-            diff = config_diff(old["config"], want)
+        # the identity rule of torchcomm.experiment.config.added_field: a field added since the
+        # folder was written, at its default, is no difference (old folders resume)
+        want = _records.normalize(_config.identity_dict(config))
+        have = _config.stored_identity(type(config), old["config"])
+        if have != want:
+            diff = config_diff(have, want)
             raise RunFolderError(f"{flag} {path} holds another config of {experiment} ({diff}); use another {flag}, "
                                  "or delete the folder to start over; nothing was written")
         return False

@@ -75,8 +75,8 @@ class InfoBudgetConfig:
 
     Attributes:
         world: the world generator's choices (the information-gathering defaults: R = 8, V = 1000).
-        trials: evaluation worlds (seeds ``seed + t``); calibration worlds use
-            ``seed + 100000 + c``.
+        trials: evaluation worlds (world ``t`` from ``subseed(seed, "info/world", t)``);
+            calibration worlds ``subseed(seed, "info/calibration_world", c)``.
         iterations: lock-step iterations (``R`` robot-iterations each).
         sims_per_iteration, num_candidates, reselect_every, reinit, max_depth, duct_gamma,
         c_p, alpha, beta, noise_scale, particles, horizon: as the information-gathering config.

@@ -79,8 +79,11 @@ class _Env:
 
             p = self.part
             self.R = p.world.num_robots
-            self.worlds = {"eval": [make_world(p.world, cfg.seed + t) for t in range(p.trials)],
-                           "cal": [make_world(p.world, cfg.seed + 100000 + c) for c in range(p.calibration_trials)]}
+            # hashed sub-seeds (torchcomm.experiment.runtime): world t of the evaluation, world c of
+            # the calibration (until commit 13fee86: seed + t and seed + 100000 + c)
+            self.worlds = {"eval": [make_world(p.world, subseed(cfg.seed, "info/world", t)) for t in range(p.trials)],
+                           "cal": [make_world(p.world, subseed(cfg.seed, "info/calibration_world", c))
+                                   for c in range(p.calibration_trials)]}
 
     def policy(self, name, budget, theta=None):
         p = self.part

@@ -5,7 +5,7 @@ anything is written, one checksummed checkpoint per environment x channel
 ``results.json`` written last; a killed run resumes from its checkpoints.
 
 Every part draws from its own seeds (``subseed(seed, "<env>/<channel>/<policy>")``, the
-environment's trials from ``"chain/eval"`` / world seeds), so a part computed after a resume
+environment's trials from ``"chain/eval"`` / ``"info/world", t``), so a part computed after a resume
 is the part an uninterrupted run computes, and the checkpoints hold exactly the JSON the
 results are built from.
 """

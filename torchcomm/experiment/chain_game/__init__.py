@@ -20,6 +20,9 @@ Choices (config fields, written with every run):
   ``"q0"`` draws ``q0``; ``"planned"`` drives the sweep's planner noise and channel; the
   reference's name its policy — so adding or removing a reference does not change the other
   rows, and runs with neighbouring base seeds (a sweep's ``--grid seed=0:8``) share no stream.
+  A sweep chunk of trials ``o ..`` (``trial_offset = o``) holds the whole run's ``q0`` (rows
+  ``o ..`` of the ``"q0"`` stream) and draws its planner and references from streams of its
+  own (:func:`~torchcomm.experiment.runtime.batch_subseed`; offset 0 is the plain run).
 - Channel perfect (every request answered), so request counts equal delivered counts.
 - ``belief = "particles"`` (today's particle table); another value (e.g. ``"gaussian"``) is
   passed to the planner as ``belief=`` and only then.

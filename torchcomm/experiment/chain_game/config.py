@@ -22,6 +22,7 @@ import math
 import torch
 
 from torchcomm.experiment.beta import BetaConfig
+from torchcomm.experiment.config import added_field
 from torchcomm.experiment.config import require as _require
 from torchcomm.experiment.runtime import subseed
 
@@ -71,6 +72,12 @@ class ChainGameConfig:
             (the rule belongs to the information-gathering experiment).
         device: torch device of the batch (``"cpu"``, ``"cuda"``).
         dtype: ``"float32"`` or ``"float64"``.
+        trial_offset: the index of this run's first trial in a larger run (a sweep chunk of
+            trials ``trial_offset .. trial_offset + trials - 1``; 0: a plain run). The chunk's
+            ``q0`` are exactly the larger run's (rows ``trial_offset ..`` of the ``"q0"``
+            stream); its planner and reference streams, drawn for the whole batch, are its own
+            (:func:`~torchcomm.experiment.runtime.batch_subseed`). Part of the config's identity
+            only when not 0 (:func:`~torchcomm.experiment.config.added_field`).
     """
 
     robots: int = 4
@@ -96,6 +103,7 @@ class ChainGameConfig:
     calibrated_variant: str = "calibrated_v1"
     device: str = "cpu"
     dtype: str = "float64"  # theta = 0 means "any sigma > 0": float64 keeps sigma ~1e-12 near convergence
+    trial_offset: int = added_field(0)
 
     def __post_init__(self):
         for name, lo in (("robots", 2), ("actions", 1), ("iterations", 1), ("trials", 1), ("horizon", 1),
@@ -104,6 +112,8 @@ class ChainGameConfig:
             _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
                   f"{name}: expected an int >= {lo}, got {v!r}")
         _require(isinstance(self.seed, int) and self.seed >= 0, f"seed: expected an int >= 0, got {self.seed!r}")
+        _require(isinstance(self.trial_offset, int) and not isinstance(self.trial_offset, bool) and self.trial_offset >= 0,
+                 f"trial_offset: expected an int >= 0, got {self.trial_offset!r}")
         _require(all(isinstance(t, (int, float)) and not math.isnan(t) and t >= 0 for t in self.thetas),
               f"thetas: expected numbers >= 0, got {self.thetas!r}")
         _require(len(set(self.thetas)) == len(self.thetas), f"thetas: expected distinct values, got {self.thetas!r}")

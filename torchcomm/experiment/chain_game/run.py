@@ -18,6 +18,7 @@ from torchcomm.comm import make_channel, make_policy
 from torchcomm.experiment.progress import iteration_bar
 from torchcomm.experiment import config as _config
 from torchcomm.experiment.chain_game.config import DTYPES, EXPERIMENT, ChainGameConfig, subseed, theta_label
+from torchcomm.experiment.runtime import batch_subseed
 from torchcomm.experiment.chain_game.report import write_outputs
 from torchcomm.experiment.chain_game.results import ChainGameResults, PolicyResult
 from torchcomm.experiment.config import ConfigError
@@ -153,8 +154,11 @@ def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
     dtype = DTYPES[cfg.dtype]
     R, A, I, n = cfg.robots, cfg.actions, cfg.iterations, cfg.trials
     objective = make_chain(R, A)
-    q0 = initial_distributions(n, R, A, kind=cfg.init, device=device, dtype=dtype,
-                               generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, "q0")))
+    # the run's trials are rows trial_offset .. of the "q0" stream (a sweep chunk holds the whole
+    # run's q0; torch.rand fills sequentially, so the first rows of a longer draw are a shorter one)
+    o = cfg.trial_offset
+    q0 = initial_distributions(o + n, R, A, kind=cfg.init, device=device, dtype=dtype,
+                               generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, "q0")))[o:]
     beta = cfg.beta.schedule()
     local_step = gradient_step(objective, cfg.alpha)
     channel = make_channel(cfg.channel, **({"loss": cfg.channel_loss} if cfg.channel == "bernoulli" else {}))
@@ -177,7 +181,8 @@ def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
                 bar.set_description(f"{EXPERIMENT} planned x{G} θ")
             res = run_team(objective, q0.repeat(G, 1, 1), policy, iterations=I, local_step=local_step,
                            beta_schedule=beta, horizon=cfg.horizon, channel=channel, callback=tick,
-                           generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, "planned")), progress=bar)
+                           generator=torch.Generator(device=device).manual_seed(
+                               batch_subseed(cfg.seed, "planned", offset=o)), progress=bar)
             timing["sweep_s"] = stamps[-1] - stamps[0]
             timing["sweep_iteration_s"] = [b - a for a, b in zip(stamps[:-1], stamps[1:])]
             u = res.utility.view(I, G, n)
@@ -198,7 +203,7 @@ def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
             res = run_team(objective, q0, policy, iterations=I, local_step=local_step, beta_schedule=beta,
                            horizon=cfg.horizon, channel=channel, progress=bar,
                            callback=lambda n, state, *_: conf.append(state.q.amax(-1)),
-                           generator=torch.Generator(device=device).manual_seed(subseed(cfg.seed, ref)))
+                           generator=torch.Generator(device=device).manual_seed(batch_subseed(cfg.seed, ref, offset=o)))
             timing["references_s"][ref] = time.perf_counter() - t0
             label = f"random_p={cfg.random_p:g}" if ref == "random" else ref
             rows.append(_rows_from(label, ref, None, res.utility, res.requests, res.delivered, torch.stack(conf), R))

@@ -13,8 +13,8 @@ robot's best solo path); their gap is the coordination potential.
 ``make_world(cfg.world, cfg.paper_seed)`` (``sims.info_world.PAPER_WORLD`` / ``PAPER_SEED``),
 and ``trials`` trials that differ only by their planner draws (scenarios are compared by
 paired per-trial differences: trial ``t`` of every scenario reads the same tree-search
-stream). ``protocol="worlds"``: one generated world per trial (seeds ``seed + t``), a
-generalisation table.
+stream). ``protocol="worlds"``: one generated world per trial (world ``t`` from
+``subseed(seed, "world", t)``), a generalisation table.
 
 **Batching.** The ``trials`` of the worlds protocol are stacked into one disjoint graph
 (:func:`torchcomm.decmcts.stack_graphs`: vertex ids offset by ``e * V``); the paper
@@ -35,20 +35,27 @@ team has done at least ``c`` robot-iterations (``R = 8``: ``n = 7, 13, 19, 25, 3
 plans (:func:`torchcomm.decmcts.plan_reward`), in % of the world's total weight.
 
 **θ calibration** (:func:`calibrate`): a batched G-ary search in ``log θ`` on calibration
-trials disjoint from the evaluation: for the worlds protocol, worlds with seeds
-``seed + 100000 + c`` (evaluation: ``seed + t``); for the paper protocol, ``C`` trials of
-the same environment whose planner seeds (``seed + 50000 + round``) differ from the
-evaluation's (``seed + 1``). Each round evaluates ``G`` log-spaced θ strictly inside the current
+trials disjoint from the evaluation: for the worlds protocol, worlds ``subseed(seed,
+"calibration_world", c)``; for the paper protocol, ``C`` trials of the same environment whose
+tree-search and policy streams (``subseed(seed, "calibration", name, "search")``,
+``subseed(seed, "calibration", name, "round", r)``) are not the evaluation's. Each round evaluates ``G`` log-spaced θ strictly inside the current
 bracket (one batched run), keeps the adjacent pair whose rates straddle the target, and the
 final θ interpolates the rate linearly in ``log θ`` inside the last bracket; it is then
 verified by one more run on the ``C`` calibration worlds (``verified_rate``). Within a round,
 the ``G`` copies of a world share their tree-search random numbers (``share_draws``), so the
 rates of neighbouring θ differ by their communication, not by search luck.
 
-**Seeds** (common random numbers): evaluation world ``t`` uses seed ``seed + t`` (paper:
-the one world ``paper_seed``); the tree searches of every scenario use ``seed + 1`` (trial
-``t`` reads rows ``t`` of that stream); the policy/channel of scenario ``k`` (index in
-:data:`SCENARIOS`) use ``seed + 2 + k``. Calibration runs use ``seed + 50000 + round``.
+**Seeds** (the hashed sub-seeds of :mod:`torchcomm.experiment.runtime`, common random
+numbers): evaluation world ``t`` is ``subseed(seed, "world", trial_offset + t)`` (paper: the
+one world ``paper_seed``, the environment's identity); the tree searches of every scenario
+use one stream ``batch_subseed(seed, "search")`` (so per-trial differences are paired); the
+policy and channel of a scenario use ``batch_subseed(seed, "policy", name)``, keyed by its
+name (adding a scenario moves no other); the calibrated beliefs' prior
+``batch_subseed(seed, "prior")``; the calibration the streams above. A sweep chunk
+(``trial_offset = o``) holds the whole run's worlds and θ calibration exactly; its batched
+streams are its own (:func:`~torchcomm.experiment.runtime.batch_subseed`). Until commit
+13fee86 the seeds were sums (``seed + t``, ``seed + 1``, ``seed + 2 + k``, ``seed + 50000 +
+round``, ``seed + 100000 + c``, ``seed + 7``).
 
 
 Modules, one job each (everything public, and the private names other code uses, is

@@ -24,8 +24,9 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
     """
     t_start = time.perf_counter()
     dtype, dev = getattr(torch, cfg.dtype), torch.device(cfg.device)
-    # the paper protocol calibrates on its one environment, C trials with planner seeds disjoint
-    # from the evaluation's; the worlds protocol on C worlds disjoint from the evaluation worlds
+    # the paper protocol calibrates on its one environment, C trials with search and policy streams
+    # of their own (hashed sub-seeds "calibration/<name>/..."); the worlds protocol on C worlds
+    # disjoint from the evaluation worlds
     per = cfg.calibration_trials if cfg.protocol == "paper" else None
     G, C = cfg.calibration_grid, len(worlds) * (per or 1)
     batch = _Batch(worlds, G, dtype, dev, trials=per)
@@ -37,7 +38,8 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
         logs = [lo + (hi - lo) * (g + 1) / (G + 1) for g in range(G)]
         thetas = torch.tensor([math.exp(x) for x in logs], dtype=dtype, device=dev)
         theta = thetas.repeat_interleave(C).view(G * C, 1, 1)
-        _, res, _, _ = _run(cfg, batch, name, theta, cfg.seed + 50000 + rnd, bar=bar, share=G)
+        _, res, _, _ = _run(cfg, batch, name, theta, cfg.calibration_policy_seed(name, rnd), bar=bar, share=G,
+                          search_seed=cfg.calibration_search_seed(name))
         rates = _rates(res).view(G, C).mean(1).tolist()
         for x, r in zip(logs, rates):
             history.append([math.exp(x), r])
@@ -69,12 +71,14 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
         log(f"calibration {name}: target {target} not bracketed inside the θ range {cfg.theta_bracket}; widen it")
     # verify: the calibrated θ on the calibration worlds alone (C trials, cheap)
     _, res, _, _ = _run(cfg, _Batch(worlds, 1, dtype, dev, trials=per), name, theta,
-                        cfg.seed + 50000 + cfg.calibration_rounds, bar=bar)
+                        cfg.calibration_policy_seed(name, cfg.calibration_rounds), bar=bar,
+                        search_seed=cfg.calibration_search_seed(name))
     verified = float(_rates(res).mean())
     if log is not None:
         log(f"calibration {name}: θ = {theta:.3g}, interpolated rate {rate:.3f}, verified {verified:.3f}")
     return {"theta": theta, "rate": rate, "verified_rate": verified, "at_range_edge": at_edge, "history": history,
             "calibration_seeds": [w.seed for w in worlds],
-            "calibration_planner_seeds": [cfg.seed + 50000 + r for r in range(cfg.calibration_rounds + 1)],
-            "evaluation_planner_seed": cfg.seed + 1, "protocol": cfg.protocol, "trials": C,
+            "calibration_search_seed": cfg.calibration_search_seed(name),
+            "calibration_planner_seeds": [cfg.calibration_policy_seed(name, r) for r in range(cfg.calibration_rounds + 1)],
+            "evaluation_planner_seed": cfg.search_seed(), "protocol": cfg.protocol, "trials": C,
             "time_s": time.perf_counter() - t_start}

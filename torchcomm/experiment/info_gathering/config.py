@@ -8,7 +8,9 @@ import math
 
 from torchcomm.decmcts import CANDIDATES, REINIT, ROLLOUTS
 from torchcomm.experiment.beta import BetaConfig
+from torchcomm.experiment.config import added_field
 from torchcomm.experiment.config import require as _require
+from torchcomm.experiment.runtime import batch_subseed, subseed
 from torchcomm.staleness import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS
 from sims.info_world import WorldConfig
 
@@ -31,7 +33,9 @@ PROTOCOLS = ("paper", "worlds")
 #: A small world for tests and quick looks (``--set`` overrides build on the full defaults).
 TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15,
                          num_robots=3, budget=25.0, min_reachable=8)
-CALIBRATION_OFFSET = 100000  # calibration world seeds: seed + CALIBRATION_OFFSET + c
+#: Former calibration world seeds ``seed + CALIBRATION_OFFSET + c`` (before the hashed
+#: sub-seeds; kept for scripts that read old runs). Today: ``subseed(seed, "calibration_world", c)``.
+CALIBRATION_OFFSET = 100000
 # Issue #9's calibrated belief and its ablations (:data:`torchcomm.staleness.CALIBRATED_VARIANTS`,
 # keyword arguments of :class:`~torchcomm.staleness.CalibratedPlanner`; docs/belief_calibration.md).
 #: The planned / greedy policies' belief models (config field ``belief``): today's particles
@@ -48,12 +52,18 @@ class InfoGatheringConfig:
         protocol: ``"paper"`` (default): one fixed environment ``make_world(world, paper_seed)``
             and ``trials`` planner seeds (the paper's Fig. 3 protocol; scenarios compared by
             paired per-seed differences); ``"worlds"``: one generated world per trial
-            (seeds ``seed .. seed + trials - 1``), a generalisation table.
+            (world ``t`` generated from ``subseed(seed, "world", t)``), a generalisation table.
         world: the world generator's choices (``world.num_robots`` is ``R``); the default is
             the paper environment's config (``sims.info_world.PAPER_WORLD``).
         paper_seed: the seed of the paper protocol's one environment (``PAPER_SEED``).
         trials: evaluation trials (planner seeds, or worlds for ``protocol="worlds"``).
-        seed: base seed (see the module docstring for how it is split).
+        seed: base seed; every random stream is a hashed sub-seed of it (the package
+            docstring lists them).
+        trial_offset: the index of this run's first trial in a larger run (a sweep chunk of
+            trials ``trial_offset .. trial_offset + trials - 1``; 0: a plain run). Trial
+            ``t``'s world is the larger run's; the batched streams (tree search, policies) are
+            the chunk's own (:func:`~torchcomm.experiment.runtime.batch_subseed`). Part of the
+            config's identity only when not 0 (:func:`~torchcomm.experiment.config.added_field`).
         scenarios: which of :data:`ALL_SCENARIOS` to run (the five policies and the two
             centralised references of :data:`REFERENCES`).
         robot_iterations: iterations summed over the robots (``R`` per lock-step iteration).
@@ -158,12 +168,13 @@ class InfoGatheringConfig:
     rollout_epsilon: float = 0.0
     normalise_uct: bool = False
     candidates: str = "beam"
+    trial_offset: int = added_field(0)
 
     def __post_init__(self):
         for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1), ("sims_per_iteration", 1),
                          ("num_candidates", 1), ("reselect_every", 1), ("particles", 1),
                          ("horizon", 1), ("calibration_trials", 1), ("calibration_grid", 1),
-                         ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0), ("paper_seed", 0),
+                         ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0), ("paper_seed", 0), ("trial_offset", 0),
                          ("reference_beam_width", 1), ("prior_walks", 1)):
             v = getattr(self, name)
             _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"{name}: expected an int >= {lo}, got {v!r}")
@@ -245,14 +256,48 @@ class InfoGatheringConfig:
         """The reference scenarios of :attr:`scenarios` (those in :data:`REFERENCES`)."""
         return tuple(s for s in REFERENCES if s in self.scenarios)
 
+    def world_seed(self, t: int) -> int:
+        """The seed of trial ``t``'s world (``t`` counts from this run's first trial):
+        ``paper_seed`` (paper protocol: the environment's identity, one world for every trial),
+        else ``subseed(seed, "world", trial_offset + t)``."""
+        if self.protocol == "paper":
+            return self.paper_seed
+        return subseed(self.seed, "world", self.trial_offset + t)
+
     def world_seeds(self) -> list:
-        """Evaluation world seeds: ``[paper_seed]`` (paper) or ``seed .. seed + trials - 1``."""
+        """Evaluation world seeds: ``[paper_seed]`` (paper) or one :meth:`world_seed` per trial."""
         if self.protocol == "paper":
             return [self.paper_seed]
-        return [self.seed + k for k in range(self.trials)]
+        return [self.world_seed(k) for k in range(self.trials)]
 
     def calibration_seeds(self) -> list:
-        """Calibration world seeds: the paper world (its planner seeds differ), else disjoint worlds."""
+        """Calibration world seeds: the paper world (its planner streams differ), else
+        ``subseed(seed, "calibration_world", c)`` (disjoint from the evaluation worlds; the same
+        in every chunk of a sweep, so every chunk calibrates θ as the whole run does)."""
         if self.protocol == "paper":
             return [self.paper_seed]
-        return [self.seed + CALIBRATION_OFFSET + c for c in range(self.calibration_trials)]
+        return [subseed(self.seed, "calibration_world", c) for c in range(self.calibration_trials)]
+
+    def search_seed(self) -> int:
+        """The tree searches' stream of the evaluation (one for every scenario: per-trial
+        differences between scenarios are paired): ``batch_subseed(seed, "search")``."""
+        return batch_subseed(self.seed, "search", offset=self.trial_offset)
+
+    def policy_seed(self, name: str) -> int:
+        """Scenario ``name``'s policy and channel stream, keyed by its name (adding a scenario
+        moves no other): ``batch_subseed(seed, "policy", name)``."""
+        return batch_subseed(self.seed, "policy", name, offset=self.trial_offset)
+
+    def calibration_search_seed(self, name: str) -> int:
+        """The tree searches of ``name``'s θ calibration: ``subseed(seed, "calibration", name, "search")``."""
+        return subseed(self.seed, "calibration", name, "search")
+
+    def calibration_policy_seed(self, name: str, round: int) -> int:
+        """Round ``round``'s policy stream of ``name``'s θ calibration (the verification run is
+        round ``calibration_rounds``): ``subseed(seed, "calibration", name, "round", round)``."""
+        return subseed(self.seed, "calibration", name, "round", round)
+
+    def prior_seed(self) -> int:
+        """The calibrated beliefs' never-heard prior (random walks over the batch):
+        ``batch_subseed(seed, "prior")``."""
+        return batch_subseed(self.seed, "prior", offset=self.trial_offset)

@@ -22,14 +22,14 @@ __all__ = ["merge_info_gathering", "ig_name"]
 def merge_info_gathering(results: list, trials: list, cfg) -> dict:
     """Merge information-gathering chunk results (``InfoGatheringResults.to_dict()``).
 
-    Chunks hold consecutive trial ranges (chunk seeds ``seed + first trial``: the big run's
+    Chunks hold consecutive trial ranges (``trial_offset`` = the first: the big run's
     worlds). Per scenario: curves and rates are trial-weighted means, ``*_std`` pooled
     sample stds, the ``*_by_trial`` lists and ``overlap`` are concatenated in trial order,
-    ``example_paths`` come from the chunk holding ``example_trial``, times are summed. Each
-    chunk calibrates its own θ on its own calibration worlds unless ``planned_theta`` /
-    ``greedy_theta`` are set: the merged ``theta`` is then the trial-weighted mean and
-    ``calibration[s]["chunks"]`` keeps every chunk's calibration — fix θ for a sweep whose
-    chunks must share one. The claims are recomputed on the merged numbers.
+    ``example_paths`` come from the chunk holding ``example_trial``, times are summed. Every
+    chunk calibrates θ on the same calibration worlds and streams (hashed sub-seeds of the
+    point's seed, independent of the chunk), so the chunks' θ are the big run's; the merged
+    ``theta`` is the trial-weighted mean (equal to each) and ``calibration[s]["chunks"]``
+    keeps every chunk's calibration. The claims are recomputed on the merged numbers.
     """
     if len(results) == 1:
         return results[0]

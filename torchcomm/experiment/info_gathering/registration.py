@@ -23,9 +23,11 @@ def run(cfg):
 
 
 def chunk_config(point_cfg, trials: int, seed: int, start: int):
-    """A chunk's config: its trials and seed, and ``example_trial`` moved into its range (or 0)."""
+    """A chunk's config: its trials, its first trial as ``trial_offset`` (the seed is the
+    point's: world ``t`` is the whole run's), and ``example_trial`` moved into its range (or 0)."""
     ex = point_cfg.example_trial - start
-    return dataclasses.replace(point_cfg, trials=trials, seed=seed, example_trial=ex if 0 <= ex < trials else 0)
+    return dataclasses.replace(point_cfg, trials=trials, seed=seed, trial_offset=point_cfg.trial_offset + start,
+                               example_trial=ex if 0 <= ex < trials else 0)
 
 
 def summary_rows(merged: dict) -> list:
@@ -36,8 +38,8 @@ def summary_rows(merged: dict) -> list:
 
 
 def _experiment() -> Experiment:
-    return Experiment(NAME, InfoGatheringConfig, run, merge_info_gathering, seeds="trials",
-                      chunk_config=chunk_config, summary_rows=summary_rows)
+    return Experiment(NAME, InfoGatheringConfig, run, merge_info_gathering, chunk_config=chunk_config,
+                      summary_rows=summary_rows)
 
 
 #: the registered :class:`~torchcomm.experiment.registry.Experiment`

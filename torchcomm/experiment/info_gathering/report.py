@@ -42,7 +42,7 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
         if worlds is None:
             from sims.info_world import make_world
 
-            worlds = {cfg.example_trial: make_world(cfg.world, cfg.seed + cfg.example_trial)}
+            worlds = {cfg.example_trial: make_world(cfg.world, cfg.world_seed(cfg.example_trial))}
         figs["paths"] = plot_paths(results, worlds[cfg.example_trial])
         for s, r in results.scenarios.items():
             if s != "none" and s not in REFERENCES:

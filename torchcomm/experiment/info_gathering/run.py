@@ -86,7 +86,7 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
     worlds = _worlds(cfg, eval_seeds, cache)
     timing["worlds_s"] += time.perf_counter() - t
     calib_seeds = cfg.calibration_seeds()
-    # paper: the same environment, planner seeds seed + 50000 + round (evaluation: seed + 1)
+    # paper: the same environment, other streams (subseed(seed, "calibration", name, ...))
     assert cfg.protocol == "paper" or not set(calib_seeds) & set(eval_seeds)
     need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None]
     n_runs = len(cfg.policies) + len(need_cal) * (cfg.calibration_rounds + 1)
@@ -121,7 +121,7 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
             for s in cfg.references:
                 scen[s] = ScenarioResult.from_dict(got["scenarios"][s])
                 timing["scenarios_s"][s] = scen[s].time_s
-        for k, s in enumerate(SCENARIOS):
+        for s in SCENARIOS:
             if s not in cfg.scenarios:
                 continue
             got = load_partial(f"scenario_{s}")
@@ -136,7 +136,7 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
                 if bar is not None and hasattr(bar, "set_description"):
                     bar.set_description(f"{EXPERIMENT} {s}")
                 measured = {} if s in ("planned", "greedy") else None
-                reward, res, planner, tm = _run(cfg, batch, s, theta, cfg.seed + 2 + k, bar=bar, measure=measured)
+                reward, res, planner, tm = _run(cfg, batch, s, theta, cfg.policy_seed(s), bar=bar, measure=measured)
                 got = dataclasses.asdict(_scenario_result(cfg, s, theta, reward, res, planner, tm, batch))
                 if measured:
                     got["sigma_calibration"] = measured["sigma_calibration"]

@@ -27,8 +27,11 @@ def _planner_class():
 
 
 def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed: int, bar=None, share: int = 1,
-         measure: dict | None = None):
+         measure: dict | None = None, *, search_seed: int | None = None):
     """One scenario over a batch of trials: (reward [I, E] fraction, TeamResult, planner, timing).
+
+    ``policy_seed`` seeds the policy's and channel's generator, ``search_seed`` the tree
+    searches' (default :meth:`InfoGatheringConfig.search_seed`, the evaluation's).
 
     ``measure``: a dict to fill with ``"sigma_calibration"`` — planned / greedy are then run
     inside :class:`~torchcomm.staleness.MeasuredPolicy` and a first-action counter, which
@@ -39,7 +42,8 @@ def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed:
                                  sims_per_iteration=cfg.sims_per_iteration, num_candidates=cfg.num_candidates,
                                  alpha=cfg.alpha, reselect_every=cfg.reselect_every, reinit=cfg.reinit,
                                  max_depth=cfg.depth, gamma=cfg.duct_gamma, c_p=cfg.c_p, share_draws=share,
-                                 generator=torch.Generator(device=dev).manual_seed(cfg.seed + 1),
+                                 generator=torch.Generator(device=dev).manual_seed(
+                                     cfg.search_seed() if search_seed is None else search_seed),
                                  **_search_options(cfg))
     timed = policy = _Timed(_policy(name, cfg, objective, theta, batch))
     measured = probe = None

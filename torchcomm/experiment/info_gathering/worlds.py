@@ -91,9 +91,9 @@ def reachable_overlap(worlds) -> torch.Tensor:
 def prior_cover(cfg: InfoGatheringConfig, batch: "_Batch") -> torch.Tensor:
     """``[E, R, D]``: the calibrated beliefs' never-heard prior, the mean cover of
     ``cfg.prior_walks`` random walks of every robot within its budget
-    (:func:`torchcomm.staleness.random_walk_cover`; its own generator, seed ``seed + 7``, so no
-    other random stream moves)."""
+    (:func:`torchcomm.staleness.random_walk_cover`; its own generator,
+    :meth:`InfoGatheringConfig.prior_seed`, so no other random stream moves)."""
     g = batch.graph
     return random_walk_cover(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=cfg.prior_walks,
                              max_depth=cfg.depth,
-                             generator=torch.Generator(device=batch.weights.device).manual_seed(cfg.seed + 7))
+                             generator=torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed()))
