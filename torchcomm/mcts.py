@@ -303,13 +303,13 @@ def search(
     opts = F.SimOptions(two_cp=2.0 * float(c_p), first=expand == "first", normalise=bool(normalise_uct),
                         policy=policy, reward=reward)
     scratch = F.tree_scratch(t, prep, ctx, opts, gamma)
-    step = _compiled(opts) if compile else F.simulate
     if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see _pick)
         uniforms = uniforms.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)
     grad = value_weights.requires_grad or t.cost.requires_grad
     if backend != "torch" and resolve_backend(backend, t, ctx, opts, compile=compile, grad=grad) == "numba":
         native_simulations(t, ctx, scratch, opts, S, uniforms=uniforms, generator=generator)
         return t
+    step = _compiled(opts) if compile else F.simulate
     # Eager on CPU: size the depth loops by the deepest node (one scalar read per simulation,
     # outside the kernels; identical results). Compiled or on an accelerator: fixed trip.
     adaptive = not compile and dev.type == "cpu"

@@ -37,7 +37,7 @@ __all__ = ["native_available", "unsupported", "native_simulations", "NATIVE_POLI
 NATIVE_POLICIES = ("uniform", "greedy", "ratio")
 _CODES = {"uniform": 0, "greedy": 1, "ratio": 2}
 _MAX_SUM = 64  # torch_sum emulates rows shorter than this many SIMD vectors
-_STATE: dict = {}
+_STATE: dict = {}  # the kernels, self-check results, counters "paused" / "resolved" (trees / choices sent to torch.log)
 CHUNK = 32  # simulations drawn and run per kernel call (bounds the [chunk, B, H] draws)
 
 
@@ -50,12 +50,12 @@ class _Kernels(NamedTuple):
 def _kernels():
     if "kernels" not in _STATE:
         try:
-            from torchcomm.functional.mcts import native_duct, native_kernels
+            from torchcomm.functional.mcts import native_kernels
         except ImportError as exc:  # numba missing or broken
             _STATE["kernels"] = None
             _STATE["error"] = f"numba is not importable ({exc}); install it with `pip install numba`"
         else:
-            _STATE["kernels"] = _Kernels(native_kernels.run_trees, native_duct.resolve, native_duct.torch_sum)
+            _STATE["kernels"] = _Kernels(native_kernels.run_trees, native_kernels.resolve, native_kernels.torch_sum)
     return _STATE["kernels"]
 
 
@@ -177,11 +177,14 @@ def native_simulations(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: S
             for i in range(s1 - s0):
                 torch.rand(B, H, generator=generator, dtype=dt, device="cpu", out=u[i])
         un = u.numpy()
-        ints = np.array([int(opts.first), int(opts.normalise), code, lanes(dt), s1], dtype=np.int64)
+        ints = np.array([int(opts.first), int(opts.normalise), code, lanes(dt), s1, int(_STATE.get("force_pending", 0))],
+                        dtype=np.int64)
         start = np.full(B, s0, dtype=np.int64)
-        while k.run_trees(un, s0, start, *t, *g, consts, ints, pend_n, pend_p, pend_tot):
+        while paused := k.run_trees(un, s0, start, *t, *g, consts, ints, pend_n, pend_p, pend_tot):
             # exact torch.log of the totals whose D-UCT choice the last bits decide
             mask = np.arange(H)[None, :] < pend_n[:, None]
+            _STATE["paused"] = _STATE.get("paused", 0) + paused
+            _STATE["resolved"] = _STATE.get("resolved", 0) + int(pend_n.sum())
             bb, _ = np.nonzero(mask)
             logs = torch.log(torch.from_numpy(pend_tot[mask])).numpy()
             k.resolve(bb.astype(np.int64), pend_p[mask], logs, t[5], t[6], t[7], t[8], t[9], g[9], consts, ints, t[14])

@@ -1,27 +1,209 @@
-"""numba kernels of the native backend: :func:`run_trees`, one compiled loop per tree over its
-simulations (select, expand, rollout, reward, backup, D-UCT choices).
+"""numba kernels of the native backend: :func:`run_trees` (one compiled loop per tree over its
+simulations: select, expand, rollout, reward, backup), the D-UCT choice :func:`best_child` /
+:func:`resolve` and :func:`torch_sum`. One file: numba's ``cache=True`` tracks only the source
+file of the function it compiled, so kernels that call each other must live together.
 
 B trees, N nodes, A max actions, H max sequence length (``md = H - 1``), V graph vertices
-(row ``V`` = the sink), D reward disks, D4 nibbles, W2 bitset words, C max disks per vertex,
-G discount powers, S simulations.
+(row ``V`` = the sink), D4 nibbles, W2 bitset words, C max disks per vertex, G discount powers.
 
-Each kernel reproduces the torch eager kernels of this package exactly, operation for operation
-in the tree's float dtype (numba keeps ``float32 op float32`` in float32; every constant comes in
-as an array of that dtype); torch's summation order and ``log`` are matched as
-:mod:`torchcomm.functional.mcts.native_duct` says.
+Each kernel reproduces the torch eager kernels operation for operation in the tree's float
+dtype (numba keeps ``float32 op float32`` in float32; every constant comes in as an array of
+that dtype). Two torch behaviours are emulated rather than recomputed:
+
+* ``Tensor.sum`` over a contiguous last dimension (:func:`torch_sum`): the order of ATen's
+  ``cascade_sum`` (``W`` SIMD lanes, 4 accumulators, a scalar tail, then the lanes in order).
+* ``torch.log`` (SLEEF) is not libm's ``log``: they differ in the last bit for a few percent of
+  float32 inputs. The D-UCT choice is made with ``log`` +- 2 ulps (every score is monotone in it);
+  when the choice is the same over the whole interval it is torch's choice. Otherwise the node is
+  left *pending*: the tree pauses after that simulation, the caller computes the exact
+  ``torch.log`` of the pending totals and :func:`resolve` finishes the choice.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-from torchcomm.functional.mcts.native_duct import (EPS, FIRST, FMAX, LANES, LEN_FLOOR, ONE, POLICY, RATIO, S_END,
-                                                    UNIFORM, best_child, torch_sum)
-
 _OPT = dict(cache=True, error_model="numpy", nogil=True)
 
-__all__ = ["run_trees"]
+# consts (tree dtype) and ints (integer options): index of each entry
+TWO_CP, EPS, LEN_FLOOR, ONE, FMAX = 0, 1, 2, 3, 4
+FIRST, NORMALISE, POLICY, LANES, S_END, FORCE_PENDING = 0, 1, 2, 3, 4, 5
+UNIFORM, GREEDY, RATIO = 0, 1, 2  # policy codes
+
+__all__ = ["run_trees", "best_child", "resolve", "torch_sum"]
+
+
+@njit(**_OPT)
+def torch_sum(x, n, W):
+    """``x[:n].sum()`` in the order of ATen's CPU ``cascade_sum`` for a contiguous row
+    (``W`` lanes per SIMD vector, ``n < 64 W``; accumulators in ``x``'s dtype)."""
+    zero = x.dtype.type(0.0)
+    if n < W:  # scalar row_sum: 4 interleaved accumulators, tail into the first
+        a0 = a1 = a2 = a3 = zero
+        m = n // 4
+        for i in range(m):
+            a0 += x[4 * i]
+            a1 += x[4 * i + 1]
+            a2 += x[4 * i + 2]
+            a3 += x[4 * i + 3]
+        for i in range(4 * m, n):
+            a0 += x[i]
+        a0 += a1
+        a0 += a2
+        a0 += a3
+        return a0
+    # vectorised: 4 vector accumulators over groups of 4 vectors, the remaining vectors into the
+    # first, then the scalar tail, then the lanes of the first accumulator in order (lanes are
+    # independent: each is summed on its own, no scratch array)
+    nv = n // W
+    m = nv // 4
+    total = zero
+    for i in range(nv * W, n):
+        total += x[i]
+    for lane in range(W):
+        a0 = a1 = a2 = a3 = zero
+        for i in range(m):
+            base = 4 * i * W + lane
+            a0 += x[base]
+            a1 += x[base + W]
+            a2 += x[base + 2 * W]
+            a3 += x[base + 3 * W]
+        for i in range(4 * m, nv):
+            a0 += x[i * W + lane]
+        a0 += a1
+        a0 += a2
+        a0 += a3
+        total += a0
+    return total
+
+
+@njit(**_OPT)
+def _children_stats(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_pow, normalise, tj, mean):
+    """``tj [A]`` (0 where unexpanded) and the (normalised) means of node ``p``'s children."""
+    A = children.shape[2]
+    npv = n_visits[b, p]
+    lo, hi, nan = np.inf, -np.inf, False
+    for a in range(A):
+        c = children[b, p, a]
+        cc = c if c >= 0 else 0  # unexpanded -> the root, whose edge count is 0
+        cnt = edge_count[b, cc]
+        k = npv - stamp[b, cc]
+        tj[a] = cnt * gamma_pow[k if k > 0 else 0]
+        mean[a] = edge_reward[b, cc] / cnt
+        if c >= 0:
+            v = mean[a]
+            if v != v:
+                nan = True
+            if v < lo:
+                lo = v
+            if v > hi:
+                hi = v
+    if normalise:
+        rng = hi - lo
+        ok = (rng > 0) and not nan
+        zero = mean.dtype.type(0.0)
+        for a in range(A):
+            if ok:
+                mean[a] = (mean[a] - mean.dtype.type(lo)) / mean.dtype.type(rng)
+            else:
+                mean[a] = zero
+
+
+@njit(**_OPT)
+def _argmax_scores(children, b, p, tj, mean, two_cp, L, use_log):
+    """torch's ``max(-1).indices`` over the expanded children's scores (first max; NaN wins)."""
+    A = children.shape[2]
+    best, bv, bnan = -1, -np.inf, False
+    for a in range(A):
+        if children[b, p, a] < 0:
+            continue
+        s = mean[a] + two_cp * math.sqrt(L / tj[a]) if use_log else mean[a]
+        if bnan:
+            continue
+        if s != s:
+            best, bnan = a, True
+        elif best < 0 or s > bv:
+            best, bv = a, s
+    return best
+
+
+@njit(**_OPT)
+def best_child(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_pow, consts, ints, tj, mean):
+    """D-UCT choice at node ``p`` of tree ``b``: ``(child or -1, pending total or -1)``.
+
+    The second value is ``tot = sum_j t_j`` (>= 1) when the choice depends on the last bits of
+    ``log(tot)`` (then the first value is meaningless), else ``-1``.
+    """
+    _children_stats(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_pow, ints[NORMALISE], tj, mean)
+    two_cp, minus = consts[TWO_CP], consts.dtype.type(-1.0)
+    if two_cp == 0:
+        a = _argmax_scores(children, b, p, tj, mean, two_cp, two_cp, False)
+        return (children[b, p, a] if a >= 0 else -1), minus
+    A = children.shape[2]
+    tot = torch_sum(tj, A, ints[LANES])
+    one = consts[ONE]
+    if tot < one:  # clamp(min=1); NaN stays NaN
+        tot = one
+    if tot == one:  # log(1) = 0 exactly in libm and SLEEF
+        a = _argmax_scores(children, b, p, tj, mean, two_cp, tot - one, True)
+        return (children[b, p, a] if a >= 0 else -1), minus
+    if ints[FORCE_PENDING]:  # tests: every log-dependent choice through the exact path
+        return -1, tot
+    L = math.log(tot)
+    ninf, pinf = consts.dtype.type(-np.inf), consts.dtype.type(np.inf)
+    Llo = np.nextafter(np.nextafter(L, ninf), ninf)
+    Lhi = np.nextafter(np.nextafter(L, pinf), pinf)
+    if Llo < 0:
+        Llo = tot - tot
+    # the choice at log + 2 ulps and the runner-up's score there (an upper bound of its score)
+    jb, bv, second = -1, -np.inf, -np.inf
+    for a in range(A):
+        if children[b, p, a] < 0:
+            continue
+        sc = mean[a] + two_cp * math.sqrt(Lhi / tj[a])
+        if sc != sc:
+            return -1, tot  # NaN: torch's rule on the exact value (resolve)
+        if jb < 0 or sc > bv:
+            if jb >= 0:
+                second = bv
+            jb, bv = a, sc
+        elif sc > second:
+            second = sc
+    if jb < 0:
+        return -1, minus
+    lo_b = mean[jb] + two_cp * math.sqrt(Llo / tj[jb])
+    if lo_b > second:  # beats every other child's upper bound: torch's choice
+        return children[b, p, jb], minus
+    certain = lo_b == lo_b
+    for a in range(A):
+        if not certain:
+            break
+        if a == jb or children[b, p, a] < 0:
+            continue
+        if mean[a] == mean[jb] and tj[a] == tj[jb]:
+            continue  # the same score for every log value: the lower index wins, as in torch
+        hi_a = mean[a] + two_cp * math.sqrt(Lhi / tj[a])
+        if not (lo_b > hi_a or (lo_b == hi_a and jb < a)):
+            certain = False
+    if certain:
+        return children[b, p, jb], minus
+    return -1, tot
+
+
+@njit(**_OPT)
+def resolve(pend_b, pend_p, logs, children, edge_count, edge_reward, n_visits, stamp, gamma_pow, consts, ints, best):
+    """Finish the pending D-UCT choices with the exact ``logs`` (``torch.log`` of their totals)."""
+    A = children.shape[2]
+    tj = np.empty(A, dtype=consts.dtype)
+    mean = np.empty(A, dtype=consts.dtype)
+    for i in range(pend_b.shape[0]):
+        b, p = pend_b[i], pend_p[i]
+        _children_stats(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_pow, ints[NORMALISE], tj, mean)
+        a = _argmax_scores(children, b, p, tj, mean, consts[TWO_CP], logs[i], True)
+        best[b, p] = children[b, p, a] if a >= 0 else -1
 
 
 @njit(**_OPT)
@@ -48,9 +230,7 @@ def _policy_step(b, rv, n, uk, walk_succ, walk_len, vertex_disks, value_weights,
     C = vertex_disks.shape[1]
     zero = ft(0.0)
     one = consts[ONE]
-    best = 0
-    bv = -np.inf
-    bnan = False
+    best, bv, bnan = 0, -np.inf, False
     for j in range(n):  # marginal uncovered value of each feasible successor
         nxt = walk_succ[rv, j]
         for c in range(C):
@@ -78,25 +258,17 @@ def run_trees(u, s_begin, start, vertex, parent, action, depth, cost, children, 
     then its next simulation, ``pend_n[b]`` the pending nodes ``pend_p[b, :]`` with totals
     ``pend_tot[b, :]``). Returns the number of trees that paused."""
     B, N, A = children.shape
-    H = rollout.shape[2]
+    H, D4, W2, C = rollout.shape[2], reward_table.shape[1], cover_bits.shape[1], vertex_disks.shape[1]
     md = H - 1
-    V = walk_inf.shape[0] - 1
-    D4 = reward_table.shape[1]
-    W2 = cover_bits.shape[1]
-    D1 = value_weights.shape[1]
-    C = vertex_disks.shape[1]
     ft = consts.dtype.type
-    one = consts[ONE]
-    fmax = consts[FMAX]
-    s_end = ints[S_END]
-    first = ints[FIRST]
-    lanes = ints[LANES]
+    one, fmax = consts[ONE], consts[FMAX]
+    s_end, first, lanes = ints[S_END], ints[FIRST], ints[LANES]
     informed = ints[POLICY] != UNIFORM
     paused = 0
     path = np.empty(H, dtype=np.int64)
     seq = np.empty(H, dtype=np.int64)
     untried = np.zeros(A, dtype=np.bool_)
-    covered = np.zeros(D1, dtype=np.bool_)
+    covered = np.zeros(value_weights.shape[1], dtype=np.bool_)
     bits = np.zeros(W2, dtype=np.int64)
     vals = np.empty(D4, dtype=consts.dtype)
     row = np.empty(C, dtype=consts.dtype)
@@ -111,9 +283,7 @@ def run_trees(u, s_begin, start, vertex, parent, action, depth, cost, children, 
             ub = s - s_begin
             # select: follow the cached D-UCT choices to a node that expands or has no child
             not_full = num_nodes[b] < N
-            cur = 0
-            d = 0
-            path[0] = 0
+            cur = d = path[0] = 0
             do_exp = False
             while True:
                 if not_full and n_untried[b, cur] > 0:
@@ -142,8 +312,7 @@ def run_trees(u, s_begin, start, vertex, parent, action, depth, cost, children, 
                         a = 0
                 else:
                     x = u[ub, b, 0] * ft(total)
-                    a = 0
-                    cs = 0
+                    a = cs = 0
                     for j in range(A - 1):
                         cs += untried[j]
                         if ft(cs) <= x:
@@ -179,8 +348,11 @@ def run_trees(u, s_begin, start, vertex, parent, action, depth, cost, children, 
                 n = _count_within(walk_inf, rv, rc, cap)
                 if n == 0:
                     break
-                col = _policy_step(b, rv, n, u[ub, b, 1 + k], walk_succ, walk_len, vertex_disks, value_weights,
-                                   covered, consts, ints, row)
+                if informed:
+                    col = _policy_step(b, rv, n, u[ub, b, 1 + k], walk_succ, walk_len, vertex_disks, value_weights,
+                                       covered, consts, ints, row)
+                else:  # uniform: inline (a call with this many array arguments costs more than the step)
+                    col = int(u[ub, b, 1 + k] * ft(n))
                 rc = rc + walk_inf[rv, col]
                 rv = walk_succ[rv, col]
                 seq[ln] = rv
