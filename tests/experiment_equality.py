@@ -21,6 +21,7 @@ Re-record (only when a change of the numbers is intended, and say so in the comm
     .venv/bin/python tests/experiment_equality.py side-by-side-info        # the single info-gathering module (git) vs the package
     .venv/bin/python tests/experiment_equality.py seed-scheme fixture      # info fixture: additive seeds (13fee86) vs hashed
     .venv/bin/python tests/experiment_equality.py seed-scheme BEFORE/results.json AFTER/results.json NAME
+    .venv/bin/python tests/experiment_equality.py seed-scheme-budget BEFORE/results.json AFTER/results.json NAME
 
 **The seed scheme changed once, on purpose** (hashed sub-seeds, commit after 13fee86): the
 information-gathering fixture was re-recorded then (its configs unchanged; the comparison of
@@ -366,6 +367,49 @@ def seed_scheme_comparison(before: dict, after: dict, name: str = "") -> tuple:
     return lines, summary
 
 
+def budget_seed_scheme_comparison(before: dict, after: dict, name: str = "", env: str = "info") -> tuple:
+    """:func:`seed_scheme_comparison` for the budget experiment's rows of ``env``: per (channel,
+    policy, budget) the final utility and the AUC (means over trials), and the paired AUC
+    difference to ``budgeted``, ``after - before`` in combined standard errors. θ of ``planned``
+    is calibrated per run, so its rows compare two calibrations as well."""
+    nb, na = numbers(before), numbers(after)
+    same_config = nb.get("config") == na.get("config")
+
+    def rows(d):
+        return {(r["channel"], r["policy"], r["budget"]): r for r in d["rows"] if r["experiment"] == env}
+
+    rb, ra = rows(nb), rows(na)
+    lines = [f"### {name}", "", f"config identical (only the seed scheme differs): **{same_config}**", "",
+             "| channel | policy | b | final before | final after | z | AUC before | AUC after | z | AUC − budgeted before "
+             "| after | z |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    zs = []
+    for key in [k for k in ra if k in rb]:
+        b, a = rb[key], ra[key]
+        cells = []
+        for what in ("utility_final", "utility_auc"):
+            mb, ma = _mean_se(b[what]), _mean_se(a[what])
+            z = _z(mb, ma)
+            zs.append(z)
+            cells += [f"{mb[0]:.2f} ± {mb[1]:.2f}", f"{ma[0]:.2f} ± {ma[1]:.2f}", f"{z:+.2f}"]
+        base_b, base_a = rb.get((key[0], "budgeted", key[2])), ra.get((key[0], "budgeted", key[2]))
+        if key[1] != "budgeted" and base_b and base_a and key[2] is not None:
+            db = _mean_se([u - v for u, v in zip(b["utility_auc"], base_b["utility_auc"])])
+            da = _mean_se([u - v for u, v in zip(a["utility_auc"], base_a["utility_auc"])])
+            z = _z(db, da)
+            zs.append(z)
+            cells += [f"{db[0]:+.2f} ± {db[1]:.2f}", f"{da[0]:+.2f} ± {da[1]:.2f}", f"{z:+.2f}"]
+        else:
+            cells += ["—", "—", "—"]
+        lines.append(f"| {key[0]} | {key[1]} | {key[2] if key[2] is not None else '—'} | " + " | ".join(cells) + " |")
+    finite = [z for z in zs if z == z and z not in (float("inf"), float("-inf"))]
+    over = sum(abs(z) > 2 for z in finite)
+    summary = {"config_identical": same_config, "comparisons": len(finite), "over_2": over,
+               "max_abs_z": max((abs(z) for z in finite), default=float("nan"))}
+    lines += ["", f"{len(finite)} comparisons: {over} with |z| > 2 (expected by chance: about "
+              f"{0.05 * len(finite):.1f}), max |z| {summary['max_abs_z']:.2f}.", ""]
+    return lines, summary
+
+
 def _recorded_at(commit: str, experiment: str) -> dict:
     import subprocess
 
@@ -383,6 +427,13 @@ def _main(argv) -> int:
             bad += not same
             print(f"{case}: {'identical' if same else 'DIFFERENT'} (old single-module code vs the package, now)")
         return 1 if bad else 0
+    if mode == "seed-scheme-budget":
+        # seed-scheme-budget BEFORE AFTER [NAME]: two budget results.json of one config
+        lines, summary = budget_seed_scheme_comparison(json.loads(Path(argv[1]).read_text()),
+                                                       json.loads(Path(argv[2]).read_text()),
+                                                       argv[3] if len(argv) > 3 else argv[2])
+        print("\n".join(lines))
+        return 0 if summary["config_identical"] else 1
     if mode == "seed-scheme":
         # seed-scheme BEFORE AFTER [NAME]: two results.json of one config, additive vs hashed seeds;
         # seed-scheme-fixture: the info-gathering fixture of SEED_SCHEME_COMMIT vs today's file

@@ -194,3 +194,42 @@ def test_one_shared_beta_config_and_the_mapping_of_info_gathering():
         C.apply_overrides(ChainGameConfig(), ["beta.gamma=2"])
     with pytest.raises(C.ConfigError, match="beta: expected beta0 > 0"):
         C.apply_overrides(BU.BudgetConfig(), ["info.beta.beta_min=-1"])
+
+
+def test_shared_decmcts_config_keeps_keys_and_hashes():
+    """InfoGatheringConfig and the budget's InfoBudgetConfig inherit one DecMCTSConfig: the JSON /
+    CLI keys and the config hashes are those recorded before the fields moved (commit 6e6cc27),
+    the experiments' own defaults kept (budget: reinit "values", max_depth 10)."""
+    from torchcomm.experiment.budget import BudgetConfig, InfoBudgetConfig
+    from torchcomm.experiment.info_gathering import InfoGatheringConfig
+    from torchcomm.experiment.planner_config import DECMCTS_FIELDS, DecMCTSConfig
+
+    assert issubclass(InfoGatheringConfig, DecMCTSConfig) and issubclass(InfoBudgetConfig, DecMCTSConfig)
+    recorded = {  # config_hash(., 16) before the move
+        BudgetConfig(): "4201856ff852792c",
+        InfoGatheringConfig(): "c440c3e0e333e5f4",
+        C.apply_overrides(BudgetConfig(), ["info.reinit=carry", "info.max_depth=8"]): "bb7e852f62e61ebf",
+        C.apply_overrides(InfoGatheringConfig(), ["reinit=values", "max_depth=8", "sims_per_iteration=4"]):
+            "bdf78dc5ceed7cf0",
+    }
+    for cfg, h in recorded.items():
+        assert C.config_hash(cfg, 16) == h, type(cfg).__name__
+    info_keys, budget_keys = set(C.flat_keys(InfoGatheringConfig)), set(C.flat_keys(BudgetConfig))
+    assert set(DECMCTS_FIELDS) <= info_keys and {f"info.{k}" for k in DECMCTS_FIELDS} <= budget_keys
+    assert (len(info_keys), len(budget_keys)) == (68, 74)
+    b = InfoBudgetConfig()
+    assert (b.reinit, b.max_depth, InfoGatheringConfig().reinit, InfoGatheringConfig().max_depth) == ("values", 10, "carry", None)
+    assert C.from_dict(BudgetConfig, C.to_dict(BudgetConfig())) == BudgetConfig()
+    # one validation for both, naming the key
+    for cls, key in ((InfoGatheringConfig, "reinit"), (BudgetConfig, "info.reinit")):
+        with pytest.raises(C.ConfigError, match="reinit: expected one of"):
+            C.apply_overrides(cls(), [f"{key}=bogus"])
+    with pytest.raises(C.ConfigError, match="sims_per_iteration: expected an int >= 1"):
+        C.apply_overrides(BudgetConfig(), ["info.sims_per_iteration=0"])
+    # the CLI keys and their help come from the shared class
+    from torchcomm.experiment import cli
+
+    assert cli.field_docs(InfoBudgetConfig)["c_p"] == cli.field_docs(InfoGatheringConfig)["c_p"] != ""
+    assert DecMCTSConfig(sims_per_iteration=3).decmcts_kwargs(depth=7) == {
+        "sims_per_iteration": 3, "num_candidates": 10, "reselect_every": 1, "reinit": "carry", "max_depth": 7,
+        "gamma": 0.9, "c_p": 0.1}

@@ -134,9 +134,23 @@ def field_docs(cls) -> dict:
         >>> field_docs(C)
         {'trials': 'trials per run, and per policy.', 'seed': 'base seed.'}
     """
-    doc = (cls.__doc__ or "").expandtabs()
+    strong, weak = {}, {}
+    for base in reversed(getattr(cls, "__mro__", (cls,))):  # inherited fields (a shared base config) first
+        if base is not object:
+            own, shared = _own_field_docs(base)
+            strong.update(own)
+            weak.update(shared)
+    return {**weak, **strong} if weak else strong
+
+
+def _own_field_docs(cls) -> tuple:
+    """``(docs of single entries, docs of entries naming several fields)`` of ``cls``'s own
+    docstring; an entry ``a, b, c: text`` (possibly over two lines) documents each name only
+    where no single entry (of the class or a base) does."""
+    doc = (cls.__dict__.get("__doc__") if isinstance(cls, type) else cls.__doc__) or ""
+    doc = doc.expandtabs()
     lines = doc.splitlines()
-    out, cur, indent, inside = {}, None, None, False
+    out, shared, cur, indent, inside, pending = {}, {}, None, None, False, []
     for line in lines:
         if re.match(r"^\s*Attributes:\s*$", line):
             inside, cur, indent = True, None, None
@@ -147,16 +161,27 @@ def field_docs(cls) -> dict:
             cur = None
             continue
         ind = len(line) - len(line.lstrip())
-        m = re.match(r"^\s*(\w+)(?:\s*\([^)]*\))?:\s*(.*)$", line)
-        if m and (indent is None or ind == indent):
+        m = re.match(r"^\s*((?:\w+\s*,\s*)*\w+)(?:\s*\([^)]*\))?:\s*(.*)$", line)
+        lead = re.match(r"^\s*((?:\w+\s*,\s*)+)$", line)
+        if lead and (indent is None or ind == indent):
             indent = ind
-            cur = m.group(1)
-            out[cur] = m.group(2).strip()
+            pending += [x.strip() for x in lead.group(1).split(",") if x.strip()]
+            cur = None
+        elif m and (indent is None or ind == indent):
+            indent = ind
+            names = pending + [x.strip() for x in m.group(1).split(",")]
+            pending = []
+            cur = tuple(names)
+            target = out if len(names) == 1 else shared
+            for n in names:
+                target[n] = m.group(2).strip()
         elif cur is not None and indent is not None and ind > indent:
-            out[cur] = (out[cur] + " " + line.strip()).strip()
+            target = out if len(cur) == 1 else shared
+            for n in cur:
+                target[n] = (target[n] + " " + line.strip()).strip()
         elif indent is not None and ind < indent:
             inside = False
-    return out
+    return out, shared
 
 
 def _is_list(tp) -> bool:

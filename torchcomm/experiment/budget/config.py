@@ -24,6 +24,7 @@ from torchcomm.budgeted import BUDGET_CHANNELS, BUDGET_POLICIES
 from torchcomm.experiment.beta import BetaConfig
 from torchcomm.experiment.config import require as _require
 from torchcomm.experiment.runtime import subseed
+from torchcomm.experiment.planner_config import DecMCTSConfig
 
 __all__ = ["EXPERIMENT", "ENVIRONMENTS", "REFERENCES", "Beta", "BetaConfig", "ChainBudgetConfig", "InfoBudgetConfig",
            "GapConfig", "BudgetConfig", "subseed", "total_trials"]
@@ -70,7 +71,7 @@ class ChainBudgetConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class InfoBudgetConfig:
+class InfoBudgetConfig(DecMCTSConfig):
     """The Dec-MCTS information-gathering part, reduced (defaults: 10 worlds, 20 lock-step iterations).
 
     Attributes:
@@ -79,7 +80,9 @@ class InfoBudgetConfig:
             calibration worlds ``subseed(seed, "info/calibration_world", c)``.
         iterations: lock-step iterations (``R`` robot-iterations each).
         sims_per_iteration, num_candidates, reselect_every, reinit, max_depth, duct_gamma,
-        c_p, alpha, beta, noise_scale, particles, horizon: as the information-gathering config.
+        c_p: the Dec-MCTS fields of :class:`~torchcomm.experiment.planner_config.DecMCTSConfig`
+            (inherited; here ``reinit="values"``, ``max_depth=10``).
+        alpha, beta, noise_scale, particles, horizon: as the information-gathering config.
         unheard_sigma: σ of a never-heard teammate for the σ-based budget policies.
         channels, capacity, theta_grid, calibration_trials, references: as the chain part.
         dual_iterations: rounds of the Lagrangian kernel (J = R - 1 = 7, T = 4: not exact).
@@ -89,13 +92,8 @@ class InfoBudgetConfig:
     world: WorldConfig = WorldConfig()
     trials: int = 10
     iterations: int = 20
-    sims_per_iteration: int = 16
-    num_candidates: int = 10
-    reselect_every: int = 1
-    reinit: str = "values"
+    reinit: str = "values"  # the Dec-MCTS fields' defaults of this experiment
     max_depth: int = 10
-    duct_gamma: float = 0.9
-    c_p: float = 0.1
     alpha: float = 0.5
     beta: BetaConfig = BetaConfig(0.05, 0.9, 0.002)
     noise_scale: float = 0.01

@@ -138,9 +138,7 @@ class _Env:
             bud = torch.tensor([[w.budget] * w.starts.numel() for w in ws], dtype=self.dtype)
             objective = TrialCoverage(weights)
             self._objective = objective
-            planner = DecMCTS(g, roots, bud, objective, iterations=p.iterations, sims_per_iteration=p.sims_per_iteration,
-                              num_candidates=p.num_candidates, alpha=p.alpha, reselect_every=p.reselect_every,
-                              reinit=p.reinit, max_depth=p.max_depth, gamma=p.duct_gamma, c_p=p.c_p,
+            planner = DecMCTS(g, roots, bud, objective, iterations=p.iterations, alpha=p.alpha, **p.decmcts_kwargs(),
                               share_draws=copies, generator=torch.Generator().manual_seed(subseed(self.cfg.seed, "info/search")))
             pol = self.policy(name, budget, theta)
             rec = _Recorder(pol, keep_every=0)

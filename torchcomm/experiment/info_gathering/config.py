@@ -6,10 +6,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from torchcomm.decmcts import CANDIDATES, REINIT, ROLLOUTS
+from torchcomm.decmcts import CANDIDATES, ROLLOUTS
 from torchcomm.experiment.beta import BetaConfig
 from torchcomm.experiment.config import added_field
 from torchcomm.experiment.config import require as _require
+from torchcomm.experiment.planner_config import DecMCTSConfig
 from torchcomm.experiment.runtime import batch_subseed, subseed
 from torchcomm.staleness import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS
 from sims.info_world import WorldConfig
@@ -45,7 +46,7 @@ BELIEFS = ("particles", "gaussian") + CALIBRATED_BELIEFS
 
 
 @dataclasses.dataclass(frozen=True)
-class InfoGatheringConfig:
+class InfoGatheringConfig(DecMCTSConfig):
     """Config of the information-gathering experiment (defaults: the full DESIGN §3 B run).
 
     Attributes:
@@ -68,18 +69,11 @@ class InfoGatheringConfig:
             centralised references of :data:`REFERENCES`).
         robot_iterations: iterations summed over the robots (``R`` per lock-step iteration).
         report_every: report the reward every this many robot-iterations.
-        sims_per_iteration: MCTS simulations per robot per lock-step iteration.
-        num_candidates: ``K``.
-        reselect_every: re-select ``X̂`` every this many iterations (``τ_n`` = that times
-            ``sims_per_iteration`` simulations).
-        reinit: re-initialisation of ``q`` on a changed candidate set, one of
-            :data:`~torchcomm.decmcts.REINIT`: ``"carry"`` (default: kept candidates keep their
-            probability, new ones enter with ``1/K``), ``"values"`` (Boltzmann of the
-            conditional utilities at β, the paper's) or ``"uniform"``.
+        sims_per_iteration, num_candidates, reselect_every, reinit, duct_gamma, c_p: the
+            Dec-MCTS fields of :class:`~torchcomm.experiment.planner_config.DecMCTSConfig`
+            (inherited, documented there; defaults 16, 10, 1, ``"carry"``, 0.9, 0.1).
         max_depth: max edges per path; ``None``: ``ceil(budget / (0.6 * connection_radius))``
             (budget 60 -> 10, 120 -> 20: 95% of the PRM's edges are longer than 6).
-        duct_gamma: D-UCT discount γ.
-        c_p: D-UCT exploration constant (rewards are fractions of the total weight).
         alpha: step size of Eq. 2 (robots and the planner's model of them).
         beta: temperature schedule.
         noise_scale: std of the belief noise on the conditional utilities (utilities are
@@ -133,13 +127,6 @@ class InfoGatheringConfig:
     scenarios: tuple[str, ...] = ALL_SCENARIOS
     robot_iterations: int = 400
     report_every: int = 50
-    sims_per_iteration: int = 16
-    num_candidates: int = 10
-    reselect_every: int = 1
-    reinit: str = "carry"
-    max_depth: int | None = None
-    duct_gamma: float = 0.9
-    c_p: float = 0.1
     alpha: float = 0.5
     beta: BetaConfig = BetaConfig(0.05, 0.9, 0.002)
     noise_scale: float = 0.01
@@ -171,30 +158,25 @@ class InfoGatheringConfig:
     trial_offset: int = added_field(0)
 
     def __post_init__(self):
-        for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1), ("sims_per_iteration", 1),
-                         ("num_candidates", 1), ("reselect_every", 1), ("particles", 1),
+        self.check_decmcts()  # the shared Dec-MCTS fields
+        for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1), ("particles", 1),
                          ("horizon", 1), ("calibration_trials", 1), ("calibration_grid", 1),
                          ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0), ("paper_seed", 0), ("trial_offset", 0),
                          ("reference_beam_width", 1), ("prior_walks", 1)):
             v = getattr(self, name)
             _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo, f"{name}: expected an int >= {lo}, got {v!r}")
-        v = self.max_depth
-        _require(v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 1),
-                 f"max_depth: expected None or an int >= 1, got {v!r}")
         _require(self.protocol in PROTOCOLS, f"protocol: expected one of {PROTOCOLS}, got {self.protocol!r}")
         _require(self.belief in BELIEFS, f"belief: expected one of {BELIEFS}, got {self.belief!r}")
         bad = [s for s in self.scenarios if s not in ALL_SCENARIOS]
         _require(not bad and self.scenarios, f"scenarios: expected a non-empty subset of {ALL_SCENARIOS}, got {self.scenarios!r}")
         _require(len(set(self.scenarios)) == len(self.scenarios), f"scenarios: duplicates in {self.scenarios!r}")
-        _require(self.reinit in REINIT, f"reinit: expected one of {REINIT}, got {self.reinit!r}")
         _require(self.rollout in ROLLOUTS, f"rollout: expected one of {ROLLOUTS}, got {self.rollout!r}")
         _require(self.candidates in CANDIDATES, f"candidates: expected one of {CANDIDATES}, got {self.candidates!r}")
         _require(self.rollout_temperature > 0 and 0 <= self.rollout_epsilon <= 1,
                  f"rollout_temperature > 0 and rollout_epsilon in [0, 1] expected, got {self.rollout_temperature}, "
                  f"{self.rollout_epsilon}")
-        _require(0.5 < self.duct_gamma <= 1, f"duct_gamma: expected a number in (0.5, 1], got {self.duct_gamma!r}")
-        _require(self.c_p >= 0 and self.alpha > 0 and self.noise_scale >= 0,
-              f"c_p >= 0, alpha > 0, noise_scale >= 0 expected, got {self.c_p}, {self.alpha}, {self.noise_scale}")
+        _require(self.alpha > 0 and self.noise_scale >= 0,
+                 f"alpha > 0, noise_scale >= 0 expected, got {self.alpha}, {self.noise_scale}")
         b = self.beta
         _require(b.beta0 > 0 and b.beta_min > 0 and 0 < b.gamma <= 1, f"beta: expected beta0 > 0, beta_min > 0, gamma in (0, 1], got {b!r}")
         _require(0 <= self.random_p <= 1 and 0 < self.target_rate < 1, f"random_p in [0, 1], target_rate in (0, 1) expected, got {self.random_p}, {self.target_rate}")

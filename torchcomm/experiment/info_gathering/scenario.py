@@ -39,9 +39,7 @@ def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed:
     dev = batch.weights.device
     objective = TrialCoverage(batch.weights)
     planner = _planner_class()(batch.graph, batch.roots, batch.budget, objective, iterations=cfg.iterations,
-                                 sims_per_iteration=cfg.sims_per_iteration, num_candidates=cfg.num_candidates,
-                                 alpha=cfg.alpha, reselect_every=cfg.reselect_every, reinit=cfg.reinit,
-                                 max_depth=cfg.depth, gamma=cfg.duct_gamma, c_p=cfg.c_p, share_draws=share,
+                                 alpha=cfg.alpha, **cfg.decmcts_kwargs(depth=cfg.depth), share_draws=share,
                                  generator=torch.Generator(device=dev).manual_seed(
                                      cfg.search_seed() if search_seed is None else search_seed),
                                  **_search_options(cfg))
