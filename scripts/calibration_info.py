@@ -48,7 +48,7 @@ from torchcomm.staleness import CalibratedPlanner, MeasuredPolicy, calibration_s
 from torchcomm.team import BetaSchedule, run_team  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the report helper beside this script
-from calibration_tables import cg_tables, claims_table, ig_figure, ig_tables, markdown  # noqa: E402,F401
+from calibration_tables import cg_tables, claims_table, ig_figure, ig_tables, markdown, versus_table  # noqa: E402,F401
 from calibration_tables import fmt as _f  # noqa: E402
 
 SCENARIOS = ("random", "today", "calibrated", "calibrated_greedy", "today_greedy", "calibrated_no_fit",
@@ -275,11 +275,16 @@ def main(argv=None):
     ap.add_argument("--ig-figure", type=Path, default=None, help="with --ig-report: also write this calibration figure")
     ap.add_argument("--claims", nargs="+", type=Path, default=None,
                     help="print the claims table (per belief, paired within each run) of information-gathering runs")
+    ap.add_argument("--versus", type=Path, default=None,
+                    help="with --claims: also the planned differences against this run's planned (paired per trial)")
     ap.add_argument("--cg-report", nargs="+", type=Path, default=None,
                     help="print the chain-game claims / calibration table of chain-game run folders")
     args = ap.parse_args(argv)
     if args.claims:
         print(claims_table(args.claims))
+        if args.versus:
+            print()
+            print(versus_table(args.claims, args.versus))
         return 0
     if args.cg_report:
         print(cg_tables(args.cg_report))

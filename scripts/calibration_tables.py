@@ -13,7 +13,7 @@ import json
 import math
 from pathlib import Path
 
-__all__ = ["fmt", "markdown", "ig_tables", "cg_tables", "ig_figure", "claims_table", "starvation"]
+__all__ = ["fmt", "markdown", "ig_tables", "cg_tables", "ig_figure", "claims_table", "starvation", "versus_table"]
 
 def fmt(x, form="{:.3f}"):
     """``form.format(x)``, or a dash for ``None``."""
@@ -267,4 +267,28 @@ def claims_table(folders, counts=(100, 200, 300, 400)) -> str:
             f"{fmt(early.get('requests_per_iteration_first_half_excl_iteration0'), '{:.1f}')} / "
             f"{fmt(early.get('requests_per_iteration_second_half'), '{:.1f}')} | {st['starved_pairs']:.0%} | "
             f"{fmt(c.get('z_std'), '{:.2f}')} | {fmt(c.get('coverage_1sigma'), '{:.2f}')} |")
+    return "\n".join(lines)
+
+
+def versus_table(folders, base, counts=(100, 200, 300, 400)) -> str:
+    """Planned of every folder minus planned of ``base``, paired per trial — only where both runs'
+    ``random`` are identical per trial (the same seeds and code: the trials are the same draws)."""
+    import torch
+
+    b = json.loads((Path(base) / "results.json").read_text())
+    lines = ["| planned − planned of " + b["config"]["belief"] + " | " + " | ".join(f"@{c}" for c in counts) + " |",
+             "|" + "---|" * (1 + len(counts))]
+    for f in folders:
+        d = json.loads((Path(f) / "results.json").read_text())
+        same = d["scenarios"]["random"]["reward_percent_by_trial"] == b["scenarios"]["random"]["reward_percent_by_trial"]
+        cells = []
+        for c in counts:
+            k = d["counts"].index(c)
+            if not same:
+                cells.append("not paired")
+                continue
+            x = (torch.tensor(d["scenarios"]["planned"]["reward_percent_by_trial"][k], dtype=torch.float64)
+                 - torch.tensor(b["scenarios"]["planned"]["reward_percent_by_trial"][k], dtype=torch.float64))
+            cells.append(f"{float(x.mean()):+.2f} ± {float(x.std() / math.sqrt(x.numel())):.2f}")
+        lines.append(f"| {d['config']['belief']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
