@@ -17,10 +17,18 @@ argument of :class:`torchcomm.decmcts.DecMCTS` that has no config field (the num
 the named rollout / candidate rules): the experiment's planner is built with that keyword for
 this variant only (values parsed as JSON, else kept as strings).
 
-Columns: final reward (% of total) of all-to-all and none, all-to-all / centralised (mean
-per-trial ratio), none's per-robot plan value / best solo path, all-to-all at the first reported
-count (50 robot-iterations by default), centralised, independent, wall and search seconds, and
-the load average (1 min) before and after the variant.
+Columns: final reward (% of total) of all-to-all (mean and worst trial) and none, all-to-all /
+centralised (mean per-trial ratio), none's per-robot plan value / best solo path, none's plan
+÷ the best path under the robot's own never-heard view (both valued under that view: how well
+the search does with the view it has; :func:`own_view_measures`), the own-view ceiling (that
+best path at full weights ÷ the best solo path: the most any search under the view can reach on
+the solo measure), all-to-all at the first reported count (50 robot-iterations by default),
+centralised, independent, wall and search seconds, and the load average (1 min) before and
+after the variant. After the table: each variant's paired per-trial difference to the first
+variant (all-to-all and none; the variants share the trials' seeds).
+
+The own-view columns need the planners to be attributed to scenarios: they are filled when no
+planned / greedy scenario is run (those calibrate θ with planners of their own).
 """
 
 from __future__ import annotations
@@ -182,6 +190,7 @@ def run_variant(base: InfoGatheringConfig, overrides: list) -> dict:
         row[s] = sc[s].reward_percent_mean[-1]
         row[f"{s}_first"] = sc[s].reward_percent_mean[0]
         row[f"{s}_by_trial"] = sc[s].reward_percent_final_by_trial
+        row[f"{s}_by_count_trial"] = sc[s].reward_percent_by_trial  # [counts][E]
         if sc[s].comm_rate is not None:
             row[f"{s}_comm_rate"] = sc[s].comm_rate
     row["timing"] = res.timing.get("breakdown_s")
@@ -287,9 +296,9 @@ def main(argv=None) -> int:
     rows = {}
     print(f"base: protocol={base.protocol} trials={base.trials} sims={base.sims_per_iteration} "
           f"depth={base.depth} beam={base.reference_beam_width} overrides={args.overrides}", flush=True)
-    print("| variant | all-to-all | none | a2a/centralised | none solo ratio | none ÷ own-view best | "
+    print("| variant | all-to-all | a2a worst trial | none | a2a/centralised | none solo ratio | none ÷ own-view best | "
           "own-view ceiling | a2a @first | centralised | independent | wall s | search s | load |", flush=True)
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
 
     def f(x, fmt="{:.1f}"):
         return "—" if x is None else fmt.format(x)
@@ -297,7 +306,8 @@ def main(argv=None) -> int:
     for name, ov in variants:
         r = run_variant(base, ov)
         rows[name] = r
-        print(f"| {name} | {f(r.get('all-to-all'))} | {f(r.get('none'))} | {f(r['a2a_over_centralised'], '{:.3f}')} | "
+        worst = min(r["all-to-all_by_trial"]) if "all-to-all_by_trial" in r else None
+        print(f"| {name} | {f(r.get('all-to-all'))} | {f(worst)} | {f(r.get('none'))} | {f(r['a2a_over_centralised'], '{:.3f}')} | "
               f"{f(r['none_solo_ratio'], '{:.3f}')} | {f(r.get('none_view_ratio'), '{:.3f}')} | "
               f"{f(r.get('none_view_ceiling'), '{:.3f}')} | {f(r.get('all-to-all_first'))} | "
               f"{f(r.get('centralised'))} | {f(r.get('independent'))} | {r['wall_s']:.0f} | {r['search_s']:.0f} | "
