@@ -1,5 +1,6 @@
-"""Benchmark: batched D-UCT search (eager and ``compile=True``) vs the frozen pre-issue-#8
-search (``benchmarks/_mcts_baseline.py``) and the one-tree-at-a-time plain-Python reference.
+"""Benchmark: batched D-UCT search (torch eager, ``compile=True`` and the native numba backend)
+vs the frozen pre-issue-#8 search (``benchmarks/_mcts_baseline.py``) and the one-tree-at-a-time
+plain-Python reference.
 
 All run on the same random geometric graph, side by side in one run (interleaved, CPU time of
 this single-threaded process); the reference is timed on fewer trees and reported per tree.
@@ -8,7 +9,11 @@ Also counts aten dispatches per simulation and times the new search's kernels. W
 kept).
 
     python benchmarks/bench_mcts.py [--trials 50] [--robots 8] [--sims 200] [--ref-trees 40]
-        [--scale-trees 4000] [--repeats 3] [--scale-repeats 2] [--no-compile] [--ablation]
+        [--scale-trees 4000] [--repeats 3] [--scale-repeats 2] [--no-compile] [--no-jit-cost] [--ablation]
+
+Both tree counts run with given draws and with generator draws. The numba backend's one-off JIT
+compile is excluded from its timings (a warm-up call) and measured apart, in fresh processes:
+with an empty numba cache (cold) and again with the cache that run filled (``cache=True``).
 """
 
 from __future__ import annotations
@@ -17,7 +22,9 @@ import argparse
 import math
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -140,7 +147,8 @@ def profile_phases(roots, budget, w, prep, prep_base, S: int, md: int, A: int) -
         baseline.search(baseline.init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep_base,
                         w, S, uniforms=u)
         where[0] = "new"
-        search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep, w, S, uniforms=u)
+        search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep, w, S, uniforms=u,
+               backend="torch")
     spent = {name: 0.0 for name in PHASES}
     stack = []
     saved = {name: getattr(F, name) for name in PHASES}
@@ -162,13 +170,38 @@ def profile_phases(roots, budget, w, prep, prep_base, S: int, md: int, A: int) -
         for name in PHASES:
             setattr(F, name, timed(name, saved[name]))
         t0 = time.process_time()
-        search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep, w, S, uniforms=u)
+        search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep, w, S, uniforms=u,
+               backend="torch")
         total = time.process_time() - t0
     finally:
         for name, f in saved.items():
             setattr(F, name, f)
     return {"dispatch": {k: v / S for k, v in counts.items()}, "ms": {k: 1e3 * v / S for k, v in spent.items()},
             "total_ms": 1e3 * total / S}
+
+
+_JIT_SNIPPET = """
+import time, torch
+torch.set_num_threads(1)
+t0 = time.perf_counter()
+from torchcomm.mcts import Graph, init_tree, search
+g = Graph(torch.tensor([[1, 2], [0, 2], [0, 1]]), torch.ones(3, 2), torch.eye(3, dtype=torch.bool))
+t1 = time.perf_counter()
+for dt in (torch.float32, torch.float64):
+    t = init_tree(torch.tensor([0]), torch.tensor([2.0], dtype=dt), num_nodes=5, max_depth=2, num_actions=2)
+    search(t, g, torch.ones(1, 3, dtype=dt), 4, generator=torch.Generator().manual_seed(0), backend="numba")
+print(time.perf_counter() - t1)
+"""
+
+
+def jit_cost() -> tuple[float, float]:
+    """Seconds of the first native search calls (float32 and float64, one tiny search each) in
+    a fresh process: with an empty numba cache (cold JIT) and with the cache it filled."""
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, NUMBA_CACHE_DIR=d)
+        out = [float(subprocess.run([sys.executable, "-c", _JIT_SNIPPET], env=env, check=True, capture_output=True,
+                                    text=True).stdout.split()[-1]) for _ in range(2)]
+    return out[0], out[1]
 
 
 def clock() -> float:
@@ -195,6 +228,7 @@ def main(argv=None) -> None:
     # processes and ran ~10x slower in our measurements.
     ap.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch default)")
     ap.add_argument("--no-compile", action="store_true", help="skip the compile=True rows")
+    ap.add_argument("--no-jit-cost", action="store_true", help="skip the fresh-process JIT compile timing")
     ap.add_argument("--profile-sims", type=int, default=20,
                     help="simulations of the dispatch count / per-kernel time table (0 = skip)")
     ap.add_argument("--ablation", action="store_true",
@@ -228,7 +262,8 @@ def main(argv=None) -> None:
     w = torch.rand(B_all, args.disks, generator=gen)
     w = w / w.sum(-1, keepdim=True)  # total available reward 1 per tree
     S, md = args.sims, args.max_depth
-    uniforms = torch.rand(S, B, md + 1, generator=gen)  # the same draws for both implementations
+    B_draws = max(B, args.scale_trees)
+    uniforms = torch.rand(S, B_draws, md + 1, generator=gen)  # the same draws for all implementations
 
     prep = prepare_graph(graph, torch.float32)
     prep_base = baseline.prepare_graph(graph, torch.float32)
@@ -242,7 +277,8 @@ def main(argv=None) -> None:
         if mod:
             tree = baseline.search(tree, prep_base, w[:n_trees], S, **kw)
         else:
-            tree = search(tree, prep, w[:n_trees], S, compile=impl == "compiled", **kw)
+            tree = search(tree, prep, w[:n_trees], S, compile=impl == "compiled",
+                          backend="numba" if impl == "numba" else "torch", **kw)
         return clock() - t0, tree
 
     rg = RefGraph(Graph(graph.succ, graph.edge_len.double(), graph.vertex_cover))
@@ -258,10 +294,13 @@ def main(argv=None) -> None:
             refs.append(ref)
         return clock() - t0, refs
 
-    impls = ["baseline", "eager"] + ([] if args.no_compile else ["compiled"])
+    impls = ["baseline", "eager", "numba"] + ([] if args.no_compile else ["compiled"])
     t_compile = {}
-    for impl in impls:  # warm-up; the first compiled call of each width compiles
+    t_warm = {}
+    for impl in impls:  # warm-up; the first compiled call of each width compiles (numba: JIT or its cache)
+        tw = time.perf_counter()
         batched(min(B, 8), impl=impl)
+        t_warm[impl] = time.perf_counter() - tw
         if impl == "compiled":
             for n in {B, args.scale_trees} - {0}:
                 tc = time.perf_counter()
@@ -277,11 +316,29 @@ def main(argv=None) -> None:
             best[(impl, B)] = min(best.get((impl, B), math.inf), tb)
         tr, refs = reference()
         best[("ref", args.ref_trees)] = min(best.get(("ref", args.ref_trees), math.inf), tr)
+        for impl in impls:  # generator draws at B trees
+            tb, trees[(impl, "gen")] = batched(B, draws=False, impl=impl)
+            best[(impl, B, "gen")] = min(best.get((impl, B, "gen"), math.inf), tb)
+    scale = {}
     if args.scale_trees:
         for _ in range(args.scale_repeats):
-            for impl in impls:
-                ts, _ = batched(args.scale_trees, draws=False, impl=impl)
-                best[(impl, args.scale_trees, "gen")] = min(best.get((impl, args.scale_trees, "gen"), math.inf), ts)
+            for draws in (False, True):
+                for impl in impls:
+                    ts, tr_ = batched(args.scale_trees, draws=draws, impl=impl)
+                    key = (impl, args.scale_trees) + (() if draws else ("gen",))
+                    best[key] = min(best.get(key, math.inf), ts)
+                    if impl in ("eager", "numba"):
+                        scale[(impl, draws)] = tr_
+                    del tr_
+    same_native = {}  # numba vs torch eager, every field bit-identical
+    same_native[(B, "given")] = all(torch.equal(x, y) for x, y in zip(trees["eager"], trees["numba"]))
+    same_native[(B, "gen")] = all(torch.equal(x, y) for x, y in zip(trees[("eager", "gen")], trees[("numba", "gen")]))
+    for draws in (True, False):
+        if ("eager", draws) in scale:
+            same_native[(args.scale_trees, "given" if draws else "gen")] = all(
+                torch.equal(x, y) for x, y in zip(scale[("eager", draws)], scale[("numba", draws)]))
+    scale.clear()
+    jit = None if args.no_jit_cost else jit_cost()
     prof = {n: profile_phases(roots[:n], budget[:n], w[:n], prep, prep_base, args.profile_sims, md, args.degree)
             for n in sorted({B, args.scale_trees} - {0})} if args.profile_sims else {}
     tree = trees["eager"]
@@ -298,7 +355,8 @@ def main(argv=None) -> None:
                              and torch.equal(trees["compiled"].children[b], tree.children[b])) for b in range(B))
     mean_len = float((tree.rollout[:, 1:S + 1] >= 0).sum(-1).double().mean())
     names = {"baseline": "baseline (frozen pre-#8 search)", "eager": "new `search`, eager",
-             "compiled": "new `search`, `compile=True`", "ref": "plain-Python reference"}
+             "compiled": "new `search`, `compile=True`", "numba": "new `search`, `backend=\"numba\"`",
+             "ref": "plain-Python reference"}
     rows = []
     for key, t in best.items():
         n = key[1]
@@ -329,10 +387,16 @@ def main(argv=None) -> None:
     lines += [f"| {name} | {n} | {t:.2f} | {rate:,.0f} |" for name, n, t, rate, _ in rows]
     lines += ["", "Speed-up over the baseline (tree-simulations per second, same run):", ""]
     for impl in impls[1:]:
-        for key in ((impl, B), (impl, args.scale_trees, "gen")):
+        for key in ((impl, B), (impl, B, "gen"), (impl, args.scale_trees), (impl, args.scale_trees, "gen")):
             r = speedup(*key)
             if r is not None:
-                lines.append(f"- {names[impl]}, {key[1]} trees: **{r:.2f}x**")
+                lines.append(f"- {names[impl]}, {key[1]} trees, {'generator' if len(key) > 2 else 'given'} draws: "
+                             f"**{r:.2f}x**")
+    lines.append("- native vs torch eager, every tree field bit-identical: "
+                 + ", ".join(f"{n} trees {d} draws {v}" for (n, d), v in same_native.items()))
+    lines.append(f"- numba warm-up call in this process (8 trees; JIT compile or numba's cache): {t_warm['numba']:.1f} s"
+                 + ("" if jit is None else f"; fresh process, first float32 + float64 native search: cold JIT "
+                    f"{jit[0]:.1f} s, from the cache (`cache=True`) {jit[1]:.1f} s"))
     if t_compile:
         lines.append("- one-off compile (first call per width): " + ", ".join(f"{n} trees {t:.0f} s" for n, t in t_compile.items()))
     lines += [

@@ -38,7 +38,7 @@ NATIVE_POLICIES = ("uniform", "greedy", "ratio")
 _CODES = {"uniform": 0, "greedy": 1, "ratio": 2}
 _MAX_SUM = 64  # torch_sum emulates rows shorter than this many SIMD vectors
 _STATE: dict = {}  # the kernels, self-check results, counters "paused" / "resolved" (trees / choices sent to torch.log)
-CHUNK = 32  # simulations drawn and run per kernel call (bounds the [chunk, B, H] draws)
+CHUNK_BYTES = 32 << 20  # generator draws: simulations per kernel call such that [chunk, B, H] fits this
 
 
 class _Kernels(NamedTuple):
@@ -157,7 +157,8 @@ def native_simulations(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: S
     dt = tree.cost.dtype
     code, eps = _policy_code(opts.policy)
     finfo = torch.finfo(dt)
-    consts = np.array([opts.two_cp, eps, 1e-6, 1.0, finfo.max], dtype=np.float32 if dt == torch.float32 else np.float64)
+    consts = np.array([opts.two_cp, eps, 1e-6, 1.0, finfo.max, 4 * finfo.eps],
+                      dtype=np.float32 if dt == torch.float32 else np.float64)
     prep: PreparedGraph = ctx.prep
     g = [x.numpy() for x in (prep.len_nan, prep.succ0, prep.walk_inf, prep.walk_succ, prep.walk_len, prep.cover_bits,
                              prep.vertex_disks, ctx.value_weights.contiguous(), ctx.reward_table, ctx.gamma_pow)]
@@ -168,8 +169,11 @@ def native_simulations(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: S
     pend_p = np.zeros((B, H), dtype=np.int64)
     pend_tot = np.zeros((B, H), dtype=consts.dtype)
     S = int(num_simulations)
-    for s0 in range(0, S, CHUNK):
-        s1 = min(S, s0 + CHUNK)
+    # a tree's rows stay in cache over the simulations of one call: given draws, one call; drawn
+    # ones, calls of as many simulations as CHUNK_BYTES of draws hold (at least 8)
+    chunk = S if uniforms is not None else max(8, CHUNK_BYTES // max(1, B * H * dt.itemsize))
+    for s0 in range(0, S, chunk):
+        s1 = min(S, s0 + chunk)
         if uniforms is not None:
             u = uniforms[s0:s1].contiguous()
         else:

@@ -13,7 +13,8 @@ that dtype). Two torch behaviours are emulated rather than recomputed:
 * ``Tensor.sum`` over a contiguous last dimension (:func:`torch_sum`): the order of ATen's
   ``cascade_sum`` (``W`` SIMD lanes, 4 accumulators, a scalar tail, then the lanes in order).
 * ``torch.log`` (SLEEF) is not libm's ``log``: they differ in the last bit for a few percent of
-  float32 inputs. The D-UCT choice is made with ``log`` +- 2 ulps (every score is monotone in it);
+  float32 inputs. The D-UCT choice is made with ``log (1 +- 4 eps)`` (which brackets +- 2 ulps;
+  every score is monotone in it);
   when the choice is the same over the whole interval it is torch's choice. Otherwise the node is
   left *pending*: the tree pauses after that simulation, the caller computes the exact
   ``torch.log`` of the pending totals and :func:`resolve` finishes the choice.
@@ -29,7 +30,7 @@ from numba import njit
 _OPT = dict(cache=True, error_model="numpy", nogil=True)
 
 # consts (tree dtype) and ints (integer options): index of each entry
-TWO_CP, EPS, LEN_FLOOR, ONE, FMAX = 0, 1, 2, 3, 4
+TWO_CP, EPS, LEN_FLOOR, ONE, FMAX, EPS4 = 0, 1, 2, 3, 4, 5
 FIRST, NORMALISE, POLICY, LANES, S_END, FORCE_PENDING = 0, 1, 2, 3, 4, 5
 UNIFORM, GREEDY, RATIO = 0, 1, 2  # policy codes
 
@@ -41,23 +42,11 @@ def torch_sum(x, n, W):
     """``x[:n].sum()`` in the order of ATen's CPU ``cascade_sum`` for a contiguous row
     (``W`` lanes per SIMD vector, ``n < 64 W``; accumulators in ``x``'s dtype)."""
     zero = x.dtype.type(0.0)
-    if n < W:  # scalar row_sum: 4 interleaved accumulators, tail into the first
-        a0 = a1 = a2 = a3 = zero
-        m = n // 4
-        for i in range(m):
-            a0 += x[4 * i]
-            a1 += x[4 * i + 1]
-            a2 += x[4 * i + 2]
-            a3 += x[4 * i + 3]
-        for i in range(4 * m, n):
-            a0 += x[i]
-        a0 += a1
-        a0 += a2
-        a0 += a3
-        return a0
-    # vectorised: 4 vector accumulators over groups of 4 vectors, the remaining vectors into the
-    # first, then the scalar tail, then the lanes of the first accumulator in order (lanes are
-    # independent: each is summed on its own, no scratch array)
+    # 4 (vector) accumulators over groups of 4 vectors, the remaining vectors into the first, then
+    # the scalar tail, then the first accumulator's lanes in order (each lane summed on its own).
+    # A row shorter than one vector is ATen's scalar row_sum: the same with one lane of width 1.
+    if n < W:
+        W = 1
     nv = n // W
     m = nv // 4
     total = zero
@@ -82,19 +71,20 @@ def torch_sum(x, n, W):
 
 @njit(**_OPT)
 def _children_stats(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_pow, normalise, tj, mean):
-    """``tj [A]`` (0 where unexpanded) and the (normalised) means of node ``p``'s children."""
+    """``tj [A]`` (0 where unexpanded) and the (normalised) means of node ``p``'s children;
+    returns the number of expanded children and the last one's action."""
     A = children.shape[2]
     npv = n_visits[b, p]
     lo, hi, nan = np.inf, -np.inf, False
+    n_exp = last = 0
     for a in range(A):
         c = children[b, p, a]
-        cc = c if c >= 0 else 0  # unexpanded -> the root, whose edge count is 0
-        cnt = edge_count[b, cc]
+        cnt = edge_count[b, cc := (c if c >= 0 else 0)]  # unexpanded -> the root, whose edge count is 0
         k = npv - stamp[b, cc]
         tj[a] = cnt * gamma_pow[k if k > 0 else 0]
-        mean[a] = edge_reward[b, cc] / cnt
-        if c >= 0:
-            v = mean[a]
+        if c >= 0:  # unexpanded children's means are masked out (never read)
+            v = mean[a] = edge_reward[b, cc] / cnt
+            n_exp, last = n_exp + 1, a
             if v != v:
                 nan = True
             if v < lo:
@@ -110,6 +100,7 @@ def _children_stats(b, p, children, edge_count, edge_reward, n_visits, stamp, ga
                 mean[a] = (mean[a] - mean.dtype.type(lo)) / mean.dtype.type(rng)
             else:
                 mean[a] = zero
+    return n_exp, last
 
 
 @njit(**_OPT)
@@ -137,8 +128,11 @@ def best_child(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_p
     The second value is ``tot = sum_j t_j`` (>= 1) when the choice depends on the last bits of
     ``log(tot)`` (then the first value is meaningless), else ``-1``.
     """
-    _children_stats(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_pow, ints[NORMALISE], tj, mean)
+    n_exp, last = _children_stats(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_pow, ints[NORMALISE],
+                                  tj, mean)
     two_cp, minus = consts[TWO_CP], consts.dtype.type(-1.0)
+    if n_exp <= 1:  # no choice to make (a lone child wins whatever its score, even NaN)
+        return (children[b, p, last] if n_exp else -1), minus
     if two_cp == 0:
         a = _argmax_scores(children, b, p, tj, mean, two_cp, two_cp, False)
         return (children[b, p, a] if a >= 0 else -1), minus
@@ -152,12 +146,8 @@ def best_child(b, p, children, edge_count, edge_reward, n_visits, stamp, gamma_p
         return (children[b, p, a] if a >= 0 else -1), minus
     if ints[FORCE_PENDING]:  # tests: every log-dependent choice through the exact path
         return -1, tot
-    L = math.log(tot)
-    ninf, pinf = consts.dtype.type(-np.inf), consts.dtype.type(np.inf)
-    Llo = np.nextafter(np.nextafter(L, ninf), ninf)
-    Lhi = np.nextafter(np.nextafter(L, pinf), pinf)
-    if Llo < 0:
-        Llo = tot - tot
+    L = math.log(tot)  # > 0; L (1 +- 4 eps) brackets L +- 2 ulps
+    Llo, Lhi = L - L * consts[EPS4], L + L * consts[EPS4]
     # the choice at log + 2 ulps and the runner-up's score there (an upper bound of its score)
     jb, bv, second = -1, -np.inf, -np.inf
     for a in range(A):
@@ -210,6 +200,8 @@ def resolve(pend_b, pend_p, logs, children, edge_count, edge_reward, n_visits, s
 def _count_within(walk_inf, v, c, cap):
     """Feasible prefix of vertex ``v``'s length-sorted row from path length ``c`` (``<= cap``)."""
     A = walk_inf.shape[1]
+    if walk_inf[v, A - 1] + c <= cap:  # the whole (sorted) row: the common case far from the budget
+        return A
     n = 0
     while n < A and walk_inf[v, n] + c <= cap:
         n += 1
