@@ -93,6 +93,18 @@ def analyse(rows) -> dict:
         sp = torch.sqrt(c * s2)
         out[f"log_linear_{name}"] = {"coef": coef.tolist(), "scale": c, **calib(ee[~half], sp[~half]),
                                      "spearman_abs_e_test": spearman(ee[~half].abs(), sp[~half])}
+    # additive variance model σ'² = a σ² + b e²_prev, (a, b) the Gaussian MLE of e on the fit half (log grid)
+    best = None
+    for la in torch.linspace(-4, 4, 81).tolist():
+        for lb in torch.linspace(-8, 2, 101).tolist():
+            v = math.exp(la) * ss[half] ** 2 + math.exp(lb) * pe2[ok][half]
+            nll = float((torch.log(v) + ee[half] ** 2 / v).mean())
+            if best is None or nll < best[0]:
+                best = (nll, la, lb)
+    _, la, lb = best
+    sp = torch.sqrt(math.exp(la) * ss ** 2 + math.exp(lb) * pe2[ok])
+    out["additive_mle_sigma_prev_e2"] = {"a": math.exp(la), "b": math.exp(lb), **calib(ee[~half], sp[~half]),
+                                         "spearman_abs_e_test": spearman(ee[~half].abs(), sp[~half])}
     return out
 
 
