@@ -382,7 +382,7 @@ def budget_seed_scheme_comparison(before: dict, after: dict, name: str = "", env
     lines = [f"### {name}", "", f"config identical (only the seed scheme differs): **{same_config}**", "",
              "| channel | policy | b | final before | final after | z | AUC before | AUC after | z | AUC − budgeted before "
              "| after | z |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    zs = []
+    zs, zp = [], []
     for key in [k for k in ra if k in rb]:
         b, a = rb[key], ra[key]
         cells = []
@@ -397,6 +397,7 @@ def budget_seed_scheme_comparison(before: dict, after: dict, name: str = "", env
             da = _mean_se([u - v for u, v in zip(a["utility_auc"], base_a["utility_auc"])])
             z = _z(db, da)
             zs.append(z)
+            zp.append(z)
             cells += [f"{db[0]:+.2f} ± {db[1]:.2f}", f"{da[0]:+.2f} ± {da[1]:.2f}", f"{z:+.2f}"]
         else:
             cells += ["—", "—", "—"]
@@ -405,8 +406,15 @@ def budget_seed_scheme_comparison(before: dict, after: dict, name: str = "", env
     over = sum(abs(z) > 2 for z in finite)
     summary = {"config_identical": same_config, "comparisons": len(finite), "over_2": over,
                "max_abs_z": max((abs(z) for z in finite), default=float("nan"))}
+    pf = [z for z in zp if z == z and abs(z) != float("inf")]
+    summary.update(paired_comparisons=len(pf), paired_over_2=sum(abs(z) > 2 for z in pf),
+                   paired_mean_z=sum(pf) / len(pf) if pf else float("nan"),
+                   mean_z=sum(finite) / len(finite) if finite else float("nan"))
     lines += ["", f"{len(finite)} comparisons: {over} with |z| > 2 (expected by chance: about "
-              f"{0.05 * len(finite):.1f}), max |z| {summary['max_abs_z']:.2f}.", ""]
+              f"{0.05 * len(finite):.1f}), max |z| {summary['max_abs_z']:.2f}, mean z {summary['mean_z']:+.2f} "
+              "(every row of a run shares its worlds, so a world sample shifts all rows together); "
+              f"the paired differences to budgeted (the worlds cancel): {summary['paired_over_2']} of "
+              f"{len(pf)} with |z| > 2, mean z {summary['paired_mean_z']:+.2f}.", ""]
     return lines, summary
 
 

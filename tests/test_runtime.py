@@ -310,3 +310,34 @@ def test_registry_refuses_a_different_experiment_under_a_taken_name():
         R.get_experiment("config")  # a module of the package looked up by name, but not an experiment
     with pytest.raises(RunError, match="unknown experiment 'nope' \\(known: budget, chain_game, info_gathering"):
         R.get_experiment("nope")
+
+
+def test_no_private_name_imported_across_modules_of_the_experiment_layer():
+    """Issue #10: inside torchcomm/experiment/** no module imports another's ``_private`` name or
+    reaches one through a module alias; the old private names stay importable as aliases."""
+    import ast
+
+    root = ROOT / "torchcomm" / "experiment"
+    bad = []
+    for p in sorted(root.rglob("*.py")):
+        tree = ast.parse(p.read_text())
+        modules = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                for a in node.names:
+                    if a.name.startswith("_") and not a.name.startswith("__"):
+                        bad.append(f"{p.relative_to(ROOT)}:{node.lineno} from {node.module} import {a.name}")
+                    modules.add(a.asname or a.name)
+            elif isinstance(node, ast.Import):
+                modules |= {a.asname or a.name.split(".")[0] for a in node.names}
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in modules
+                    and node.attr.startswith("_") and not node.attr.startswith("__")):
+                bad.append(f"{p.relative_to(ROOT)}:{node.lineno} {node.value.id}.{node.attr}")
+    assert bad == []
+    from torchcomm.experiment import budget as B, chain_game as CG, info_gathering as IG
+
+    assert IG._run is IG.run_scenario and IG._Batch is IG.TrialBatch and IG._worlds is IG.load_worlds
+    assert IG._rates is IG.trial_rates and IG._references is IG.run_references and IG._fmt is IG.fmt
+    assert CG._run is CG.run_body and CG._write_tensorboard is CG.write_tensorboard and CG._label is CG.row_label
+    assert B._Env is B.Env and B._mean_se is B.mean_se and B._gap_summary is B.gap_summary and B._label is B.row_label

@@ -17,8 +17,10 @@ re-exported here under its old name:
 - :mod:`~torchcomm.experiment.backends` — :func:`execute_chunk`, the local and Ray backends.
 - :mod:`~torchcomm.experiment.progress` — the progress bar / log lines.
 
-**Merge.** The experiments draw all trials of a run from one generator (the chain game's
-``q0`` and planner noise), so ``K`` chunks with their own seeds are ``K`` independent runs and
+**Merge.** A chunk carries a trial offset (hashed sub-seeds, :mod:`~torchcomm.experiment.runtime`):
+its per-trial draws (the chain game's ``q0``, the information-gathering worlds, the θ
+calibration) are exactly the big run's, but the draws that one generator makes for a whole
+batch (planner noise, tree searches, random policies) are the chunk's own, so ``K`` chunks
 cannot equal one big run bit for bit. The merged result of a point is therefore *defined*
 as the deterministic combination of its chunk results in chunk order (the experiment's
 ``merge``). Each chunk is deterministic given its config and the torch thread count
@@ -33,8 +35,8 @@ Example:
     >>> from torchcomm.experiment.chain_game import ChainGameConfig
     >>> base = ChainGameConfig(trials=3, iterations=2, references=("none",))
     >>> plan = plan_sweep("chain_game", base, grid=[("theta", ["0", "1e-2"])], chunk_trials=2)
-    >>> [(p.name, [(c.seed, c.trials) for c in p.chunks]) for p in plan.points]
-    [('theta=0', [(0, 2), (1000000, 1)]), ('theta=1e-2', [(0, 2), (1000000, 1)])]
+    >>> [(p.name, [(c.offset, c.trials) for c in p.chunks]) for p in plan.points]
+    [('theta=0', [(0, 2), (2, 1)]), ('theta=1e-2', [(0, 2), (2, 1)])]
     >>> with tempfile.TemporaryDirectory() as d:
     ...     res = run_sweep(plan, d, progress=False, log=False)
     ...     again = run_sweep(plan, d, progress=False, log=False)  # everything recorded: nothing reruns

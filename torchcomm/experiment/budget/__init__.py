@@ -71,13 +71,13 @@ from torchcomm.experiment.budget.config import (
     subseed,
     total_trials,
 )
-from torchcomm.experiment.budget.envs import Env, Recorder, _Env, _Recorder
+from torchcomm.experiment.budget.envs import Env, Recorder, Env, Recorder
 from torchcomm.experiment.budget.gap import kernel_gap
 from torchcomm.experiment.budget.plots import plot_budget
-from torchcomm.experiment.budget.report import _label, markdown_tables, write_outputs
+from torchcomm.experiment.budget.report import row_label, markdown_tables, write_outputs
 from torchcomm.experiment.budget.results import BudgetResults, replace_rows
-from torchcomm.experiment.budget.run import _environment, _loadavg, _row, run_budget
-from torchcomm.experiment.budget.stats import _gap_summary, _mean_se, _theta_for, paired
+from torchcomm.experiment.budget.run import environment_info, load_average, make_row, run_budget
+from torchcomm.experiment.budget.stats import gap_summary, mean_se, theta_for, paired
 from torchcomm.experiment.budget import registration  # noqa: E402,F401  (registers "budget")
 
 __all__ = [
@@ -98,3 +98,15 @@ __all__ = [
     "markdown_tables",
     "replace_rows",
 ]
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_Env = Env
+_Recorder = Recorder
+_label = row_label
+_environment = environment_info
+_loadavg = load_average
+_row = make_row
+_mean_se = mean_se
+_gap_summary = gap_summary
+_theta_for = theta_for

@@ -12,13 +12,13 @@ import torch
 from torchcomm.budgeted import make_budget_channel, make_budget_policy, messages, off_diagonal_index
 from torchcomm.comm import make_policy
 from torchcomm.experiment.budget.config import BudgetConfig, subseed
-from torchcomm.experiment.budget.stats import _gap_summary
+from torchcomm.experiment.budget.stats import gap_summary
 from torchcomm.team import gradient_step, run_team
 
 __all__ = ["Env", "Recorder"]
 
 
-class _Recorder:
+class Recorder:
     """Wraps a budget policy: records the kernel's totals and bounds, and a sample of tables."""
 
     def __init__(self, policy, keep_every: int = 0):
@@ -55,10 +55,10 @@ class _Recorder:
         if not self.totals:
             return None
         tot, lb = torch.cat(self.totals), torch.cat(self.bounds)
-        return _gap_summary(tot, lb)
+        return gap_summary(tot, lb)
 
 
-class _Env:
+class Env:
     """One environment's runner: ``run(policy, budgets or None, channel, seed, ...) -> dict of per-trial metrics``."""
 
     def __init__(self, cfg: BudgetConfig, which: str):
@@ -123,7 +123,7 @@ class _Env:
             self._objective = self.objective
             q0 = self.q0[split].repeat(copies, 1, 1)
             pol = self.policy(name, budget, theta)
-            rec = _Recorder(pol, keep_every=10 if record else 0)
+            rec = Recorder(pol, keep_every=10 if record else 0)
             res = run_team(self.objective, q0, rec if hasattr(pol, "budget") else pol, iterations=p.iterations,
                            local_step=gradient_step(self.objective, p.alpha), beta_schedule=beta, horizon=T,
                            channel=ch, generator=gen, progress=bar)
@@ -141,7 +141,7 @@ class _Env:
             planner = DecMCTS(g, roots, bud, objective, iterations=p.iterations, alpha=p.alpha, **p.decmcts_kwargs(),
                               share_draws=copies, generator=torch.Generator().manual_seed(subseed(self.cfg.seed, "info/search")))
             pol = self.policy(name, budget, theta)
-            rec = _Recorder(pol, keep_every=0)
+            rec = Recorder(pol, keep_every=0)
             q0, ctx = planner.initial()
             res = run_team(objective, q0, rec if hasattr(pol, "budget") else pol, iterations=p.iterations,
                            local_step=planner.local_step, beta_schedule=beta, horizon=T, own_ctx=ctx, channel=ch,
@@ -163,4 +163,6 @@ class _Env:
         }
 
 
-Env, Recorder = _Env, _Recorder
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_Env = Env
+_Recorder = Recorder

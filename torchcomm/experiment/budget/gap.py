@@ -16,7 +16,7 @@ import time
 import torch
 
 from torchcomm.experiment.budget.config import GapConfig, subseed
-from torchcomm.experiment.budget.stats import _gap_summary
+from torchcomm.experiment.budget.stats import gap_summary
 from torchcomm.functional import budget as FB
 
 __all__ = ["kernel_gap", "random_cases", "gap_row", "recorded_gap_row"]
@@ -45,7 +45,7 @@ def gap_row(gcfg: GapConfig, source: str, J: int, T: int, b, s: torch.Tensor, bu
     lg = FB.plan_budget_lagrangian(s, bud, iterations=gcfg.dual_iterations)
     tl = time.perf_counter() - t0
     row = {"source": source, "J": J, "T": T, "budget": b, "tables": int(s.shape[0]),
-           "gap": _gap_summary(lg.total_sigma, lg.lower_bound), "excess_over_exact": None,
+           "gap": gap_summary(lg.total_sigma, lg.lower_bound), "excess_over_exact": None,
            "lagrangian_s": tl, "exact_s": None}
     if FB.exact_size(J, T) <= 20000:
         t0 = time.perf_counter()

@@ -12,10 +12,10 @@ from torchcomm.experiment.budget.config import EXPERIMENT
 from torchcomm.experiment.budget.plots import plot_budget
 from torchcomm.experiment.budget.results import BudgetResults
 
-__all__ = ["markdown_tables", "write_outputs"]
+__all__ = ["markdown_tables", "write_outputs", "row_label"]
 
 
-def _label(r: dict) -> str:
+def row_label(r: dict) -> str:
     b = "" if r["budget"] is None else f" b={r['budget']:g}"
     return f"{r['policy']}{b}"
 
@@ -75,7 +75,7 @@ def write_outputs(res: BudgetResults, out) -> Path:
     w = _log.open_writer(out / "tensorboard")
     try:
         for r in res.rows:
-            tag = f"utility/{r['experiment']}/{r['channel']}/{_label(r).replace(' ', '_')}"
+            tag = f"utility/{r['experiment']}/{r['channel']}/{row_label(r).replace(' ', '_')}"
             _log.log_curve(w, tag, r["utility_curve_mean"])
         for name, fig in figs.items():
             _log.log_figure(w, f"figures/{name}", fig)
@@ -90,3 +90,7 @@ def write_outputs(res: BudgetResults, out) -> Path:
         w.close()
     _log.write_json(out / "results.json", res.to_dict())
     return out
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_label = row_label

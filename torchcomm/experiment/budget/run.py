@@ -26,22 +26,22 @@ from torchcomm.experiment.budget.envs import Env
 from torchcomm.experiment.budget.gap import gap_row, random_cases, recorded_gap_row
 from torchcomm.experiment.budget.report import write_outputs
 from torchcomm.experiment.budget.results import BudgetResults
-from torchcomm.experiment.budget.stats import _mean_se, paired, theta_for
+from torchcomm.experiment.budget.stats import mean_se, paired, theta_for
 from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.runtime import open_run
 
-__all__ = ["run_budget"]
+__all__ = ["run_budget", "environment_info", "load_average", "make_row"]
 
 
-def _row(env: str, channel: str, policy: str, budget, theta, m: dict, sl: slice, base: dict | None) -> dict:
+def make_row(env: str, channel: str, policy: str, budget, theta, m: dict, sl: slice, base: dict | None) -> dict:
     u = m["utility"][:, sl]  # [I, n]
     final, auc = u[-1], u.mean(0)
     row = {"experiment": env, "channel": channel, "policy": policy, "budget": budget, "theta": theta,
            "trials": int(final.numel())}
     for key in ("requests", "replies", "messages", "replies_per_robot", "requests_per_robot"):
         row[f"{key}_rate" if key in ("requests", "replies") else key] = float(m[key][sl].mean())
-    row["utility_final_mean"], row["utility_final_se"] = _mean_se(final)
-    row["utility_auc_mean"], row["utility_auc_se"] = _mean_se(auc)
+    row["utility_final_mean"], row["utility_final_se"] = mean_se(final)
+    row["utility_auc_mean"], row["utility_auc_se"] = mean_se(auc)
     row["utility_curve_mean"] = u.mean(1).tolist()
     row["utility_final"] = final.tolist()
     row["utility_auc"] = auc.tolist()
@@ -75,11 +75,11 @@ def _run_channel(cfg: BudgetConfig, env: Env, which: str, ch: str, log, bar=None
     base_rows = {}
     for k, b in enumerate(cfg.budgets):
         sl = slice(k * n, (k + 1) * n)
-        base_rows[k] = _row(which, ch, "budgeted", b, None, per["budgeted"], sl, None)
+        base_rows[k] = make_row(which, ch, "budgeted", b, None, per["budgeted"], sl, None)
     for pol in cfg.policies:
         for k, b in enumerate(cfg.budgets):
             sl = slice(k * n, (k + 1) * n)
-            r = base_rows[k] if pol == "budgeted" else _row(which, ch, pol, b, None, per[pol], sl, base_rows[k])
+            r = base_rows[k] if pol == "budgeted" else make_row(which, ch, pol, b, None, per[pol], sl, base_rows[k])
             if pol == "budgeted":
                 r["diff_vs_budgeted_final"] = r["diff_vs_budgeted_auc"] = None
                 r["gap"] = per[pol]["gap"]  # over all budgets of this channel
@@ -98,25 +98,25 @@ def _run_channel(cfg: BudgetConfig, env: Env, which: str, ch: str, log, bar=None
         mp = env.run("planned", "eval", B, ch, subseed(cfg.seed, f"{which}/{ch}/planned"), theta=th, bar=bar)
         for k, b in enumerate(cfg.budgets):
             sl = slice(k * n, (k + 1) * n)
-            rows.append(_row(which, ch, "planned", b, thetas[k], mp, sl, base_rows[k]))
+            rows.append(make_row(which, ch, "planned", b, thetas[k], mp, sl, base_rows[k]))
         timing[f"{ch}/planned"] = time.perf_counter() - t0
         log(f"{which} {ch} planned (calibration + run): {timing[f'{ch}/planned']:.1f} s")
     for ref in p.references:
         t0 = time.perf_counter()
         m = env.run(ref, "eval", 1, ch, subseed(cfg.seed, f"{which}/{ch}/{ref}"), bar=bar)
-        rows.append(_row(which, ch, ref, None, None, m, slice(0, n), None))
+        rows.append(make_row(which, ch, ref, None, None, m, slice(0, n), None))
         timing[f"{ch}/{ref}"] = time.perf_counter() - t0
     recorded = recorded_gap_row(cfg.gap, tables) if which == "chain" and tables is not None else None
     return {"rows": rows, "timing": timing, "calibration": calibration, "recorded_gap": recorded}
 
 
-def _environment() -> dict:
+def environment_info() -> dict:
     return {"torch": torch.__version__, "threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
             "platform": platform.platform(), "python": platform.python_version(),
-            "loadavg_start": _loadavg()}
+            "loadavg_start": load_average()}
 
 
-def _loadavg():
+def load_average():
     try:
         return Path("/proc/loadavg").read_text().split()[:3]
     except OSError:
@@ -180,7 +180,7 @@ def _run(cfg: BudgetConfig, name: str, run, progress, log) -> BudgetResults:
 
         bar = tqdm(desc=EXPERIMENT, unit="it", disable=None if progress is None else False, leave=False)
     rows, timing, calibration, recorded = [], {}, {}, None
-    env_info = _environment()
+    env_info = environment_info()
     try:
         for which in cfg.experiments:
             t0 = time.perf_counter()
@@ -210,5 +210,11 @@ def _run(cfg: BudgetConfig, name: str, run, progress, log) -> BudgetResults:
     gap = gap + ([recorded] if recorded is not None else [])
     timing["kernel_gap_s"] = time.perf_counter() - t0
     timing["total_s"] = time.perf_counter() - t_start
-    env_info["loadavg_end"] = _loadavg()
+    env_info["loadavg_end"] = load_average()
     return BudgetResults(name, cfg, rows, gap, calibration, timing, env_info)
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_environment = environment_info
+_loadavg = load_average
+_row = make_row

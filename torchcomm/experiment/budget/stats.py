@@ -17,7 +17,7 @@ import torch
 __all__ = ["paired", "mean_se", "gap_summary", "theta_for"]
 
 
-def _mean_se(x: torch.Tensor) -> tuple[float, float]:
+def mean_se(x: torch.Tensor) -> tuple[float, float]:
     x = x.double()
     n = x.numel()
     m = float(x.mean()) if n else float("nan")
@@ -28,11 +28,11 @@ def _mean_se(x: torch.Tensor) -> tuple[float, float]:
 def paired(a, b) -> dict:
     """Paired difference ``a - b`` over trials: ``{"mean", "se", "n"}`` (SE = sample std / sqrt(n))."""
     d = torch.as_tensor(a, dtype=torch.float64) - torch.as_tensor(b, dtype=torch.float64)
-    m, se = _mean_se(d)
+    m, se = mean_se(d)
     return {"mean": m, "se": se, "n": int(d.numel())}
 
 
-def _gap_summary(tot: torch.Tensor, lb: torch.Tensor) -> dict:
+def gap_summary(tot: torch.Tensor, lb: torch.Tensor) -> dict:
     pos = tot > 1e-12
     rel = ((tot - lb) / tot.clamp_min(1e-300))[pos]
     if rel.numel() == 0:
@@ -43,7 +43,7 @@ def _gap_summary(tot: torch.Tensor, lb: torch.Tensor) -> dict:
             "closed": float((rel <= 1e-9).double().mean())}
 
 
-def _theta_for(rates: list, thetas: list, target: float) -> float:
+def theta_for(rates: list, thetas: list, target: float) -> float:
     """θ whose request rate is ``target``, log-linear interpolation on the (monotone-ised) curve."""
     pts = sorted(zip(thetas, rates))
     # rate should fall with θ: enforce it (running min) so the interpolation is well defined
@@ -65,4 +65,7 @@ def _theta_for(rates: list, thetas: list, target: float) -> float:
     return math.exp(xs[-1])
 
 
-mean_se, gap_summary, theta_for = _mean_se, _gap_summary, _theta_for
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_mean_se = mean_se
+_gap_summary = gap_summary
+_theta_for = theta_for

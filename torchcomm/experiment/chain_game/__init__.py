@@ -63,7 +63,7 @@ Example:
     3
 """
 
-from torchcomm.experiment.chain_game.claims import _first_reach, claims
+from torchcomm.experiment.chain_game.claims import first_reach, claims
 from torchcomm.experiment.chain_game.config import (
     CHANNELS,
     DTYPES,
@@ -71,30 +71,28 @@ from torchcomm.experiment.chain_game.config import (
     REFERENCES,
     BetaConfig,
     ChainGameConfig,
-    _theta_label,
     subseed,
     theta_label,
 )
 from torchcomm.experiment.chain_game.merge import chain_name, merge_chain_game
 from torchcomm.experiment.chain_game.plots import (
-    _label,
-    _pct,
+    row_label,
+    pct_label,
     plot_calibration,
     plot_requests,
     plot_requests_per_iteration,
     plot_utility,
 )
-from torchcomm.experiment.chain_game.report import _md_matrix, _write_tensorboard, requests_markdown, write_outputs
+from torchcomm.experiment.chain_game.report import md_matrix, write_tensorboard, requests_markdown, write_outputs
 from torchcomm.experiment.chain_game.results import ChainGameResults, PolicyResult
 from torchcomm.experiment.chain_game.run import (
-    _calibration,
-    _environment,
-    _planned_policy,
-    _progress,
-    _rows_from,
-    _run,
-    check_device,
+    calibration_summary,
+    environment_info,
+    planned_policy,
+    progress_bar,
     rows_from,
+    run_body,
+    check_device,
     run_chain_game,
 )
 from torchcomm.experiment.chain_game import registration  # noqa: E402,F401  (registers "chain_game")
@@ -123,3 +121,18 @@ __all__ = [
     "theta_label",
     "rows_from",
 ]
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_first_reach = first_reach
+_label = row_label
+_pct = pct_label
+_md_matrix = md_matrix
+_write_tensorboard = write_tensorboard
+_calibration = calibration_summary
+_environment = environment_info
+_planned_policy = planned_policy
+_progress = progress_bar
+_rows_from = rows_from
+_run = run_body
+_theta_label = theta_label

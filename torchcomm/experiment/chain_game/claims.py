@@ -15,10 +15,10 @@ from typing import Sequence
 from torchcomm.experiment.chain_game.config import theta_label as _theta_label
 from torchcomm.experiment.chain_game.results import ChainGameResults
 
-__all__ = ["claims"]
+__all__ = ["claims", "first_reach"]
 
 
-def _first_reach(curve: Sequence[float], level: float) -> int | None:
+def first_reach(curve: Sequence[float], level: float) -> int | None:
     """1-based iteration where ``curve`` first reaches ``level`` (None if never)."""
     return next((n + 1 for n, v in enumerate(curve) if v >= level), None)
 
@@ -53,7 +53,7 @@ def claims(results: ChainGameResults, *, target_cut: float = 0.75, most: float =
         ends = [M[1][0], M[R - 2][R - 1]]  # the end robots asked by their single neighbour
         mids = [M[i][j] for i in range(R) for j in range(1, R - 1) if abs(i - j) == 1]
         ref = next((r for r in results.rows if r.policy == "all-to-all"), rep)
-        conv = [_first_reach([c[i] for c in ref.confidence], confident) for i in range(R)]
+        conv = [first_reach([c[i] for c in ref.confidence], confident) for i in range(R)]
         end_c = [conv[0], conv[-1]]
         mid_c = conv[1:-1]
         slower = None if None in conv else (sum(end_c) / 2 > sum(mid_c) / len(mid_c))
@@ -100,3 +100,7 @@ def claims(results: ChainGameResults, *, target_cut: float = 0.75, most: float =
                                 "trials": cfg.trials, "thetas": len(cfg.thetas), "iterations": cfg.iterations,
                                 "full_size": full}})
     return out
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_first_reach = first_reach

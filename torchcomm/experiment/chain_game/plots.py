@@ -8,17 +8,18 @@ from torchcomm.experiment.chain_game.config import theta_label as _theta_label
 from torchcomm.experiment.chain_game.results import ChainGameResults, PolicyResult
 from torchcomm.staleness import plot_calibration  # one calibration figure for both experiments (re-exported)
 
-__all__ = ["plot_utility", "plot_requests", "plot_calibration", "plot_requests_per_iteration", "row_label"]
+__all__ = ["plot_utility", "plot_requests", "plot_calibration", "plot_requests_per_iteration", "row_label",
+           "pct_label"]
 
 
-def _pct(x: float | None) -> str:
+def pct_label(x: float | None) -> str:
     return "n/a" if x is None else f"{100 * x:.1f}%"
 
 
-def _label(r: PolicyResult) -> str:
+def row_label(r: PolicyResult) -> str:
     name = f"θ={_theta_label(r.theta)}" if r.policy == "planned" else r.name
-    rel = "" if r.comm_rate_rel_theta0 is None else f", {_pct(r.comm_rate_rel_theta0)} of θ=0"
-    return f"{name}: comm {_pct(r.comm_rate)}{rel}"
+    rel = "" if r.comm_rate_rel_theta0 is None else f", {pct_label(r.comm_rate_rel_theta0)} of θ=0"
+    return f"{name}: comm {pct_label(r.comm_rate)}{rel}"
 
 
 def plot_utility(results: ChainGameResults, *, band: bool = False):
@@ -37,7 +38,7 @@ def plot_utility(results: ChainGameResults, *, band: bool = False):
             color, ls = cmap(k / max(1, len(sweep) - 1) * 0.9), "-"
         else:
             color, ls = styles.get(r.policy, ("tab:blue", "--"))
-        ax.plot(x, r.utility_mean, color=color, ls=ls, lw=1.5, label=_label(r))
+        ax.plot(x, r.utility_mean, color=color, ls=ls, lw=1.5, label=row_label(r))
         if band:
             lo = [m - s for m, s in zip(r.utility_mean, r.utility_std)]
             hi = [m + s for m, s in zip(r.utility_mean, r.utility_std)]
@@ -57,7 +58,7 @@ def plot_utility(results: ChainGameResults, *, band: bool = False):
 def plot_requests(results: ChainGameResults, row: PolicyResult | None = None):
     """Heat map of the mean request counts per trial (requester x replier): a ``Figure``."""
     row = row or results.report_row() or results.rows[0]
-    return _log.matrix_figure(row.requests, title=f"requests per trial, {_label(row)}")
+    return _log.matrix_figure(row.requests, title=f"requests per trial, {row_label(row)}")
 
 
 def plot_requests_per_iteration(results: ChainGameResults):
@@ -81,4 +82,6 @@ def plot_requests_per_iteration(results: ChainGameResults):
     return fig
 
 
-row_label = _label  # "θ=0.001: comm 12.0%, 30.0% of θ=0" (figures, TensorBoard)
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_label = row_label
+_pct = pct_label

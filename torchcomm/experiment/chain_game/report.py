@@ -11,8 +11,8 @@ from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.chain_game.config import EXPERIMENT
 from torchcomm.experiment.chain_game.plots import (
-    _label,
-    _pct,
+    row_label,
+    pct_label,
     plot_calibration,
     plot_requests,
     plot_requests_per_iteration,
@@ -20,10 +20,10 @@ from torchcomm.experiment.chain_game.plots import (
 )
 from torchcomm.experiment.chain_game.results import ChainGameResults
 
-__all__ = ["write_outputs", "requests_markdown"]
+__all__ = ["write_outputs", "requests_markdown", "md_matrix", "write_tensorboard"]
 
 
-def _md_matrix(m: Sequence[Sequence[float]]) -> list:
+def md_matrix(m: Sequence[Sequence[float]]) -> list:
     R = len(m)
     lines = ["| i \\ j | " + " | ".join(str(j) for j in range(R)) + " | row sum |",
              "|---" * (R + 2) + "|"]
@@ -42,8 +42,8 @@ def requests_markdown(results: ChainGameResults) -> str:
     report = results.report_row()
     ordered = ([report] if report else []) + [r for r in results.rows if r is not report]
     for r in ordered:
-        lines += [f"## {r.name} — comm rate {_pct(r.comm_rate)}, {_pct(r.comm_rate_rel_theta0)} of θ = 0", ""]
-        lines += _md_matrix(r.requests) + [""]
+        lines += [f"## {r.name} — comm rate {pct_label(r.comm_rate)}, {pct_label(r.comm_rate_rel_theta0)} of θ = 0", ""]
+        lines += md_matrix(r.requests) + [""]
     return "\n".join(lines)
 
 
@@ -72,12 +72,12 @@ def write_outputs(results: ChainGameResults, out, *, tensorboard: bool = True, f
     if figures:
         _log.write_figures(out, figs)
     if tensorboard:
-        _write_tensorboard(results, out / "tb", figs)
+        write_tensorboard(results, out / "tb", figs)
     _log.write_json(out / "results.json", results.to_dict())
     return out
 
 
-def _write_tensorboard(results: ChainGameResults, logdir: Path, figs: dict) -> None:
+def write_tensorboard(results: ChainGameResults, logdir: Path, figs: dict) -> None:
     cfg = results.config
     R = cfg.robots
     hp = _config.to_dict(cfg)
@@ -97,7 +97,7 @@ def _write_tensorboard(results: ChainGameResults, logdir: Path, figs: dict) -> N
             run_s = results.timing["sweep_s"] if r.policy == "planned" else results.timing["references_s"].get(r.policy)
             if run_s is not None:
                 w.add_scalar("time/run_s", run_s, 0)
-            fig = _log.matrix_figure(r.requests, title=f"requests per trial, {_label(r)}")
+            fig = _log.matrix_figure(r.requests, title=f"requests per trial, {row_label(r)}")
             _log.log_figure(w, "requests/matrix", fig)
             sc = (results.sigma_calibration or {}).get("rows", {}).get(r.name)
             if sc is not None:
@@ -123,3 +123,7 @@ def _write_tensorboard(results: ChainGameResults, logdir: Path, figs: dict) -> N
         finally:
             w.close()
 
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_md_matrix = md_matrix
+_write_tensorboard = write_tensorboard

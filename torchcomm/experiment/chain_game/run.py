@@ -25,7 +25,8 @@ from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.runtime import open_run
 from torchcomm.team import gradient_step, run_team
 
-__all__ = ["run_chain_game", "check_device", "rows_from"]
+__all__ = ["run_chain_game", "check_device", "rows_from", "calibration_summary", "environment_info",
+           "planned_policy", "progress_bar", "run_body"]
 
 
 def check_device(cfg: ChainGameConfig) -> torch.device:
@@ -39,12 +40,12 @@ def check_device(cfg: ChainGameConfig) -> torch.device:
     return device
 
 
-def _progress(progress, total: int):
+def progress_bar(progress, total: int):
     """``(bar, owned)``: ``None`` = tqdm on a TTY only, ``True`` always, ``False`` never, or a bar."""
     return iteration_bar(progress, total, EXPERIMENT)
 
 
-def _rows_from(name, policy, theta, utility, requests, delivered, confidence, R) -> PolicyResult:
+def rows_from(name, policy, theta, utility, requests, delivered, confidence, R) -> PolicyResult:
     """Metrics of one group of trials: utility ``[I, E]``, requests/delivered ``bool [I, E, R, R]``,
     confidence ``[I, E, R]``."""
     u = utility.detach().to("cpu", torch.float64)
@@ -69,7 +70,7 @@ def _rows_from(name, policy, theta, utility, requests, delivered, confidence, R)
     )
 
 
-def _planned_policy(cfg: ChainGameConfig, objective, theta):
+def planned_policy(cfg: ChainGameConfig, objective, theta):
     """The sweep's policy: today's planner (measured if ``cfg.calibration``) or the calibrated one."""
     from torchcomm.staleness import CALIBRATED_VARIANTS, CalibratedPlanner, MeasuredPolicy
 
@@ -84,7 +85,7 @@ def _planned_policy(cfg: ChainGameConfig, objective, theta):
     return MeasuredPolicy(policy, objective, cfg.alpha) if cfg.calibration else policy
 
 
-def _calibration(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict:
+def calibration_summary(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict:
     """``sigma_calibration``: per θ row (trials ``k*n .. (k+1)*n - 1`` of the batch) and the report θ's.
 
     Each summary carries its summed statistics per staleness bin (``"sums"``,
@@ -111,7 +112,7 @@ def _calibration(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict:
                           "tau = iterations since the copy in use was fresh"}
 
 
-def _environment(cfg: ChainGameConfig) -> dict:
+def environment_info(cfg: ChainGameConfig) -> dict:
     return {"torch": torch.__version__, "device": cfg.device, "threads": torch.get_num_threads(),
             "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
 
@@ -140,13 +141,13 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
     # The shared run-folder runtime: a lock; a folder of another experiment or config refused
     # before anything is written; config.json first, results.json last.
     with open_run(None if out is None else Path(out), EXPERIMENT, cfg, run_name=name):
-        results = _run(cfg, name, device, progress)
+        results = run_body(cfg, name, device, progress)
         if out is not None:
             write_outputs(results, out)
     return results
 
 
-def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
+def run_body(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
     """The body of :func:`run_chain_game` (inside its open run folder)."""
     from sims.chain import initial_distributions, make_chain
 
@@ -163,14 +164,14 @@ def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
     local_step = gradient_step(objective, cfg.alpha)
     channel = make_channel(cfg.channel, **({"loss": cfg.channel_loss} if cfg.channel == "bernoulli" else {}))
     runs = (1 if cfg.thetas else 0) + len(cfg.references)
-    bar, owned = _progress(progress, total=I * runs)
+    bar, owned = progress_bar(progress, total=I * runs)
     rows, timing = [], {"sweep_s": None, "sweep_iteration_s": [], "references_s": {}}
     calib = None
     try:
         if cfg.thetas:
             G = len(cfg.thetas)
             theta = torch.tensor(cfg.thetas, dtype=dtype, device=device).repeat_interleave(n).view(G * n, 1, 1)
-            policy = _planned_policy(cfg, objective, theta)
+            policy = planned_policy(cfg, objective, theta)
             stamps, conf = [time.perf_counter()], []
 
             def tick(n, state, *_):
@@ -190,10 +191,10 @@ def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
             dl = res.delivered.view(I, G, n, R, R)
             cf = torch.stack(conf).view(I, G, n, R)
             for k, t in enumerate(cfg.thetas):
-                rows.append(_rows_from(f"planned_theta={theta_label(t)}", "planned", float(t),
+                rows.append(rows_from(f"planned_theta={theta_label(t)}", "planned", float(t),
                                        u[:, k], rq[:, k], dl[:, k], cf[:, k], R))
             if hasattr(policy, "stats"):
-                calib = _calibration(cfg, policy.stats(res.final.comm), rows[-G:], n)
+                calib = calibration_summary(cfg, policy.stats(res.final.comm), rows[-G:], n)
         for ref in cfg.references:
             kw = {"p": cfg.random_p} if ref == "random" else {}
             policy = make_policy(ref, **kw)
@@ -206,7 +207,7 @@ def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
                            generator=torch.Generator(device=device).manual_seed(batch_subseed(cfg.seed, ref, offset=o)))
             timing["references_s"][ref] = time.perf_counter() - t0
             label = f"random_p={cfg.random_p:g}" if ref == "random" else ref
-            rows.append(_rows_from(label, ref, None, res.utility, res.requests, res.delivered, torch.stack(conf), R))
+            rows.append(rows_from(label, ref, None, res.utility, res.requests, res.delivered, torch.stack(conf), R))
     finally:
         if owned and bar is not None:
             bar.close()
@@ -215,7 +216,13 @@ def _run(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:
     for r in rows:
         if base is not None and base.comm_rate > 0:
             r.comm_rate_rel_theta0 = r.comm_rate / base.comm_rate
-    return ChainGameResults(name, cfg, rows, timing, _environment(cfg), sigma_calibration=calib)
+    return ChainGameResults(name, cfg, rows, timing, environment_info(cfg), sigma_calibration=calib)
 
 
-rows_from = _rows_from  # public name of the per-row metrics (the sweep tests build rows with it)
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_calibration = calibration_summary
+_environment = environment_info
+_planned_policy = planned_policy
+_progress = progress_bar
+_rows_from = rows_from
+_run = run_body

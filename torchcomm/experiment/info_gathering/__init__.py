@@ -67,7 +67,7 @@ re-exported here):
   batch, :func:`reachable_overlap`, :func:`prior_cover`.
 - :mod:`~torchcomm.experiment.info_gathering.policies` — a scenario's communication policy and
   its measuring wrappers; the Dec-MCTS search options.
-- :mod:`~torchcomm.experiment.info_gathering.scenario` — one scenario over a batch (``_run``),
+- :mod:`~torchcomm.experiment.info_gathering.scenario` — one scenario over a batch (``run_scenario``),
   its rates and :class:`ScenarioResult`.
 - :mod:`~torchcomm.experiment.info_gathering.calibration` — :func:`calibrate` (θ to the target rate).
 - :mod:`~torchcomm.experiment.info_gathering.references` — the ``centralised`` / ``independent`` rows.
@@ -135,29 +135,29 @@ from torchcomm.experiment.info_gathering.config import (  # noqa: E402
     InfoGatheringConfig,
 )
 from torchcomm.experiment.info_gathering.results import InfoGatheringResults, ScenarioResult  # noqa: E402
-from torchcomm.experiment.info_gathering.worlds import _Batch, _worlds, prior_cover, reachable_overlap  # noqa: E402
-from torchcomm.experiment.info_gathering.policies import _FirstAction, _policy, _search_options, _Timed  # noqa: E402
-from torchcomm.experiment.info_gathering.scenario import _plan_solo, _rates, _run, _scenario_result  # noqa: E402
+from torchcomm.experiment.info_gathering.worlds import TrialBatch, load_worlds, prior_cover, reachable_overlap  # noqa: E402
+from torchcomm.experiment.info_gathering.policies import FirstActionProbe, make_scenario_policy, search_options, TimedPolicy  # noqa: E402
+from torchcomm.experiment.info_gathering.scenario import plan_solo, trial_rates, run_scenario, scenario_result  # noqa: E402
 from torchcomm.experiment.info_gathering.calibration import calibrate  # noqa: E402
-from torchcomm.experiment.info_gathering.references import _references  # noqa: E402
+from torchcomm.experiment.info_gathering.references import run_references  # noqa: E402
 from torchcomm.experiment.info_gathering.claims import (  # noqa: E402
     CALIBRATION_TARGETS,
     FIRST_ACTION_TARGET,
-    _corr,
-    _ratio,
-    _strength,
-    _within,
+    correlations,
+    ratio_summary,
+    strength_measures,
+    within,
     compute_claims,
 )
 from torchcomm.experiment.info_gathering.plots import plot_paths, plot_reward  # noqa: E402
 from torchcomm.experiment.info_gathering.report import (  # noqa: E402
-    _calibrations,
-    _fmt,
-    _write_tensorboard,
+    calibrations,
+    fmt,
+    write_tensorboard,
     calibration_table,
     write_outputs,
 )
-from torchcomm.experiment.info_gathering.run import _environment, _progress, _run_all, run_info_gathering  # noqa: E402
+from torchcomm.experiment.info_gathering.run import environment_info, progress_bar, run_all, run_info_gathering  # noqa: E402
 from torchcomm.experiment.info_gathering.merge import ig_name, merge_info_gathering  # noqa: E402
 from torchcomm.experiment.info_gathering import registration  # noqa: E402,F401  (registers "info_gathering")
 
@@ -188,3 +188,27 @@ __all__ = [
     "merge_info_gathering",
     "ig_name",
 ]
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_corr = correlations
+_ratio = ratio_summary
+_strength = strength_measures
+_within = within
+_policy = make_scenario_policy
+_FirstAction = FirstActionProbe
+_Timed = TimedPolicy
+_search_options = search_options
+_references = run_references
+_fmt = fmt
+_calibrations = calibrations
+_write_tensorboard = write_tensorboard
+_environment = environment_info
+_progress = progress_bar
+_run_all = run_all
+_run = run_scenario
+_rates = trial_rates
+_plan_solo = plan_solo
+_scenario_result = scenario_result
+_worlds = load_worlds
+_Batch = TrialBatch

@@ -9,8 +9,8 @@ import time
 import torch
 
 from torchcomm.experiment.info_gathering.config import InfoGatheringConfig
-from torchcomm.experiment.info_gathering.scenario import _rates, _run
-from torchcomm.experiment.info_gathering.worlds import _Batch
+from torchcomm.experiment.info_gathering.scenario import trial_rates, run_scenario
+from torchcomm.experiment.info_gathering.worlds import TrialBatch
 
 __all__ = ["calibrate"]
 
@@ -29,7 +29,7 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
     # disjoint from the evaluation worlds
     per = cfg.calibration_trials if cfg.protocol == "paper" else None
     G, C = cfg.calibration_grid, len(worlds) * (per or 1)
-    batch = _Batch(worlds, G, dtype, dev, trials=per)
+    batch = TrialBatch(worlds, G, dtype, dev, trials=per)
     lo, hi = math.log(cfg.theta_bracket[0]), math.log(cfg.theta_bracket[1])
     history = []
     target = cfg.target_rate
@@ -38,9 +38,9 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
         logs = [lo + (hi - lo) * (g + 1) / (G + 1) for g in range(G)]
         thetas = torch.tensor([math.exp(x) for x in logs], dtype=dtype, device=dev)
         theta = thetas.repeat_interleave(C).view(G * C, 1, 1)
-        _, res, _, _ = _run(cfg, batch, name, theta, cfg.calibration_policy_seed(name, rnd), bar=bar, share=G,
-                          search_seed=cfg.calibration_search_seed(name))
-        rates = _rates(res).view(G, C).mean(1).tolist()
+        _, res, _, _ = run_scenario(cfg, batch, name, theta, cfg.calibration_policy_seed(name, rnd), bar=bar,
+                                    share=G, search_seed=cfg.calibration_search_seed(name))
+        rates = trial_rates(res).view(G, C).mean(1).tolist()
         for x, r in zip(logs, rates):
             history.append([math.exp(x), r])
         if log is not None:
@@ -70,10 +70,10 @@ def calibrate(cfg: InfoGatheringConfig, name: str, worlds, *, bar=None, log=None
     if at_edge and log is not None:
         log(f"calibration {name}: target {target} not bracketed inside the θ range {cfg.theta_bracket}; widen it")
     # verify: the calibrated θ on the calibration worlds alone (C trials, cheap)
-    _, res, _, _ = _run(cfg, _Batch(worlds, 1, dtype, dev, trials=per), name, theta,
-                        cfg.calibration_policy_seed(name, cfg.calibration_rounds), bar=bar,
-                        search_seed=cfg.calibration_search_seed(name))
-    verified = float(_rates(res).mean())
+    _, res, _, _ = run_scenario(cfg, TrialBatch(worlds, 1, dtype, dev, trials=per), name, theta,
+                                cfg.calibration_policy_seed(name, cfg.calibration_rounds), bar=bar,
+                                search_seed=cfg.calibration_search_seed(name))
+    verified = float(trial_rates(res).mean())
     if log is not None:
         log(f"calibration {name}: θ = {theta:.3g}, interpolated rate {rate:.3f}, verified {verified:.3f}")
     return {"theta": theta, "rate": rate, "verified_rate": verified, "at_range_edge": at_edge, "history": history,

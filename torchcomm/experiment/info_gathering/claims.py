@@ -10,7 +10,8 @@ import torch
 
 from torchcomm.experiment.info_gathering.config import SCENARIOS
 
-__all__ = ["CALIBRATION_TARGETS", "FIRST_ACTION_TARGET", "compute_claims"]
+__all__ = ["CALIBRATION_TARGETS", "FIRST_ACTION_TARGET", "compute_claims", "correlations", "ratio_summary",
+           "strength_measures", "within"]
 
 #: Issue #9's calibration targets for the planned scenario: ``z_std`` and ``coverage_1sigma`` ranges.
 CALIBRATION_TARGETS = {"z_std": (0.8, 1.25), "coverage_1sigma": (0.6, 0.76)}
@@ -18,11 +19,11 @@ CALIBRATION_TARGETS = {"z_std": (0.8, 1.25), "coverage_1sigma": (0.6, 0.76)}
 FIRST_ACTION_TARGET = 0.05
 
 
-def _within(x, lohi) -> bool:
+def within(x, lohi) -> bool:
     return lohi[0] <= x <= lohi[1]
 
 
-def _corr(x: torch.Tensor, y: torch.Tensor) -> dict:
+def correlations(x: torch.Tensor, y: torch.Tensor) -> dict:
     x, y = x.double().flatten(), y.double().flatten()
     if x.numel() < 3 or float(x.std()) == 0 or float(y.std()) == 0:
         return {"pearson": None, "spearman": None, "n": int(x.numel())}
@@ -35,7 +36,7 @@ def _corr(x: torch.Tensor, y: torch.Tensor) -> dict:
     return {"pearson": pear, "spearman": spear, "n": int(x.numel())}
 
 
-def _ratio(a: list, b: list) -> dict:
+def ratio_summary(a: list, b: list) -> dict:
     """Mean and SE over trials of the per-trial ratio ``a / b`` (trials with ``b = 0`` skipped)."""
     x = torch.tensor(a, dtype=torch.float64)
     y = torch.tensor(b, dtype=torch.float64)
@@ -46,7 +47,7 @@ def _ratio(a: list, b: list) -> dict:
             "se": float(r.std() / math.sqrt(n)) if n > 1 else 0.0, "n": n}
 
 
-def _strength(cfg, scen: dict, solo=None, reference_solo=None) -> dict:
+def strength_measures(cfg, scen: dict, solo=None, reference_solo=None) -> dict:
     """The issue #8 strength measures of the Dec-MCTS team against the references."""
     out = {}
     if "centralised" in scen and "independent" in scen:
@@ -57,7 +58,8 @@ def _strength(cfg, scen: dict, solo=None, reference_solo=None) -> dict:
     if "centralised" in scen:
         for s in cfg.policies:
             if s in scen:
-                r = _ratio(scen[s].reward_percent_final_by_trial, scen["centralised"].reward_percent_final_by_trial)
+                r = ratio_summary(scen[s].reward_percent_final_by_trial,
+                                  scen["centralised"].reward_percent_final_by_trial)
                 out[f"{s}_over_centralised"] = r
         if "all-to-all_over_centralised" in out:
             r = out["all-to-all_over_centralised"]
@@ -92,7 +94,7 @@ def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, referen
     plan covers alone; ``reference_solo``: ``[E][R]`` each robot's best solo path).
     """
     out = {"final_reward_percent": {k: v.reward_percent_mean[-1] for k, v in scen.items()}}
-    out["strength"] = _strength(cfg, scen, solo, reference_solo)
+    out["strength"] = strength_measures(cfg, scen, solo, reference_solo)
     scen = {k: v for k, v in scen.items() if k in SCENARIOS}
     fin = {k: v.reward_percent_mean[-1] for k, v in scen.items()}
     if len(fin) > 1:
@@ -125,7 +127,7 @@ def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, referen
         if name not in scen:
             continue
         rq = torch.tensor(scen[name].request_rates_by_trial, dtype=torch.float64)  # [E, R, R]
-        pair = _corr(overlap[:, off], rq[:, off])
+        pair = correlations(overlap[:, off], rq[:, off])
         ov_mean = (overlap * off).sum(-1) / (R - 1)  # [E, R] mean overlap of robot j with the others
         asked = (rq * off).sum(-2) / (R - 1)  # [E, R] how often robot j is asked
         iso = ov_mean.argmin(-1)
@@ -135,7 +137,7 @@ def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, referen
         h = max(1, I // 2)
         early, late = sum(rpi[1:h]) / max(1, len(rpi[1:h])), sum(rpi[h:]) / max(1, len(rpi[h:]))
         out[f"{name}_overlap_vs_requests"] = {
-            "pair_corr": pair, "asked_corr": _corr(ov_mean, asked),
+            "pair_corr": pair, "asked_corr": correlations(ov_mean, asked),
             "asked_rate_most_isolated": float(asked_iso.mean()), "asked_rate_mean": float(asked.mean()),
             "holds": bool(pair["pearson"] is not None and pair["pearson"] > 0 and float(asked_iso.mean()) < float(asked.mean())),
         }
@@ -153,10 +155,17 @@ def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, referen
             "share_sigma0": sc.get("share_sigma0"), "share_sigma0_e_nonzero": sc.get("share_sigma0_e_nonzero"),
             "targets": {"z_std": list(CALIBRATION_TARGETS["z_std"]),
                         "coverage_1sigma": list(CALIBRATION_TARGETS["coverage_1sigma"])},
-            "holds": bool(z is not None and cov is not None and _within(z, CALIBRATION_TARGETS["z_std"])
-                          and _within(cov, CALIBRATION_TARGETS["coverage_1sigma"]))}
+            "holds": bool(z is not None and cov is not None and within(z, CALIBRATION_TARGETS["z_std"])
+                          and within(cov, CALIBRATION_TARGETS["coverage_1sigma"]))}
         fa = sc.get("first_action") or {}
         if name == "planned" and fa.get("rate") is not None:
             out["planned_first_action_differs_from_greedy"] = {
                 **fa, "target": FIRST_ACTION_TARGET, "holds": fa["rate"] >= FIRST_ACTION_TARGET}
     return out
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_corr = correlations
+_ratio = ratio_summary
+_strength = strength_measures
+_within = within

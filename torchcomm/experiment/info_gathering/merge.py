@@ -16,7 +16,7 @@ from torchcomm.experiment.info_gathering.claims import compute_claims
 from torchcomm.experiment.info_gathering.results import ScenarioResult
 from torchcomm.experiment.stats import pooled_std_n1, sum_tree, weighted_mean
 
-__all__ = ["merge_info_gathering", "ig_name"]
+__all__ = ["merge_info_gathering", "ig_name", "merge_sigma_calibration"]
 
 
 def merge_info_gathering(results: list, trials: list, cfg) -> dict:
@@ -61,7 +61,7 @@ def merge_info_gathering(results: list, trials: list, cfg) -> dict:
                                               for j in range(len(parts[0]["reward_percent_by_trial"]))]
         row["example_paths"] = parts[holder]["example_paths"]
         if "sigma_calibration" in parts[0]:  # planned / greedy: the calibration sums add up
-            row["sigma_calibration"] = _merge_sigma_calibration([p.get("sigma_calibration") for p in parts])
+            row["sigma_calibration"] = merge_sigma_calibration([p.get("sigma_calibration") for p in parts])
         row["time_s"] = sum_tree([p["time_s"] for p in parts])
         extra = set(parts[0]) - set(row)
         if extra:
@@ -93,7 +93,7 @@ def merge_info_gathering(results: list, trials: list, cfg) -> dict:
             "environment": first.get("environment", {})}
 
 
-def _merge_sigma_calibration(parts: list):
+def merge_sigma_calibration(parts: list):
     """Merge the chunks' ``sigma_calibration`` records (None for scenarios that measure nothing):
     the per-τ sums add, the summary is recomputed; the first-action counts add."""
     if all(p is None for p in parts):
@@ -117,3 +117,6 @@ def ig_name(cfg) -> str:
     """Deterministic run name of a chunk (no date)."""
     return f"info_gathering_{cfg.scenario}_{_config.config_hash(cfg)}"
 
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_merge_sigma_calibration = merge_sigma_calibration

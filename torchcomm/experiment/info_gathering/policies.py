@@ -1,5 +1,5 @@
-"""The communication policy of a scenario (:func:`_policy`), the pass-through wrappers that
-measure it (:class:`_FirstAction`, :class:`_Timed`) and the Dec-MCTS search options of a config."""
+"""The communication policy of a scenario (:func:`make_scenario_policy`), the pass-through wrappers that
+measure it (:class:`FirstActionProbe`, :class:`TimedPolicy`) and the Dec-MCTS search options of a config."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ import torch
 from torchcomm.comm import make_policy
 from torchcomm.decmcts import FirstContact
 from torchcomm.experiment.info_gathering.config import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS, InfoGatheringConfig
-from torchcomm.experiment.info_gathering.worlds import _Batch, prior_cover
+from torchcomm.experiment.info_gathering.worlds import TrialBatch, prior_cover
 from torchcomm.schedule import plan as _plan_schedule
 from torchcomm.staleness import CalibratedPlanner
 
-__all__: list = []
+__all__ = ["make_scenario_policy", "FirstActionProbe", "TimedPolicy", "search_options"]
 
 
-def _policy(name: str, cfg: InfoGatheringConfig, objective, theta, batch: "_Batch | None" = None):
+def make_scenario_policy(name: str, cfg: InfoGatheringConfig, objective, theta, batch: "TrialBatch | None" = None):
     if name == "random":
         return make_policy("random", p=cfg.random_p)
     if name in ("planned", "greedy"):
@@ -41,7 +41,7 @@ def _policy(name: str, cfg: InfoGatheringConfig, objective, theta, batch: "_Batc
     return make_policy(name)
 
 
-class _FirstAction:
+class FirstActionProbe:
     """Pass-through: counts, over off-diagonal pair-iterations, how often the horizon-``T`` DP's
     first action differs from the ``T = 1`` DP (greedy) on the first row of the same σ table."""
 
@@ -72,7 +72,7 @@ class _FirstAction:
                 "rate": self.differ / self.pairs if self.pairs else None}
 
 
-class _Timed:
+class TimedPolicy:
     """Adds the time of ``decide`` to ``self.seconds`` (the comm planner's share)."""
 
     def __init__(self, policy):
@@ -95,7 +95,7 @@ class _Timed:
         return self.policy.observe(*a, **k)
 
 
-def _search_options(cfg: InfoGatheringConfig) -> dict:
+def search_options(cfg: InfoGatheringConfig) -> dict:
     """The Dec-MCTS search-strength keyword arguments of ``cfg`` (only those it sets)."""
     out = {}
     if cfg.rollout != "uniform":
@@ -105,3 +105,10 @@ def _search_options(cfg: InfoGatheringConfig) -> dict:
     if cfg.candidates != "mean":
         out["candidates"] = cfg.candidates
     return out
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_policy = make_scenario_policy
+_FirstAction = FirstActionProbe
+_Timed = TimedPolicy
+_search_options = search_options

@@ -10,12 +10,12 @@ import torch
 
 from torchcomm.experiment.info_gathering.config import InfoGatheringConfig
 from torchcomm.experiment.info_gathering.results import ScenarioResult
-from torchcomm.experiment.info_gathering.worlds import _Batch
+from torchcomm.experiment.info_gathering.worlds import TrialBatch
 
-__all__: list = []
+__all__ = ["run_references"]
 
 
-def _references(cfg: InfoGatheringConfig, batch: _Batch, *, log=None) -> dict:
+def run_references(cfg: InfoGatheringConfig, batch: TrialBatch, *, log=None) -> dict:
     """The ``centralised`` / ``independent`` rows (:mod:`torchcomm.centralised`) of ``batch``.
 
     A reference plans once with full knowledge: its reward is the same after every iteration
@@ -75,3 +75,7 @@ def _references(cfg: InfoGatheringConfig, batch: _Batch, *, log=None) -> dict:
                 + (f"; 2x beam: {conv[name]['mean_change_points']:+.2f} points" if name in conv else ""))
     out["convergence"] = conv
     return out
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_references = run_references

@@ -14,7 +14,8 @@ from torchcomm.experiment.info_gathering.merge import ig_name, merge_info_gather
 from torchcomm.experiment.info_gathering.run import run_info_gathering
 from torchcomm.experiment.registry import Experiment, register
 
-__all__ = ["EXPERIMENT", "run", "chunk_config", "summary_rows", "merge_info_gathering", "ig_name"]
+__all__ = ["EXPERIMENT", "run", "chunk_config", "summary_rows", "merge_info_gathering", "ig_name",
+           "make_experiment"]
 
 
 def run(cfg):
@@ -37,10 +38,14 @@ def summary_rows(merged: dict) -> list:
             for k, v in merged["scenarios"].items()]
 
 
-def _experiment() -> Experiment:
+def make_experiment() -> Experiment:
     return Experiment(NAME, InfoGatheringConfig, run, merge_info_gathering, chunk_config=chunk_config,
                       summary_rows=summary_rows)
 
 
 #: the registered :class:`~torchcomm.experiment.registry.Experiment`
-EXPERIMENT = register(_experiment())
+EXPERIMENT = register(make_experiment())
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_experiment = make_experiment

@@ -14,10 +14,10 @@ from torchcomm.experiment.info_gathering.plots import plot_paths, plot_reward
 from torchcomm.experiment.info_gathering.results import InfoGatheringResults
 from torchcomm.staleness import plot_calibration
 
-__all__ = ["write_outputs", "calibration_table"]
+__all__ = ["write_outputs", "calibration_table", "fmt", "calibrations", "write_tensorboard"]
 
 
-def _fmt(x, spec: str = ".3f") -> str:
+def fmt(x, spec: str = ".3f") -> str:
     return "—" if x is None else format(x, spec)
 
 
@@ -30,7 +30,7 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
     out = begin_outputs(out, cfg, EXPERIMENT, results.run_name)  # results.json is written last
     md = [f"# {results.run_name}", "", "Reward collected (% of total, mean ± std over "
           f"{cfg.trials} trials) after each count of robot-iterations.", "", results.table(), ""]
-    cal = _calibrations(results)
+    cal = calibrations(results)
     if cal:
         md += [f"Calibration of σ at the delivered replies (belief `{cfg.belief}`; targets: z_std in "
                f"{list(CALIBRATION_TARGETS['z_std'])}, coverage in {list(CALIBRATION_TARGETS['coverage_1sigma'])}).",
@@ -48,19 +48,19 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
             if s != "none" and s not in REFERENCES:
                 figs[f"requests_{s}"] = _log.matrix_figure(r.request_rates, fmt="{:.2f}",
                                                            title=f"{s}: request rate (requester x replier)")
-        cal = _calibrations(results)
+        cal = calibrations(results)
         if cal:
             figs["calibration"] = plot_calibration(
                 cal, title=f"{results.run_name}: z = e / σ at delivered replies (belief {cfg.belief!r})")
     if figures:
         _log.write_figures(out, figs)
     if tensorboard:
-        _write_tensorboard(results, out / "tb", figs)
+        write_tensorboard(results, out / "tb", figs)
     _log.write_json(out / "results.json", results.to_dict())
     return out
 
 
-def _calibrations(results: InfoGatheringResults) -> dict:
+def calibrations(results: InfoGatheringResults) -> dict:
     """``{scenario: sigma_calibration}`` of the scenarios that measured at least one reply."""
     return {s: r.sigma_calibration for s, r in results.scenarios.items()
             if getattr(r, "sigma_calibration", None) and r.sigma_calibration.get("n")}
@@ -68,22 +68,22 @@ def _calibrations(results: InfoGatheringResults) -> dict:
 
 def calibration_table(results: InfoGatheringResults, taus: int = 8) -> str:
     """Markdown: per measured scenario the calibration totals and ``z_std / coverage / n`` by τ."""
-    cal = _calibrations(results)
+    cal = calibrations(results)
     head = ("| scenario | z_std | z_rms | coverage | share σ=0 | σ=0, e≠0 | n | first action ≠ greedy | "
             + " | ".join(f"τ={t}" for t in range(1, taus + 1)) + " |")
     lines = [head, "|" + "---|" * (8 + taus)]
     for s, c in cal.items():
         bt = {b["tau"]: b for b in c["by_tau"]}
         fa = (c.get("first_action") or {}).get("rate")
-        cells = ["—" if t not in bt else f"{_fmt(bt[t]['z_std'], '.2f')} / {_fmt(bt[t]['coverage_1sigma'], '.2f')} / "
+        cells = ["—" if t not in bt else f"{fmt(bt[t]['z_std'], '.2f')} / {fmt(bt[t]['coverage_1sigma'], '.2f')} / "
                  f"{bt[t]['n']}" for t in range(1, taus + 1)]
-        lines.append(f"| {s} | {_fmt(c['z_std'], '.2f')} | {_fmt(c['z_rms'], '.2f')} | {_fmt(c['coverage_1sigma'], '.2f')} | "
-                     f"{_fmt(c['share_sigma0'], '.3f')} | {_fmt(c['share_sigma0_e_nonzero'], '.3f')} | {c['n']} | "
+        lines.append(f"| {s} | {fmt(c['z_std'], '.2f')} | {fmt(c['z_rms'], '.2f')} | {fmt(c['coverage_1sigma'], '.2f')} | "
+                     f"{fmt(c['share_sigma0'], '.3f')} | {fmt(c['share_sigma0_e_nonzero'], '.3f')} | {c['n']} | "
                      f"{'—' if fa is None else format(fa, '.2%')} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def _write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) -> None:
+def write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) -> None:
     cfg = results.config
     R = cfg.robots
     hp = _config.to_dict(cfg)
@@ -132,3 +132,9 @@ def _write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) 
                     _log.log_figure(w, f"figures/{k}", figs[k])
         finally:
             w.close()
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_fmt = fmt
+_calibrations = calibrations
+_write_tensorboard = write_tensorboard

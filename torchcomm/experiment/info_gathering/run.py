@@ -17,23 +17,23 @@ from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.info_gathering.calibration import calibrate
 from torchcomm.experiment.info_gathering.claims import compute_claims
 from torchcomm.experiment.info_gathering.config import EXPERIMENT, SCENARIOS, InfoGatheringConfig
-from torchcomm.experiment.info_gathering.references import _references
-from torchcomm.experiment.info_gathering.report import _fmt, write_outputs
+from torchcomm.experiment.info_gathering.references import run_references
+from torchcomm.experiment.info_gathering.report import fmt, write_outputs
 from torchcomm.experiment.info_gathering.results import InfoGatheringResults, ScenarioResult
-from torchcomm.experiment.info_gathering.scenario import _plan_solo, _run, _scenario_result
-from torchcomm.experiment.info_gathering.worlds import _Batch, _worlds, reachable_overlap
+from torchcomm.experiment.info_gathering.scenario import plan_solo, run_scenario, scenario_result
+from torchcomm.experiment.info_gathering.worlds import TrialBatch, load_worlds, reachable_overlap
 from torchcomm.experiment.runtime import open_run
 
-__all__ = ["run_info_gathering"]
+__all__ = ["run_info_gathering", "environment_info", "progress_bar", "run_all"]
 
 
-def _environment(cfg) -> dict:
+def environment_info(cfg) -> dict:
     return {"torch": torch.__version__, "device": cfg.device, "threads": torch.get_num_threads(),
             "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
             "processor": platform.processor()}
 
 
-def _progress(progress, total: int):
+def progress_bar(progress, total: int):
     """``(bar, owned)``: ``None`` = tqdm on a TTY only, ``True`` always, ``False`` never, or a bar."""
     return iteration_bar(progress, total, EXPERIMENT)
 
@@ -67,13 +67,13 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
     # before anything is written; config.json first, results.json last; checksummed
     # checkpoint records (an edited, truncated or foreign one is an error naming the file).
     with open_run(out, EXPERIMENT, cfg, run_name=name) as run:
-        results, worlds = _run_all(cfg, name, out, run, progress, log)
+        results, worlds = run_all(cfg, name, out, run, progress, log)
         if out is not None:
             write_outputs(results, out, worlds=worlds)
     return results
 
 
-def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
+def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
     """The body of :func:`run_info_gathering` inside its open run folder ``run``."""
     cache = (out / "worlds") if (out is not None and cfg.cache_worlds) else None
     t_start = time.perf_counter()
@@ -83,20 +83,20 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
 
     t = time.perf_counter()
     eval_seeds = cfg.world_seeds()
-    worlds = _worlds(cfg, eval_seeds, cache)
+    worlds = load_worlds(cfg, eval_seeds, cache)
     timing["worlds_s"] += time.perf_counter() - t
     calib_seeds = cfg.calibration_seeds()
     # paper: the same environment, other streams (subseed(seed, "calibration", name, ...))
     assert cfg.protocol == "paper" or not set(calib_seeds) & set(eval_seeds)
     need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None]
     n_runs = len(cfg.policies) + len(need_cal) * (cfg.calibration_rounds + 1)
-    bar, owned = _progress(progress, total=cfg.iterations * n_runs)
+    bar, owned = progress_bar(progress, total=cfg.iterations * n_runs)
     calibration, scen, solo = {}, {}, {}
     references = {}
     try:
         if need_cal:
             t = time.perf_counter()
-            cal_worlds = _worlds(cfg, calib_seeds, cache)
+            cal_worlds = load_worlds(cfg, calib_seeds, cache)
             timing["worlds_s"] += time.perf_counter() - t
             for s in need_cal:
                 got = load_partial(f"calibration_{s}")
@@ -109,13 +109,13 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
                     bar.update(cfg.iterations * (cfg.calibration_rounds + 1))
                 calibration[s] = got
                 timing["calibration_s"][s] = got["time_s"]
-        batch = _Batch(worlds, 1, dtype, dev, trials=cfg.trials if cfg.protocol == "paper" else None)
+        batch = TrialBatch(worlds, 1, dtype, dev, trials=cfg.trials if cfg.protocol == "paper" else None)
         if cfg.references:
             got = load_partial("references")
             if got is None:
                 if bar is not None and hasattr(bar, "set_description"):
                     bar.set_description(f"{EXPERIMENT} references")
-                got = _references(cfg, batch, log=log)
+                got = run_references(cfg, batch, log=log)
                 save_partial("references", got)
             references = got
             for s in cfg.references:
@@ -136,16 +136,17 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
                 if bar is not None and hasattr(bar, "set_description"):
                     bar.set_description(f"{EXPERIMENT} {s}")
                 measured = {} if s in ("planned", "greedy") else None
-                reward, res, planner, tm = _run(cfg, batch, s, theta, cfg.policy_seed(s), bar=bar, measure=measured)
-                got = dataclasses.asdict(_scenario_result(cfg, s, theta, reward, res, planner, tm, batch))
+                reward, res, planner, tm = run_scenario(cfg, batch, s, theta, cfg.policy_seed(s), bar=bar,
+                                                        measure=measured)
+                got = dataclasses.asdict(scenario_result(cfg, s, theta, reward, res, planner, tm, batch))
                 if measured:
                     got["sigma_calibration"] = measured["sigma_calibration"]
-                got["plan_solo_fraction"] = _plan_solo(planner, res.final.q, batch.weights).tolist()
+                got["plan_solo_fraction"] = plan_solo(planner, res.final.q, batch.weights).tolist()
                 save_partial(f"scenario_{s}", got)
                 if log is not None:
                     sc = got.get("sigma_calibration") or {}
-                    extra = "" if not sc else (f"; σ calibration z_std {_fmt(sc.get('z_std'))} coverage "
-                                               f"{_fmt(sc.get('coverage_1sigma'))} n {sc.get('n')}")
+                    extra = "" if not sc else (f"; σ calibration z_std {fmt(sc.get('z_std'))} coverage "
+                                               f"{fmt(sc.get('coverage_1sigma'))} n {sc.get('n')}")
                     log(f"{s}: final {got['reward_percent_mean'][-1]:.1f}% rate {100 * got['comm_rate']:.1f}% "
                         f"in {tm['run_s']:.0f} s{extra}")
             elif bar is not None:
@@ -181,5 +182,11 @@ def _run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
     }
     timing["total_s"] = time.perf_counter() - t_start
     results = InfoGatheringResults(name, cfg, cfg.counts, cfg.count_iterations, scen, calibration,
-                                   overlap.tolist(), claims, timing, _environment(cfg))
+                                   overlap.tolist(), claims, timing, environment_info(cfg))
     return results, worlds
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_environment = environment_info
+_progress = progress_bar
+_run_all = run_all

@@ -1,5 +1,5 @@
 """One scenario over a batch of trials: the Dec-MCTS team under one communication policy
-(:func:`_run`), its delivered rates, its plans' solo values and its :class:`ScenarioResult`."""
+(:func:`run_scenario`), its delivered rates, its plans' solo values and its :class:`ScenarioResult`."""
 
 from __future__ import annotations
 
@@ -10,13 +10,14 @@ import torch
 
 from torchcomm.decmcts import DecMCTS, TrialCoverage, plan_reward
 from torchcomm.experiment.info_gathering.config import InfoGatheringConfig
-from torchcomm.experiment.info_gathering.policies import _FirstAction, _policy, _search_options, _Timed
+from torchcomm.experiment.info_gathering.policies import (FirstActionProbe, TimedPolicy, make_scenario_policy,
+                                                          search_options)
 from torchcomm.experiment.info_gathering.results import ScenarioResult
-from torchcomm.experiment.info_gathering.worlds import _Batch
+from torchcomm.experiment.info_gathering.worlds import TrialBatch
 from torchcomm.staleness import MeasuredPolicy, calibration_record
 from torchcomm.team import run_team
 
-__all__: list = []
+__all__ = ["run_scenario", "trial_rates", "plan_solo", "scenario_result"]
 
 
 def _planner_class():
@@ -26,8 +27,8 @@ def _planner_class():
     return getattr(sys.modules.get(__package__), "DecMCTS", DecMCTS)
 
 
-def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed: int, bar=None, share: int = 1,
-         measure: dict | None = None, *, search_seed: int | None = None):
+def run_scenario(cfg: InfoGatheringConfig, batch: TrialBatch, name: str, theta, policy_seed: int, bar=None,
+                 share: int = 1, measure: dict | None = None, *, search_seed: int | None = None):
     """One scenario over a batch of trials: (reward [I, E] fraction, TeamResult, planner, timing).
 
     ``policy_seed`` seeds the policy's and channel's generator, ``search_seed`` the tree
@@ -42,12 +43,12 @@ def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed:
                                  alpha=cfg.alpha, **cfg.decmcts_kwargs(depth=cfg.depth), share_draws=share,
                                  generator=torch.Generator(device=dev).manual_seed(
                                      cfg.search_seed() if search_seed is None else search_seed),
-                                 **_search_options(cfg))
-    timed = policy = _Timed(_policy(name, cfg, objective, theta, batch))
+                                 **search_options(cfg))
+    timed = policy = TimedPolicy(make_scenario_policy(name, cfg, objective, theta, batch))
     measured = probe = None
     if measure is not None and name in ("planned", "greedy"):
         measured = MeasuredPolicy(timed, objective, cfg.alpha)
-        policy = probe = _FirstAction(measured, theta)
+        policy = probe = FirstActionProbe(measured, theta)
     T = cfg.horizon if name == "planned" else 1
     q0, ctx = planner.initial()
     rewards = []
@@ -69,13 +70,13 @@ def _run(cfg: InfoGatheringConfig, batch: _Batch, name: str, theta, policy_seed:
     return torch.stack(rewards), res, planner, timing
 
 
-def _rates(res, mask=None):
+def trial_rates(res, mask=None):
     """Delivered rate per trial ``[E]``."""
     I, E, R, _ = res.delivered.shape
     return res.delivered.double().sum((0, 2, 3)) / (R * (R - 1) * I)
 
 
-def _plan_solo(planner: DecMCTS, q: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+def plan_solo(planner: DecMCTS, q: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """``[E, R]`` fraction of the total weight robot ``i``'s argmax plan covers alone."""
     k = q.argmax(-1)  # [E, R]
     cover = planner.state.cover.view(planner.E, planner.R, planner.K, -1)
@@ -83,7 +84,7 @@ def _plan_solo(planner: DecMCTS, q: torch.Tensor, weights: torch.Tensor) -> torc
     return ((c * weights[:, None, :]).sum(-1) / weights.sum(-1, keepdim=True)).double().cpu()
 
 
-def _scenario_result(cfg, name, theta, reward, res, planner, timing, batch=None) -> ScenarioResult:
+def scenario_result(cfg, name, theta, reward, res, planner, timing, batch=None) -> ScenarioResult:
     pct = 100 * reward.double().cpu()  # [I, E]
     I, E = pct.shape
     std = pct.std(1) if E > 1 else torch.zeros(I, dtype=torch.float64)
@@ -108,3 +109,10 @@ def _scenario_result(cfg, name, theta, reward, res, planner, timing, batch=None)
         reward_percent_by_trial=pct[idx].tolist(),
         example_paths=[[v for v in p if v >= 0] for p in plans.tolist()],
         time_s=timing)
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_run = run_scenario
+_rates = trial_rates
+_plan_solo = plan_solo
+_scenario_result = scenario_result

@@ -1,5 +1,5 @@
 """The worlds of a run and their batch: generated (and cached) worlds, the trials' batch
-:class:`_Batch` (graph, roots, weights, budgets), the reachable-set overlap and the calibrated
+:class:`TrialBatch` (graph, roots, weights, budgets), the reachable-set overlap and the calibrated
 beliefs' never-heard prior."""
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from torchcomm.experiment.records import read_file
 from torchcomm.mcts import Graph
 from torchcomm.staleness import random_walk_cover
 
-__all__ = ["reachable_overlap", "prior_cover"]
+__all__ = ["reachable_overlap", "prior_cover", "load_worlds", "TrialBatch"]
 
 
-def _worlds(cfg: InfoGatheringConfig, seeds, cache: Path | None):
+def load_worlds(cfg: InfoGatheringConfig, seeds, cache: Path | None):
     """The worlds of ``seeds`` (generated from ``cfg.world``, cached under ``cache``)."""
     from sims.info_world import load_world, make_world, save_world
 
@@ -41,7 +41,7 @@ def _worlds(cfg: InfoGatheringConfig, seeds, cache: Path | None):
     return out
 
 
-class _Batch:
+class TrialBatch:
     """The trials of one run: graph, roots ``[E, R]``, weights ``[E, D]``, budget ``[E, R]``.
 
     Different worlds are stacked into one disjoint graph (trial ``e``'s vertex ``v`` is
@@ -88,7 +88,7 @@ def reachable_overlap(worlds) -> torch.Tensor:
     return torch.stack(out)
 
 
-def prior_cover(cfg: InfoGatheringConfig, batch: "_Batch") -> torch.Tensor:
+def prior_cover(cfg: InfoGatheringConfig, batch: "TrialBatch") -> torch.Tensor:
     """``[E, R, D]``: the calibrated beliefs' never-heard prior, the mean cover of
     ``cfg.prior_walks`` random walks of every robot within its budget
     (:func:`torchcomm.staleness.random_walk_cover`; its own generator,
@@ -97,3 +97,8 @@ def prior_cover(cfg: InfoGatheringConfig, batch: "_Batch") -> torch.Tensor:
     return random_walk_cover(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=cfg.prior_walks,
                              max_depth=cfg.depth,
                              generator=torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed()))
+
+
+# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
+_worlds = load_worlds
+_Batch = TrialBatch
