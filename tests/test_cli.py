@@ -260,3 +260,32 @@ def test_experiment_scripts_refuse_a_file_as_out(name, tmp_path, capsys):
     err = capsys.readouterr().err
     assert e.value.code == 2 and "is a file, not a folder" in err and err.count("\n") == 1, err
     assert (tmp_path / "f").read_text() == "x"
+
+
+def test_old_run_folder_resumes_and_a_real_difference_exits_2_naming_the_field(tmp_path, capsys):
+    """Config identity (``config.added_field``): a folder written before ``trial_offset`` existed
+    (its config.json lacks the key) is this run's and resumes; a folder whose stored config
+    differs in a real value is refused with exit status 2, one line naming the field, nothing written."""
+    script = _script("chain_game")
+    out = tmp_path / "run"
+    args = ["--out", str(out), "--no-progress", "--trials", "2", "--iterations", "2", "--thetas", "0",
+            "--set", "references=none"]
+    script.main(args)
+    manifest = out / "config.json"
+    data = json.loads(manifest.read_text())
+    assert data["config"].pop("trial_offset") == 0  # as an old folder wrote it
+    manifest.write_text(json.dumps(data))
+    first = json.loads((out / "results.json").read_text())
+    script.main(args)  # resumes: same config, same numbers
+    again = json.loads((out / "results.json").read_text())
+    volatile = ("timing", "environment", "run_name")
+    assert {k: v for k, v in again.items() if k not in volatile} == \
+        {k: v for k, v in first.items() if k not in volatile}
+    capsys.readouterr()
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    for extra, msg in ((["--trials", "3"], "trials: 2 -> 3"), (["--set", "trial_offset=4"], "trial_offset: None -> 4")):
+        with pytest.raises(SystemExit) as e:
+            script.main(args + extra)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and msg in err and err.count("\n") == 1, err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
