@@ -151,6 +151,11 @@ def profile_phases(roots, budget, w, prep, prep_base, S: int, md: int, A: int) -
                backend="torch")
     spent = {name: 0.0 for name in PHASES}
     stack = []
+    # the kernels are looked up in the modules that call them (the package split, issue #10)
+    from torchcomm.functional.mcts import backprop, scratch, simulation
+
+    users = {name: [simulation] for name in PHASES}
+    users["best_children"] = [backprop, scratch]
     saved = {name: getattr(F, name) for name in PHASES}
 
     def timed(name, f):
@@ -168,14 +173,16 @@ def profile_phases(roots, budget, w, prep, prep_base, S: int, md: int, A: int) -
 
     try:
         for name in PHASES:
-            setattr(F, name, timed(name, saved[name]))
+            for mod in users[name]:
+                setattr(mod, name, timed(name, saved[name]))
         t0 = time.process_time()
         search(init_tree(roots, budget, num_nodes=S + 1, max_depth=md, num_actions=A), prep, w, S, uniforms=u,
                backend="torch")
         total = time.process_time() - t0
     finally:
         for name, f in saved.items():
-            setattr(F, name, f)
+            for mod in users[name]:
+                setattr(mod, name, f)
     return {"dispatch": {k: v / S for k, v in counts.items()}, "ms": {k: 1e3 * v / S for k, v in spent.items()},
             "total_ms": 1e3 * total / S}
 

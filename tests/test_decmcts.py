@@ -502,7 +502,8 @@ _OLD_NAMES = [
 _LAYOUT = {
     "objective": ["TrialCoverage", "stack_graphs", "plan_reward"],
     "rollouts": ["ROLLOUTS", "_RATIO_POLICIES", "ratio_policy", "lookahead_policy"],
-    "candidates": ["REINIT", "CANDIDATES", "reinitialise_q", "_add", "_with_champion", "_best_rollouts"],
+    "candidates": ["REINIT", "CANDIDATES", "reinitialise_q", "_add", "_with_champion", "_best_rollouts",
+                   "add_seconds", "with_champion", "best_rollouts"],
     "planner": ["DecMCTSState", "_State", "DecMCTSParams", "make_params", "_UNCHECKED_OPTIONS", "_grow", "init",
                 "initial", "own_value_weights", "step", "plans", "candidate_costs", "team_step"],
     "wrapper": ["DecMCTS"],
@@ -530,6 +531,25 @@ def test_package_layout_one_job_per_module_each_under_400_lines():
             if callable(obj) and hasattr(obj, "__module__"):
                 assert obj.__module__ == m.__name__, name  # defined there, once
         assert set(getattr(m, "__all__", [])) <= set(pkg.__all__)
+
+
+def test_no_module_imports_a_private_name_from_another_module():
+    # issue #10: modules use each other's public names; only __init__ re-exports the old private ones
+    import pathlib
+    import re
+
+    import torchcomm.decmcts as pkg
+
+    for p in pathlib.Path(pkg.__file__).parent.glob("*.py"):
+        if p.stem == "__init__":
+            continue
+        for names in re.findall(r"^from torchcomm[\w.]* import \(?([^)\n]*(?:\n[^)\n]*)*?)\)?$", p.read_text(), re.M):
+            private = [n.strip() for n in names.replace("\n", ",").split(",") if n.strip().startswith("_")]
+            assert not private, (p.name, private)
+    from torchcomm.decmcts import candidates
+
+    assert pkg._add is candidates.add_seconds and pkg._with_champion is candidates.with_champion
+    assert pkg._best_rollouts is candidates.best_rollouts
 
 
 def test_every_old_name_is_importable_from_the_package():

@@ -687,9 +687,11 @@ def test_bitset_cover_gives_the_nibble_reward():
 # issue #10 split), public and private, with the module of the package that now defines it
 _OLD_FUNCTIONAL_MCTS_NAMES = {
     "tree": ["ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED", "UNKNOWN", "Graph", "Tree"],
-    "graph": ["PreparedGraph", "_NIB_SHIFT", "build_prepared_graph"],
+    "graph": ["PreparedGraph", "_NIB_SHIFT", "build_prepared_graph", "NIB_SHIFT"],
     "context": ["SearchContext", "Scratch", "SimOptions", "make_context"],
-    "indexing": ["_SMALL", "_take", "_put", "_pick", "_searchsorted_count", "_compare_count"],
+    "indexing": ["_SMALL", "_take", "_put", "_pick", "_searchsorted_count", "_compare_count",
+                 # issue #10: their public names (the private ones are aliases of the same objects)
+                 "SMALL_INDEX_COUNT", "flat_take", "flat_put", "pick_allowed", "searchsorted_count", "compare_count"],
     "selection": ["best_children", "select"],
     "scratch": ["make_scratch", "tree_scratch"],
     "expansion": ["expand"],
@@ -699,6 +701,25 @@ _OLD_FUNCTIONAL_MCTS_NAMES = {
     "backprop": ["backup"],
     "simulation": ["simulate", "walk_and_score"],
 }
+
+
+def test_functional_mcts_modules_import_no_private_name_from_each_other():
+    # issue #10: the package's modules use each other's public names (the old private names stay
+    # importable from the package and their modules, as aliases of the same objects)
+    import re
+    from pathlib import Path
+
+    from torchcomm.functional import mcts as F
+
+    for p in Path(F.__file__).parent.glob("*.py"):
+        if p.stem == "__init__":
+            continue
+        for names in re.findall(r"^from torchcomm[\w.]* import \(?([^)\n]*(?:\n[^)\n]*)*?)\)?$", p.read_text(), re.M):
+            private = [n.strip() for n in names.replace("\n", ",").split(",") if n.strip().startswith("_")]
+            assert not private, (p.name, private)
+    assert F._take is F.flat_take and F._put is F.flat_put and F._pick is F.pick_allowed
+    assert F._searchsorted_count is F.searchsorted_count and F._compare_count is F.compare_count
+    assert F._NIB_SHIFT is F.NIB_SHIFT and F._SMALL == F.SMALL_INDEX_COUNT
 
 
 def test_functional_mcts_layout_one_job_per_module_and_every_old_name():
@@ -740,7 +761,7 @@ def test_functional_mcts_layout_one_job_per_module_and_every_old_name():
 
     assert simulation.select is F.select and simulation.expand is F.expand and simulation.backup is F.backup
     assert simulation.rollout is F.rollout and simulation.coverage_reward is F.coverage_reward
-    assert backprop.best_children is F.best_children and expansion._take is F._take is backprop._take
+    assert backprop.best_children is F.best_children and expansion.flat_take is F._take is backprop.flat_take
     # the checked layer and the planner still hold the same objects
     import torchcomm.mcts as M
     from torchcomm.decmcts import planner

@@ -48,7 +48,10 @@ search on CPU sizes the depth loops by the deepest node and, after the selection
 whether every tree expands and the shallowest rollout start (two small host reads per
 simulation, outside the kernels; same results); the walk counts each step's feasible prefix
 with one binary search over the inf-padded, length-sorted successor row. ``compile=True``
-runs the fixed-trip kernels through ``torch.compile``.
+runs the fixed-trip kernels through ``torch.compile``. ``backend="numba"`` (picked by the
+default ``"auto"`` where supported) runs the native loops of
+:mod:`torchcomm.functional.mcts.native` instead: one compiled loop per tree, the same trees bit
+for bit, 5-7x the frozen baseline's speed (``benchmarks/results_mcts.md``).
 
 Opt-in search levers (defaults keep the behaviour above): ``rollout="greedy"`` /
 ``"softmax"`` (informed rollouts on the marginal uncovered value of each successor),

@@ -75,19 +75,19 @@ def reinitialise_q(q: Tensor, old_paths: Tensor, new_paths: Tensor, cond: Tensor
     return torch.where(changed[:, None], fresh, carried), changed
 
 
-def _add(timing: dict | None, key: str, seconds: float) -> None:
+def add_seconds(timing: dict | None, key: str, seconds: float) -> None:
     if timing is not None:
         timing[key] = timing.get(key, 0.0) + seconds
 
 
-def _with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, vw: Tensor, paths: Tensor,
+def with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, vw: Tensor, paths: Tensor,
                    cover: Tensor, valid: Tensor, cp: Tensor, cc: Tensor, *, beam: bool = False,
                    timing: dict | None = None):
     """``candidates="hybrid"``: the last of the ``K`` discounted-mean candidates is replaced
     by the robot's *champion*, the best node rollout seen so far.
 
     The champion starts as the stay-at-start path. At every re-selection the tree's best
-    node rollout under the current view ``vw [B, D]`` (:func:`_best_rollouts`) replaces
+    node rollout under the current view ``vw [B, D]`` (:func:`best_rollouts`) replaces
     it only when it is clearly better: ``value(best) > (1 + hybrid_margin) *
     value(champion)``, both under the current view (so the champion, hence the candidate
     set, changes only on a real improvement and ``q`` is not re-initialised for noise).
@@ -103,7 +103,7 @@ def _with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, 
         (valid), the new champion and which rows replaced it.
     """
     B, K, H = paths.shape
-    bp, bc, _, upto = _best_rollouts(p, tree, node_cover, upto, vw, 1)
+    bp, bc, _, upto = best_rollouts(p, tree, node_cover, upto, vw, 1)
     bv = (bc[:, 0].to(vw.dtype) * vw).sum(-1)
     if beam:
         from torchcomm.centralised import best_paths
@@ -118,7 +118,7 @@ def _with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, 
         bp = torch.where(use[:, None, None], zp[:, None, :], bp)
         bc = torch.where(use[:, None, None], zc[:, None, :], bc)
         bv = torch.where(use, zv, bv)
-        _add(timing, "beam_s", time.perf_counter() - t)
+        add_seconds(timing, "beam_s", time.perf_counter() - t)
     cv = (cc.to(vw.dtype) * vw).sum(-1)
     better = bv > (1.0 + p.hybrid_margin) * cv
     cp = torch.where(better[:, None], bp[:, 0], cp)
@@ -129,7 +129,7 @@ def _with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, 
     return paths, cover, valid | last[None, :], cp, cc, better, upto
 
 
-def _best_rollouts(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, vw: Tensor, k: int | None = None):
+def best_rollouts(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, vw: Tensor, k: int | None = None):
     """The ``k`` (default ``K``) distinct-node rollouts of highest exact value under ``vw [B, D]``.
 
     The covers of the nodes' rollouts are kept incrementally in ``node_cover [B, N, D]``
@@ -167,3 +167,8 @@ def _best_rollouts(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, 
     cover = node_cover.gather(1, idx[..., None].expand(B, K, D))
     paths = torch.where(valid[..., None], paths, torch.full_like(paths, -1))
     return paths, cover & valid[..., None], valid, upto
+
+
+# the former private names (aliases of the same objects; issue #10: no _private name is imported
+# across modules)
+_add, _with_champion, _best_rollouts = add_seconds, with_champion, best_rollouts

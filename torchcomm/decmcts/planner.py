@@ -55,7 +55,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_positive, check_tensor
-from torchcomm.decmcts.candidates import CANDIDATES, REINIT, _add, _best_rollouts, _with_champion, reinitialise_q
+from torchcomm.decmcts.candidates import CANDIDATES, REINIT, add_seconds, best_rollouts, reinitialise_q, with_champion
 from torchcomm.decmcts.objective import TrialCoverage
 from torchcomm.decmcts.rollouts import ROLLOUTS, lookahead_policy, ratio_policy
 from torchcomm.functional import mcts as F
@@ -329,12 +329,12 @@ def step(params: DecMCTSParams, state: DecMCTSState, n: int, team, beta: Tensor,
         node_cover = node_cover.clone()
     if (n + 1) % p.reselect_every == 0:
         if p.candidates == "value":
-            new_paths, new_cover, valid, upto = _best_rollouts(p, tree, node_cover, upto, vw)
+            new_paths, new_cover, valid, upto = best_rollouts(p, tree, node_cover, upto, vw)
         else:
             new_paths, new_cover, valid = top_candidates(tree, p.graph, K)
         if p.candidates in ("hybrid", "beam"):
             beam = p.candidates == "beam" and n % p.beam_every == 0
-            new_paths, new_cover, valid, cp, cc, better, upto = _with_champion(
+            new_paths, new_cover, valid, cp, cc, better, upto = with_champion(
                 p, tree, node_cover, upto, vw, new_paths, new_cover, valid, cp, cc, beam=beam, timing=timing)
             champion_changes = champion_changes + better.view(E, R).long()
         # pad with duplicates of the best candidate (always valid: the root is ranked last)
@@ -349,9 +349,9 @@ def step(params: DecMCTSParams, state: DecMCTSState, n: int, team, beta: Tensor,
     t2 = time.perf_counter()
     q = functional_q_update(q, cond, p.alpha, beta, None)
     t3 = time.perf_counter()
-    _add(timing, "search_s", t1 - t0)
-    _add(timing, "select_s", t2 - t1)
-    _add(timing, "update_s", t3 - t2)
+    add_seconds(timing, "search_s", t1 - t0)
+    add_seconds(timing, "select_s", t2 - t1)
+    add_seconds(timing, "update_s", t3 - t2)
     new = DecMCTSState(tree, paths, cover, cp, cc, node_cover, upto, changed_count, champion_changes)
     return new, q.view(E, R, K), (cover.view(E, R, K, -1),)
 

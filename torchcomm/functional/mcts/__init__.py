@@ -20,7 +20,11 @@ Why eager CPU cost is what it is (issue #8, measured in ``benchmarks/results_mct
 simulation is a few hundred small tensor ops (``~580`` aten dispatches at ``max_depth`` 29,
 ``~330`` of them the rollout's ``~11`` per step), each costing microseconds of dispatch at
 400 trees and cache-missing gathers at 4000, so the exact sequential search is bounded near
-the frozen baseline's speed, whatever the reshaping.
+the frozen baseline's speed, whatever the reshaping. The native backend
+(:mod:`torchcomm.functional.mcts.native`, numba; ``search(backend="auto")`` picks it where it
+supports the options) runs one compiled loop per tree instead and grows bit-identical trees,
+5-7x faster than the baseline at 400 and 4000 trees (``benchmarks/results_mcts.md``). Its modules
+``native`` / ``native_kernels`` are not re-exported here (they import numba).
 
 The semantics (D-UCT, expansion order, rollout draws, reward) are those of
 :mod:`torchcomm.mcts`; see its module docstring.
@@ -45,9 +49,10 @@ from torch import Tensor  # noqa: F401
 from torchcomm.functional.mcts.tree import (  # noqa: F401
     NO_ACTION, NO_NODE, NO_PARENT, NO_VERTEX, ROOT_INDEX, UNKNOWN, UNVISITED, Graph, Tree,
 )
-from torchcomm.functional.mcts.graph import _NIB_SHIFT, PreparedGraph, build_prepared_graph  # noqa: F401
+from torchcomm.functional.mcts.graph import NIB_SHIFT, _NIB_SHIFT, PreparedGraph, build_prepared_graph  # noqa: F401
 from torchcomm.functional.mcts.context import Scratch, SearchContext, SimOptions, make_context  # noqa: F401
 from torchcomm.functional.mcts.indexing import (  # noqa: F401
+    SMALL_INDEX_COUNT, compare_count, flat_put, flat_take, pick_allowed, searchsorted_count,
     _SMALL, _compare_count, _pick, _put, _searchsorted_count, _take,
 )
 from torchcomm.functional.mcts.selection import best_children, select  # noqa: F401
@@ -67,4 +72,5 @@ __all__ = [
     "UNKNOWN", "build_prepared_graph", "make_context", "make_scratch", "tree_scratch", "select", "expand", "rollout", "backup",
     "simulate", "walk_and_score", "best_children", "coverage_reward", "assemble_sequence", "marginal_values",
     "uniform_policy", "softmax_policy", "epsilon_greedy_policy",
+    "NIB_SHIFT", "SMALL_INDEX_COUNT", "flat_take", "flat_put", "pick_allowed", "searchsorted_count", "compare_count",
 ]

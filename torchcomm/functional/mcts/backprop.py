@@ -10,7 +10,7 @@ import torch
 from torch import Tensor
 
 from torchcomm.functional.mcts.context import Scratch, SearchContext, SimOptions
-from torchcomm.functional.mcts.indexing import _put, _take
+from torchcomm.functional.mcts.indexing import flat_put, flat_take
 from torchcomm.functional.mcts.selection import best_children
 from torchcomm.functional.mcts.tree import Tree
 
@@ -32,41 +32,41 @@ def backup(tree: Tree, ctx: SearchContext, scratch: Scratch, path: Tensor, node:
     B, N, A = tree.children.shape
     H = path.shape[1]
     base = ctx.ar * N
-    L = _take(tree.depth, base + node)  # edges on the path
+    L = flat_take(tree.depth, base + node)  # edges on the path
     if compact:  # edges (tree, depth) of all paths, tree-major; a path's nodes are distinct
         d = torch.arange(H - 1 if slots is None else slots, device=path.device)[None, :]
         eb, ed = (d < L[:, None]).nonzero(as_tuple=True)
         ebN = eb * N
         at = eb * H + ed
-        pf = ebN + _take(path, at)
-        kf = ebN + _take(path, at + 1)
-        n_p = _take(tree.n_visits, pf) + 1
-        _put(tree.n_visits, pf, n_p)
-        st = _take(tree.stamp, kf)
-        decay = _take(ctx.gamma_pow, n_p - st)
-        _put(tree.edge_count, kf, _take(tree.edge_count, kf) * decay + 1.0)
-        _put(tree.edge_reward, kf, _take(tree.edge_reward, kf) * decay + _take(reward, eb))
-        _put(tree.stamp, kf, n_p)
-        _put(scratch.best, pf, best_children(tree, ctx, pf[None, :], opts, ebN[None, :])[0])
+        pf = ebN + flat_take(path, at)
+        kf = ebN + flat_take(path, at + 1)
+        n_p = flat_take(tree.n_visits, pf) + 1
+        flat_put(tree.n_visits, pf, n_p)
+        st = flat_take(tree.stamp, kf)
+        decay = flat_take(ctx.gamma_pow, n_p - st)
+        flat_put(tree.edge_count, kf, flat_take(tree.edge_count, kf) * decay + 1.0)
+        flat_put(tree.edge_reward, kf, flat_take(tree.edge_reward, kf) * decay + flat_take(reward, eb))
+        flat_put(tree.stamp, kf, n_p)
+        flat_put(scratch.best, pf, best_children(tree, ctx, pf[None, :], opts, ebN[None, :])[0])
         return
     inc = L > 0
     d = torch.arange(H - 1 if slots is None else slots, device=path.device)[None, :]
     slot = torch.minimum(d, (L - 1).clamp(min=0)[:, None])
     pf = base[:, None] + path.gather(1, slot)
     kf = base[:, None] + path.gather(1, slot + 1)
-    n_p = _take(tree.n_visits, pf) + inc[:, None].long()
-    _put(tree.n_visits, pf, n_p)
-    st = _take(tree.stamp, kf)
-    decay = _take(ctx.gamma_pow, (n_p - st).clamp(min=0))
-    cnt = _take(tree.edge_count, kf)
-    rew = _take(tree.edge_reward, kf)
+    n_p = flat_take(tree.n_visits, pf) + inc[:, None].long()
+    flat_put(tree.n_visits, pf, n_p)
+    st = flat_take(tree.stamp, kf)
+    decay = flat_take(ctx.gamma_pow, (n_p - st).clamp(min=0))
+    cnt = flat_take(tree.edge_count, kf)
+    rew = flat_take(tree.edge_reward, kf)
     if all_edges:
-        _put(tree.edge_count, kf, cnt * decay + 1.0)
-        _put(tree.edge_reward, kf, rew * decay + reward[:, None])
-        _put(tree.stamp, kf, n_p)
+        flat_put(tree.edge_count, kf, cnt * decay + 1.0)
+        flat_put(tree.edge_reward, kf, rew * decay + reward[:, None])
+        flat_put(tree.stamp, kf, n_p)
     else:
         m = inc[:, None]
-        _put(tree.edge_count, kf, torch.where(m, cnt * decay + 1.0, cnt))
-        _put(tree.edge_reward, kf, torch.where(m, rew * decay + reward[:, None], rew))
-        _put(tree.stamp, kf, torch.where(m, n_p, st))
-    _put(scratch.best, pf, best_children(tree, ctx, pf, opts))
+        flat_put(tree.edge_count, kf, torch.where(m, cnt * decay + 1.0, cnt))
+        flat_put(tree.edge_reward, kf, torch.where(m, rew * decay + reward[:, None], rew))
+        flat_put(tree.stamp, kf, torch.where(m, n_p, st))
+    flat_put(scratch.best, pf, best_children(tree, ctx, pf, opts))

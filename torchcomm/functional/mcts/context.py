@@ -14,7 +14,7 @@ from typing import Callable, NamedTuple
 import torch
 from torch import Tensor
 
-from torchcomm.functional.mcts.graph import _NIB_SHIFT, PreparedGraph
+from torchcomm.functional.mcts.graph import NIB_SHIFT, PreparedGraph
 
 __all__ = ["SearchContext", "Scratch", "SimOptions", "make_context"]
 
@@ -74,7 +74,7 @@ def make_context(prep: PreparedGraph, value_weights: Tensor, gamma: float, max_e
     B, D = value_weights.shape
     dt, dev = value_weights.dtype, value_weights.device
     D4 = prep.cover_nib.shape[1] * 8
-    shift = torch.tensor(_NIB_SHIFT, device=dev)
+    shift = torch.tensor(NIB_SHIFT, device=dev)
     wp = torch.zeros(B, D4 * 4, dtype=dt, device=dev)
     wp[:, :D] = value_weights
     bits = ((torch.arange(16, device=dev)[:, None] >> shift) & 1).to(dt)  # [16, 4]

@@ -9,7 +9,7 @@ import torch
 from torch import Tensor
 
 from torchcomm.functional.mcts.context import Scratch, SearchContext, SimOptions
-from torchcomm.functional.mcts.indexing import _compare_count, _pick, _put, _searchsorted_count, _take
+from torchcomm.functional.mcts.indexing import compare_count, flat_put, flat_take, pick_allowed, searchsorted_count
 from torchcomm.functional.mcts.tree import NO_NODE, Tree
 
 __all__ = ["expand"]
@@ -36,24 +36,24 @@ def expand(tree: Tree, ctx: SearchContext, scratch: Scratch, leaf: Tensor, path:
     md = H - 1
     base = ctx.ar * N
     pf = base + leaf
-    pv = _take(tree.vertex, pf)
-    pc = _take(tree.cost, pf)
-    pd = _take(tree.depth, pf)
+    pv = flat_take(tree.vertex, pf)
+    pc = flat_take(tree.cost, pf)
+    pd = flat_take(tree.depth, pf)
     bud = tree.budget
     ch = tree.children.view(B * N, A).index_select(0, pf)
     feas = (pc[:, None] + ctx.prep.len_nan.index_select(0, pv)) <= bud[:, None]
     untried = feas & (ch == NO_NODE)
-    a = untried.long().argmax(-1) if opts.first else _pick(untried, u)
+    a = untried.long().argmax(-1) if opts.first else pick_allowed(untried, u)
     new = tree.num_nodes.clamp(max=N - 1)  # a harmless in-range target where not expanding
     nf = base + new
     ea = pv * A + a
-    nv = _take(ctx.prep.succ0, ea)
-    nc = pc + _take(ctx.prep.len_nan, ea)
+    nv = flat_take(ctx.prep.succ0, ea)
+    nc = pc + flat_take(ctx.prep.len_nan, ea)
     nd = pd + 1
     m = do_expand
 
     def put(x: Tensor, flat: Tensor, value: Tensor) -> None:
-        _put(x, flat, value if all_expand else torch.where(m, value.to(x.dtype), _take(x, flat)))
+        flat_put(x, flat, value if all_expand else torch.where(m, value.to(x.dtype), flat_take(x, flat)))
 
     put(tree.vertex, nf, nv)
     put(tree.parent, nf, leaf)
@@ -63,10 +63,10 @@ def expand(tree: Tree, ctx: SearchContext, scratch: Scratch, leaf: Tensor, path:
     put(tree.children, pf * A + a, new)
     # feasible actions of the new node: the within-budget prefix of its length-sorted row
     cap = bud.clamp(max=torch.finfo(bud.dtype).max)[:, None]
-    count = _searchsorted_count if not torch.compiler.is_compiling() else _compare_count
+    count = searchsorted_count if not torch.compiler.is_compiling() else compare_count
     n_new = count(ctx.walk_inf.index_select(0, nv) + nc[:, None], cap)[:, 0] * (nd < md)
     put(scratch.n_untried, nf, n_new)
-    put(scratch.n_untried, pf, _take(scratch.n_untried, pf) - 1)
+    put(scratch.n_untried, pf, flat_take(scratch.n_untried, pf) - 1)
     ar_h = torch.arange(H, device=leaf.device)
     if all_expand:
         scratch.max_depth.copy_(torch.maximum(scratch.max_depth, nd.max()))

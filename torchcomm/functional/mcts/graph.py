@@ -15,7 +15,7 @@ from torch import Tensor
 
 from torchcomm.functional.mcts.tree import Graph
 
-__all__ = ["PreparedGraph", "build_prepared_graph"]
+__all__ = ["NIB_SHIFT", "PreparedGraph", "build_prepared_graph"]
 
 
 class PreparedGraph(NamedTuple):
@@ -34,7 +34,8 @@ class PreparedGraph(NamedTuple):
     walk_inf: Tensor  # [V + 1, A] walk_len with inf (not NaN) where no edge: rows stay sorted (binary search)
 
 
-_NIB_SHIFT = (0, 1, 2, 3)  # bit k of a nibble <-> disk 4j + k
+NIB_SHIFT = (0, 1, 2, 3)  # bit k of a nibble <-> disk 4j + k
+_NIB_SHIFT = NIB_SHIFT  # the former private name
 
 
 def build_prepared_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:

@@ -1,6 +1,8 @@
-"""Flat-index primitives shared by the search kernels: ``_take`` / ``_put`` (one dispatch
-for few indices), ``_pick`` (the ``floor(u * n)``-th allowed action) and the feasible-prefix
-counters ``_searchsorted_count`` (eager) / ``_compare_count`` (compiled).
+"""Flat-index primitives shared by the search kernels: :func:`flat_take` / :func:`flat_put` (one
+dispatch for few indices), :func:`pick_allowed` (the ``floor(u * n)``-th allowed action) and the
+feasible-prefix counters :func:`searchsorted_count` (eager) / :func:`compare_count` (compiled).
+The former private names (``_take``, ``_put``, ``_pick``, ``_searchsorted_count``,
+``_compare_count``, ``_SMALL``) are aliases of the same objects (issue #10).
 
 B trees, A actions per row.
 """
@@ -10,39 +12,45 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__: list[str] = []  # private helpers of the package only
+__all__ = ["SMALL_INDEX_COUNT", "flat_take", "flat_put", "pick_allowed", "searchsorted_count", "compare_count"]
 
-_SMALL = 8192  # index counts up to which torch.take / put_ (one dispatch) beat index_select on CPU
+SMALL_INDEX_COUNT = 8192  # index counts up to which torch.take / put_ (one dispatch) beat index_select on CPU
 
 
-def _take(x: Tensor, flat: Tensor) -> Tensor:
+def flat_take(x: Tensor, flat: Tensor) -> Tensor:
     """``x.view(-1)[flat]`` with ``flat``'s shape (contiguous ``x``): ``torch.take`` for few
     indices (one op), ``index_select`` for many (faster per element on CPU)."""
-    if flat.numel() <= _SMALL:
+    if flat.numel() <= SMALL_INDEX_COUNT:
         return torch.take(x, flat)
     return x.view(-1).index_select(0, flat.reshape(-1)).view(flat.shape)
 
 
-def _put(x: Tensor, flat: Tensor, value: Tensor) -> None:
+def flat_put(x: Tensor, flat: Tensor, value: Tensor) -> None:
     """``x.view(-1)[flat] = value`` in place (duplicates in ``flat`` must carry equal values)."""
     value = value.to(x.dtype)
-    if flat.numel() <= _SMALL and not torch.compiler.is_compiling():
+    if flat.numel() <= SMALL_INDEX_COUNT and not torch.compiler.is_compiling():
         x.put_(flat, value if value.shape == flat.shape else value.expand(flat.shape))
     else:
         x.view(-1).index_copy_(0, flat.reshape(-1), value.reshape(-1))
 
 
-def _pick(allowed: Tensor, u: Tensor) -> Tensor:
+def pick_allowed(allowed: Tensor, u: Tensor) -> Tensor:
     """Index of the ``floor(u * n)``-th True of each row of ``allowed [B, A]``, ``u [B]``
     (``u < 1``). The last column is left out so that an empty row gives an in-range index."""
     cs = allowed.cumsum(-1)
     return (cs[:, :-1] <= (u * cs[:, -1])[:, None]).sum(-1)
 
 
-def _searchsorted_count(cand: Tensor, bud: Tensor) -> Tensor:
+def searchsorted_count(cand: Tensor, bud: Tensor) -> Tensor:
     """Entries ``<= bud [B, 1]`` of each sorted row of ``cand [B, A]`` (int64 ``[B, 1]``)."""
     return torch.searchsorted(cand, bud, right=True)
 
 
-def _compare_count(cand: Tensor, bud: Tensor) -> Tensor:
+def compare_count(cand: Tensor, bud: Tensor) -> Tensor:
+    """:func:`searchsorted_count` as compare + sum (fuses under ``torch.compile``)."""
     return (cand <= bud).sum(-1, keepdim=True)
+
+
+# the former private names (aliases of the same objects this session)
+_SMALL, _take, _put, _pick = SMALL_INDEX_COUNT, flat_take, flat_put, pick_allowed
+_searchsorted_count, _compare_count = searchsorted_count, compare_count

@@ -124,6 +124,11 @@ def unsupported(tree: Tree, ctx: SearchContext, opts: SimOptions, *, compile: bo
     dt = tree.cost.dtype
     if dt not in (torch.float32, torch.float64):
         return f"dtype: the native backend runs float32 and float64 trees, got {dt}"
+    ints = (tree.vertex, tree.parent, tree.action_from_parent, tree.depth, tree.children, tree.n_visits, tree.stamp,
+            tree.rollout, tree.num_nodes, tree.n_untried, tree.best)
+    if any(x.dtype != torch.int64 for x in ints) or any(x.dtype != dt for x in (tree.edge_count, tree.edge_reward,
+                                                                               tree.budget)):
+        return f"tree: the native backend expects int64 index fields and {dt} statistics (as init_tree makes them)"
     W = lanes(dt)
     A, D4, C = tree.children.shape[2], ctx.reward_table.shape[1], ctx.prep.vertex_disks.shape[1]
     if max(A, D4, C) >= _MAX_SUM * W:

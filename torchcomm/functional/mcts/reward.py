@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 from torchcomm.functional.mcts.context import SearchContext
-from torchcomm.functional.mcts.indexing import _take
+from torchcomm.functional.mcts.indexing import flat_take
 
 __all__ = ["assemble_sequence", "coverage_reward"]
 
@@ -54,4 +54,4 @@ def coverage_reward(ctx: SearchContext, seq: Tensor) -> Tensor:
     D4 = ctx.reward_table.shape[1]
     nib = torch.stack([by & 15, by >> 4], -1).view(B, -1)[:, :D4].long()
     # the same numbers as reward_table[b, j, nib] (a transposed copy), summed in the same order
-    return _take(ctx.nibble_table, torch.add(ctx.nibble_index, nib, alpha=D4)).sum(-1)
+    return flat_take(ctx.nibble_table, torch.add(ctx.nibble_index, nib, alpha=D4)).sum(-1)

@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 from torchcomm.functional.mcts.context import SearchContext
-from torchcomm.functional.mcts.indexing import _compare_count, _searchsorted_count, _take
+from torchcomm.functional.mcts.indexing import compare_count, flat_take, searchsorted_count
 
 __all__ = ["rollout"]
 
@@ -51,7 +51,7 @@ def rollout(ctx: SearchContext, vertex: Tensor, cost: Tensor, budget: Tensor, u:
     bud = budget.clamp(max=torch.finfo(budget.dtype).max)[:, None]
     # eager: one binary search per row counts the feasible prefix (cheaper than compare + sum
     # on CPU); compiled: compare + sum, which Inductor fuses into the step
-    count = _searchsorted_count if not torch.compiler.is_compiling() else _compare_count
+    count = searchsorted_count if not torch.compiler.is_compiling() else compare_count
     rv, rc = vertex, cost[:, None]  # rc [B, 1]: broadcasts against the [B, A] rows, no reshapes
     us = u.split(1, dim=1)  # M views [B, 1]
     verts, costs = [], []
@@ -63,8 +63,8 @@ def rollout(ctx: SearchContext, vertex: Tensor, cost: Tensor, budget: Tensor, u:
         else:
             col = policy(ctx, rv, rc[:, 0], n[:, 0], us[k][:, 0], covered)[:, None]
         fa = torch.add(col, rv.view(-1, 1), alpha=A)  # flat index rv * A + col, [B, 1]
-        rc = rc + _take(ctx.walk_inf_flat, fa)
-        rv = _take(ctx.walk_succ_flat, fa).view(-1)
+        rc = rc + flat_take(ctx.walk_inf_flat, fa)
+        rv = flat_take(ctx.walk_succ_flat, fa).view(-1)
         if covered is not None:
             d = ctx.prep.vertex_disks.index_select(0, torch.where(rc[:, 0] <= bud[:, 0], rv, V))
             covered.scatter_(1, d, True)

@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 from torchcomm.functional.mcts.context import Scratch, SearchContext, SimOptions
-from torchcomm.functional.mcts.indexing import _take
+from torchcomm.functional.mcts.indexing import flat_take
 from torchcomm.functional.mcts.tree import NO_NODE, ROOT_INDEX, Tree
 
 __all__ = ["best_children", "select"]
@@ -33,10 +33,10 @@ def best_children(tree: Tree, ctx: SearchContext, flat: Tensor, opts: SimOptions
     unexpanded = ch < 0  # NO_NODE
     # unexpanded -> the root, whose edge count is 0 (adds nothing to sum_j t_j); masked below
     chf = ch.clamp(min=0) + ((ctx.ar * N).view(B, 1, 1) if base is None else base[..., None])
-    cnt = _take(tree.edge_count, chf)
-    k = _take(tree.n_visits, flat)[..., None] - _take(tree.stamp, chf)
-    tj = cnt * _take(ctx.gamma_pow, k.clamp(min=0))
-    score = _take(tree.edge_reward, chf) / cnt
+    cnt = flat_take(tree.edge_count, chf)
+    k = flat_take(tree.n_visits, flat)[..., None] - flat_take(tree.stamp, chf)
+    tj = cnt * flat_take(ctx.gamma_pow, k.clamp(min=0))
+    score = flat_take(tree.edge_reward, chf) / cnt
     if opts.normalise:
         lo = score.masked_fill(unexpanded, math.inf).amin(-1, keepdim=True)
         hi = score.masked_fill(unexpanded, -math.inf).amax(-1, keepdim=True)
@@ -75,9 +75,9 @@ def select(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: SimOptions,
     # feasible action, no child)
     for _ in range(H - 1 if levels is None else min(levels + 1, H - 1)):
         flat = base + cur
-        can_exp = active & not_full & (_take(scratch.n_untried, flat) > 0)
+        can_exp = active & not_full & (flat_take(scratch.n_untried, flat) > 0)
         do_exp = do_exp | can_exp
-        best = _take(scratch.best, flat)  # NO_NODE if no child
+        best = flat_take(scratch.best, flat)  # NO_NODE if no child
         go = active & ~can_exp & (best != NO_NODE)
         cur = torch.where(go, best, cur)
         cols.append(cur)

@@ -14,7 +14,7 @@ from torch import Tensor
 from torchcomm.functional.mcts.backprop import backup
 from torchcomm.functional.mcts.context import Scratch, SearchContext, SimOptions
 from torchcomm.functional.mcts.expansion import expand
-from torchcomm.functional.mcts.indexing import _take
+from torchcomm.functional.mcts.indexing import flat_take
 from torchcomm.functional.mcts.reward import assemble_sequence, coverage_reward
 from torchcomm.functional.mcts.rollouts import rollout
 from torchcomm.functional.mcts.selection import select
@@ -50,12 +50,12 @@ def simulate(tree: Tree, ctx: SearchContext, scratch: Scratch, u: Tensor, opts: 
     leaf, path, do_exp = select(tree, ctx, scratch, opts, levels)
     all_exp, steps, low = False, None, 0
     if sync:  # one host read: [all trees expand, shallowest rollout start]
-        start0 = _take(tree.depth, base + leaf) + do_exp.long()
+        start0 = flat_take(tree.depth, base + leaf) + do_exp.long()
         all_exp, low = torch.stack([do_exp.all().long(), start0.min()]).tolist()
         all_exp, steps = bool(all_exp), md - low
     node, path = expand(tree, ctx, scratch, leaf, path, do_exp, u[:, 0], opts, all_exp)
     nf = base + node
-    start = _take(tree.depth, nf)
+    start = flat_take(tree.depth, nf)
     seq, r = (walk or walk_and_score)(tree, ctx, path, start, nf, u[:, 1:], opts, steps)
     # store the sequence on the new node
     rows = tree.rollout.view(B * N, H)
@@ -90,14 +90,14 @@ def walk_and_score(tree: Tree, ctx: SearchContext, path: Tensor, start: Tensor, 
     base = ctx.ar * N
     V = ctx.prep.walk_len.shape[0] - 1
     ar_h = torch.arange(H, device=u.device)[None, :]
-    pv = torch.where(ar_h <= start[:, None], _take(tree.vertex, base[:, None] + path), V)
+    pv = torch.where(ar_h <= start[:, None], flat_take(tree.vertex, base[:, None] + path), V)
     policy = opts.policy
     covered = None
     if getattr(policy, "uses_cover", False):
         D1 = ctx.value_weights.shape[1]
         covered = torch.zeros(B, D1, dtype=torch.bool, device=u.device)
         covered.scatter_(1, ctx.prep.vertex_disks.index_select(0, pv.reshape(-1)).view(B, -1), True)
-    roll = rollout(ctx, _take(tree.vertex, nf), _take(tree.cost, nf), tree.budget, u, covered, policy, steps,
+    roll = rollout(ctx, flat_take(tree.vertex, nf), flat_take(tree.cost, nf), tree.budget, u, covered, policy, steps,
                    0 if steps is None else 4)
     seq = assemble_sequence(pv, start, roll)
     if opts.reward is None:
