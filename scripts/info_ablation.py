@@ -34,6 +34,7 @@ planned / greedy scenario is run (those calibrate θ with planners of their own)
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -78,7 +79,8 @@ def _load() -> float | None:
 
 
 def _planner_kwargs(overrides: list) -> tuple[list, dict]:
-    """Split ``decmcts.ARG=VALUE`` items (DecMCTS keyword arguments) from config overrides."""
+    """Split ``decmcts.ARG=VALUE`` items (DecMCTS keyword arguments) and ``first.beam_width=W``
+    (key ``"first_beam_width"``, see :func:`_recording`) from config overrides."""
     rest, kw = [], {}
     for item in overrides:
         key, sep, val = item.partition("=")
@@ -87,6 +89,8 @@ def _planner_kwargs(overrides: list) -> tuple[list, dict]:
                 kw[key[len("decmcts."):]] = json.loads(val)
             except json.JSONDecodeError:
                 kw[key[len("decmcts."):]] = val
+        elif key == "first.beam_width" and sep:
+            kw["first_beam_width"] = int(val)
         else:
             rest.append(item)
     return rest, kw
@@ -96,7 +100,15 @@ def _recording(original, kw: dict, log: list):
     """A ``DecMCTS`` factory for the experiment's hook: the variant's keywords win over the
     experiment's own; every planner built is appended to ``log`` and keeps the team state its
     last step planned under (``last_team``) and that step's ``q`` (``last_q``). Reading them
-    changes no decision and no random draw."""
+    changes no decision and no random draw.
+
+    ``kw["first_beam_width"]`` (variant key ``first.beam_width=W``; not a ``DecMCTS`` option):
+    the beam search of iteration 0 only (``candidates="beam"`` searches at every
+    ``beam_every``-th iteration from 0) runs at width ``W``, the later ones at ``beam_width``.
+    At iteration 0 every view is the never-heard one, so this is one wide search per robot.
+    Emulated here by swapping the planner's static ``params`` for that one step."""
+    kw = dict(kw)
+    first = kw.pop("first_beam_width", None)
 
     class Recording(original):
         def __init__(self, *a, **k):
@@ -105,7 +117,13 @@ def _recording(original, kw: dict, log: list):
             log.append(self)
 
         def local_step(self, n, state, beta):
-            q, ctx = super().local_step(n, state, beta)
+            keep = self.params
+            if first is not None and n == 0:
+                self.params = dataclasses.replace(keep, beam_width=first)
+            try:
+                q, ctx = super().local_step(n, state, beta)
+            finally:
+                self.params = keep
             self.last_team, self.last_q = state, q
             return q, ctx
 

@@ -27,14 +27,14 @@ def _script():
     return mod
 
 
-def _run(cls, policy: str):
+def _run(cls, policy: str, beam_width: int = 2):
     ws = [make_world(WORLD, s) for s in range(2)]
     g, V = stack_graphs([w.succ for w in ws], [w.edge_len for w in ws], [w.vertex_cover for w in ws])
     roots = torch.stack([w.starts + e * V for e, w in enumerate(ws)])
     W = torch.stack([w.weights for w in ws])
     obj = TrialCoverage(W)
     pl = cls(g, roots, WORLD.budget, obj, iterations=5, sims_per_iteration=4, max_depth=DEPTH, num_candidates=4,
-             candidates="beam", reinit="carry", rollout="ratio", beam_width=2, beam_every=2,
+             candidates="beam", reinit="carry", rollout="ratio", beam_width=beam_width, beam_every=2,
              generator=torch.Generator().manual_seed(3))
     q0, ctx = pl.initial()
     res = run_team(obj, q0, make_policy(policy), iterations=5, local_step=pl.local_step,
@@ -93,3 +93,25 @@ def test_own_view_ratio_against_exhaustive_search(policy):
             torch.testing.assert_close(m["plan_full"][e][r], float((c * W[e]).sum() / W[e].sum()), rtol=1e-6, atol=1e-7)
     assert bool((ratio <= 1 + 1e-6).all()) and bool((ratio > 0).all())
     assert m["searched_views"] == E * R  # two worlds: no (root, view) row repeats
+
+
+def test_first_beam_width_changes_only_the_first_beam(monkeypatch):
+    # first.beam_width=W: iteration 0's beam at width W, the later ones at the planner's own
+    import torchcomm.centralised as CE
+
+    A = _script()
+    widths, original = [], CE.best_paths
+
+    def spy(*a, beam_width, **k):
+        widths.append(beam_width)
+        return original(*a, beam_width=beam_width, **k)
+
+    monkeypatch.setattr(CE, "best_paths", spy)
+    wide, log = [], []
+    pl_w, _ = _run(A._recording(DecMCTS, {"beam_width": 64}, wide), "none", beam_width=1)
+    assert widths == [64, 64, 64]  # iterations 0, 2, 4 (beam_every = 2, 5 iterations)
+    widths.clear()
+    pl_f, _ = _run(A._recording(DecMCTS, {"first_beam_width": 64}, log), "none", beam_width=1)
+    assert widths == [64, 1, 1] and pl_f.beam_width == 1
+    # a never-heard robot's view never changes: the first (wide) beam's champion stays
+    assert torch.equal(pl_f.state.champion_paths, pl_w.state.champion_paths)
