@@ -376,7 +376,8 @@ def main(argv=None) -> None:
     load = "/".join(f"{x:.1f}" for x in os.getloadavg())
     cmd = "python benchmarks/bench_mcts.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
-        "# Batched D-UCT search: new (eager, compiled) vs the frozen baseline and the plain-Python reference",
+        "# Batched D-UCT search: new (torch eager, compiled, native numba) vs the frozen baseline and the "
+        "plain-Python reference",
         "",
         f"Command: `{cmd.strip()}`  ",
         f"Machine: {platform.machine()} CPU, {os.cpu_count()} cores (shared), torch {torch.__version__}, "
