@@ -178,6 +178,35 @@ def test_without_numba_auto_falls_back_and_numba_raises(monkeypatch):
         grow("numba", g, roots, bud, w, [6], N=7, md=4)
 
 
+def test_failed_self_check_makes_auto_run_torch(monkeypatch):
+    # a machine where torch's sum order or log differs from the emulation: auto -> torch, numba -> error
+    g = float_graph(12, 3, 4, seed=2, dtype=torch.float32)
+    roots, bud, w = torch.tensor([0, 5]), torch.full((2,), 2.0), torch.ones(2, 4)
+    calls = []
+    monkeypatch.setattr("torchcomm.mcts.native_simulations", lambda *a, **k: calls.append(1))
+    monkeypatch.setitem(native._STATE, ("check", torch.float32), "torch.sum order differs (test)")
+    grow("auto", g, roots, bud, w, [6], N=7, md=4)
+    assert not calls
+    with pytest.raises(ValueError, match="torch.sum order differs"):
+        grow("numba", g, roots, bud, w, [6], N=7, md=4)
+    assert native.native_available(torch.float64) is None  # per dtype
+
+
+def test_native_equals_torch_when_the_duct_constants_change_between_calls():
+    # the cached D-UCT choices are recomputed (torch, tree_scratch) when gamma / c_p change
+    g = float_graph(30, 5, 12, seed=11, dtype=torch.float32)
+    roots, bud = torch.arange(4), torch.full((4,), 2.0)
+    w = torch.rand(4, 12, generator=torch.Generator().manual_seed(1))
+    out = []
+    for backend in ("torch", "numba"):
+        t = init_tree(roots, bud, num_nodes=40, max_depth=6, num_actions=5)
+        gen = torch.Generator().manual_seed(0)
+        for kw in (dict(c_p=0.3), dict(c_p=0.1, gamma=0.8), dict(c_p=0.1, gamma=0.8, normalise_uct=True)):
+            t = search(t, g, w, 10, generator=gen, inplace=True, backend=backend, **kw)
+        out.append(t)
+    assert_same(*out)
+
+
 def test_environment_variable_overrides_auto(monkeypatch):
     g = float_graph(10, 3, 4, seed=0, dtype=torch.float32)
     t = init_tree(torch.tensor([0]), torch.tensor([2.0]), num_nodes=5, max_depth=3, num_actions=3)
