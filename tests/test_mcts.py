@@ -767,3 +767,17 @@ def test_functional_mcts_layout_one_job_per_module_and_every_old_name():
     from torchcomm.decmcts import planner
 
     assert M.F is F and planner.F is F and M._take is F._take and M.Graph is F.Graph
+
+
+def test_top_candidates_accepts_the_prepared_graph():
+    # DecMCTS passes its PreparedGraph (validated once) instead of re-checking the graph every step
+    from torchcomm.mcts import prepare_graph
+
+    g = random_graph(12, 3, 6, 4)
+    t = init_tree(torch.tensor([0, 5]), torch.full((2,), 3.0, dtype=torch.float64), num_nodes=20, max_depth=5,
+                  num_actions=3)
+    t = search(t, g, dyadic_weights(2, 6, 1), 19, generator=torch.Generator().manual_seed(0))
+    for a, b in zip(top_candidates(t, g, 4), top_candidates(t, prepare_graph(g, torch.float64), 4)):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="A = 3 actions"):
+        top_candidates(t, prepare_graph(random_graph(12, 4, 6, 4)), 4)

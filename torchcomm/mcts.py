@@ -466,7 +466,8 @@ def top_candidates(tree: Tree, graph: Graph, k: int) -> tuple[Tensor, Tensor, Te
 
     Args:
         tree: the trees.
-        graph: the graph (for the coverage).
+        graph: the graph (for the coverage), or its :class:`PreparedGraph` (validated when it was
+            prepared: no check here, which saves the host syncs of a per-iteration call).
         k: ``K >= 1`` candidates.
 
     Returns:
@@ -475,7 +476,13 @@ def top_candidates(tree: Tree, graph: Graph, k: int) -> tuple[Tensor, Tensor, Te
         ``vertex_cover`` over each path, bool ``[B, K]`` False for padding.
     """
     K = check_int("k", k, minimum=1)
-    check_graph(graph, tree.children.shape[-1])
+    if isinstance(graph, PreparedGraph):
+        graph = graph.graph
+        if graph.succ.shape[1] != tree.children.shape[-1]:
+            raise ValueError(f"graph.succ: expected A = {tree.children.shape[-1]} actions (the tree's), "
+                             f"got {graph.succ.shape[1]}")
+    else:
+        check_graph(graph, tree.children.shape[-1])
     B, N = tree.vertex.shape
     dev = tree.vertex.device
     ar_n = torch.arange(N, device=dev)

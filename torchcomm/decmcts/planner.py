@@ -331,7 +331,7 @@ def step(params: DecMCTSParams, state: DecMCTSState, n: int, team, beta: Tensor,
         if p.candidates == "value":
             new_paths, new_cover, valid, upto = best_rollouts(p, tree, node_cover, upto, vw)
         else:
-            new_paths, new_cover, valid = top_candidates(tree, p.graph, K)
+            new_paths, new_cover, valid = top_candidates(tree, p.prepared, K)  # validated once
         if p.candidates in ("hybrid", "beam"):
             beam = p.candidates == "beam" and n % p.beam_every == 0
             new_paths, new_cover, valid, cp, cc, better, upto = with_champion(
