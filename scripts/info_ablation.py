@@ -183,7 +183,7 @@ def _mean(x) -> float:
     return float(torch.tensor(x, dtype=torch.float64).mean())
 
 
-def run_variant(base: InfoGatheringConfig, overrides: list) -> dict:
+def run_variant(base: InfoGatheringConfig, overrides: list, diagnose_below: float | None = None) -> dict:
     import torch
 
     import torchcomm.experiment.info_gathering as IG
@@ -234,7 +234,32 @@ def run_variant(base: InfoGatheringConfig, overrides: list) -> dict:
         row["none_own_view"] = m
     elif "none" in ran:
         row["none_view_ratio"] = None  # planned / greedy calibrations also build planners: not attributed
+    if diagnose_below is not None and "all-to-all" in ran and len(built) == len(ran):
+        row["a2a_collapses"] = collapses(built[ran.index("all-to-all")], sc["all-to-all"], diagnose_below)
     return row
+
+
+def collapses(planner, result, below: float) -> list:
+    """The trials whose final reward (%) is below ``below``, each with its reward at every reported
+    count, every robot's largest ``q`` and plan slot (``K - 1`` = the champion), its champion
+    changes, and the most disks its plan shares with one teammate's plan."""
+    import torch
+
+    fin = torch.tensor(result.reward_percent_final_by_trial)
+    by = torch.tensor(result.reward_percent_by_trial)  # [counts, E]
+    E, R, K = planner.E, planner.R, planner.K
+    q = planner.last_q
+    cover = planner.state.cover.view(E, R, K, -1)
+    out = []
+    for e in torch.nonzero(fin < below).flatten().tolist():
+        k = q[e].argmax(-1)
+        c = cover[e, torch.arange(R), k].to(torch.float64)  # [R, D] the plans' disks
+        shared = c @ c.T
+        shared.fill_diagonal_(0)
+        out.append({"trial": e, "curve": by[:, e].tolist(), "max_q": q[e].max(-1).values.tolist(),
+                    "plan_slot": k.tolist(), "champion_changes": planner.champion_changes[e].tolist(),
+                    "max_shared_disks": shared.max(-1).values.tolist()})
+    return out
 
 
 def none_ceiling(beam_width: int = 2048) -> dict:
@@ -301,6 +326,8 @@ def main(argv=None) -> int:
     p.add_argument("--none-ceiling", action="store_true",
                    help="print the best solo ratio a no-comm robot can reach on the paper world, then exit")
     p.add_argument("--ceiling-width", type=int, default=2048, help="beam width of --none-ceiling")
+    p.add_argument("--diagnose-below", type=float, default=None, metavar="PERCENT",
+                   help="print every all-to-all trial ending below PERCENT: curve, q, champion changes, shared disks")
     args = p.parse_args(argv)
     import torch
 
@@ -322,7 +349,7 @@ def main(argv=None) -> int:
         return "—" if x is None else fmt.format(x)
 
     for name, ov in variants:
-        r = run_variant(base, ov)
+        r = run_variant(base, ov, args.diagnose_below)
         rows[name] = r
         worst = min(r["all-to-all_by_trial"]) if "all-to-all_by_trial" in r else None
         print(f"| {name} | {f(r.get('all-to-all'))} | {f(worst)} | {f(r.get('none'))} | {f(r['a2a_over_centralised'], '{:.3f}')} | "
@@ -330,6 +357,11 @@ def main(argv=None) -> int:
               f"{f(r.get('none_view_ceiling'), '{:.3f}')} | {f(r.get('all-to-all_first'))} | "
               f"{f(r.get('centralised'))} | {f(r.get('independent'))} | {r['wall_s']:.0f} | {r['search_s']:.0f} | "
               f"{f(r['load'][0])}–{f(r['load'][1])} |", flush=True)
+        for c in r.get("a2a_collapses", []):
+            print(f"  {name} trial {c['trial']}: curve {[round(x, 1) for x in c['curve']]}, max q "
+                  f"{[round(x, 2) for x in c['max_q']]}, plan slot {c['plan_slot']}, champion changes "
+                  f"{c['champion_changes']}, most disks shared with one teammate {[int(x) for x in c['max_shared_disks']]}",
+                  flush=True)
         if args.out is not None:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps({"base": C.to_dict(base), "rows": rows}, indent=1))
