@@ -15,7 +15,13 @@ A variant is ``name`` (one of :data:`VARIANTS`) or ``name:key=value,key=value``.
 ``decmcts.ARG`` (e.g. ``decmcts.hybrid_margin=0.02``, ``decmcts.rollout_top=4``) sets a keyword
 argument of :class:`torchcomm.decmcts.DecMCTS` that has no config field (the numeric knobs of
 the named rollout / candidate rules): the experiment's planner is built with that keyword for
-this variant only (values parsed as JSON, else kept as strings).
+this variant only (values parsed as JSON, else kept as strings). ``first.beam_width=W`` runs the
+beam search of iteration 0 only at width ``W`` (an emulation, see :func:`_recording`).
+
+    nice -n 10 python scripts/info_ablation.py --trials 50 --variant baseline --variant first256 --variant bw256
+    python scripts/info_ablation.py --none-ceiling --ceiling-width 4096       # the own-view ceiling
+    python scripts/info_ablation.py --trials 50 --scenarios all-to-all,centralised,independent \
+        --variant sims64 --diagnose-below 60                                  # collapsed trials
 
 Columns: final reward (% of total) of all-to-all (mean and worst trial) and none, all-to-all /
 centralised (mean per-trial ratio), none's per-robot plan value / best solo path, none's plan
@@ -46,8 +52,9 @@ if __package__ in (None, ""):
 from torchcomm.experiment import config as C  # noqa: E402
 from torchcomm.experiment.info_gathering import InfoGatheringConfig, run_info_gathering  # noqa: E402
 
-#: The default variants (docs/info_gathering_strength.md): the old levers, then this study's
-#: (rollout ``ratio2``, candidates ``hybrid`` / ``beam``, ``decmcts.reinit=carry``).
+#: The default variants (docs/info_gathering_strength.md): the old levers, then the second pass's
+#: (rollout ``ratio2``, candidates ``hybrid`` / ``beam``, ``decmcts.reinit=carry``), then session
+#: 15's beam widths (the names of its tables; ``sims64`` is the old lever).
 VARIANTS = {
     "baseline": [],
     "sims64": ["sims_per_iteration=64"],
@@ -59,6 +66,11 @@ VARIANTS = {
     "ratio2_s16_hybrid_carry": ["rollout=ratio2", "sims_per_iteration=16", "candidates=hybrid", "decmcts.reinit=carry"],
     "ratio2_s16_beam_carry": ["rollout=ratio2", "sims_per_iteration=16", "candidates=beam", "decmcts.reinit=carry"],
     "ratio2_s16_beam_values": ["rollout=ratio2", "sims_per_iteration=16", "candidates=beam"],
+    # session 15 (today's defaults are the base): the champion beam's width and frequency
+    "bw64": ["decmcts.beam_width=64"],
+    "bw256": ["decmcts.beam_width=256"],
+    "every1": ["decmcts.beam_every=1"],
+    "first256": ["first.beam_width=256"],
 }
 
 
