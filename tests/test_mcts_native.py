@@ -264,3 +264,16 @@ def _team(q, ctx):
 
     R = q.shape[1]
     return TeamState(q, q[:, None].expand(-1, R, -1, -1), ctx, (ctx[0][:, None].expand(-1, R, -1, -1, -1),), None)
+
+
+@pytest.mark.parametrize("dt", [torch.float32, torch.float64])
+def test_native_equals_torch_on_degenerate_shapes(dt):
+    # one action, no disks, max_depth 1, zero budget (no move at all), infinite budget
+    for V, A, D, md, b in [(8, 1, 3, 4, 3.0), (10, 3, 0, 4, 2.0), (10, 3, 4, 1, 2.0), (10, 3, 4, 4, 0.0),
+                           (10, 3, 4, 5, math.inf)]:
+        g = float_graph(V, A, D, seed=A + D, dtype=dt)
+        roots, bud = torch.tensor([0, 3, 7]), torch.full((3,), b, dtype=dt)
+        w = torch.rand(3, D, generator=torch.Generator().manual_seed(0), dtype=dt)
+        for kw in (dict(), dict(rollout="greedy", rollout_epsilon=0.0), dict(normalise_uct=True)):
+            ref = grow("torch", g, roots, bud, w, [7, 5], N=10, md=md, **kw)
+            assert_same(ref, grow("numba", g, roots, bud, w, [7, 5], N=10, md=md, **kw))
