@@ -157,6 +157,8 @@ def native_simulations(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: S
             ``generator`` as the torch search draws them (``torch.rand(B, H)`` per simulation).
     """
     k = _kernels()
+    if not all(x.is_contiguous() for x in (*tree, scratch.n_untried, scratch.best)):
+        raise ValueError("tree: expected contiguous tensors (as init_tree makes them) for the native backend")
     B, N, A = tree.children.shape
     H = tree.rollout.shape[-1]
     dt = tree.cost.dtype
@@ -165,8 +167,10 @@ def native_simulations(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: S
     consts = np.array([opts.two_cp, eps, 1e-6, 1.0, finfo.max, 4 * finfo.eps],
                       dtype=np.float32 if dt == torch.float32 else np.float64)
     prep: PreparedGraph = ctx.prep
-    g = [x.numpy() for x in (prep.len_nan, prep.succ0, prep.walk_inf, prep.walk_succ, prep.walk_len, prep.cover_bits,
-                             prep.vertex_disks, ctx.value_weights.contiguous(), ctx.reward_table, ctx.gamma_pow)]
+    # read-only tables: contiguous copies if need be (one compiled layout); the tree is written in place
+    g = [x.contiguous().numpy() for x in (prep.len_nan, prep.succ0, prep.walk_inf, prep.walk_succ, prep.walk_len,
+                                          prep.cover_bits, prep.vertex_disks, ctx.value_weights, ctx.reward_table,
+                                          ctx.gamma_pow)]
     t = [x.numpy() for x in (tree.vertex, tree.parent, tree.action_from_parent, tree.depth, tree.cost, tree.children,
                              tree.edge_count, tree.edge_reward, tree.n_visits, tree.stamp, tree.rollout,
                              tree.num_nodes, tree.budget, scratch.n_untried, scratch.best)]
