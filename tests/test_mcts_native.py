@@ -257,6 +257,9 @@ def test_decmcts_backend_numba_with_ratio2_is_an_error():
         pl.local_step(0, _team(q0, ctx), torch.tensor(0.1))
     with pytest.raises(ValueError, match="backend: expected"):
         DecMCTS(g, torch.tensor([[0, 1]]), 2.0, TrialCoverage(torch.ones(1, 4)), iterations=2, backend="fast")
+    with pytest.raises(ValueError, match="DecMCTS's own arguments"):
+        DecMCTS(g, torch.tensor([[0, 1]]), 2.0, TrialCoverage(torch.ones(1, 4)), iterations=2,
+                search_options={"backend": "numba"})
 
 
 def _team(q, ctx):

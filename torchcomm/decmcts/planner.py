@@ -174,7 +174,7 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
         opts.update(rollout=rollout, rollout_temperature=rollout_temperature, rollout_epsilon=rollout_epsilon)
     if normalise_uct:
         opts["normalise_uct"] = True
-    clash = {"gamma", "c_p", "uniforms", "generator", "inplace"} & set(opts)
+    clash = {"gamma", "c_p", "uniforms", "generator", "inplace", "backend"} & set(opts)
     if clash:
         raise ValueError(f"search_options: {sorted(clash)} are DecMCTS's own arguments, not search options")
     if isinstance(hybrid_margin, bool) or not isinstance(hybrid_margin, (int, float)) or not hybrid_margin >= 0:
