@@ -313,7 +313,7 @@ def seed_scheme_comparison(before: dict, after: dict, name: str = "") -> tuple:
     lines = [f"### {name or na.get('run_name', '')}", "",
              f"config identical (only the seed scheme differs): **{same_config}**", "",
              "| what | count | before mean ± SE | after mean ± SE | z (after − before) |", "|---|---|---|---|---|"]
-    zs = []
+    zs, zp = [], []
     sb, sa = nb["scenarios"], na["scenarios"]
     counts = na.get("counts") or []
     for s in [k for k in sa if k in sb]:
@@ -342,6 +342,7 @@ def seed_scheme_comparison(before: dict, after: dict, name: str = "") -> tuple:
             a, b = _mean_se(d_b), _mean_se(d_a)
             z = _z(a, b)
             zs.append(z)
+            zp.append(z)
             if i in (0, len(counts) // 2, len(counts) - 1):
                 lines.append(f"| {x} − {y} (paired) | {c} | {a[0]:+.2f} ± {a[1]:.2f} | {b[0]:+.2f} ± {b[1]:.2f} | {z:+.2f} |")
     finite = [z for z in zs if z == z]
@@ -361,9 +362,14 @@ def seed_scheme_comparison(before: dict, after: dict, name: str = "") -> tuple:
     if trials < 10:
         lines += ["", f"({trials} trials: the standard errors of so few trials are not informative; the z "
                   "column is shown for completeness, the 50-trial reruns are the statistical comparison.)"]
+    pf = [z for z in zp if z == z and abs(z) != float("inf")]
+    summary.update(mean_z=sum(finite) / len(finite) if finite else float("nan"), paired_comparisons=len(pf),
+                   paired_over_2=sum(abs(z) > 2 for z in pf), paired_mean_z=sum(pf) / len(pf) if pf else float("nan"))
     lines += ["", f"{len(finite)} comparisons (every count; the table shows the first, middle and last): "
               f"{over} with |z| > 2 (expected by chance: about {0.05 * len(finite):.1f}), max |z| "
-              f"{summary['max_abs_z']:.2f}.", ""]
+              f"{summary['max_abs_z']:.2f}, mean z {summary['mean_z']:+.2f}; of them the paired differences "
+              f"between scenarios: {summary['paired_over_2']} of {len(pf)} with |z| > 2, mean z "
+              f"{summary['paired_mean_z']:+.2f}.", ""]
     return lines, summary
 
 

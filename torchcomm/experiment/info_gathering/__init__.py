@@ -135,9 +135,24 @@ from torchcomm.experiment.info_gathering.config import (  # noqa: E402
     InfoGatheringConfig,
 )
 from torchcomm.experiment.info_gathering.results import InfoGatheringResults, ScenarioResult  # noqa: E402
-from torchcomm.experiment.info_gathering.worlds import TrialBatch, load_worlds, prior_cover, reachable_overlap  # noqa: E402
-from torchcomm.experiment.info_gathering.policies import FirstActionProbe, make_scenario_policy, search_options, TimedPolicy  # noqa: E402
-from torchcomm.experiment.info_gathering.scenario import plan_solo, trial_rates, run_scenario, scenario_result  # noqa: E402
+from torchcomm.experiment.info_gathering.worlds import (  # noqa: E402
+    TrialBatch,
+    load_worlds,
+    prior_cover,
+    reachable_overlap,
+)
+from torchcomm.experiment.info_gathering.policies import (  # noqa: E402
+    FirstActionProbe,
+    TimedPolicy,
+    make_scenario_policy,
+    search_options,
+)
+from torchcomm.experiment.info_gathering.scenario import (  # noqa: E402
+    plan_solo,
+    run_scenario,
+    scenario_result,
+    trial_rates,
+)
 from torchcomm.experiment.info_gathering.calibration import calibrate  # noqa: E402
 from torchcomm.experiment.info_gathering.references import run_references  # noqa: E402
 from torchcomm.experiment.info_gathering.claims import (  # noqa: E402
@@ -157,7 +172,12 @@ from torchcomm.experiment.info_gathering.report import (  # noqa: E402
     calibration_table,
     write_outputs,
 )
-from torchcomm.experiment.info_gathering.run import environment_info, progress_bar, run_all, run_info_gathering  # noqa: E402
+from torchcomm.experiment.info_gathering.run import (  # noqa: E402
+    environment_info,
+    progress_bar,
+    run_all,
+    run_info_gathering,
+)
 from torchcomm.experiment.info_gathering.merge import ig_name, merge_info_gathering  # noqa: E402
 from torchcomm.experiment.info_gathering import registration  # noqa: E402,F401  (registers "info_gathering")
 
