@@ -59,7 +59,8 @@ def main():
     obj = TrialCoverage(torch.stack([w.weights for w in ws]).float())
     exp_kw = dict(cfg.decmcts_kwargs(depth=cfg.depth), sims_per_iteration=a.sims, rollout=cfg.rollout,
                   rollout_epsilon=cfg.rollout_epsilon, candidates=cfg.candidates)
-    configs = {"experiment default (ratio, beam)": exp_kw, "DecMCTS default (uniform, mean)": dict(sims_per_iteration=a.sims)}
+    configs = {"experiment default (ratio, beam)": exp_kw,
+               "DecMCTS default (uniform, mean)": dict(sims_per_iteration=a.sims)}
     lines = ["command: " + " ".join(["python", *sys.argv])]
     for cname, kw in configs.items():
         base = make_params(g, roots, PAPER_WORLD.budget, obj, iterations=a.iterations, backend="torch", **kw)

@@ -66,7 +66,8 @@ def main(argv=None) -> None:
     ref = variants[0][0]
     same = {name: all(torch.equal(x, y) for x, y in zip(trees[ref], trees[name])) for name, _, _ in variants[1:]}
     load = "/".join(f"{x:.1f}" for x in os.getloadavg())
-    print(f"rollout {args.rollout}; CPU s (fastest of {args.repeats}): " + ", ".join(f"{k} {v:.2f}" for k, v in best.items())
+    print(f"rollout {args.rollout}; CPU s (fastest of {args.repeats}): "
+          + ", ".join(f"{k} {v:.2f}" for k, v in best.items())
           + "; speed-up over " + ref + ": " + ", ".join(f"{k} {best[ref] / best[k]:.2f}x" for k, _, _ in variants[1:])
           + f"; bit-identical trees to {ref}: {same}; "
           f"B={B} S={S} calls={calls} max_depth={md} A={g.succ.shape[1]}; load {load}")

@@ -329,10 +329,11 @@ def resolve_backend(backend: str, tree: Tree, ctx: F.SearchContext, opts: F.SimO
                     grad: bool = False) -> str:
     """``"numba"`` or ``"torch"``: the backend a search with these options runs on.
 
-    ``"auto"`` (or the environment variable ``TORCHCOMM_MCTS_BACKEND``: ``torch`` / ``numba``
-    override it, for side-by-side checks of whole experiments) picks ``"numba"`` when :func:`torchcomm.functional.mcts.native.unsupported` finds
-    nothing and the native kernels pass their self-check here, else ``"torch"``; ``"numba"``
-    raises ``ValueError`` naming the unsupported option (or why numba cannot run).
+    ``"auto"`` picks ``"numba"`` when :func:`torchcomm.functional.mcts.native.unsupported` finds
+    nothing and the native kernels pass their self-check here, else ``"torch"``; the environment
+    variable ``TORCHCOMM_MCTS_BACKEND`` (``torch`` / ``numba``) overrides ``"auto"`` process-wide,
+    for side-by-side checks of whole experiments. ``"numba"`` raises ``ValueError`` naming the
+    unsupported option (or why numba cannot run).
     """
     if backend == "auto" and os.environ.get("TORCHCOMM_MCTS_BACKEND", "auto") in ("torch", "numba"):
         backend = os.environ["TORCHCOMM_MCTS_BACKEND"]  # a process-wide choice (A/B checks)

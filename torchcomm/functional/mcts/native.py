@@ -81,7 +81,8 @@ def _self_check(dt: torch.dtype) -> str | None:
         for n in list(range(1, 201)) + [W * 63 + 7]:
             x = (torch.rand(8, n, generator=g, dtype=dt, device="cpu") - 0.3) * 10 ** (
                 torch.rand(8, n, generator=g, dtype=dt, device="cpu") * 6)
-            x = torch.where(torch.rand(8, n, generator=g, device="cpu") < 0.3, torch.zeros((), dtype=dt, device="cpu"), x)
+            zero = torch.zeros((), dtype=dt, device="cpu")
+            x = torch.where(torch.rand(8, n, generator=g, device="cpu") < 0.3, zero, x)
             want = x.sum(-1)
             xn = x.numpy()
             got = [k.torch_sum(xn[i], n, W) for i in range(8)]
@@ -190,8 +191,8 @@ def native_simulations(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: S
             for i in range(s1 - s0):
                 torch.rand(B, H, generator=generator, dtype=dt, device="cpu", out=u[i])
         un = u.numpy()
-        ints = np.array([int(opts.first), int(opts.normalise), code, lanes(dt), s1, int(_STATE.get("force_pending", 0))],
-                        dtype=np.int64)
+        force = int(_STATE.get("force_pending", 0))
+        ints = np.array([int(opts.first), int(opts.normalise), code, lanes(dt), s1, force], dtype=np.int64)
         start = np.full(B, s0, dtype=np.int64)
         while paused := k.run_trees(un, s0, start, *t, *g, consts, ints, pend_n, pend_p, pend_tot):
             # exact torch.log of the totals whose D-UCT choice the last bits decide
