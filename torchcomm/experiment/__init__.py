@@ -5,9 +5,11 @@ DESIGN.md §4 layer 5; imports the library and ``sims``, never the other way rou
 
 Modules, one job each:
 
-- :mod:`~torchcomm.experiment.config` — config dataclasses <-> ``key=value`` overrides <-> JSON, hashes, run names.
+- :mod:`~torchcomm.experiment.config` — config dataclasses <-> ``key=value`` overrides <-> JSON, hashes
+  (``added_field``: a field added later leaves the hash of configs at its default unchanged), run names.
 - :mod:`~torchcomm.experiment.cli` — the command line generated from a config dataclass; every error exit 2.
-- :mod:`~torchcomm.experiment.runtime` — :class:`RunFolder`: lock, ownership check, config first, results last; ``subseed``.
+- :mod:`~torchcomm.experiment.runtime` — :class:`RunFolder`: lock, ownership check, config first, results last;
+  the one seeding scheme (``subseed``, ``batch_subseed``: hashed sub-seeds keyed by name).
 - :mod:`~torchcomm.experiment.records` — checksummed checkpoint records and strict JSON reading.
 - :mod:`~torchcomm.experiment.errors` — the runtime's error types (all ``ValueError``).
 - :mod:`~torchcomm.experiment.devices` — ``check_device``.
@@ -18,6 +20,7 @@ Modules, one job each:
   :mod:`~torchcomm.experiment.progress`, :mod:`~torchcomm.experiment.sweep` — the sweep:
   plan, merge statistics, chunk records, local/Ray backends, progress, run and results.
 - :mod:`~torchcomm.experiment.beta` — the β-schedule config shared by the experiments.
+- :mod:`~torchcomm.experiment.planner_config` — the Dec-MCTS fields shared by the experiments that run it.
 - the experiments, one package each, each registering itself with the registry:
   :mod:`~torchcomm.experiment.chain_game` (config, run, results, merge, claims, plots, report,
   registration), :mod:`~torchcomm.experiment.budget` (config, envs, run, stats, gap,
@@ -29,6 +32,7 @@ Modules, one job each:
 
 from torchcomm.experiment.config import (
     ConfigError,
+    added_field,
     apply_overrides,
     config_hash,
     format_value,
@@ -55,7 +59,7 @@ from torchcomm.experiment.logging import (
     write_json,
     write_text,
 )
-from torchcomm.experiment.runtime import RunFolder, open_run, subseed
+from torchcomm.experiment.runtime import RunFolder, batch_subseed, open_run, subseed
 
 __all__ = [
     "ConfigError",
@@ -82,6 +86,8 @@ __all__ = [
     "run_name",
     "save_config",
     "subseed",
+    "batch_subseed",
+    "added_field",
     "to_dict",
     "to_overrides",
     "write_csv",
