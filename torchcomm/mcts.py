@@ -51,7 +51,7 @@ with one binary search over the inf-padded, length-sorted successor row. ``compi
 runs the fixed-trip kernels through ``torch.compile``. ``backend="numba"`` (picked by the
 default ``"auto"`` where supported) runs the native loops of
 :mod:`torchcomm.functional.mcts.native` instead: one compiled loop per tree, the same trees bit
-for bit, 5-7x the frozen baseline's speed (``benchmarks/results_mcts.md``).
+for bit, about 6-9x the frozen baseline's speed (measured 5.9-9.4x) (``benchmarks/results_mcts.md``).
 
 Opt-in search levers (defaults keep the behaviour above): ``rollout="greedy"`` /
 ``"softmax"`` (informed rollouts on the marginal uncovered value of each successor),

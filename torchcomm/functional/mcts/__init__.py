@@ -23,7 +23,7 @@ simulation is a few hundred small tensor ops (``~580`` aten dispatches at ``max_
 the frozen baseline's speed, whatever the reshaping. The native backend
 (:mod:`torchcomm.functional.mcts.native`, numba; ``search(backend="auto")`` picks it where it
 supports the options) runs one compiled loop per tree instead and grows bit-identical trees,
-5-7x faster than the baseline at 400 and 4000 trees (``benchmarks/results_mcts.md``). Its modules
+about 6-9x faster than the frozen baseline at 400 and 4000 trees (measured 5.9-9.4x) (``benchmarks/results_mcts.md``). Its modules
 ``native`` / ``native_kernels`` are not re-exported here (they import numba).
 
 The semantics (D-UCT, expansion order, rollout draws, reward) are those of
