@@ -283,7 +283,7 @@ def test_old_run_folder_resumes_and_a_real_difference_exits_2_naming_the_field(t
         {k: v for k, v in first.items() if k not in volatile}
     capsys.readouterr()
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    for extra, msg in ((["--trials", "3"], "trials: 2 -> 3"), (["--set", "trial_offset=4"], "trial_offset: None -> 4")):
+    for extra, msg in ((["--trials", "3"], "trials: 2 -> 3"), (["--set", "trial_offset=4"], "trial_offset: (absent) -> 4")):
         with pytest.raises(SystemExit) as e:
             script.main(args + extra)
         err = capsys.readouterr().err

@@ -119,7 +119,7 @@ def test_added_fields_at_their_defaults_keep_the_hash_and_old_folders_resume(tmp
     with RT.RunFolder(out, "toy", ToyConfigLater()) as run:
         assert run.new is False and run.records()["part_b"] == {"x": [2.0]}  # records still check
     snap = _snapshot(out)
-    for cfg, msg in ((ToyConfigLater(mode="b"), "mode: None -> 'b'"), (ToyConfigLater(trial_offset=3), "trial_offset"),
+    for cfg, msg in ((ToyConfigLater(mode="b"), "mode: \\(absent\\) -> 'b'"), (ToyConfigLater(trial_offset=3), "trial_offset"),
                      (ToyConfigLater(trials=5), "trials: 4 -> 5")):
         with pytest.raises(RunFolderError, match=f"another config of toy \\({msg}"):
             RT.RunFolder(out, "toy", cfg).open()
@@ -132,7 +132,7 @@ def test_added_fields_at_their_defaults_keep_the_hash_and_old_folders_resume(tmp
     assert json.loads((new / "config.json").read_text())["config"]["mode"] == "a"
     with RT.RunFolder(new, "toy", ToyConfigLater()) as run:
         assert run.read_record("part_a") == {"x": 1}
-    with pytest.raises(RunFolderError, match="mode: 'a' -> None"):
+    with pytest.raises(RunFolderError, match=r"mode: 'a' -> \(absent\)"):
         RT.RunFolder(new, "toy", ToyConfig()).open()
 
 

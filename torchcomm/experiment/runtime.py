@@ -182,7 +182,12 @@ def check_writable(path, *, flag: str = "--out", error: type = RunFolderError) -
 def config_diff(old: dict, new: dict, limit: int = 6) -> str:
     """``"key: old -> new; ..."`` over the flattened dotted keys of two config dicts."""
     ob, nb = _log.flatten(old or {}), _log.flatten(new or {})
-    parts = [f"{k}: {ob.get(k)!r} -> {nb.get(k)!r}" for k in sorted(set(ob) | set(nb)) if ob.get(k) != nb.get(k)]
+
+    def show(d, k):
+        return repr(d[k]) if k in d else "(absent)"
+
+    parts = [f"{k}: {show(ob, k)} -> {show(nb, k)}" for k in sorted(set(ob) | set(nb))
+             if k not in ob or k not in nb or ob[k] != nb[k]]
     more = f"; ... ({len(parts) - limit} more)" if len(parts) > limit else ""
     return "; ".join(parts[:limit]) + more if parts else "the configs differ"
 
