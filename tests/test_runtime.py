@@ -341,3 +341,49 @@ def test_no_private_name_imported_across_modules_of_the_experiment_layer():
     assert IG._rates is IG.trial_rates and IG._references is IG.run_references and IG._fmt is IG.fmt
     assert CG._run is CG.run_body and CG._write_tensorboard is CG.write_tensorboard and CG._label is CG.row_label
     assert B._Env is B.Env and B._mean_se is B.mean_se and B._gap_summary is B.gap_summary and B._label is B.row_label
+
+
+def test_a_folder_of_another_seed_scheme_is_refused_before_writing(tmp_path):
+    """An experiment whose numbers moved with the hashed sub-seeds (information gathering, the
+    budget experiment) refuses a folder written before them (no "seeds" in config.json): its
+    checkpoints have the same config hash but other numbers, so they are never resumed or
+    merged. The chain game (hashed before the scheme had a name) keeps its old folders."""
+    import torchcomm.experiment.budget  # noqa: F401  (registers its seed scheme)
+    import torchcomm.experiment.chain_game  # noqa: F401
+    import torchcomm.experiment.info_gathering  # noqa: F401
+
+    assert RT.seed_scheme_of("info_gathering") == RT.seed_scheme_of("budget") == RT.SEED_SCHEME
+    assert RT.seed_scheme_of("chain_game") is None
+    RT.require_seed_scheme("toy_seeded")
+    try:
+        out = tmp_path / "run"
+        with RT.RunFolder(out, "toy_seeded", ToyConfig()) as run:
+            run.write_record("part", {"x": 1})
+        data = json.loads((out / "config.json").read_text())
+        assert data["seeds"] == RT.SEED_SCHEME
+        with RT.RunFolder(out, "toy_seeded", ToyConfig()) as run:  # the same scheme: resumes
+            assert run.read_record("part") == {"x": 1}
+        del data["seeds"]  # as written before the scheme
+        (out / "config.json").write_text(json.dumps(data))
+        snap = _snapshot(out)
+        with pytest.raises(RunFolderError, match="made with the additive seeds of before commit 6e6cc27"):
+            RT.RunFolder(out, "toy_seeded", ToyConfig()).open()
+        data["seeds"] = "other/9"
+        (out / "config.json").write_text(json.dumps(data))
+        with pytest.raises(RunFolderError, match="made with seed scheme 'other/9'"):
+            RT.check_run_folder(out, "toy_seeded", ToyConfig())
+        assert {k: v for k, v in _snapshot(out).items() if k.name != "config.json"} == \
+            {k: v for k, v in snap.items() if k.name != "config.json"}
+    finally:
+        RT._SEED_SCHEMES.pop("toy_seeded", None)
+    # the sweep hash of such an experiment names the scheme: an additive-seed sweep is another sweep
+    from torchcomm.experiment import plan as PL
+    from torchcomm.experiment.info_gathering import TINY_WORLD, InfoGatheringConfig
+
+    base = InfoGatheringConfig(world=TINY_WORLD, trials=2)
+    h = PL.plan_sweep("info_gathering", base).hash
+    saved = RT._SEED_SCHEMES.pop("info_gathering")
+    try:
+        assert PL.plan_sweep("info_gathering", base).hash != h
+    finally:
+        RT._SEED_SCHEMES["info_gathering"] = saved

@@ -35,6 +35,7 @@ import re
 from typing import Any, Iterable, Mapping
 
 from torchcomm.experiment import config as _config
+from torchcomm.experiment import runtime as _runtime
 from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.errors import SweepError
 from torchcomm.experiment.registry import SEED_STRIDE, Experiment, get_experiment
@@ -283,6 +284,9 @@ def plan_sweep(experiment: str | Experiment, base=None, grid=None, *, chunk_tria
         points.append(Point(i, name, assignments, cfg, _split(exp, i, cfg, chunk_trials)))
     blob = {"format": FORMAT, "experiment": exp.name, "threads": threads,
             "points": [[c.hash for c in p.chunks] for p in points]}  # not the names: spelling-independent
+    scheme = _runtime.seed_scheme_of(exp.name)
+    if scheme is not None:  # an experiment whose numbers moved with the hashed sub-seeds: a new sweep
+        blob["seeds"] = scheme
     h = hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
     return SweepPlan(exp, base, tuple((k, v) for k, _, v in resolved), chunk_trials, threads, tuple(points), h)
 

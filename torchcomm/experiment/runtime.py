@@ -67,7 +67,7 @@ from torchcomm.experiment import records as _records
 from torchcomm.experiment.errors import RecordError, RunError, RunFolderError
 
 __all__ = ["RUN_FORMAT", "CONFIG_FILE", "RESULTS_FILE", "LOCK_FILE", "PARTIAL_DIR", "RunError", "RunFolderError",
-           "RecordError", "subseed", "batch_subseed", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
+           "RecordError", "SEED_SCHEME", "subseed", "batch_subseed", "require_seed_scheme", "seed_scheme_of", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
            "open_run", "begin_outputs",
            "read_run_config", "config_diff"]
 
@@ -78,6 +78,27 @@ LOCK_FILE = ".lock"
 PARTIAL_DIR = "partial"
 #: names inside a run folder that do not make it "non-empty" (the runtime's own)
 IGNORED = (LOCK_FILE, ".sweep.lock", ".ray")
+#: The seeding scheme of this code, written into every new ``config.json`` (``"seeds"``): the
+#: hashed sub-seeds of :func:`subseed` (commit 6e6cc27; before it some experiments added offsets
+#: to the seed, ``seed + t``).
+SEED_SCHEME = "hashed/1"
+#: experiment -> the seeding scheme its checkpoints need (:func:`require_seed_scheme`)
+_SEED_SCHEMES: dict = {}
+
+
+def require_seed_scheme(experiment: str, scheme: str = SEED_SCHEME) -> None:
+    """Declare that ``experiment``'s numbers depend on the seeding scheme: a run folder of it
+    whose ``config.json`` names another scheme (or none: written before the hashed sub-seeds)
+    is refused before anything is written, so checkpoints of two schemes are never merged
+    under the same config hash. (The chain game's streams were hashed before the scheme had a
+    name, so its old folders stay valid; information gathering and the budget experiment
+    declare it.) Also part of the sweep hash of such an experiment."""
+    _SEED_SCHEMES[experiment] = scheme
+
+
+def seed_scheme_of(experiment: str) -> str | None:
+    """The scheme declared by :func:`require_seed_scheme` for ``experiment`` (or ``None``)."""
+    return _SEED_SCHEMES.get(experiment)
 
 
 def subseed(seed: int, stream: str, *parts) -> int:
@@ -221,6 +242,14 @@ def check_run_folder(path, experiment: str, config, *, flag: str = "--out", igno
         if old.get("experiment") != experiment:
             raise RunFolderError(f"{flag} {path} holds a run of {old.get('experiment')!r}, not {experiment!r} "
                                  f"({manifest}); use another {flag}; nothing was written")
+        scheme = seed_scheme_of(experiment)
+        if scheme is not None and old.get("seeds") != scheme:
+            made = (f"seed scheme {old['seeds']!r}" if old.get("seeds") else
+                    "the additive seeds of before commit 6e6cc27 (no 'seeds' entry)")
+            raise RunFolderError(f"{flag} {path} holds a run of {experiment} made with {made} ({manifest}); this "
+                                 f"code draws with the seed scheme {scheme!r}, so its checkpoints cannot be resumed "
+                                 f"or merged; use another {flag}, or delete the folder to start over; nothing was "
+                                 "written")
         # the identity rule of torchcomm.experiment.config.added_field: a field added since the
         # folder was written, at its default, is no difference (old folders resume)
         want = _records.normalize(_config.identity_dict(config))
@@ -292,7 +321,7 @@ class RunFolder:
             if self.new:
                 _log.write_json(self.path / CONFIG_FILE, {
                     "format": RUN_FORMAT, "experiment": self.experiment, "config_hash": self.config_hash,
-                    "run_name": self.run_name, "config": _config.to_dict(self.config)})
+                    "run_name": self.run_name, "seeds": SEED_SCHEME, "config": _config.to_dict(self.config)})
             elif not self.keep_results:
                 (self.path / RESULTS_FILE).unlink(missing_ok=True)
             _records.remove_leftovers(self.path)

@@ -16,6 +16,7 @@ from torchcomm.experiment.budget.results import summary_rows as _summary_rows
 from torchcomm.experiment.budget.run import run_budget
 from torchcomm.experiment.errors import SweepError
 from torchcomm.experiment.registry import Experiment, register
+from torchcomm.experiment.runtime import require_seed_scheme
 
 __all__ = ["EXPERIMENT", "run", "merge", "summary_rows"]
 
@@ -40,3 +41,7 @@ def summary_rows(merged: dict) -> list:
 #: the registered :class:`~torchcomm.experiment.registry.Experiment`
 EXPERIMENT = register(Experiment(NAME, BudgetConfig, run, merge, summary_rows=summary_rows, trials_of=total_trials,
                                  splittable=False))
+
+#: its numbers moved with the hashed sub-seeds (commit 6e6cc27): run folders and sweeps of the
+#: additive seeds are refused, never resumed or merged (torchcomm.experiment.runtime)
+require_seed_scheme(NAME)

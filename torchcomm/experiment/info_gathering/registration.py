@@ -13,6 +13,7 @@ from torchcomm.experiment.info_gathering.config import InfoGatheringConfig
 from torchcomm.experiment.info_gathering.merge import ig_name, merge_info_gathering
 from torchcomm.experiment.info_gathering.run import run_info_gathering
 from torchcomm.experiment.registry import Experiment, register
+from torchcomm.experiment.runtime import require_seed_scheme
 
 __all__ = ["EXPERIMENT", "run", "chunk_config", "summary_rows", "merge_info_gathering", "ig_name",
            "make_experiment"]
@@ -49,3 +50,7 @@ EXPERIMENT = register(make_experiment())
 
 # the old private names, kept as aliases this session (issue #10: no private name imported across modules)
 _experiment = make_experiment
+
+#: its numbers moved with the hashed sub-seeds (commit 6e6cc27): run folders and sweeps of the
+#: additive seeds are refused, never resumed or merged (torchcomm.experiment.runtime)
+require_seed_scheme(NAME)
