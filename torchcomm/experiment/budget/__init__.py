@@ -25,6 +25,13 @@ evaluation, per channel, by log-linear interpolation of the request rate over a 
 the initial state / world of trial ``t``), with a per-trial budget ``[E, 1]``; the Dec-MCTS
 copies of a world share their search draws (``share_draws``).
 
+**Seeds** (the hashed sub-seeds of :mod:`torchcomm.experiment.runtime`): every part draws from
+``subseed(seed, "<env>/<channel>/<policy>")`` (its calibration ``".../calibration"``), the chain
+game's initial distributions from ``"chain/eval"`` / ``"chain/cal"``, the Dec-MCTS searches from
+``"info/search"``, world ``t`` from ``subseed(seed, "info/world", t)`` and calibration world ``c``
+from ``subseed(seed, "info/calibration_world", c)`` (until commit 6e6cc27 the worlds were
+``seed + t`` / ``seed + 100000 + c``: run folders of then are refused, never resumed).
+
 **Metrics** per row (policy x budget x channel): request rate (requests / (R (R-1) I)),
 delivered-reply rate, replies and messages per robot per iteration (a broadcast channel
 sends one message per replier with ``>= 1`` delivered request; unicast: message = reply),
