@@ -134,9 +134,9 @@ def test_params_validated_once_and_frozen(batch):
 # Device: with ``torch.device("meta")`` as the default device, every factory call that does not
 # name a device (torch.full/zeros/arange/...) makes a meta tensor; the inputs are on the CPU, so
 # such a tensor either raises when mixed with them or turns the outputs into meta tensors. The
-# run must give CPU outputs identical to the plain run. (candidates="beam" is left out: its beam
-# search builds a fixed hash table with a CPU generator by design, torchcomm.functional.centralised.)
-DEVICE_RULES = [r for r in RULES if r.get("candidates") != "beam"]
+# run must give CPU outputs identical to the plain run. Every rule, candidates="beam" included (its
+# beam search draws its hash codes with a generator of the inputs' device).
+DEVICE_RULES = RULES
 
 
 def test_the_device_check_can_fail():
