@@ -146,47 +146,15 @@ def _recording(original, kw: dict, log: list):
 def own_view_measures(planner, *, beam_width: int, max_depth: int) -> dict:
     """Each robot's final plan against the best path under the robot's own (last) view.
 
-    The view is the team state of the planner's last step (for ``none``: the never-heard view,
-    copies that stay at the start). With ``vw [E, R, D]`` the robot's own value weights under it
-    and ``W`` the full weights, per robot and trial:
-
-    * ``view_ratio`` = vw-value of the plan / vw-value of the best path under vw (beam search of
-      ``beam_width``): how well the search does under the view it has (1 = optimal);
-    * ``ceiling_full`` = full-weight value (fraction of the total) of that best path: what a
-      perfect search under the view would be worth;
-    * ``plan_full`` = full-weight value of the plan.
-
-    Identical ``(root, vw)`` rows (every trial of the paper protocol's ``none``) are searched once.
+    The view is the team state of the recorded planner's last step (``last_team``, its plan
+    ``last_q``; for ``none``: the never-heard view, copies that stay at the start). The measure is
+    the package's :func:`torchcomm.experiment.info_gathering.own_view_measures` (``view_ratio``,
+    ``ceiling_full``, ``plan_full`` per robot and trial; the experiment reports it for ``none`` in
+    ``results.json``); this wrapper passes the recorded planner's last step.
     """
-    import torch
+    from torchcomm.experiment.info_gathering import own_view_measures as measures
 
-    from torchcomm import centralised as CE
-
-    E, R, K = planner.E, planner.R, planner.K
-    team = planner.last_team
-    vw = planner.own_value_weights(team.views, team.copies[0]).clamp(min=0)  # [E, R, D]
-    W = planner.objective.weights  # [E, D]
-    D = W.shape[-1]
-    cover = planner.state.cover.view(E, R, K, D)
-    k = planner.last_q.argmax(-1)
-    c = cover.gather(2, k[..., None, None].expand(E, R, 1, D)).squeeze(2).to(W.dtype)  # [E, R, D]
-    plan_view = (c * vw).sum(-1)
-    plan_full = (c * W[:, None]).sum(-1) / W.sum(-1, keepdim=True)
-    roots, bud = planner.roots.reshape(-1), planner.budget.reshape(-1)
-    rows = torch.cat([roots[:, None].to(vw.dtype), bud[:, None].to(vw.dtype), vw.reshape(E * R, D)], 1)
-    uniq, inv = torch.unique(rows, dim=0, return_inverse=True)
-    first = torch.full((uniq.shape[0],), E * R, dtype=torch.int64).scatter_reduce(
-        0, inv, torch.arange(E * R), reduce="amin")
-    p, v = CE.best_paths(planner.graph, roots[first], bud[first], vw.reshape(E * R, D)[first],
-                         beam_width=beam_width, max_depth=max_depth)
-    best_view = v[inv].view(E, R)
-    pc = CE.path_cover(planner.graph.vertex_cover, p).to(W.dtype)[inv].view(E, R, D)
-    ceiling_full = (pc * W[:, None]).sum(-1) / W.sum(-1, keepdim=True)
-    ok = best_view > 0
-    ratio = torch.where(ok, plan_view / torch.where(ok, best_view, torch.ones_like(best_view)), torch.ones_like(best_view))
-    return {"view_ratio": ratio.double().tolist(), "plan_full": plan_full.double().tolist(),
-            "ceiling_full": ceiling_full.double().tolist(), "searched_views": int(uniq.shape[0]),
-            "beam_width": beam_width}
+    return measures(planner, planner.last_team, planner.last_q, beam_width=beam_width, max_depth=max_depth)
 
 
 def _mean(x) -> float:

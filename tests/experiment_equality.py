@@ -5,7 +5,8 @@ The numbers of each case were recorded with the code before the experiments beca
 (commit c386f4f) into ``tests/data/equality_<experiment>.json``; ``tests/test_chain_game.py``
 and ``tests/test_budget_experiment.py`` rerun the cases and compare. Only the wall-time and
 machine entries (``timing``, ``environment``, the kernel-gap seconds, the information-gathering
-``time_s`` entries) are left out.
+``time_s`` entries) and the information-gathering claims added since the recording
+(:data:`ADDED_INFO_CLAIMS`, :data:`ADDED_INFO_STRENGTH`, by name) are left out.
 
 The information-gathering cases (:func:`info_cases`: the default config reduced, paper and
 worlds protocol, and two tiny ones) were recorded with the single module of commit 383b198
@@ -38,6 +39,13 @@ from pathlib import Path
 
 DATA = Path(__file__).resolve().parent / "data"
 VOLATILE = ("timing", "environment")
+#: information-gathering ``claims`` entries added after the fixture was recorded (new measures,
+#: every recorded number unchanged): left out of the comparison by name (``claims`` and
+#: ``claims/strength``), so that any other key that appears or disappears is still flagged.
+#: Session 15: ``none``'s plans against the best path under its own never-heard view.
+ADDED_INFO_CLAIMS = ("none_own_view",)
+ADDED_INFO_STRENGTH = ("none_own_view_ratio", "none_own_view_target", "none_plan_over_own_view_best",
+                       "none_own_view_ceiling")
 
 
 def chain_cases() -> dict:
@@ -192,6 +200,11 @@ def numbers(d: dict) -> dict:
                              for g in out["kernel_gap"]]
     if out.get("experiment") == "info_gathering":  # wall times inside: scenarios, calibrations, references
         out = _without(out, "time_s")
+        if isinstance(out.get("claims"), dict):  # measures added since the recording
+            cl = {k: v for k, v in out["claims"].items() if k not in ADDED_INFO_CLAIMS}
+            if isinstance(cl.get("strength"), dict):
+                cl["strength"] = {k: v for k, v in cl["strength"].items() if k not in ADDED_INFO_STRENGTH}
+            out["claims"] = cl
     return json.loads(json.dumps(out))
 
 

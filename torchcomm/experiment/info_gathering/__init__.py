@@ -71,6 +71,8 @@ re-exported here):
   its rates and :class:`ScenarioResult`.
 - :mod:`~torchcomm.experiment.info_gathering.calibration` — :func:`calibrate` (θ to the target rate).
 - :mod:`~torchcomm.experiment.info_gathering.references` — the ``centralised`` / ``independent`` rows.
+- :mod:`~torchcomm.experiment.info_gathering.own_view` — :func:`own_view_measures`: ``none``'s plans
+  against the best path under each robot's own never-heard view (and that view's ceiling).
 - :mod:`~torchcomm.experiment.info_gathering.claims` — :func:`compute_claims` and the targets.
 - :mod:`~torchcomm.experiment.info_gathering.results` — :class:`ScenarioResult`,
   :class:`InfoGatheringResults`.
@@ -155,6 +157,11 @@ from torchcomm.experiment.info_gathering.scenario import (  # noqa: E402
 )
 from torchcomm.experiment.info_gathering.calibration import calibrate  # noqa: E402
 from torchcomm.experiment.info_gathering.references import run_references  # noqa: E402
+from torchcomm.experiment.info_gathering.own_view import (  # noqa: E402
+    OWN_VIEW_TARGET,
+    own_view_measures,
+    own_view_summary,
+)
 from torchcomm.experiment.info_gathering.claims import (  # noqa: E402
     CALIBRATION_TARGETS,
     FIRST_ACTION_TARGET,
@@ -207,6 +214,9 @@ __all__ = [
     "plot_paths",
     "merge_info_gathering",
     "ig_name",
+    "own_view_measures",
+    "own_view_summary",
+    "OWN_VIEW_TARGET",
 ]
 
 

@@ -9,6 +9,7 @@ import math
 import torch
 
 from torchcomm.experiment.info_gathering.config import SCENARIOS
+from torchcomm.experiment.info_gathering.own_view import own_view_summary
 
 __all__ = ["CALIBRATION_TARGETS", "FIRST_ACTION_TARGET", "compute_claims", "correlations", "ratio_summary",
            "strength_measures", "within"]
@@ -47,8 +48,15 @@ def ratio_summary(a: list, b: list) -> dict:
             "se": float(r.std() / math.sqrt(n)) if n > 1 else 0.0, "n": n}
 
 
-def strength_measures(cfg, scen: dict, solo=None, reference_solo=None) -> dict:
-    """The issue #8 strength measures of the Dec-MCTS team against the references."""
+def strength_measures(cfg, scen: dict, solo=None, reference_solo=None, own_view=None) -> dict:
+    """The issue #8 strength measures of the Dec-MCTS team against the references.
+
+    ``own_view``: ``none``'s :func:`~torchcomm.experiment.info_gathering.own_view.own_view_measures`
+    (or ``None``): adds ``none_own_view_ratio`` (its plan ÷ the best path under its own
+    never-heard view, both valued under that view), ``none_own_view_target`` (that ratio
+    against 0.95), ``none_plan_over_own_view_best`` and, with ``reference_solo``,
+    ``none_own_view_ceiling`` (the best own-view path valued as a solo path ÷ the best solo path).
+    """
     out = {}
     if "centralised" in scen and "independent" in scen:
         c = torch.tensor(scen["centralised"].reward_percent_final_by_trial, dtype=torch.float64)
@@ -75,6 +83,8 @@ def strength_measures(cfg, scen: dict, solo=None, reference_solo=None) -> dict:
         if "none" in solo:
             r = out["none_solo_ratio"]["mean"]
             out["none_solo_target"] = {"ratio": r, "target": 0.95, "holds": r >= 0.95}
+    if own_view is not None:
+        out.update(own_view_summary(own_view, reference_solo))
     if "all-to-all" in scen and len(cfg.counts) > 1:
         by = torch.tensor(scen["all-to-all"].reward_percent_by_trial, dtype=torch.float64)  # [counts, E]
         d = by[-1] - by[0]
@@ -86,15 +96,20 @@ def strength_measures(cfg, scen: dict, solo=None, reference_solo=None) -> dict:
     return out
 
 
-def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, reference_solo=None) -> dict:
+def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, reference_solo=None,
+                   own_view=None) -> dict:
     """The DESIGN §3 B claims, each with its numbers and a true/false verdict.
 
     The comparisons among policies use the five communication scenarios only; the references
     enter the ``strength`` measures (``solo``: ``{scenario: [E][R]}`` fraction each robot's
-    plan covers alone; ``reference_solo``: ``[E][R]`` each robot's best solo path).
+    plan covers alone; ``reference_solo``: ``[E][R]`` each robot's best solo path; ``own_view``:
+    ``none``'s own-view measures, kept per robot under ``"none_own_view"`` and summarised in
+    ``strength``).
     """
     out = {"final_reward_percent": {k: v.reward_percent_mean[-1] for k, v in scen.items()}}
-    out["strength"] = strength_measures(cfg, scen, solo, reference_solo)
+    out["strength"] = strength_measures(cfg, scen, solo, reference_solo, own_view)
+    if own_view is not None:
+        out["none_own_view"] = own_view
     scen = {k: v for k, v in scen.items() if k in SCENARIOS}
     fin = {k: v.reward_percent_mean[-1] for k, v in scen.items()}
     if len(fin) > 1:

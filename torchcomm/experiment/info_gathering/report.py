@@ -14,7 +14,7 @@ from torchcomm.experiment.info_gathering.plots import plot_paths, plot_reward
 from torchcomm.experiment.info_gathering.results import InfoGatheringResults
 from torchcomm.staleness import plot_calibration
 
-__all__ = ["write_outputs", "calibration_table", "fmt", "calibrations", "write_tensorboard"]
+__all__ = ["write_outputs", "calibration_table", "fmt", "calibrations", "write_tensorboard", "strength_lines"]
 
 
 def fmt(x, spec: str = ".3f") -> str:
@@ -30,6 +30,9 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
     out = begin_outputs(out, cfg, EXPERIMENT, results.run_name)  # results.json is written last
     md = [f"# {results.run_name}", "", "Reward collected (% of total, mean ± std over "
           f"{cfg.trials} trials) after each count of robot-iterations.", "", results.table(), ""]
+    strength = strength_lines(results)
+    if strength:
+        md += strength + [""]
     cal = calibrations(results)
     if cal:
         md += [f"Calibration of σ at the delivered replies (belief `{cfg.belief}`; targets: z_std in "
@@ -58,6 +61,28 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
         write_tensorboard(results, out / "tb", figs)
     _log.write_json(out / "results.json", results.to_dict())
     return out
+
+
+def strength_lines(results: InfoGatheringResults) -> list:
+    """Markdown lines: issue #8's ``none`` strength measures (empty when not measured): its plans
+    ÷ the best solo path and ÷ the best path under its own never-heard view, each against the
+    0.95 target, and the view's ceiling."""
+    st = results.claims.get("strength", {})
+    solo, own = st.get("none_solo_target"), st.get("none_own_view_target")
+    if solo is None and own is None:
+        return []
+    parts = []
+    if solo is not None:
+        parts.append(f"none ÷ best solo path {fmt(solo['ratio'])} (target {solo['target']}: "
+                     f"{'met' if solo['holds'] else 'not met'})")
+    if own is not None:
+        ceil = st.get("none_own_view_ceiling", {}).get("mean")
+        bw = results.claims.get("none_own_view", {}).get("beam_width")
+        parts.append(f"none ÷ best path under its own never-heard view {fmt(own['ratio'])} (target {own['target']}: "
+                     f"{'met' if own['holds'] else 'not met'}; min {fmt(st['none_own_view_ratio']['min'])}; "
+                     f"beam width {bw}); the view's ceiling (best own-view path as a solo path ÷ best solo "
+                     f"path) {fmt(ceil)}")
+    return ["Strength of `none` (per-robot plans, mean over robots and trials): " + "; ".join(parts) + "."]
 
 
 def calibrations(results: InfoGatheringResults) -> dict:
@@ -117,6 +142,12 @@ def write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) -
                     w.add_scalar("calibration/first_action_differs_from_greedy", fa, 0)
             if f"requests_{s}" in figs:
                 _log.log_figure(w, "requests/matrix", figs[f"requests_{s}"])
+            if s == "none":  # issue #8's strength measures of the no-communication plans
+                st = results.claims.get("strength", {})
+                for key, tag in (("none_solo_ratio", "solo_ratio"), ("none_own_view_ratio", "own_view_ratio"),
+                                 ("none_own_view_ceiling", "own_view_ceiling")):
+                    if (st.get(key) or {}).get("mean") is not None:
+                        w.add_scalar(f"strength/{tag}", st[key]["mean"], 0)
             metrics = {"reward/final_percent": r.reward_percent_mean[-1]}
             if r.comm_rate is not None:
                 metrics["comm/rate_overall"] = r.comm_rate

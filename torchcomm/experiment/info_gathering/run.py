@@ -17,6 +17,7 @@ from torchcomm.experiment.config import ConfigError
 from torchcomm.experiment.info_gathering.calibration import calibrate
 from torchcomm.experiment.info_gathering.claims import compute_claims
 from torchcomm.experiment.info_gathering.config import EXPERIMENT, SCENARIOS, InfoGatheringConfig
+from torchcomm.experiment.info_gathering.own_view import own_view_measures
 from torchcomm.experiment.info_gathering.references import run_references
 from torchcomm.experiment.info_gathering.report import fmt, write_outputs
 from torchcomm.experiment.info_gathering.results import InfoGatheringResults, ScenarioResult
@@ -91,7 +92,7 @@ def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
     need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None]
     n_runs = len(cfg.policies) + len(need_cal) * (cfg.calibration_rounds + 1)
     bar, owned = progress_bar(progress, total=cfg.iterations * n_runs)
-    calibration, scen, solo = {}, {}, {}
+    calibration, scen, solo, own_view = {}, {}, {}, {}
     references = {}
     try:
         if need_cal:
@@ -126,7 +127,8 @@ def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
                 continue
             got = load_partial(f"scenario_{s}")
             if got is not None and ("plan_solo_fraction" not in got
-                                    or (s in ("planned", "greedy") and not got.get("sigma_calibration"))):
+                                    or (s in ("planned", "greedy") and not got.get("sigma_calibration"))
+                                    or (s == "none" and cfg.references and "own_view" not in got)):
                 got = None  # a record of an older version: redo it
             if got is None:
                 theta = None
@@ -142,6 +144,13 @@ def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
                 if measured:
                     got["sigma_calibration"] = measured["sigma_calibration"]
                 got["plan_solo_fraction"] = plan_solo(planner, res.final.q, batch.weights).tolist()
+                if s == "none" and cfg.references:
+                    # the never-heard view is the same at every iteration: the final state's is the one
+                    # every step planned with (tests/test_info_ablation.py checks it against the last step's)
+                    t_ov = time.perf_counter()
+                    got["own_view"] = own_view_measures(planner, res.final, res.final.q,
+                                                        beam_width=cfg.reference_beam_width, max_depth=cfg.depth)
+                    got["own_view"]["time_s"] = time.perf_counter() - t_ov
                 save_partial(f"scenario_{s}", got)
                 if log is not None:
                     sc = got.get("sigma_calibration") or {}
@@ -153,6 +162,8 @@ def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
                 bar.update(cfg.iterations)
             got = dict(got)
             solo[s] = got.pop("plan_solo_fraction")
+            if "own_view" in got:
+                own_view[s] = got.pop("own_view")
             scen[s] = ScenarioResult.from_dict(got)
             timing["scenarios_s"][s] = scen[s].time_s
     finally:
@@ -167,7 +178,8 @@ def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
         overlap = overlap.expand(cfg.trials, -1, -1)
     timing["overlap_s"] = time.perf_counter() - t
     ref_solo = references.get("solo_fraction") if references else None
-    claims = compute_claims(cfg, scen, overlap, solo=solo, reference_solo=ref_solo)
+    claims = compute_claims(cfg, scen, overlap, solo=solo, reference_solo=ref_solo,
+                            own_view=own_view.get("none"))
     if references:
         claims["references"] = {k: v for k, v in references.items() if k != "scenarios"}
     sc = timing["scenarios_s"].values()
