@@ -3,7 +3,10 @@ an older commit (read with ``git show``; default 677aff8, before the hash codes 
 inputs' device) vs the current ones, on the CPU: best paths and values of ``beam_search`` and
 ``projected_beam_search`` (dedupe on and off), and ``centralised`` / ``independent`` through the
 checked API, on the paper world (widths 16-1024) and three tiny worlds with random value weights,
-float32 and float64 lengths. Every output must be bit-identical.
+float32 and float64 lengths, and ``best_paths(..., prepared=prepare_beam(...))`` (the tables built
+once, as DecMCTS's beam rule calls it; not at commits before it existed) vs the old kernels
+rebuilding them per call. Every output must be bit-identical. Session 15 (H5): run with
+``--commit 24fd73e`` (before the index_select / prepared-table changes).
 
     .venv/bin/python benchmarks/check_centralised_old_new.py [--commit 677aff8]   # exit 1 on a difference
 """
@@ -87,6 +90,27 @@ for name, w, widths in worlds:
         if not same(ref, got):
             ok = False
             print("DIFFERENT", name, fn.__name__)
+    # best_paths with the tables prepared once (prepare_beam, as DecMCTS's beam rule now calls it) vs
+    # the old kernels rebuilding them per call, at DecMCTS's widths
+    vw = torch.rand(R, w.weights.numel(), generator=g) * w.weights
+    for cdt in (torch.float32, torch.float64):
+        bud = torch.full((R,), float(w.budget), dtype=cdt)
+        bg = CE.prepare_beam(graph, cdt)
+        for W_ in (1, 4, 16, 64):
+            for rank in CE.RANKS:
+                got = CE.best_paths(graph, w.starts, bud, vw, beam_width=W_, max_depth=10, rank=rank, prepared=bg)
+                saved = {k: getattr(CE, k) for k in ("beam_graph", "beam_search", "projected_beam_search")}
+                try:
+                    for k in saved:
+                        setattr(CE, k, getattr(old, k))
+                    ref = CE.best_paths(graph, w.starts, bud, vw, beam_width=W_, max_depth=10, rank=rank)
+                finally:
+                    for k, v in saved.items():
+                        setattr(CE, k, v)
+                n += 1
+                if not same(ref, got):
+                    ok = False
+                    print("DIFFERENT prepared", name, cdt, W_, rank)
     print(name, "identical so far" if ok else "DIFFERENT", flush=True)
 print(f"{n} comparisons vs {args.commit}:", "all bit-identical" if ok else "DIFFERENCES")
 sys.exit(0 if ok else 1)

@@ -468,3 +468,100 @@ def test_decmcts_beam_candidates_follow_the_inputs_device():
         assert x.device.type == "cpu"
     assert torch.equal(res.final.q, ref.final.q) and torch.equal(pl.paths, pl_ref.paths)
     assert torch.equal(pl.state.champion_paths, pl_ref.state.champion_paths)
+
+
+# ----------------------------------------------------------------------------- prepared tables
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("B", [1, 3])
+def test_prepared_tables_give_the_same_paths(dtype, B):
+    # best_paths(prepared=prepare_beam(...)) == best_paths() bit for bit; the graph in float32,
+    # a float64 budget tensor promotes the path lengths (prepare_beam is given that dtype)
+    from torchcomm.centralised import prepare_beam
+
+    for seed in range(3):
+        graph = random_graph(seed, V=9, A=3, D=6, dtype=torch.float32)
+        g = torch.Generator().manual_seed(seed)
+        roots = torch.randint(0, 9, (B,), generator=g)
+        vw = torch.rand(B, 6, generator=g, dtype=dtype)
+        budget = (1.0 + 2.0 * torch.rand(B, generator=g, dtype=torch.float64)).to(dtype)
+        cost_dt = torch.promote_types(torch.float32, dtype)
+        bg = prepare_beam(graph, cost_dt)
+        for rank in ("projected", "value"):
+            for W in (1, 4):
+                ref = best_paths(graph, roots, budget, vw, beam_width=W, max_depth=4, rank=rank)
+                got = best_paths(graph, roots, budget, vw, beam_width=W, max_depth=4, rank=rank, prepared=bg)
+                assert torch.equal(ref[0], got[0]) and torch.equal(ref[1], got[1]) and ref[1].dtype == got[1].dtype
+
+
+def test_prepared_tables_bad_input_names_the_argument():
+    from torchcomm.centralised import prepare_beam
+
+    graph = random_graph(0)  # float64 lengths
+    other = random_graph(1, V=8)
+    V, D = graph.vertex_cover.shape
+    roots, vw, ok = torch.tensor([0, 1]), torch.ones(2, D), dict(beam_width=4, max_depth=3)
+    cases = [
+        ("prepared", lambda: best_paths(graph, roots, 1.0, vw, prepared=(graph.succ,), **ok)),
+        ("prepared", lambda: best_paths(graph, roots, 1.0, vw, prepared=prepare_beam(other), **ok)),
+        ("prepared", lambda: best_paths(graph, roots, 1.0, vw, prepared=prepare_beam(graph, torch.float32), **ok)),
+        ("graph", lambda: best_paths((graph.succ,), roots, 1.0, vw, prepared=prepare_beam(graph), **ok)),
+        ("cost_dtype", lambda: prepare_beam(graph, torch.int64)),
+        ("graph.succ", lambda: prepare_beam(Graph(graph.succ.int(), graph.edge_len, graph.vertex_cover))),
+    ]
+    for name, call in cases:
+        with pytest.raises(ValueError, match=f"^{name}:"):
+            call()
+
+
+def test_decmcts_beam_rule_builds_the_tables_once_with_the_same_result():
+    # the beam rule builds the tables at its first call of a params object and reuses them
+    # (candidates.beam_tables); building them on every call, as before, gives the same
+    # champion paths, covers and q
+    from sims.info_world import make_world
+    from torchcomm.comm import make_policy
+    from torchcomm.decmcts import TrialCoverage, stack_graphs
+    from torchcomm.decmcts import candidates as CA
+    from torchcomm.decmcts import planner as P
+    from torchcomm.experiment.info_gathering import TINY_WORLD
+    from torchcomm.team import BetaSchedule, run_team
+
+    ws = [make_world(TINY_WORLD, s) for s in range(2)]
+    g, V = stack_graphs([w.succ for w in ws], [w.edge_len for w in ws], [w.vertex_cover for w in ws])
+    roots = torch.stack([w.starts + e * V for e, w in enumerate(ws)])
+    obj = TrialCoverage(torch.stack([w.weights for w in ws]))
+    import torchcomm.centralised as CE
+
+    calls, original, original_tables = [], CE.beam_graph, CA.beam_tables
+
+    def spy(*a, **k):
+        calls.append(1)
+        return original(*a, **k)
+
+    outs = []
+    for cached in (True, False):
+        p = P.make_params(g, roots, TINY_WORLD.budget, obj, iterations=3, sims_per_iteration=4, max_depth=6,
+                          num_candidates=4, candidates="beam", reinit="carry", rollout="ratio", beam_width=4,
+                          beam_every=1)
+        calls.clear()
+        s0 = P.init(p)
+        q0, ctx0 = P.initial(p, s0)
+        CE.beam_graph = spy  # prepare_beam and best_paths build the tables through this name
+        if not cached:
+            CA.beam_tables = lambda p: None  # best_paths builds them on every call (before)
+        try:
+            res = run_team(obj, q0, make_policy("all-to-all"), iterations=3, own_ctx=ctx0,
+                           local_step=P.team_step(p, generator=torch.Generator().manual_seed(3)),
+                           local_state=s0, beta_schedule=BetaSchedule(0.05, 0.9, 0.002),
+                           generator=torch.Generator().manual_seed(1))
+        finally:
+            CE.beam_graph, CA.beam_tables = original, original_tables
+        if cached:
+            bg = CA.beam_tables(p)
+            assert bg is CA.beam_tables(p) and bg.step.dtype == p.budget.dtype
+        outs.append((res.final.local.champion_paths, res.final.local.champion_cover, res.final.q, len(calls)))
+        assert int(res.final.local.champion_changes.sum()) > 0  # the beam champion took part
+    (cp, cc, q, n_cached), (cp0, cc0, q0, n_per_call) = outs
+    assert n_cached == 1 and n_per_call == 3  # beam calls at iterations 0, 1, 2
+    assert torch.equal(cp, cp0) and torch.equal(cc, cc0) and torch.equal(q, q0)

@@ -47,10 +47,10 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_same_device, check_tensor
-from torchcomm.functional.centralised import beam_graph, beam_search, path_cover, projected_beam_search
+from torchcomm.functional.centralised import BeamGraph, beam_graph, beam_search, path_cover, projected_beam_search
 from torchcomm.mcts import Graph, check_graph
 
-__all__ = ["ReferencePlan", "best_paths", "centralised", "independent", "path_value", "RANKS"]
+__all__ = ["ReferencePlan", "best_paths", "prepare_beam", "centralised", "independent", "path_value", "RANKS"]
 
 RANKS = ("projected", "value")  # candidate rankings of the beam (see best_paths)
 
@@ -152,8 +152,59 @@ def _search(rank):
     return run
 
 
+def prepare_beam(graph: Graph, cost_dtype: torch.dtype | None = None) -> BeamGraph:
+    """The beam search's tables of ``graph``, validated and built once (for :func:`best_paths`'s ``prepared``).
+
+    A caller that searches the same graph many times (DecMCTS's ``candidates="beam"`` rule)
+    builds them here once instead of on every call; results are the same.
+
+    Args:
+        graph: the :class:`~torchcomm.mcts.Graph` (checked here).
+        cost_dtype: dtype of the path lengths, the dtype :func:`best_paths` gives the budget
+            (that of ``graph.edge_len`` promoted with a floating budget tensor's); None: that
+            of ``graph.edge_len``.
+
+    Returns:
+        :class:`~torchcomm.functional.centralised.BeamGraph`.
+
+    Example:
+        >>> from torchcomm.mcts import Graph
+        >>> g = Graph(torch.tensor([[1], [0]]), torch.ones(2, 1), torch.eye(2, dtype=torch.bool))
+        >>> bg = prepare_beam(g)
+        >>> best_paths(g, torch.tensor([0]), 1.0, torch.ones(1, 2), beam_width=2, max_depth=1, prepared=bg)
+        (tensor([[0, 1]]), tensor([2.]))
+    """
+    succ, edge_len, cover = _check_graph(graph)
+    dt = edge_len.dtype if cost_dtype is None else cost_dtype
+    if not isinstance(dt, torch.dtype) or not dt.is_floating_point:
+        raise ValueError(f"cost_dtype: expected a floating torch.dtype or None, got {cost_dtype!r}")
+    return beam_graph(succ, edge_len, cover, dt)
+
+
+def _check_prepared(prepared, succ: Tensor, cover: Tensor, cost_dtype: torch.dtype) -> BeamGraph:
+    """Shape / dtype / device agreement of a :func:`prepare_beam` result with the graph (no data read)."""
+    if not isinstance(prepared, BeamGraph):
+        raise ValueError(f"prepared: expected a BeamGraph (prepare_beam), got {type(prepared).__name__}")
+    V, A = succ.shape
+    D = cover.shape[1]
+    got = (tuple(prepared.succ0.shape), tuple(prepared.step.shape), prepared.cover_idx.shape[0],
+           tuple(prepared.edge_disks.shape[::2]), prepared.z.shape[0], prepared.zv.shape[0])
+    want = ((V, A), (V, A), V, (V, A), D + 1, V + 1)
+    if got != want:
+        raise ValueError(f"prepared: expected the tables of this graph (succ [V, A] = {(V, A)}, D = {D}), got "
+                         f"succ0 {got[0]}, step {got[1]}, {got[2]} cover rows, edge_disks [V, A] {got[3]}, "
+                         f"{got[4] - 1} disks, {got[5] - 1} vertex codes")
+    if prepared.step.dtype != cost_dtype:
+        raise ValueError(f"prepared: expected path lengths in {cost_dtype} (the budget's dtype), got "
+                         f"{prepared.step.dtype}; build it with prepare_beam(graph, {cost_dtype})")
+    if prepared.succ0.device != succ.device:
+        raise ValueError(f"prepared: expected device {succ.device} (that of the graph), got {prepared.succ0.device}")
+    return prepared
+
+
 def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, beam_width: int,
-               max_depth: int, dedupe: bool = True, rank: str = "projected") -> tuple[Tensor, Tensor]:
+               max_depth: int, dedupe: bool = True, rank: str = "projected",
+               prepared: BeamGraph | None = None) -> tuple[Tensor, Tensor]:
     """Beam search for the best path of each tree.
 
     The beam at depth ``t`` holds the ``beam_width`` best paths of ``t`` edges per tree; each
@@ -176,6 +227,9 @@ def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, be
         max_depth: max edges of a path (``H = max_depth + 1``).
         dedupe: merge identical states (same result, fewer duplicates in the beam).
         rank: ``"projected"`` or ``"value"``.
+        prepared: the graph's tables from :func:`prepare_beam` (built once by a caller that
+            searches the same graph many times; the graph is then not re-checked, only the
+            tables' shapes, dtype and device against it). None: built here. Same results.
 
     Returns:
         ``(paths, value)``: int64 ``[B, H]`` vertex sequences (-1 padded) and ``[B]`` their
@@ -184,7 +238,12 @@ def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, be
     Raises:
         ValueError: naming the argument, on bad shapes, dtypes, devices or values.
     """
-    succ, edge_len, cover = _check_graph(graph)
+    if prepared is None:
+        succ, edge_len, cover = _check_graph(graph)
+    else:  # checked by prepare_beam
+        if not isinstance(graph, tuple) or len(graph) != 3:
+            raise ValueError(f"graph: expected a Graph (succ, edge_len, vertex_cover), got {type(graph).__name__}")
+        succ, edge_len, cover = graph
     V, D = cover.shape
     roots = _check_roots("roots", roots, V, 1)
     B = roots.shape[0]
@@ -192,8 +251,12 @@ def best_paths(graph: Graph, roots: Tensor, budget, value_weights: Tensor, *, be
     budget = _check_budget(budget, (B,), edge_len)
     _check_sizes(beam_width, max_depth, rank)
     check_same_device(succ=succ, roots=roots)
-    return _search(rank)(beam_graph(succ, edge_len, cover, budget.dtype), roots, budget, value_weights,
-                         beam_width=beam_width, max_depth=max_depth, dedupe=bool(dedupe))
+    if prepared is None:
+        bg = beam_graph(succ, edge_len, cover, budget.dtype)
+    else:
+        bg = _check_prepared(prepared, succ, cover, budget.dtype)
+    return _search(rank)(bg, roots, budget, value_weights, beam_width=beam_width, max_depth=max_depth,
+                         dedupe=bool(dedupe))
 
 
 def path_value(vertex_cover: Tensor, paths: Tensor, weights: Tensor) -> Tensor:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from typing import TYPE_CHECKING
 
 import torch
@@ -110,7 +111,7 @@ def with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, v
 
         t = time.perf_counter()
         zp, _ = best_paths(p.graph, p.roots.reshape(-1), p.budget, vw.clamp(min=0), beam_width=p.beam_width,
-                           max_depth=p.max_depth)
+                           max_depth=p.max_depth, prepared=beam_tables(p))
         zc = p.graph.vertex_cover[zp.clamp(min=0)] & (zp >= 0)[..., None]
         zc = zc.any(-2)
         zv = (zc.to(vw.dtype) * vw).sum(-1)
@@ -127,6 +128,27 @@ def with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, v
     paths = torch.where(last[None, :, None], cp[:, None, :], paths)
     cover = torch.where(last[None, :, None], cc[:, None, :], cover)
     return paths, cover, valid | last[None, :], cp, cc, better, upto
+
+
+#: the beam tables of each DecMCTSParams (weak keys: dropped with the params)
+_BEAM_TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def beam_tables(p: DecMCTSParams):
+    """The beam search's tables of ``p.graph`` (:func:`torchcomm.centralised.prepare_beam`, the
+    graph checked there), built at the first beam call of ``p`` and reused by the later ones
+    (the graph does not change over a run; same results as building them on every call).
+
+    Path lengths in the dtype :func:`~torchcomm.centralised.best_paths` gives ``p.budget``
+    (that of the edge lengths promoted with the budget's).
+    """
+    bg = _BEAM_TABLES.get(p)
+    if bg is None:
+        from torchcomm.centralised import prepare_beam
+
+        bg = prepare_beam(p.graph, torch.promote_types(p.graph.edge_len.dtype, p.budget.dtype))
+        _BEAM_TABLES[p] = bg
+    return bg
 
 
 def best_rollouts(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, vw: Tensor, k: int | None = None):

@@ -198,8 +198,9 @@ def _dedupe(state: Tensor, ncost: Tensor, live: Tensor) -> Tensor:
     rkey = torch.where(live, _ordered(ncost) * n + idx, torch.full_like(state, _INT64_MAX))
     bucket = (state & (M - 1)) + torch.arange(B, device=state.device)[:, None] * M
     table = torch.full((B * M,), _INT64_MAX, dtype=torch.int64, device=state.device)
-    table = table.scatter_reduce(0, bucket.reshape(-1), rkey.reshape(-1), reduce="amin", include_self=True)
-    win = table[bucket]  # [B, n]
+    # in place on the fresh table (no copy of it); no input is written
+    table = table.scatter_reduce_(0, bucket.reshape(-1), rkey.reshape(-1), reduce="amin", include_self=True)
+    win = table.index_select(0, bucket.reshape(-1)).view(B, n)  # [B, n]
     win_idx = torch.where(win == _INT64_MAX, idx.expand(B, n), win % n)
     same = state.gather(1, win_idx) == state
     return ~live | (win == rkey) | ~same
@@ -227,10 +228,12 @@ def beam_step(beam: Beam, bg: BeamGraph, budget: Tensor, value_weights: Tensor, 
     A = bg.succ0.shape[1]
     C = bg.cover_idx.shape[1]
     alive = beam.value > -math.inf  # [B, W]
-    nxt = bg.succ0[beam.vertex]  # [B, W, A]
-    ncost = beam.cost[..., None] + bg.step[beam.vertex]  # NaN where no edge
+    # rows of the constant tables by index_select (a row copy; same values as advanced indexing)
+    vflat = beam.vertex.reshape(-1)
+    nxt = bg.succ0.index_select(0, vflat).view(B, W, A)  # [B, W, A]
+    ncost = beam.cost[..., None] + bg.step.index_select(0, vflat).view(B, W, A)  # NaN where no edge
     feas = (ncost <= budget[:, None, None]) & alive[..., None]
-    disks = bg.edge_disks[beam.vertex].reshape(B, W, C * A)
+    disks = bg.edge_disks.reshape(bg.edge_disks.shape[0], C * A).index_select(0, vflat).view(B, W, C * A)
     vw = torch.cat([value_weights, value_weights.new_zeros(B, 1)], 1)  # [B, D + 1]
     left = torch.where(beam.covered, torch.zeros((), dtype=vw.dtype, device=vw.device), vw[:, None, :])
     gain = left.gather(2, disks).reshape(B, W, C, A).sum(-2)
@@ -245,7 +248,7 @@ def beam_step(beam: Beam, bg: BeamGraph, budget: Tensor, value_weights: Tensor, 
     ncost = ncost.reshape(B, W * A)
     live = nvalue > -math.inf
     if dedupe:
-        keep = _dedupe(nkey ^ bg.zv[nxt], ncost, live)
+        keep = _dedupe(nkey ^ bg.zv.index_select(0, nxt.reshape(-1)).view(B, W * A), ncost, live)
         nvalue = torch.where(keep, nvalue, neg)
         live = live & keep
     score = nvalue if cost_rate is None else torch.where(live, nvalue - cost_rate[:, None] * ncost, nvalue)
@@ -254,12 +257,15 @@ def beam_step(beam: Beam, bg: BeamGraph, budget: Tensor, value_weights: Tensor, 
     parent = torch.div(sel, A, rounding_mode="floor")
     vertex = nxt.gather(1, sel)
     value = nvalue.gather(1, sel)
-    paths = beam.paths.gather(1, parent[..., None].expand(B, W, beam.paths.shape[2]))
+    # the parents' rows, by index_select on the flattened [B * W] rows (same as a gather on dim 1)
+    prow = (parent + torch.arange(B, device=parent.device)[:, None] * W).reshape(-1)
+    H1, D1 = beam.paths.shape[2], beam.covered.shape[2]
+    paths = beam.paths.reshape(B * W, H1).index_select(0, prow).view(B, W, H1)
     ok = value > -math.inf
     col = torch.where(ok, vertex, torch.full_like(vertex, NO_VERTEX))
     paths = torch.cat([paths[..., : depth + 1], col[..., None], paths[..., depth + 2 :]], -1)
-    covered = beam.covered.gather(1, parent[..., None].expand(B, W, beam.covered.shape[2]))
-    covered = covered.scatter(2, bg.cover_idx[vertex], True)
+    covered = beam.covered.reshape(B * W, D1).index_select(0, prow).view(B, W, D1)
+    covered = covered.scatter_(2, bg.cover_idx.index_select(0, vertex.reshape(-1)).view(B, W, C), True)
     top, at = value.max(1)  # exact (the ranking compares float32)
     better = top > beam.best_value
     return Beam(
