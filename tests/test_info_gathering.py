@@ -497,7 +497,7 @@ def test_package_layout_and_old_names():
     assert "info_gathering" not in registry.BUILTIN and "info_gathering" in registry.experiments()
     pkg = Path(IG.__file__).parent
     assert sorted(p.stem for p in pkg.glob("*.py")) == [
-        "__init__", "calibration", "claims", "config", "merge", "plots", "policies", "references", "registration",
+        "__init__", "calibration", "claims", "config", "merge", "own_view", "plots", "policies", "references", "registration",
         "report", "results", "run", "scenario", "worlds"]
     sizes = {p.name: len(p.read_text().splitlines()) for p in pkg.glob("*.py")}
     assert max(sizes.values()) < 400, sizes
