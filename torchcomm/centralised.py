@@ -11,6 +11,8 @@ The gap between them is the coordination potential. Both rest on :func:`best_pat
 beam search for the best path of each of ``B`` trees, batched over trees: on the stacked
 graph of :func:`torchcomm.decmcts.stack_graphs` (trial ``e``'s vertex ``v`` is ``e*V + v``) or
 on one graph shared by every trial. The kernels are in :mod:`torchcomm.functional.centralised`.
+A caller that searches one graph many times builds its tables once (:func:`prepare_beam`) and
+passes them as ``best_paths(..., prepared=...)`` (DecMCTS's ``candidates="beam"`` rule does).
 
 Shape letters (DESIGN.md §4): ``E`` trials, ``R`` robots, ``D`` reward disks, ``V`` vertices,
 ``A`` max actions, ``H = max_depth + 1`` vertices of a path, ``B`` trees.
