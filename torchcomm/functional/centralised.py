@@ -183,7 +183,7 @@ def beam_init(roots: Tensor, value_weights: Tensor, bg: BeamGraph, *, beam_width
 _INT64_MAX = 2**63 - 1
 
 
-def _dedupe(state: Tensor, ncost: Tensor, live: Tensor) -> Tensor:
+def _dedupe(state: Tensor, ncost: Tensor, live: Tensor, ordered_cost: Tensor | None = None) -> Tensor:
     """``bool [B, n]``: False for a live candidate whose state a cheaper one (ties: lower index)
     also reaches.
 
@@ -195,7 +195,8 @@ def _dedupe(state: Tensor, ncost: Tensor, live: Tensor) -> Tensor:
     B, n = state.shape
     M = 1 << max(1, (2 * n - 1).bit_length())
     idx = torch.arange(n, device=state.device)
-    rkey = torch.where(live, _ordered(ncost) * n + idx, torch.full_like(state, _INT64_MAX))
+    oc = _ordered(ncost) if ordered_cost is None else ordered_cost  # the caller's _ordered(ncost), if it has it
+    rkey = torch.where(live, oc * n + idx, torch.full_like(state, _INT64_MAX))
     bucket = (state & (M - 1)) + torch.arange(B, device=state.device)[:, None] * M
     table = torch.full((B * M,), _INT64_MAX, dtype=torch.int64, device=state.device)
     # in place on the fresh table (no copy of it); no input is written
@@ -247,12 +248,13 @@ def beam_step(beam: Beam, bg: BeamGraph, budget: Tensor, value_weights: Tensor, 
     nxt = nxt.reshape(B, W * A)
     ncost = ncost.reshape(B, W * A)
     live = nvalue > -math.inf
+    ocost = _ordered(ncost)  # once: the dedupe's and the ranking's tie-break
     if dedupe:
-        keep = _dedupe(nkey ^ bg.zv.index_select(0, nxt.reshape(-1)).view(B, W * A), ncost, live)
+        keep = _dedupe(nkey ^ bg.zv.index_select(0, nxt.reshape(-1)).view(B, W * A), ncost, live, ocost)
         nvalue = torch.where(keep, nvalue, neg)
         live = live & keep
     score = nvalue if cost_rate is None else torch.where(live, nvalue - cost_rate[:, None] * ncost, nvalue)
-    rank = -_ordered(score) * (1 << 32) + torch.where(live, _ordered(ncost), torch.zeros_like(nxt))
+    rank = -_ordered(score) * (1 << 32) + torch.where(live, ocost, torch.zeros_like(nxt))
     sel = torch.topk(rank, W, dim=1, largest=False, sorted=True).indices  # [B, W]
     parent = torch.div(sel, A, rounding_mode="floor")
     vertex = nxt.gather(1, sel)
