@@ -392,6 +392,33 @@ def test_calibrated_belief_variant_runs_and_is_measured(belief):
     assert sc is not None and sc["n"] == sum(b["n"] for b in sc["by_tau"])
 
 
+def test_budgeted_belief_needs_no_theta_and_records_its_first_actions():
+    """A budget belief (issue #9, ``budget_share`` rows): no θ calibration, θ recorded as None,
+    the budget is the config's target_rate, and the first-action claim reads the budget plan's
+    own record (the θ-rule probe sees no schedule)."""
+    from torchcomm.decmcts import TrialCoverage
+    from torchcomm.experiment.info_gathering.policies import make_scenario_policy
+    from torchcomm.experiment.info_gathering.worlds import TrialBatch, load_worlds
+
+    belief = "calibrated_budget_first_contact"
+    cfg = InfoGatheringConfig(**{**TINY, "belief": belief, "scenarios": ("random", "planned", "greedy"),
+                                 "target_rate": 0.3})
+    assert cfg.budgeted_belief and not InfoGatheringConfig(**TINY).budgeted_belief
+    batch = TrialBatch(load_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"),
+                       trials=cfg.trials)
+    pol = make_scenario_policy("planned", cfg, TrialCoverage(batch.weights), None, batch)
+    assert pol.budget_share == 0.3 and pol.theta == float("inf")
+    res = run_info_gathering(cfg, progress=False)
+    assert "planned" not in res.calibration and "greedy" not in res.calibration
+    for s in ("planned", "greedy"):
+        sc = res.scenarios[s]
+        assert sc.theta is None
+        fa = sc.sigma_calibration["first_action"]
+        assert fa["source"] == "budget plan" and fa["n_pair_iterations"] > 0
+        assert fa == {**sc.sigma_calibration["planner"]["budget_first_action"], "source": "budget plan"}
+    assert res.scenarios["greedy"].sigma_calibration["first_action"]["n_differ"] == 0  # T = 1: nothing to differ
+
+
 def test_belief_config_checks():
     with pytest.raises(C.ConfigError, match="belief"):
         InfoGatheringConfig(belief="oracle")

@@ -82,7 +82,8 @@ class InfoGatheringConfig(DecMCTSConfig):
         horizon: ``T`` of ``planned`` (``greedy`` is ``T = 1``).
         random_p: delivery probability of ``random``.
         target_rate: communication rate θ is calibrated to.
-        planned_theta / greedy_theta: fixed θ (skip the calibration) or ``None``.
+        planned_theta / greedy_theta: fixed θ (skip the calibration) or ``None``. Not used by a
+            budgeted belief (:attr:`budgeted_belief`: no calibration, θ recorded as ``None``).
         calibration_trials: ``C`` calibration worlds (disjoint seeds).
         calibration_grid: ``G`` θ values per calibration round (one batched run).
         calibration_rounds: rounds of the G-ary search.
@@ -232,6 +233,13 @@ class InfoGatheringConfig(DecMCTSConfig):
     def policies(self) -> tuple:
         """The communication scenarios of :attr:`scenarios` (those in :data:`SCENARIOS`)."""
         return tuple(s for s in SCENARIOS if s in self.scenarios)
+
+    @property
+    def budgeted_belief(self) -> bool:
+        """Whether :attr:`belief` spends a per-step request budget (a ``budget_share`` row of
+        :data:`CALIBRATED_VARIANTS`): its traffic is :attr:`target_rate` by construction, so
+        ``planned`` / ``greedy`` need no θ calibration (θ is unused and recorded as ``None``)."""
+        return "budget_share" in CALIBRATED_VARIANTS.get(self.belief, {})
 
     @property
     def references(self) -> tuple:

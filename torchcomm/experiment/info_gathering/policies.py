@@ -3,6 +3,7 @@ measure it (:class:`FirstActionProbe`, :class:`TimedPolicy`) and the Dec-MCTS se
 
 from __future__ import annotations
 
+import math
 import time
 
 import torch
@@ -28,8 +29,12 @@ def make_scenario_policy(name: str, cfg: InfoGatheringConfig, objective, theta, 
             p0 = prior_cover(cfg, batch)  # [E, R, D] -> every prior candidate covers p0: [E, R, K, D]
             pctx = (p0.unsqueeze(2).expand(*p0.shape[:2], cfg.num_candidates, p0.shape[-1]).contiguous(),)
             b = cfg.belief
+            variant = dict(CALIBRATED_VARIANTS[b])
+            if "budget_share" in variant:  # a budget: the config's target traffic, θ unused
+                variant["budget_share"] = cfg.target_rate
+                theta = math.inf if theta is None else theta
             pol = CalibratedPlanner(objective, T, theta, num_particles=cfg.particles, alpha=cfg.alpha,
-                                    noise_scale=cfg.noise_scale, prior_ctx=pctx, **CALIBRATED_VARIANTS[b])
+                                    noise_scale=cfg.noise_scale, prior_ctx=pctx, **variant)
             return FirstContact(pol) if b == "calibrated_first_contact" else pol
         kw = dict(objective=objective, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
                   noise_scale=cfg.noise_scale)

@@ -89,7 +89,8 @@ def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
     calib_seeds = cfg.calibration_seeds()
     # paper: the same environment, other streams (subseed(seed, "calibration", name, ...))
     assert cfg.protocol == "paper" or not set(calib_seeds) & set(eval_seeds)
-    need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None]
+    need_cal = [s for s in ("planned", "greedy") if s in cfg.scenarios and getattr(cfg, f"{s}_theta") is None
+                and not cfg.budgeted_belief]
     n_runs = len(cfg.policies) + len(need_cal) * (cfg.calibration_rounds + 1)
     bar, owned = progress_bar(progress, total=cfg.iterations * n_runs)
     calibration, scen, solo, own_view = {}, {}, {}, {}
@@ -134,7 +135,10 @@ def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
                 theta = None
                 if s in ("planned", "greedy"):
                     theta = getattr(cfg, f"{s}_theta")
-                    theta = calibration[s]["theta"] if theta is None else theta
+                    if cfg.budgeted_belief:
+                        theta = None  # the budget sets the traffic: no θ
+                    elif theta is None:
+                        theta = calibration[s]["theta"]
                 if bar is not None and hasattr(bar, "set_description"):
                     bar.set_description(f"{EXPERIMENT} {s}")
                 measured = {} if s in ("planned", "greedy") else None

@@ -66,6 +66,9 @@ def run_scenario(cfg: InfoGatheringConfig, batch: TrialBatch, name: str, theta, 
     if measured is not None:
         rec = calibration_record(measured.stats(res.final.comm))
         rec["first_action"] = probe.record()
+        budget_fa = (rec.get("planner") or {}).get("budget_first_action")
+        if budget_fa is not None:  # a budget plan has no θ-rule schedule: its own record (horizon vs one step)
+            rec["first_action"] = {**budget_fa, "source": "budget plan"}
         measure["sigma_calibration"] = rec
     return torch.stack(rewards), res, planner, timing
 
