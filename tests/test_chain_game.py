@@ -244,7 +244,7 @@ def test_calibrated_variant_config_field():
     """``calibrated_variant`` names a version of CalibratedPlanner (the staleness package's table);
     the default is the first version, a non-default needs ``calibrated``, unknown names and the
     information-gathering-only first-contact rule are refused, naming the field."""
-    from torchcomm.experiment.chain_game.run import _planned_policy
+    from torchcomm.experiment.chain_game.run import planned_policy
     from torchcomm.objectives import Chain
     from torchcomm.staleness import CALIBRATED_VARIANTS
 
@@ -254,7 +254,7 @@ def test_calibrated_variant_config_field():
             ChainGameConfig(calibrated=cal, calibrated_variant=bad)
     obj = Chain(4, 4)
     for name in ("calibrated_v1", "calibrated", "calibrated_no_fit", "calibrated_no_forget"):
-        pol = _planned_policy(ChainGameConfig(calibrated=True, calibrated_variant=name), obj, 1e-3)
+        pol = planned_policy(ChainGameConfig(calibrated=True, calibrated_variant=name), obj, 1e-3)
         want = {"noise_fit": "mean", "forget": 1.0, "fit_noise": True, **CALIBRATED_VARIANTS[name]}
         assert (pol.noise_fit, pol.forget, pol.fit_noise) == (want["noise_fit"], want["forget"], want["fit_noise"]), name
     cli = subprocess.run([sys.executable, "scripts/chain_game.py", "--set", "calibrated=true", "--set",

@@ -217,12 +217,3 @@ def run_body(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResu
         if base is not None and base.comm_rate > 0:
             r.comm_rate_rel_theta0 = r.comm_rate / base.comm_rate
     return ChainGameResults(name, cfg, rows, timing, environment_info(cfg), sigma_calibration=calib)
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_calibration = calibration_summary
-_environment = environment_info
-_planned_policy = planned_policy
-_progress = progress_bar
-_rows_from = rows_from
-_run = run_body
