@@ -130,8 +130,11 @@ def beam_graph(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, cost_dtype:
     succ0 = succ.clamp(min=0)
     nan = torch.full((), math.nan, dtype=cost_dtype, device=succ.device)
     step = torch.where(succ >= 0, edge_len.to(cost_dtype), nan)
-    edge_disks = torch.where((succ >= 0)[..., None], cidx[succ0], torch.full_like(cidx[succ0], D))
-    edge_disks = edge_disks.transpose(1, 2).contiguous()  # [V, C, A]: the loops over C read whole rows
+    # [V, C, A] (cidx[succ0] with the C axis second: the loops over C read whole rows), D where no edge;
+    # built column by column in that layout, the padding written into the fresh table
+    flat = succ0.reshape(-1)
+    edge_disks = torch.stack([cidx[:, c].index_select(0, flat).view(succ0.shape) for c in range(cidx.shape[1])], 1)
+    edge_disks = edge_disks.masked_fill_((succ < 0)[:, None, :], D)
     return BeamGraph(succ0, step, cidx, edge_disks, hash_codes(D, salt=0, device=succ.device),
                      hash_codes(V, salt=1, device=succ.device))
 
