@@ -113,11 +113,18 @@ def to_dict(cfg) -> dict:
     Returns:
         ``dict``.
     """
+    return _as_dict(cfg, identity=False)
+
+
+def _as_dict(cfg, identity: bool) -> dict:
+    # to_dict (identity=False) and identity_dict (True: added fields at their default left out)
     out = {}
     for f in _fields(type(cfg)):
         v = getattr(cfg, f.name)
+        if identity and f.metadata.get(ADDED) and f.default is not dataclasses.MISSING and v == f.default:
+            continue
         if dataclasses.is_dataclass(v):
-            out[f.name] = to_dict(v)
+            out[f.name] = _as_dict(v, identity)
         elif isinstance(v, (tuple, list)):
             out[f.name] = list(v)
         else:
@@ -368,18 +375,7 @@ def _json_value(v):
 def identity_dict(cfg) -> dict:
     """:func:`to_dict` without the :func:`added_field` fields that are at their defaults:
     what :func:`config_hash` hashes and the run-folder check compares."""
-    out = {}
-    for f in _fields(type(cfg)):
-        v = getattr(cfg, f.name)
-        if f.metadata.get(ADDED) and f.default is not dataclasses.MISSING and v == f.default:
-            continue
-        if dataclasses.is_dataclass(v):
-            out[f.name] = identity_dict(v)
-        elif isinstance(v, (tuple, list)):
-            out[f.name] = list(v)
-        else:
-            out[f.name] = v
-    return out
+    return _as_dict(cfg, identity=True)
 
 
 def stored_identity(cls, values):
