@@ -228,6 +228,21 @@ def without_sums(d: dict) -> dict:
     return d
 
 
+def without_new_config_defaults(got: dict, want: dict, cls) -> dict:
+    """``got`` without the top-level config keys that ``want`` (the recording) lacks and that
+    are at the config class's default — fields added after the recording (the chain game's
+    ``calibrated_variant``), the rule of :func:`torchcomm.experiment.config.added_field`. Any
+    other extra key, or an added key away from its default, is still a difference."""
+    import dataclasses
+
+    cfg, old = got.get("config"), want.get("config")
+    if not isinstance(cfg, dict) or not isinstance(old, dict):
+        return got
+    defaults = {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+    drop = {k for k in cfg.keys() - old.keys() if k in defaults and cfg[k] == defaults[k]}
+    return {**got, "config": {k: v for k, v in cfg.items() if k not in drop}} if drop else got
+
+
 def run_case(experiment: str, name: str, out=None) -> dict:
     """Run one case (single thread, fixed run name) and return its numbers."""
     import torch
@@ -496,6 +511,10 @@ def _main(argv) -> int:
                 # the chain game's calibration gained "sums" after its recording; the information
                 # gathering's had them when it was recorded
                 g = got[name] if experiment == "info_gathering" else without_sums(got[name])
+                if experiment == "chain_game":
+                    from torchcomm.experiment.chain_game import ChainGameConfig
+
+                    g = without_new_config_defaults(g, want[name], ChainGameConfig)
                 exact = g == want[name]
                 diff = close(g, want[name])
                 bad += bool(diff)
