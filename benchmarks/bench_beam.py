@@ -8,7 +8,8 @@ prepared=prepare_beam(graph, dtype))`` built once (as ``make_params`` now does).
 is the information-gathering default: the paper world stacked ``E`` times (``E * 8`` trees),
 width 16, depth 10, budget 60, float32, view weights = the disk weights times U(0, 1). Calls
 alternate (before, after, before, ...); the median CPU time (``time.process_time``, one thread)
-of each is reported, and every pair of results must be bit-identical (exit 1 otherwise).
+of each is reported, and every pair of results must be bit-identical (exit 1 otherwise). A third
+column, the current kernels with the tables rebuilt per call, splits the gain between the two.
 
     nice -n 10 .venv/bin/python benchmarks/bench_beam.py [--commit 24fd73e] [--trials 20 50] [--reps 7]
         [--out benchmarks/results_beam.md]
@@ -80,7 +81,10 @@ for E in args.trials:
     def after():
         return CE.best_paths(g, roots, budget, vw, beam_width=args.width, max_depth=10, prepared=bg)
 
-    tb, ta = [], []
+    def kernels_only():  # the current kernels, tables rebuilt per call: splits the gain in two
+        return CE.best_paths(g, roots, budget, vw, beam_width=args.width, max_depth=10)
+
+    tb, ta, tk = [], [], []
     for _ in range(args.reps):
         t = time.process_time()
         rb = before(g, roots, budget, vw)
@@ -88,11 +92,14 @@ for E in args.trials:
         t = time.process_time()
         ra = after()
         ta.append(time.process_time() - t)
-        ok &= torch.equal(rb[0], ra[0]) and torch.equal(rb[1], ra[1])
-    mb, ma = statistics.median(tb), statistics.median(ta)
-    rows.append((E, B, mb, ma, prep))
-    print(f"E={E} B={B} trees: before {mb * 1e3:.0f} ms, after {ma * 1e3:.0f} ms, x{mb / ma:.2f} "
-          f"(prepare_beam once: {prep * 1e3:.0f} ms); identical: {ok}", flush=True)
+        t = time.process_time()
+        rk = kernels_only()
+        tk.append(time.process_time() - t)
+        ok &= all(torch.equal(rb[i], r[i]) for r in (ra, rk) for i in (0, 1))
+    mb, ma, mk = statistics.median(tb), statistics.median(ta), statistics.median(tk)
+    rows.append((E, B, mb, mk, ma, prep))
+    print(f"E={E} B={B} trees: before {mb * 1e3:.0f} ms, new kernels + tables per call {mk * 1e3:.0f} ms, after "
+          f"{ma * 1e3:.0f} ms, x{mb / ma:.2f} (prepare_beam once: {prep * 1e3:.0f} ms); identical: {ok}", flush=True)
 load1 = open("/proc/loadavg").read().split()[:3]
 
 cmd = "nice -n 10 .venv/bin/python benchmarks/bench_beam.py " + " ".join(sys.argv[1:])
@@ -105,13 +112,15 @@ lines = [
     f"Command: `{cmd.strip()}`",
     "",
     f"Before: kernels of commit {args.commit}, tables rebuilt per call (best_paths without `prepared`). After: "
-    "current kernels, `prepared=prepare_beam(graph, dtype)` built once. Paper world stacked E times, width "
+    "current kernels, `prepared=prepare_beam(graph, dtype)` built once. Middle column: current kernels, tables per call. Paper world stacked E times, width "
     f"{args.width}, depth 10, float32; median CPU seconds of {args.reps} alternating calls each.",
     "",
-    "| trials E | trees B | before (ms) | after (ms) | speed-up | prepare_beam once (ms) |",
-    "|---:|---:|---:|---:|---:|---:|",
+    "| trials E | trees B | before (ms) | new kernels, tables per call (ms) | after (ms) | speed-up | "
+    "prepare_beam once (ms) |",
+    "|---:|---:|---:|---:|---:|---:|---:|",
 ]
-lines += [f"| {E} | {B} | {mb * 1e3:.0f} | {ma * 1e3:.0f} | {mb / ma:.2f}x | {p * 1e3:.0f} |" for E, B, mb, ma, p in rows]
+lines += [f"| {E} | {B} | {mb * 1e3:.0f} | {mk * 1e3:.0f} | {ma * 1e3:.0f} | {mb / ma:.2f}x | {p * 1e3:.0f} |"
+          for E, B, mb, mk, ma, p in rows]
 lines += ["", f"Every before/after pair bit-identical (paths and values): {ok}.", ""]
 if args.out:
     Path(args.out).write_text("\n".join(lines))
