@@ -46,7 +46,8 @@ objective context) reach a policy only there (``observe`` is given the views, no
 from torchcomm.staleness.measure import (TAU_BINS, CalibrationStats, MemoDecision, Measured, MeasuredPolicy, Pending,
                                          RecordedStats, init_stats, measure_replies, one_step_prediction, set_changed,
                                          update_stats)
-from torchcomm.staleness.budget import first_action_differs, share_budgets, team_budget_plan, unheard_fill
+from torchcomm.staleness.budget import (first_action_differs, front_loaded_budgets, share_budgets, team_budget_plan,
+                                        unheard_fill, unheard_floor)
 from torchcomm.staleness.report import (calibration_record, calibration_summary, merge_calibration_records,
                                         plot_calibration)
 from torchcomm.staleness.learn import change_probability, hazard_mle, random_walk_cover, substituted_local
@@ -87,6 +88,8 @@ __all__ = [
     "CALIBRATED_BELIEFS",
     "RecordedStats",
     "share_budgets",
+    "front_loaded_budgets",
+    "unheard_floor",
     "team_budget_plan",
     "unheard_fill",
     "first_action_differs",

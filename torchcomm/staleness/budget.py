@@ -21,7 +21,10 @@ from torch import Tensor
 from torchcomm.budgeted import off_diagonal_index, step_budgets
 from torchcomm.schedule import plan_budget
 
-__all__ = ["share_budgets", "team_budget_plan", "unheard_fill", "first_action_differs"]
+__all__ = ["share_budgets", "front_loaded_budgets", "team_budget_plan", "unheard_fill", "unheard_floor",
+           "first_action_differs"]
+
+_EPS = 1e-6  # as torchcomm.budgeted.step_budgets: absorbs the rounding of the cumulative budget
 
 
 def share_budgets(share: float, n: Tensor, shape, steps: int, *, device=None) -> Tensor:
@@ -46,6 +49,45 @@ def share_budgets(share: float, n: Tensor, shape, steps: int, *, device=None) ->
     R = shape[-1]
     b = torch.full(tuple(shape), float(share) * (R - 1), dtype=torch.float64, device=device)
     return step_budgets(b, n, steps)
+
+
+def front_loaded_budgets(share: float, n: Tensor, shape, steps: int, iterations: int, *, device=None) -> Tensor:
+    """Integer request budgets of iterations ``n .. n + steps - 1``, decaying linearly over a run of ``iterations``.
+
+    The same total as :func:`share_budgets` over the run (``share · (R - 1) · N`` requests per
+    requester, ``N = iterations``), spent more early than late: the fractional budget of iteration
+    ``m`` is ``b w_m`` with ``b = share · (R - 1)`` and ``w_m = 2 (N - m) / (N + 1)`` for
+    ``m < N`` (``w_0 ≈ 2``, ``w_{N-1} ≈ 0``, ``Σ_m w_m = N``; 0 from ``N`` on). Made integer as
+    :func:`~torchcomm.budgeted.step_budgets` does: ``b_m = c(m + 1) - c(m)`` with
+    ``c(m) = ceil(C(m) - eps max(1, C(m)))`` and ``C(m) = b Σ_{k<m} w_k =
+    b · 2 (m N - m (m - 1) / 2) / (N + 1)`` (``C(m) = b N`` for ``m >= N``), so the first ``m``
+    iterations allow ``ceil(C(m))`` requests and the run ``ceil(b N)``.
+
+    Args:
+        share: the mean share of a requester's ``R - 1`` teammates asked per iteration, in ``[0, 1]``.
+        n: int64 ``[]`` the current iteration.
+        shape: ``(..., R)`` the requesters.
+        steps: ``>= 1`` iterations.
+        iterations: ``N >= 1`` the run's iterations.
+
+    Returns:
+        int64 ``[..., R, steps]``.
+
+    Example:
+        >>> front_loaded_budgets(0.2, torch.tensor(0), (1, 8), 5, 50)[0, 0].tolist()  # 2.75, 2.69, ... requests
+        [3, 3, 3, 2, 3]
+        >>> int(front_loaded_budgets(0.2, torch.tensor(0), (1, 8), 60, 50).sum(-1)[0, 0])  # ceil(1.4 * 50)
+        70
+    """
+    R = shape[-1]
+    b = float(share) * (R - 1)
+    N = float(iterations)
+    m = n.to(torch.float64) + torch.arange(steps + 1, dtype=torch.float64, device=device)  # [steps + 1]
+    mc = m.clamp(max=N)
+    cum = b * 2.0 * (mc * N - mc * (mc - 1.0) / 2.0) / (N + 1.0)
+    tot = torch.ceil(cum - _EPS * cum.clamp_min(1.0)).clamp_min(0.0)
+    per = (tot[1:] - tot[:-1]).to(torch.int64)  # [steps]
+    return per.expand(*tuple(shape), steps).clone()
 
 
 def team_budget_plan(sigma: Tensor, budgets: Tensor, *, method: str = "auto", iterations: int = 40) -> Tensor:
@@ -103,6 +145,46 @@ def unheard_fill(sigma: Tensor, heard: Tensor, value: float) -> Tensor:
     tau = torch.arange(T + 1, device=sigma.device)
     fill = (~heard)[..., None, None] & (tau == t)
     return torch.where(fill, torch.full_like(sigma, float(value)), sigma)
+
+
+def unheard_floor(sig2: Tensor, heard: Tensor, q: float = 0.5) -> Tensor:
+    """``sig2`` with every "no reply since the start" node of a never-heard pair raised to the observer's ``q``-quantile.
+
+    For pair ``(i, j)`` with ``heard[i, j]`` False (``i != j``), node ``(t-1, τ = t)`` becomes
+    ``max(sig2[i, j, t-1, t], Q_q({sig2[i, j', t-1, t] : j' != i}))``: a never-heard teammate's
+    prior variance is at least the ``q``-quantile (linear interpolation) of what observer ``i``
+    assigns to all its teammates — heard or not — at the same node, so a first reply cannot arrive
+    with a σ far below every other copy of the observer (a prior ``m⁰ ≈ 0`` of a teammate that
+    really moves). Heard pairs, the diagonal and the nodes ``τ < t`` are unchanged.
+
+    Args:
+        sig2: ``[..., R, R, T, T+1]`` variances (entries ``τ > t`` are ignored: they are kept).
+        heard: bool ``[..., R, R]``.
+        q: the quantile, in ``[0, 1]``.
+
+    Returns:
+        ``[..., R, R, T, T+1]`` (a new tensor).
+
+    Example:
+        >>> s = torch.zeros(1, 3, 3, 1, 2); s[0, 0, 1, 0, 1] = 4.0; s[0, 0, 2, 0, 1] = 1e-18
+        >>> heard = torch.eye(3, dtype=torch.bool)[None]
+        >>> unheard_floor(s, heard)[0, 0, :, 0, 1].tolist()  # median of {4, 1e-18} = 2
+        [0.0, 4.0, 2.0]
+    """
+    R, T = sig2.shape[-4], sig2.shape[-2]
+    idx = off_diagonal_index(R, sig2.device)  # [R, R-1]
+    t = torch.arange(1, T + 1, device=sig2.device)
+    node = sig2[..., t - 1, t]  # [..., R, R, T] the no-reply nodes
+    off = node.gather(-2, idx[..., None].expand(*node.shape[:-2], R - 1, T))  # [..., R, R-1, T]
+    floor = torch.quantile(off.double(), float(q), dim=-2, keepdim=True).to(sig2.dtype)  # [..., R, 1, T]
+    eye = torch.eye(R, dtype=torch.bool, device=sig2.device)
+    never = (~heard & ~eye).unsqueeze(-1)  # [..., R, R, 1]
+    new = torch.where(never, torch.maximum(node, floor), node)  # [..., R, R, T]
+    col = torch.zeros(T, T + 1, dtype=torch.bool, device=sig2.device)
+    col[t - 1, t] = True
+    full = torch.zeros_like(sig2)
+    full[..., t - 1, t] = new
+    return torch.where(col, full, sig2)
 
 
 def first_action_differs(sigma: Tensor, budgets: Tensor, requests: Tensor, *, method: str = "auto",

@@ -25,7 +25,9 @@ from torchcomm._checks import check_int, check_positive, check_tensor
 from torchcomm.belief import point_belief, uncertainty_table
 from torchcomm.comm import CommPolicy
 from torchcomm.schedule import BUDGET_METHODS, plan
-from torchcomm.staleness.budget import first_action_differs, share_budgets, team_budget_plan, unheard_fill
+from torchcomm.staleness.budget import (first_action_differs, front_loaded_budgets, share_budgets, team_budget_plan,
+                                        unheard_fill)
+from torchcomm.staleness.budget import unheard_floor as floor_unheard
 from torchcomm.staleness import learn as _learn_mod
 from torchcomm.staleness.learn import change_probability
 from torchcomm.staleness.measure import (TAU_BINS, CalibrationStats, MemoDecision, Measured, Pending, init_stats,
@@ -60,6 +62,19 @@ CALIBRATED_VARIANTS = {
     "calibrated_budget_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                             budget_share=0.2, unheard_sigma=1.0),
     "particles_budget": dict(change=False, fit_noise=False, prior=False, budget_share=0.2, unheard_sigma=1.0),
+    # session 15, §10.7: the same total traffic front-loaded (a budget decaying linearly from 2b to 0
+    # over the run's N = 50 iterations, the experiment's default 400 robot-iterations / 8 robots; the
+    # shape fixed before any run), and a floor on the never-heard prior (at least the median of the
+    # observer's σ² over its teammates at the same node). The floor changes only the σ that is
+    # measured where unheard_sigma overrides the plan's never-heard nodes; without it (the last row)
+    # the floored prior alone must bring never-heard teammates into the budget.
+    "calibrated_budget_first_contact_early": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                                  budget_share=0.2, unheard_sigma=1.0, budget_iterations=50),
+    "calibrated_budget_first_contact_early_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                        forget=0.95, budget_share=0.2, unheard_sigma=1.0,
+                                                        budget_iterations=50, unheard_floor=0.5),
+    "calibrated_budget_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                    budget_share=0.2, unheard_floor=0.5),
     # a floor rate per pair for the θ rule (exploration): no pair whose copy can move E[f^i] goes
     # unheard for more than 10 iterations (10% of the traffic, half the 20% target: a choice made
     # before any run, not tuned); θ is calibrated as for the others
@@ -177,6 +192,16 @@ class CalibratedPlanner(CommPolicy):
             next step and whose one-step σ is positive (a teammate that cannot move ``E[f^i]`` is
             never asked), so no such pair is starved. The floor's requests are not in the
             decision's ``schedule`` (the DP's), only in ``requests``. Not with ``budget_share``.
+        budget_iterations: ``None`` (default): the flat budget ``b`` per iteration
+            (:func:`~torchcomm.staleness.budget.share_budgets`). An int ``N >= 1`` (with
+            ``budget_share``): the same total over a run of ``N`` iterations, front-loaded — the
+            budget of iteration ``n`` decays linearly from ``2b`` to 0
+            (:func:`~torchcomm.staleness.budget.front_loaded_budgets`; none from ``n = N`` on).
+        unheard_floor: ``None`` (default) or a quantile ``q`` in ``[0, 1]``: the "no reply since the
+            start" node of a never-heard teammate has at least the ``q``-quantile of the variances
+            observer ``i`` assigns to all its teammates at the same node
+            (:func:`~torchcomm.staleness.budget.unheard_floor`), in the σ that is planned on,
+            reported and measured (``unheard_sigma``, if given, still overrides the plan's).
     """
 
     name = "planned"
@@ -186,7 +211,8 @@ class CalibratedPlanner(CommPolicy):
                  change: bool = True, fit_noise: bool = True, prior: bool = True, shrink: float = 2.0,
                  bins: int = TAU_BINS, noise_fit: str = "mean", forget: float = 1.0, prior_scale: bool = False,
                  staleness: str = "hazard", budget_share: float | None = None, budget_method: str = "auto",
-                 unheard_sigma: float | None = None, max_age: int | None = None):
+                 unheard_sigma: float | None = None, max_age: int | None = None,
+                 budget_iterations: int | None = None, unheard_floor: float | None = None):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -223,6 +249,15 @@ class CalibratedPlanner(CommPolicy):
         self.budget_share = None if budget_share is None else float(budget_share)
         self.budget_method = budget_method
         self.unheard_sigma = None if unheard_sigma is None else float(unheard_sigma)
+        if budget_iterations is not None:
+            check_int("budget_iterations", budget_iterations, minimum=1)
+            if budget_share is None:
+                raise ValueError(f"budget_iterations: expected None without budget_share, got {budget_iterations!r}")
+        self.budget_iterations = budget_iterations
+        if unheard_floor is not None and not (isinstance(unheard_floor, (int, float))
+                                              and not isinstance(unheard_floor, bool) and 0 <= unheard_floor <= 1):
+            raise ValueError(f"unheard_floor: expected None or a quantile in [0, 1], got {unheard_floor!r}")
+        self.unheard_floor = None if unheard_floor is None else float(unheard_floor)
 
     def __repr__(self) -> str:
         extra = "" if (self.noise_fit, self.forget, self.prior_scale, self.staleness) == ("mean", 1.0, False, "hazard") \
@@ -230,6 +265,10 @@ class CalibratedPlanner(CommPolicy):
                   f"staleness={self.staleness!r}")
         if self.budget_share is not None:
             extra += f", budget_share={self.budget_share}, unheard_sigma={self.unheard_sigma}"
+            if self.budget_iterations is not None:
+                extra += f", budget_iterations={self.budget_iterations}"
+        if self.unheard_floor is not None:
+            extra += f", unheard_floor={self.unheard_floor}"
         return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
                 f"noise_scale={self.noise_scale}, change={self.change}, fit_noise={self.fit_noise}, "
                 f"prior={self.use_prior and self.prior_ctx is not None}{extra})")
@@ -242,7 +281,8 @@ class CalibratedPlanner(CommPolicy):
         dev = views.device
         R = views.shape[1]
         heard = torch.ones(shape, dtype=torch.bool, device=dev)
-        if (self.use_prior and self.prior_ctx is not None) or self.unheard_sigma is not None:
+        if (self.use_prior and self.prior_ctx is not None) or self.unheard_sigma is not None \
+                or self.unheard_floor is not None:
             heard = torch.eye(R, dtype=torch.bool, device=dev).expand(shape).clone()
         z = torch.zeros(shape, dtype=torch.float64, device=dev)
         zb = torch.zeros((*shape, self.bins), dtype=torch.float64, device=dev)
@@ -329,6 +369,8 @@ class CalibratedPlanner(CommPolicy):
             dr = self.drift(st)[..., None, None] * eff * (tau <= t).to(torch.float64)
             dr[..., 0] = 0.0
             sig2 = sig2 + dr
+        if self.unheard_floor is not None:  # a never-heard copy is at least as uncertain as the observer's median
+            sig2 = floor_unheard(sig2, st.heard, self.unheard_floor)
         R = views.shape[1]
         eye = torch.eye(R, dtype=torch.bool, device=views.device)
         sigma = sig2.sqrt().to(views.dtype).masked_fill(eye[..., None, None], 0.0)
@@ -349,7 +391,11 @@ class CalibratedPlanner(CommPolicy):
         """(None, cost [E, R, R], requests [E, R, R], state with the first-action counts) of the budget plan."""
         R, T = sigma.shape[-4], sigma.shape[-2]
         n = st.n if st.n is not None else torch.zeros((), dtype=torch.int64, device=sigma.device)
-        bud = share_budgets(self.budget_share, n, sigma.shape[:-3], T, device=sigma.device)  # [E, R, T]
+        if self.budget_iterations is None:
+            bud = share_budgets(self.budget_share, n, sigma.shape[:-3], T, device=sigma.device)  # [E, R, T]
+        else:
+            bud = front_loaded_budgets(self.budget_share, n, sigma.shape[:-3], T, self.budget_iterations,
+                                       device=sigma.device)
         s = sigma if self.unheard_sigma is None else unheard_fill(sigma, st.heard, self.unheard_sigma)
         sched = team_budget_plan(s, bud, method=self.budget_method)  # [E, R, R, T]
         requests = sched[..., 0]
@@ -368,7 +414,9 @@ class CalibratedPlanner(CommPolicy):
         if self.budget_share is None or getattr(state, "fa_pairs", None) is None:
             return None
         d, p = float(state.fa_differ.sum()), float(torch.as_tensor(state.fa_pairs).sum())
-        return {"budget_share": self.budget_share, "unheard_sigma": self.unheard_sigma,
+        extra = {k: v for k, v in (("budget_iterations", self.budget_iterations), ("unheard_floor", self.unheard_floor))
+                 if v is not None}  # only when set: the existing variants' records stay as they were
+        return {"budget_share": self.budget_share, "unheard_sigma": self.unheard_sigma, **extra,
                 "budget_first_action": {"n_differ": int(round(d)), "n_pair_iterations": int(round(p)),
                                         "rate": d / p if p else None}}
 
