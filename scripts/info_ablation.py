@@ -71,6 +71,10 @@ VARIANTS = {
     "bw256": ["decmcts.beam_width=256"],
     "every1": ["decmcts.beam_every=1"],
     "first256": ["first.beam_width=256"],
+    # reinit="carry_keep": a re-selection keeps the robot's plan in the set (the collapses of sims64 / bw256)
+    "keep": ["decmcts.reinit=carry_keep"],
+    "sims64_keep": ["sims_per_iteration=64", "decmcts.reinit=carry_keep"],
+    "bw256_keep": ["decmcts.beam_width=256", "decmcts.reinit=carry_keep"],
 }
 
 

@@ -451,6 +451,71 @@ def test_hybrid_candidates_mean_top_plus_champion(worlds, margin):
     assert int(pl.champion_changes.sum()) >= pl.E * pl.R  # every champion left the start at least once
 
 
+@pytest.mark.parametrize("champion", [False, True])
+@pytest.mark.parametrize("K", [1, 2, 4])
+def test_pad_candidates_matches_loop(K, champion):
+    # the re-selected set: invalid slots = candidate 0; "carry_keep" also puts the old argmax
+    # plan, when absent from the new set, into slot K - 2 (champion rules) or K - 1
+    from torchcomm.decmcts import REINIT
+    from torchcomm.decmcts.candidates import pad_candidates
+
+    g = torch.Generator().manual_seed(5)
+    B, H, D = 8, 3, 5
+    old = torch.randint(0, 3, (B, K, H), generator=g)
+    new = torch.randint(0, 3, (B, K, H), generator=g)
+    new[0] = old[0].flip(0)  # every old candidate kept, so the plan is too
+    oc = torch.rand(B, K, D, generator=g) < 0.5
+    nc = torch.rand(B, K, D, generator=g) < 0.5
+    valid = torch.rand(B, K, generator=g) < 0.7
+    valid[:, 0] = valid[0] = True
+    q = _rand_q((B, K), g)
+    for mode in REINIT:
+        gp, gc = pad_candidates(q, old, oc, new, nc, valid, mode, champion)
+        for b in range(B):
+            rp = [new[b, k] if valid[b, k] else new[b, 0] for k in range(K)]
+            rc = [nc[b, k] if valid[b, k] else nc[b, 0] for k in range(K)]
+            k = max(range(K), key=lambda j: float(q[b, j]))
+            slot = K - 2 if champion else K - 1
+            if mode == "carry_keep" and slot >= 0 and not any(torch.equal(old[b, k], x) for x in rp):
+                rp[slot], rc[slot] = old[b, k], oc[b, k]
+            assert torch.equal(gp[b], torch.stack(rp)) and torch.equal(gc[b], torch.stack(rc))
+    gp, _ = pad_candidates(q, old, oc, new, nc, valid, "carry_keep", champion)
+    assert torch.equal(gp[0], new[0])
+
+
+def test_carry_keep_plan_stays_in_the_set_until_the_q_update_leaves_it(worlds):
+    # reinit="carry_keep" with the beam champion, all-to-all: at every re-selection the robot's
+    # plan before the step (argmax of its q) is among its new candidates and keeps its q
+    # (renormalised with the new candidates' 1/K, as "carry"); "carry" itself drops plans
+    K, iters = 3, 8
+    dropped = {}
+    for reinit in ("carry", "carry_keep"):
+        g, V, roots, W = _batch(worlds[:2])
+        obj = TrialCoverage(W)
+        pl = DecMCTS(g, roots, TINY.budget, obj, iterations=iters, sims_per_iteration=6, max_depth=6,
+                     num_candidates=K, candidates="beam", beam_width=4, beam_every=1, reinit=reinit,
+                     generator=torch.Generator().manual_seed(4))
+        q0, ctx = pl.initial()
+        seen = []
+
+        def step(n, state, beta, pl=pl, seen=seen):
+            before = pl.paths.clone()
+            q, c = pl.local_step(n, state, beta)
+            seen.append((state.q.clone(), before, pl.paths.clone()))
+            return q, c
+
+        run_team(obj, q0, make_policy("all-to-all"), iterations=iters, local_step=step,
+                 beta_schedule=BetaSchedule(0.05, 0.9, 0.002), own_ctx=ctx)
+        dropped[reinit] = 0
+        for qb, before, after in seen:
+            for e in range(pl.E):
+                for i in range(pl.R):
+                    plan = before[e, i, int(qb[e, i].argmax())]
+                    dropped[reinit] += not any(torch.equal(plan, x) for x in after[e, i])
+    assert dropped["carry_keep"] == 0
+    assert dropped["carry"] > 0  # the test world does exercise the rule
+
+
 def test_new_rules_reject_bad_knobs(worlds):
     g, V, roots, W = _batch(worlds[:1])
     obj = TrialCoverage(W)

@@ -21,9 +21,11 @@ from torchcomm.mcts import Tree
 if TYPE_CHECKING:  # annotations only (the planner imports this module)
     from torchcomm.decmcts.planner import DecMCTSParams
 
-__all__ = ["REINIT", "CANDIDATES", "reinitialise_q"]
+__all__ = ["REINIT", "CANDIDATES", "reinitialise_q"]  # pad_candidates: the planner's (not re-exported yet)
 
-REINIT = ("values", "uniform", "carry")
+#: ``q`` re-initialisation rules by name; ``"carry_keep"`` is ``"carry"`` whose re-selected set
+#: also keeps the robot's plan (:func:`pad_candidates`)
+REINIT = ("values", "uniform", "carry", "carry_keep")
 #: candidate rules by name (the experiment configs accept exactly these); see :class:`DecMCTS`
 CANDIDATES = ("mean", "value", "hybrid", "beam")
 
@@ -36,8 +38,8 @@ def reinitialise_q(q: Tensor, old_paths: Tensor, new_paths: Tensor, cond: Tensor
     candidate is its match). When every new candidate is found the set is unchanged and ``q``
     is carried over (permuted to the new order, duplicates renormalised); otherwise it is
     re-initialised by ``reinit``: ``"values"`` ``softmax(cond / beta)``, ``"uniform"`` ``1/K``,
-    ``"carry"`` the match's old probability for a found candidate and ``1/K`` for a new one,
-    renormalised.
+    ``"carry"`` (and ``"carry_keep"``, whose difference is in the set, :func:`pad_candidates`)
+    the match's old probability for a found candidate and ``1/K`` for a new one, renormalised.
 
     Args:
         q: ``[B, K]`` distributions over the old candidates.
@@ -68,12 +70,61 @@ def reinitialise_q(q: Tensor, old_paths: Tensor, new_paths: Tensor, cond: Tensor
     carried = carried / carried.sum(-1, keepdim=True).clamp_min(1e-30)
     if reinit == "values":
         fresh = torch.softmax(cond / beta, -1)
-    elif reinit == "carry":
+    elif reinit in ("carry", "carry_keep"):
         fresh = torch.where(found, q.gather(1, match), torch.full_like(q, 1.0 / K))
         fresh = fresh / fresh.sum(-1, keepdim=True)
     else:
         fresh = torch.full_like(q, 1.0 / K)
     return torch.where(changed[:, None], fresh, carried), changed
+
+
+def pad_candidates(q: Tensor, old_paths: Tensor, old_cover: Tensor, new_paths: Tensor, new_cover: Tensor,
+                   valid: Tensor, reinit: str = "carry", champion: bool = False) -> tuple[Tensor, Tensor]:
+    """The re-selected set as the planner uses it: invalid slots padded with duplicates of
+    candidate 0 (the best one, always valid: the root is ranked last), and with ``reinit="carry_keep"`` the robot's *plan* kept in the set.
+
+    The plan is the old candidate ``argmax_k q[k]``. Under ``"carry"`` a re-selection that drops
+    it (e.g. the champion the robot holds with ``q`` near 1 is replaced) leaves the kept
+    candidates almost no mass, so after renormalisation a new candidate takes nearly all of
+    it: every robot whose plan was dropped jumps to a best response in the same iteration.
+    ``"carry_keep"`` puts a dropped plan back in the slot of the weakest tree candidate
+    (``K - 2`` when slot ``K - 1`` is a champion, ``champion=True``; else ``K - 1``), where
+    :func:`reinitialise_q` finds it and carries its probability, so the Q update, not the
+    re-selection, moves ``q`` off it. Nothing changes when the plan is already in the new set,
+    or when ``K == 1`` under a champion rule (the only slot is the champion's).
+
+    Args:
+        q: ``[B, K]`` distributions over the old candidates.
+        old_paths, old_cover: int64 ``[B, K, H]``, bool ``[B, K, D]`` the old candidates.
+        new_paths, new_cover: int64 ``[B, K, H]``, bool ``[B, K, D]`` the re-selected ones.
+        valid: bool ``[B, K]`` which re-selected slots hold a real candidate.
+        reinit: one of :data:`REINIT` (only ``"carry_keep"`` keeps the plan).
+        champion: slot ``K - 1`` is the champion (``candidates="hybrid"`` / ``"beam"``).
+
+    Returns:
+        ``(paths [B, K, H], cover [B, K, D])``.
+
+    Example:
+        >>> old = torch.tensor([[[0, 1], [0, 2]]])
+        >>> new = torch.tensor([[[0, 3], [0, 4]]])            # the plan [0, 1] is dropped
+        >>> oc, nc = torch.zeros(1, 2, 3, dtype=torch.bool), torch.ones(1, 2, 3, dtype=torch.bool)
+        >>> ok = torch.ones(1, 2, dtype=torch.bool)
+        >>> pad_candidates(torch.tensor([[0.9, 0.1]]), old, oc, new, nc, ok, "carry_keep", champion=True)[0]
+        tensor([[[0, 1],
+                 [0, 4]]])
+    """
+    new_paths = torch.where(valid[..., None], new_paths, new_paths[:, :1])
+    new_cover = torch.where(valid[..., None], new_cover, new_cover[:, :1])
+    K = q.shape[-1]
+    slot = K - 2 if champion else K - 1
+    if reinit != "carry_keep" or slot < 0:
+        return new_paths, new_cover
+    k = q.argmax(-1)[:, None, None]  # [B, 1, 1]
+    plan = old_paths.gather(1, k.expand(-1, 1, old_paths.shape[-1]))  # [B, 1, H]
+    plan_cover = old_cover.gather(1, k.expand(-1, 1, old_cover.shape[-1]))  # [B, 1, D]
+    found = (new_paths == plan).all(-1).any(-1)  # [B]
+    put = (~found)[:, None, None] & (torch.arange(K, device=q.device) == slot)[None, :, None]
+    return torch.where(put, plan, new_paths), torch.where(put, plan_cover, new_cover)
 
 
 def add_seconds(timing: dict | None, key: str, seconds: float) -> None:

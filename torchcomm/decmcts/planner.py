@@ -55,7 +55,8 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_positive, check_tensor
-from torchcomm.decmcts.candidates import CANDIDATES, REINIT, add_seconds, best_rollouts, reinitialise_q, with_champion
+from torchcomm.decmcts.candidates import (CANDIDATES, REINIT, add_seconds, best_rollouts, pad_candidates, reinitialise_q,
+                                          with_champion)
 from torchcomm.decmcts.objective import TrialCoverage
 from torchcomm.decmcts.rollouts import ROLLOUTS, lookahead_policy, ratio_policy
 from torchcomm.functional import mcts as F
@@ -337,9 +338,8 @@ def step(params: DecMCTSParams, state: DecMCTSState, n: int, team, beta: Tensor,
             new_paths, new_cover, valid, cp, cc, better, upto = with_champion(
                 p, tree, node_cover, upto, vw, new_paths, new_cover, valid, cp, cc, beam=beam, timing=timing)
             champion_changes = champion_changes + better.view(E, R).long()
-        # pad with duplicates of the best candidate (always valid: the root is ranked last)
-        new_paths = torch.where(valid[..., None], new_paths, new_paths[:, :1])
-        new_cover = torch.where(valid[..., None], new_cover, new_cover[:, :1])
+        new_paths, new_cover = pad_candidates(q, paths, cover, new_paths, new_cover, valid, p.reinit,
+                                              p.candidates in ("hybrid", "beam"))
         cond = (new_cover.to(vw.dtype) * vw[:, None, :]).sum(-1)  # [B, K]
         q, changed = reinitialise_q(q, paths, new_paths, cond, beta, p.reinit)
         changed_count = changed_count + changed.view(E, R).long()

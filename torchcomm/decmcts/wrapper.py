@@ -32,7 +32,9 @@ class DecMCTS:
         num_candidates: ``K``.
         alpha: step size of Eq. 2.
         reselect_every: re-select the candidates every this many iterations.
-        reinit: ``"values"``, ``"uniform"`` or ``"carry"`` (see :mod:`torchcomm.decmcts.planner`).
+        reinit: ``"values"``, ``"uniform"``, ``"carry"`` or ``"carry_keep"`` (``"carry"`` whose
+            re-selections keep the robot's plan in the set, :func:`~torchcomm.decmcts.candidates.pad_candidates`;
+            see :mod:`torchcomm.decmcts.planner`).
         max_depth: max edges of a path (tree path + rollout).
         gamma: D-UCT discount.
         c_p: D-UCT exploration constant (rewards are fractions of the total weight).
