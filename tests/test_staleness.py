@@ -520,10 +520,10 @@ def test_package_reexports_and_variant_table():
     """``torchcomm.staleness`` re-exports one object per name from its job modules; every entry of
     CALIBRATED_VARIANTS builds a CalibratedPlanner whose options are the entry's (v1 = the defaults)."""
     import torchcomm.staleness as st
-    from torchcomm.staleness import budget, learn, measure, planner, report
+    from torchcomm.staleness import budget, learn, measure, planner, report, variants
 
     for name in st.__all__:
-        homes = [m for m in (measure, report, learn, planner, budget) if name in m.__all__]
+        homes = [m for m in (measure, report, learn, planner, budget, variants) if name in m.__all__]
         assert len(homes) == 1 and getattr(homes[0], name) is getattr(st, name), name
     assert st.CALIBRATED_BELIEFS == tuple(st.CALIBRATED_VARIANTS) and "calibrated_v1" in st.CALIBRATED_VARIANTS
     obj = Chain(3, 3)
@@ -537,7 +537,8 @@ def test_package_reexports_and_variant_table():
     from pathlib import Path
 
     pkg = Path(st.__file__).parent
-    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "budget", "learn", "measure", "planner", "report"]
+    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "budget", "learn", "measure", "planner", "report",
+                                                             "variants"]
     assert all(len(p.read_text().splitlines()) < 400 for p in pkg.glob("*.py"))
     olds = {"_Pending": "Pending", "_measure": "measure_replies", "_prediction": "one_step_prediction",
             "_MeasureState": "MeasureState", "_tol": "rounding_tolerance", "_own": "own_views", "_own_ctx": "own_context",

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from fractions import Fraction
 
 import pytest
 import torch
@@ -13,8 +14,8 @@ import torch
 from torchcomm.decmcts import TrialCoverage
 from torchcomm.objectives import Chain
 from torchcomm.staleness import (CALIBRATED_VARIANTS, CalibratedPlanner, MeasuredPolicy, calibration_record,
-                                 first_action_differs, merge_calibration_records, share_budgets, team_budget_plan,
-                                 unheard_fill)
+                                 first_action_differs, front_loaded_budgets, merge_calibration_records, share_budgets,
+                                 team_budget_plan, unheard_fill, unheard_floor)
 from torchcomm.team import BetaSchedule, gradient_step, run_team
 
 DTYPES = (torch.float32, torch.float64)
@@ -255,3 +256,137 @@ def test_floor_asks_every_pair_that_can_move_before_it_is_max_age_old():
     assert torch.equal(d.requests[0], ~torch.eye(R, dtype=torch.bool)) and float(d.sigma.abs().max()) == 0.0
     st = fc.observe(st, d, d.requests, views)
     assert not bool(fc.decide(st, views, copies, betas=0.1, generator=torch.Generator().manual_seed(1)).requests.any())
+
+
+# -- session 15, §10.7: the front-loaded budget and the floor on the never-heard prior ----------
+
+
+def _front_loaded_loop(share, R, N, n, steps):
+    """Budgets of iterations n .. n + steps - 1, a loop in exact fractions: w_m = 2 (N - m) / (N + 1)."""
+    b = Fraction(share).limit_denominator(10 ** 6) * (R - 1)
+    cum = [Fraction(0)]
+    for m in range(n + steps):
+        w = Fraction(2 * (N - m), N + 1) if m < N else Fraction(0)
+        cum.append(cum[-1] + b * w)
+    ceil = [math.ceil(c) for c in cum]
+    return [ceil[m + 1] - ceil[m] for m in range(n, n + steps)], cum
+
+
+def test_front_loaded_budgets_match_an_exact_loop_and_keep_the_total():
+    """Exact-fraction loop: the budgets, the run's total = ceil(b N) = the flat budget's total, more
+    early than late (the cumulative is concave: the first half allows at least half the total), none
+    from n = N on; any start n gives the same budgets as the run from 0."""
+    for share, R, N in ((0.2, 8, 50), (0.5, 3, 7), (1.0, 4, 1), (0.13, 6, 23), (0.2, 8, 13)):
+        steps = N + 5
+        b = front_loaded_budgets(share, torch.tensor(0), (2, 3, R), steps, N)
+        assert b.shape == (2, 3, R, steps) and b.dtype == torch.int64
+        want, cum = _front_loaded_loop(share, R, N, 0, steps)
+        assert b[1, 2, 0].tolist() == want and bool((b == b[0, 0, 0]).all())
+        assert int(b[0, 0, 0].sum()) == int(share_budgets(share, torch.tensor(0), (1, R), N)[0, 0].sum())
+        assert int(b[0, 0, 0, :N].sum()) == math.ceil(round(N * share * (R - 1), 9))
+        assert b[0, 0, 0, N:].tolist() == [0] * 5
+        h = N // 2
+        assert int(b[0, 0, 0, :h].sum()) >= int(b[0, 0, 0, h:2 * h].sum())
+        for m in range(1, N):  # concave cumulative: the mean budget of the first m iterations never rises
+            assert cum[m + 1] / (m + 1) <= cum[m] / m
+        for n in (1, 4, N - 1):
+            later = front_loaded_budgets(share, torch.tensor(n), (1, R), 3, N)[0, 0]
+            assert later.tolist() == _front_loaded_loop(share, R, N, n, 3)[0]
+    b = front_loaded_budgets(0.2, torch.tensor(0), (1, 8), 50, 50)[0, 0]
+    assert int(b[:25].sum()) > 2 * int(b[25:].sum())  # 3 : 1 in the continuous limit
+
+
+def _quantile(xs, q):
+    xs = sorted(xs)
+    pos = q * (len(xs) - 1)
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(xs) - 1)
+    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("shape", SHAPES)
+def test_unheard_floor_matches_loop(dtype, shape):
+    R, T = 4, 3
+    g = torch.Generator().manual_seed(7 + len(shape))
+    s = torch.rand(*shape, R, R, T, T + 1, generator=g, dtype=torch.float64)
+    s = torch.where(torch.rand(*shape, R, R, 1, 1, generator=g) < 0.3, s * 1e-12, s).to(dtype)
+    heard = torch.rand(*shape, R, R, generator=g) < 0.4
+    for q in (0.0, 0.3, 0.5, 1.0):
+        out = unheard_floor(s, heard, q)
+        assert out.shape == s.shape and out.dtype == dtype
+        fs, fh, fo = s.reshape(-1, R, R, T, T + 1), heard.reshape(-1, R, R), out.reshape(-1, R, R, T, T + 1)
+        for e, i, j, t, tau in itertools.product(range(fs.shape[0]), range(R), range(R), range(T), range(T + 1)):
+            want = float(fs[e, i, j, t, tau])
+            if i != j and not bool(fh[e, i, j]) and tau == t + 1:
+                want = max(want, _quantile([float(fs[e, i, k, t, tau]) for k in range(R) if k != i], q))
+            assert float(fo[e, i, j, t, tau]) == pytest.approx(want, rel=1e-6, abs=0)
+
+
+def test_front_loaded_planner_spends_its_budgets_and_floor_changes_only_the_measured_sigma():
+    """Chain game: with budget_iterations every requester asks at most the front-loaded b_n and the
+    decision is the budget plan of its own table with those budgets. Coverage world with never-heard
+    teammates: with unheard_sigma the floor leaves every request unchanged (the plan's never-heard nodes
+    are overridden) and raises only the never-heard no-reply nodes of the σ, to the observer's median."""
+    obj = Chain(5, 5)
+    share, N = 0.3, 20
+    pol = CalibratedPlanner(obj, 3, 0.0, 8, 0.5, 0.1, budget_share=share, budget_iterations=N,
+                            **CALIBRATED_VARIANTS["calibrated"])
+    seen = []
+
+    class Spy:
+        horizon = 3
+
+        def init(self, v):
+            return pol.init(v)
+
+        def decide(self, s, v, *c, betas=1.0, generator=None):
+            d = pol.decide(s, v, *c, betas=betas, generator=generator)
+            seen.append((d, s.n))
+            return d
+
+        def observe(self, s, d, dl, v):
+            return pol.observe(s, d, dl, v)
+
+    res = _chain_run(Spy(), iterations=N)
+    assert int(res.requests.sum()) > 0
+    for d, n in seen:
+        bud = front_loaded_budgets(share, n, (3, 5), 3, N)
+        assert bool((d.requests.sum(-1) <= bud[..., 0]).all())
+        assert torch.equal(team_budget_plan(d.sigma, bud)[..., 0], d.requests)
+    early = sum(int(d.requests.sum()) for d, _ in seen[:N // 2])
+    assert early > sum(int(d.requests.sum()) for d, _ in seen[N // 2:])
+    assert pol.planner_record(res.final.comm)["budget_iterations"] == N
+
+    D, K, R = 6, 2, 4
+    obj = TrialCoverage(torch.ones(1, D, dtype=torch.float64))
+    g = torch.Generator().manual_seed(5)
+    own = torch.rand(1, R, K, D, generator=g) < 0.4
+    copies = own.unsqueeze(1).expand(1, R, R, K, D).clone()
+    views = torch.full((1, R, R, K), 0.5, dtype=torch.float64)
+    prior = (torch.rand(1, R, K, D, generator=g) < 0.5,)
+    kw = dict(CALIBRATED_VARIANTS["calibrated_budget_first_contact"], budget_share=1 / 3)
+    plain = CalibratedPlanner(obj, 2, 0.0, 4, 0.5, 0.01, prior_ctx=prior, **kw)
+    floored = CalibratedPlanner(obj, 2, 0.0, 4, 0.5, 0.01, prior_ctx=prior, unheard_floor=0.5, **kw)
+    sa, sb = plain.init(views), floored.init(views)
+    raised = 0
+    for n in range(3):
+        da = plain.decide(sa, views, copies, betas=0.1, generator=torch.Generator().manual_seed(n))
+        db = floored.decide(sb, views, copies, betas=0.1, generator=torch.Generator().manual_seed(n))
+        assert torch.equal(da.requests, db.requests)
+        want = unheard_floor(da.sigma.double() ** 2, sa.heard, 0.5).sqrt()
+        assert torch.allclose(db.sigma.double(), want, rtol=1e-6, atol=0)
+        raised += int((db.sigma > da.sigma).sum())
+        sa, sb = plain.observe(sa, da, da.requests, views), floored.observe(sb, db, db.requests, views)
+    assert raised > 0  # the floor did act (the first iteration's never-heard nodes)
+
+
+def test_front_loaded_and_floor_options_reject_bad_input():
+    obj = Chain(3, 3)
+    with pytest.raises(ValueError, match="budget_iterations"):
+        CalibratedPlanner(obj, 2, 1e-3, budget_iterations=10)
+    with pytest.raises(ValueError, match="budget_iterations"):
+        CalibratedPlanner(obj, 2, 1e-3, budget_share=0.2, budget_iterations=0)
+    for bad in (-0.1, 1.5, True, "0.5"):
+        with pytest.raises(ValueError, match="unheard_floor"):
+            CalibratedPlanner(obj, 2, 1e-3, unheard_floor=bad)

@@ -51,7 +51,8 @@ from torchcomm.staleness.budget import (first_action_differs, front_loaded_budge
 from torchcomm.staleness.report import (calibration_record, calibration_summary, merge_calibration_records,
                                         plot_calibration)
 from torchcomm.staleness.learn import change_probability, hazard_mle, random_walk_cover, substituted_local
-from torchcomm.staleness.planner import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS, CalibratedPlanner, CalibratedState
+from torchcomm.staleness.planner import CalibratedPlanner, CalibratedState
+from torchcomm.staleness.variants import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS
 
 from torchcomm.staleness.measure import MeasureState, own_context, own_views, rounding_tolerance
 from torchcomm.staleness.report import summary_of_sums, summary_of_totals

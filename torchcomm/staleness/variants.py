@@ -1,0 +1,59 @@
+"""The named versions and ablations of the calibrated belief (:class:`~torchcomm.staleness.CalibratedPlanner` keywords).
+
+Each row is a dict of :class:`~torchcomm.staleness.CalibratedPlanner` keyword arguments
+(``docs/belief_calibration.md`` §2, §6, §10); the information-gathering experiment's ``belief``
+field and the chain game's ``calibrated_variant`` take the names.
+"""
+
+from __future__ import annotations
+
+__all__ = ["CALIBRATED_VARIANTS", "CALIBRATED_BELIEFS"]
+
+#: Issue #9's calibrated belief (:class:`CalibratedPlanner`, keyword arguments) and its
+#: ablations, one part off each (``docs/belief_calibration.md``). ``calibrated``: the second
+#: version — the staleness curve learned from the replies, the noise scale fitted by moments, the
+#: never-heard prior with a learned scale, exponential forgetting; ``calibrated_v1``: the first
+#: version (a candidate-change hazard times a change size, the noise by the mean of z², the raw
+#: prior, no forgetting: the constructor's defaults); ``calibrated_first_contact``: every part
+#: plus the first-contact rule (the rule is the experiment's, not the planner's);
+#: ``calibrated_budget`` / ``particles_budget``: the calibrated belief / today's particles
+#: (never-heard teammates first, within the budget) under a per-step request budget of 20%;
+#: ``calibrated_budget_first_contact``: the calibrated belief, never-heard teammates first.
+CALIBRATED_VARIANTS = {
+    "calibrated": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_no_change": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, change=False),
+    "calibrated_no_fit": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, fit_noise=False),
+    "calibrated_no_prior": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, prior=False),
+    "calibrated_no_prior_scale": dict(staleness="curve", noise_fit="moment", prior_scale=False, forget=0.95),
+    "calibrated_no_forget": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=1.0),
+    "calibrated_hazard": dict(staleness="hazard", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95),
+    "calibrated_v1": dict(),
+    # per-step request budgets instead of the θ rule (DESIGN §6; torchcomm.staleness.budget): every
+    # requester asks 20% of its teammates per iteration (the experiment's target traffic), those of
+    # largest accumulated σ; no θ calibration (run with a fixed planned_theta / greedy_theta)
+    "calibrated_budget": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, budget_share=0.2),
+    "calibrated_budget_first_contact": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                            budget_share=0.2, unheard_sigma=1.0),
+    "particles_budget": dict(change=False, fit_noise=False, prior=False, budget_share=0.2, unheard_sigma=1.0),
+    # session 15, §10.7: the same total traffic front-loaded (a budget decaying linearly from 2b to 0
+    # over the run's N = 50 iterations, the experiment's default 400 robot-iterations / 8 robots; the
+    # shape fixed before any run), and a floor on the never-heard prior (at least the median of the
+    # observer's σ² over its teammates at the same node). The floor changes only the σ that is
+    # measured where unheard_sigma overrides the plan's never-heard nodes; without it (the last row)
+    # the floored prior alone must bring never-heard teammates into the budget.
+    "calibrated_budget_first_contact_early": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                                  budget_share=0.2, unheard_sigma=1.0, budget_iterations=50),
+    "calibrated_budget_first_contact_early_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                        forget=0.95, budget_share=0.2, unheard_sigma=1.0,
+                                                        budget_iterations=50, unheard_floor=0.5),
+    "calibrated_budget_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                    budget_share=0.2, unheard_floor=0.5),
+    # a floor rate per pair for the θ rule (exploration): no pair whose copy can move E[f^i] goes
+    # unheard for more than 10 iterations (10% of the traffic, half the 20% target: a choice made
+    # before any run, not tuned); θ is calibrated as for the others
+    "calibrated_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, max_age=10),
+    "particles_floor": dict(change=False, fit_noise=False, prior=False, unheard_sigma=1.0, max_age=10),
+}
+#: The names of :data:`CALIBRATED_VARIANTS`.
+CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
