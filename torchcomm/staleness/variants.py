@@ -40,13 +40,16 @@ CALIBRATED_VARIANTS = {
     # over the run's N = 50 iterations, the experiment's default 400 robot-iterations / 8 robots; the
     # shape fixed before any run), and a floor on the never-heard prior (at least the median of the
     # observer's σ² over its teammates at the same node). The floor changes only the σ that is
-    # measured where unheard_sigma overrides the plan's never-heard nodes; without it (the last row)
+    # measured where unheard_sigma overrides the plan's never-heard nodes (the _early and _early_floor rows
+    # decide alike; _first_contact_floor decides as calibrated_budget_first_contact); without it (the last row)
     # the floored prior alone must bring never-heard teammates into the budget.
     "calibrated_budget_first_contact_early": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                                   budget_share=0.2, unheard_sigma=1.0, budget_iterations=50),
     "calibrated_budget_first_contact_early_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True,
                                                         forget=0.95, budget_share=0.2, unheard_sigma=1.0,
                                                         budget_iterations=50, unheard_floor=0.5),
+    "calibrated_budget_first_contact_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                                  budget_share=0.2, unheard_sigma=1.0, unheard_floor=0.5),
     "calibrated_budget_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                     budget_share=0.2, unheard_floor=0.5),
     # a floor rate per pair for the θ rule (exploration): no pair whose copy can move E[f^i] goes
