@@ -58,6 +58,7 @@ from torch import Tensor
 
 from torchcomm._checks import check_int, check_positive, check_tensor
 from torchcomm.comm import BeliefPlanner, Channel, CommPolicy, ContentionChannel, NoChannel, PerfectChannel
+from torchcomm.functional.budget import off_diagonal_index, step_budgets  # re-exported (same objects)
 from torchcomm.schedule import BUDGET_METHODS, plan_budget
 
 __all__ = [
@@ -76,44 +77,6 @@ __all__ = [
     "make_budget_policy",
     "make_budget_channel",
 ]
-
-#: Relative tolerance on ``m * b`` before the ceiling: ``b = 1.1`` (even rounded to float32)
-#: must give ``ceil(40 * 1.1) = 44``, not 45.
-_EPS = 1e-6
-
-
-def step_budgets(budget: Tensor, n: Tensor, steps: int) -> Tensor:
-    """Integer budgets of iterations ``n .. n + steps - 1`` from a fractional budget.
-
-    ``b_m = c(m + 1) - c(m)`` with ``c(m) = ceil(m b - eps max(1, m b))`` (``eps = 1e-6``
-    absorbs the rounding of ``b`` and ``m b``), so the first ``N`` iterations allow
-    ``ceil(N b)`` requests in total.
-
-    Args:
-        budget: ``[...]`` floating, ``>= 0`` (requests per robot per iteration).
-        n: int64 ``[]`` (or broadcastable to ``budget``): the current iteration.
-        steps: ``>= 1`` iterations.
-
-    Returns:
-        int64 ``[..., steps]``.
-
-    Example:
-        >>> step_budgets(torch.tensor([0.5, 2.0]), torch.tensor(1), 3).tolist()
-        [[0, 1, 0], [2, 2, 2]]
-    """
-    b = budget.to(torch.float64).unsqueeze(-1)
-    m = (n.to(torch.float64).unsqueeze(-1) + torch.arange(steps + 1, dtype=torch.float64, device=budget.device))
-    x = m * b
-    tot = torch.ceil(x - _EPS * x.clamp_min(1)).clamp_min(0)
-    return (tot[..., 1:] - tot[..., :-1]).to(torch.int64)
-
-
-def off_diagonal_index(R: int, device=None) -> Tensor:
-    """``[R, R-1]`` int64: ``idx[i, k]`` = the ``k``-th teammate of ``i`` (``k`` if ``k < i`` else ``k + 1``)."""
-    k = torch.arange(R - 1, device=device)
-    i = torch.arange(R, device=device).unsqueeze(-1)
-    return k + (k >= i).to(torch.int64)
-
 
 def _as_budget(budget):
     """Validate a budget: a number >= 0 or a floating tensor >= 0 (finite)."""

@@ -52,6 +52,8 @@ from torchcomm.functional.budget import (
     plan_budget_lagrangian,
     plan_priced,
     schedule_totals,
+    step_budgets,
+    off_diagonal_index,
 )
 from torchcomm.functional.belief import (
     Prediction,
@@ -120,6 +122,8 @@ __all__ = [
     "improve_columns",
     "plan_budget_exact",
     "plan_budget_lagrangian",
+    "step_budgets",
+    "off_diagonal_index",
     # particle beliefs and sigma (DESIGN §1.3-1.4, issue #11)
     "Prediction",
     "UncertaintyTable",

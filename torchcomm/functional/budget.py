@@ -45,6 +45,8 @@ __all__ = [
     "plan_budget_exact",
     "plan_budget_lagrangian",
     "exact_size",
+    "step_budgets",
+    "off_diagonal_index",
 ]
 
 
@@ -337,3 +339,41 @@ def plan_budget_lagrangian(sigma: Tensor, budget: Tensor, iterations: int = 40, 
         t_k = torch.where(nrm > 0, mu * (best_val - dual).clamp_min(0) / nrm.clamp_min(1e-30), zero)
         lam = (lam + t_k.unsqueeze(-1) * g).clamp_min(0)
     return BudgetPlan(best, best_val, torch.minimum(lb, best_val))
+
+
+#: Relative tolerance on ``m * b`` before the ceiling: ``b = 1.1`` (even rounded to float32)
+#: must give ``ceil(40 * 1.1) = 44``, not 45.
+_EPS = 1e-6
+
+
+def step_budgets(budget: Tensor, n: Tensor, steps: int) -> Tensor:
+    """Integer budgets of iterations ``n .. n + steps - 1`` from a fractional budget.
+
+    ``b_m = c(m + 1) - c(m)`` with ``c(m) = ceil(m b - eps max(1, m b))`` (``eps = 1e-6``
+    absorbs the rounding of ``b`` and ``m b``), so the first ``N`` iterations allow
+    ``ceil(N b)`` requests in total.
+
+    Args:
+        budget: ``[...]`` floating, ``>= 0`` (requests per robot per iteration).
+        n: int64 ``[]`` (or broadcastable to ``budget``): the current iteration.
+        steps: ``>= 1`` iterations.
+
+    Returns:
+        int64 ``[..., steps]``.
+
+    Example:
+        >>> step_budgets(torch.tensor([0.5, 2.0]), torch.tensor(1), 3).tolist()
+        [[0, 1, 0], [2, 2, 2]]
+    """
+    b = budget.to(torch.float64).unsqueeze(-1)
+    m = (n.to(torch.float64).unsqueeze(-1) + torch.arange(steps + 1, dtype=torch.float64, device=budget.device))
+    x = m * b
+    tot = torch.ceil(x - _EPS * x.clamp_min(1)).clamp_min(0)
+    return (tot[..., 1:] - tot[..., :-1]).to(torch.int64)
+
+
+def off_diagonal_index(R: int, device=None) -> Tensor:
+    """``[R, R-1]`` int64: ``idx[i, k]`` = the ``k``-th teammate of ``i`` (``k`` if ``k < i`` else ``k + 1``)."""
+    k = torch.arange(R - 1, device=device)
+    i = torch.arange(R, device=device).unsqueeze(-1)
+    return k + (k >= i).to(torch.int64)
