@@ -77,6 +77,9 @@ def main(argv=None) -> int:
         print(f"all-to-all / centralised: {st['all-to-all_over_centralised']['mean']:.3f} (target 0.97)")
     if "none_solo_ratio" in st:
         print(f"none's plans / best solo paths: {st['none_solo_ratio']['mean']:.3f} (target 0.95)")
+    if "none_own_view_ratio" in st:
+        print(f"none's plans / best paths under their own never-heard view: {st['none_own_view_ratio']['mean']:.3f} "
+              f"(the view's ceiling: {st['none_own_view_ceiling']['mean']:.3f} of the best solo path)")
     if "coordination_potential_points" in st:
         print(f"coordination potential (centralised - independent): {st['coordination_potential_points']['mean']:.1f} points")
     print(f"wrote {out}/results.json, results.md, reward.png, paths.png; TensorBoard: tensorboard --logdir {out}/tb")
