@@ -261,12 +261,13 @@ def test_floor_asks_every_pair_that_can_move_before_it_is_max_age_old():
 # -- session 15, §10.7: the front-loaded budget and the floor on the never-heard prior ----------
 
 
-def _front_loaded_loop(share, R, N, n, steps):
-    """Budgets of iterations n .. n + steps - 1, a loop in exact fractions: w_m = 2 (N - m) / (N + 1)."""
+def _front_loaded_loop(share, R, N, n, steps, front=1.0):
+    """Budgets of iterations n .. n + steps - 1, a loop in exact fractions: w_m = 1 + f (2 (N - m) / (N + 1) - 1)."""
     b = Fraction(share).limit_denominator(10 ** 6) * (R - 1)
+    f = Fraction(front).limit_denominator(10 ** 6)
     cum = [Fraction(0)]
     for m in range(n + steps):
-        w = Fraction(2 * (N - m), N + 1) if m < N else Fraction(0)
+        w = 1 + f * (Fraction(2 * (N - m), N + 1) - 1) if m < N else Fraction(0)
         cum.append(cum[-1] + b * w)
     ceil = [math.ceil(c) for c in cum]
     return [ceil[m + 1] - ceil[m] for m in range(n, n + steps)], cum
@@ -294,6 +295,12 @@ def test_front_loaded_budgets_match_an_exact_loop_and_keep_the_total():
             assert later.tolist() == _front_loaded_loop(share, R, N, n, 3)[0]
     b = front_loaded_budgets(0.2, torch.tensor(0), (1, 8), 50, 50)[0, 0]
     assert int(b[:25].sum()) > 2 * int(b[25:].sum())  # 3 : 1 in the continuous limit
+    for f in (0.0, 0.5, 0.25):  # the mixture with the flat budget; f = 0 is share_budgets
+        for share, R, N in ((0.2, 8, 50), (0.13, 6, 23)):
+            b = front_loaded_budgets(share, torch.tensor(0), (1, R), N + 2, N, front=f)[0, 0]
+            assert b.tolist() == _front_loaded_loop(share, R, N, 0, N + 2, front=f)[0]
+            if f == 0.0:
+                assert b[:N].tolist() == share_budgets(share, torch.tensor(0), (1, R), N)[0, 0].tolist()
 
 
 def _quantile(xs, q):
@@ -390,3 +397,5 @@ def test_front_loaded_and_floor_options_reject_bad_input():
     for bad in (-0.1, 1.5, True, "0.5"):
         with pytest.raises(ValueError, match="unheard_floor"):
             CalibratedPlanner(obj, 2, 1e-3, unheard_floor=bad)
+        with pytest.raises(ValueError, match="budget_front"):
+            CalibratedPlanner(obj, 2, 1e-3, budget_share=0.2, budget_iterations=5, budget_front=bad)

@@ -51,16 +51,18 @@ def share_budgets(share: float, n: Tensor, shape, steps: int, *, device=None) ->
     return step_budgets(b, n, steps)
 
 
-def front_loaded_budgets(share: float, n: Tensor, shape, steps: int, iterations: int, *, device=None) -> Tensor:
+def front_loaded_budgets(share: float, n: Tensor, shape, steps: int, iterations: int, *, front: float = 1.0,
+                         device=None) -> Tensor:
     """Integer request budgets of iterations ``n .. n + steps - 1``, decaying linearly over a run of ``iterations``.
 
     The same total as :func:`share_budgets` over the run (``share · (R - 1) · N`` requests per
     requester, ``N = iterations``), spent more early than late: the fractional budget of iteration
-    ``m`` is ``b w_m`` with ``b = share · (R - 1)`` and ``w_m = 2 (N - m) / (N + 1)`` for
-    ``m < N`` (``w_0 ≈ 2``, ``w_{N-1} ≈ 0``, ``Σ_m w_m = N``; 0 from ``N`` on). Made integer as
+    ``m`` is ``b w_m`` with ``b = share · (R - 1)`` and ``w_m = 1 + f (2 (N - m) / (N + 1) - 1)``
+    for ``m < N`` (``f = front``; ``f = 1``: from ``w_0 ≈ 2`` to ``w_{N-1} ≈ 0``; ``f = 0``: flat;
+    ``Σ_m w_m = N`` for every ``f``; 0 from ``N`` on). Made integer as
     :func:`~torchcomm.budgeted.step_budgets` does: ``b_m = c(m + 1) - c(m)`` with
     ``c(m) = ceil(C(m) - eps max(1, C(m)))`` and ``C(m) = b Σ_{k<m} w_k =
-    b · 2 (m N - m (m - 1) / 2) / (N + 1)`` (``C(m) = b N`` for ``m >= N``), so the first ``m``
+    b ((1 - f) m + f · 2 (m N - m (m - 1) / 2) / (N + 1))`` (``C(m) = b N`` for ``m >= N``), so the first ``m``
     iterations allow ``ceil(C(m))`` requests and the run ``ceil(b N)``.
 
     Args:
@@ -69,6 +71,7 @@ def front_loaded_budgets(share: float, n: Tensor, shape, steps: int, iterations:
         shape: ``(..., R)`` the requesters.
         steps: ``>= 1`` iterations.
         iterations: ``N >= 1`` the run's iterations.
+        front: ``f`` in ``[0, 1]``, how front-loaded (default 1: linear to 0).
 
     Returns:
         int64 ``[..., R, steps]``.
@@ -84,7 +87,8 @@ def front_loaded_budgets(share: float, n: Tensor, shape, steps: int, iterations:
     N = float(iterations)
     m = n.to(torch.float64) + torch.arange(steps + 1, dtype=torch.float64, device=device)  # [steps + 1]
     mc = m.clamp(max=N)
-    cum = b * 2.0 * (mc * N - mc * (mc - 1.0) / 2.0) / (N + 1.0)
+    f = float(front)
+    cum = b * ((1.0 - f) * mc + f * 2.0 * (mc * N - mc * (mc - 1.0) / 2.0) / (N + 1.0))
     tot = torch.ceil(cum - _EPS * cum.clamp_min(1.0)).clamp_min(0.0)
     per = (tot[1:] - tot[:-1]).to(torch.int64)  # [steps]
     return per.expand(*tuple(shape), steps).clone()

@@ -147,7 +147,8 @@ class CalibratedPlanner(CommPolicy):
             (:func:`~torchcomm.staleness.budget.share_budgets`). An int ``N >= 1`` (with
             ``budget_share``): the same total over a run of ``N`` iterations, front-loaded — the
             budget of iteration ``n`` decays linearly from ``2b`` to 0
-            (:func:`~torchcomm.staleness.budget.front_loaded_budgets`; none from ``n = N`` on).
+            (:func:`~torchcomm.staleness.budget.front_loaded_budgets`; none from ``n = N`` on);
+            ``budget_front`` ``f`` in ``[0, 1]`` mixes it with the flat one (``w = 1 + f (w_lin - 1)``).
         unheard_floor: ``None`` (default) or a quantile ``q`` in ``[0, 1]``: the "no reply since the
             start" node of a never-heard teammate has at least the ``q``-quantile of the variances
             observer ``i`` assigns to all its teammates at the same node
@@ -163,7 +164,7 @@ class CalibratedPlanner(CommPolicy):
                  bins: int = TAU_BINS, noise_fit: str = "mean", forget: float = 1.0, prior_scale: bool = False,
                  staleness: str = "hazard", budget_share: float | None = None, budget_method: str = "auto",
                  unheard_sigma: float | None = None, max_age: int | None = None,
-                 budget_iterations: int | None = None, unheard_floor: float | None = None):
+                 budget_iterations: int | None = None, unheard_floor: float | None = None, budget_front: float = 1.0):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -205,6 +206,9 @@ class CalibratedPlanner(CommPolicy):
             if budget_share is None:
                 raise ValueError(f"budget_iterations: expected None without budget_share, got {budget_iterations!r}")
         self.budget_iterations = budget_iterations
+        if not (isinstance(budget_front, (int, float)) and not isinstance(budget_front, bool) and 0 <= budget_front <= 1):
+            raise ValueError(f"budget_front: expected a number in [0, 1], got {budget_front!r}")
+        self.budget_front = float(budget_front)
         if unheard_floor is not None and not (isinstance(unheard_floor, (int, float))
                                               and not isinstance(unheard_floor, bool) and 0 <= unheard_floor <= 1):
             raise ValueError(f"unheard_floor: expected None or a quantile in [0, 1], got {unheard_floor!r}")
@@ -217,7 +221,7 @@ class CalibratedPlanner(CommPolicy):
         if self.budget_share is not None:
             extra += f", budget_share={self.budget_share}, unheard_sigma={self.unheard_sigma}"
             if self.budget_iterations is not None:
-                extra += f", budget_iterations={self.budget_iterations}"
+                extra += f", budget_iterations={self.budget_iterations}, budget_front={self.budget_front}"
         if self.unheard_floor is not None:
             extra += f", unheard_floor={self.unheard_floor}"
         return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
@@ -346,7 +350,7 @@ class CalibratedPlanner(CommPolicy):
             bud = share_budgets(self.budget_share, n, sigma.shape[:-3], T, device=sigma.device)  # [E, R, T]
         else:
             bud = front_loaded_budgets(self.budget_share, n, sigma.shape[:-3], T, self.budget_iterations,
-                                       device=sigma.device)
+                                       front=self.budget_front, device=sigma.device)
         s = sigma if self.unheard_sigma is None else unheard_fill(sigma, st.heard, self.unheard_sigma)
         sched = team_budget_plan(s, bud, method=self.budget_method)  # [E, R, R, T]
         requests = sched[..., 0]

@@ -48,6 +48,10 @@ CALIBRATED_VARIANTS = {
     "calibrated_budget_first_contact_early_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True,
                                                         forget=0.95, budget_share=0.2, unheard_sigma=1.0,
                                                         budget_iterations=50, unheard_floor=0.5),
+    # half as front-loaded (w from 1.5 b to 0.5 b; never 0): a candidate picked or not on the calibration seeds
+    "calibrated_budget_first_contact_early_half": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                       forget=0.95, budget_share=0.2, unheard_sigma=1.0,
+                                                       budget_iterations=50, budget_front=0.5),
     "calibrated_budget_first_contact_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                                   budget_share=0.2, unheard_sigma=1.0, unheard_floor=0.5),
     "calibrated_budget_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
