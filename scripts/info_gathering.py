@@ -78,8 +78,9 @@ def main(argv=None) -> int:
     if "none_solo_ratio" in st:
         print(f"none's plans / best solo paths: {st['none_solo_ratio']['mean']:.3f} (target 0.95)")
     if "none_own_view_ratio" in st:
-        print(f"none's plans / best paths under their own never-heard view: {st['none_own_view_ratio']['mean']:.3f} "
-              f"(the view's ceiling: {st['none_own_view_ceiling']['mean']:.3f} of the best solo path)")
+        ceiling = st.get("none_own_view_ceiling")  # needs the best solo paths (independent)
+        print(f"none's plans / best paths under their own never-heard view: {st['none_own_view_ratio']['mean']:.3f}"
+              + (f" (the view's ceiling: {ceiling['mean']:.3f} of the best solo path)" if ceiling else ""))
     if "coordination_potential_points" in st:
         print(f"coordination potential (centralised - independent): {st['coordination_potential_points']['mean']:.1f} points")
     print(f"wrote {out}/results.json, results.md, reward.png, paths.png; TensorBoard: tensorboard --logdir {out}/tb")
