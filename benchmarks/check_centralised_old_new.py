@@ -11,6 +11,7 @@ rebuilding them per call. Every output must be bit-identical. Session 15 (H5): r
     .venv/bin/python benchmarks/check_centralised_old_new.py [--commit 677aff8]   # exit 1 on a difference
 """
 import argparse
+import contextlib
 import importlib.util
 import subprocess
 import sys
@@ -38,6 +39,21 @@ spec = importlib.util.spec_from_file_location("centralised_orig", tmp.name)
 old = importlib.util.module_from_spec(spec)
 sys.modules[spec.name] = old
 spec.loader.exec_module(old)
+
+
+@contextlib.contextmanager
+def old_kernels():
+    """The checked API with the old kernels swapped in: the tables (``CE.beam_graph``) and the
+    searches the functional chunked runner calls (``new.beam_search`` / ``new.projected_beam_search``)."""
+    targets = [(CE, "beam_graph"), (new, "beam_search"), (new, "projected_beam_search")]
+    saved = [(m, k, getattr(m, k)) for m, k in targets]
+    try:
+        for m, k in targets:
+            setattr(m, k, getattr(old, k))
+        yield
+    finally:
+        for m, k, v in saved:
+            setattr(m, k, v)
 
 TINY = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=120, num_disks=15, num_robots=3,
                    budget=25.0, min_reachable=8)
@@ -78,14 +94,8 @@ for name, w, widths in worlds:
     graph = Graph(w.succ, w.edge_len, w.vertex_cover)
     for fn in (CE.centralised, CE.independent):
         ref = fn(graph, w.starts[None], float(w.budget), w.weights[None], beam_width=min(widths[-1], 512), max_depth=10)
-        saved = {k: getattr(CE, k) for k in ("beam_graph", "beam_search", "projected_beam_search")}
-        try:
-            for k in saved:
-                setattr(CE, k, getattr(old, k))
+        with old_kernels():
             got = fn(graph, w.starts[None], float(w.budget), w.weights[None], beam_width=min(widths[-1], 512), max_depth=10)
-        finally:
-            for k, v in saved.items():
-                setattr(CE, k, v)
         n += 1
         if not same(ref, got):
             ok = False
@@ -99,14 +109,8 @@ for name, w, widths in worlds:
         for W_ in (1, 4, 16, 64):
             for rank in CE.RANKS:
                 got = CE.best_paths(graph, w.starts, bud, vw, beam_width=W_, max_depth=10, rank=rank, prepared=bg)
-                saved = {k: getattr(CE, k) for k in ("beam_graph", "beam_search", "projected_beam_search")}
-                try:
-                    for k in saved:
-                        setattr(CE, k, getattr(old, k))
+                with old_kernels():
                     ref = CE.best_paths(graph, w.starts, bud, vw, beam_width=W_, max_depth=10, rank=rank)
-                finally:
-                    for k, v in saved.items():
-                        setattr(CE, k, v)
                 n += 1
                 if not same(ref, got):
                     ok = False

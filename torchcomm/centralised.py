@@ -49,7 +49,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_same_device, check_tensor
-from torchcomm.functional.centralised import BeamGraph, beam_graph, beam_search, path_cover, projected_beam_search
+from torchcomm.functional.centralised import BeamGraph, beam_graph, chunked_beam_search, path_cover
 from torchcomm.mcts import Graph, check_graph
 
 __all__ = ["ReferencePlan", "best_paths", "prepare_beam", "centralised", "independent", "path_value", "RANKS"]
@@ -140,16 +140,10 @@ CHUNK_CANDIDATES = 1 << 23
 
 
 def _search(rank):
-    fn = projected_beam_search if rank == "projected" else beam_search
-
+    # the functional chunked search, read CHUNK_CANDIDATES at call time (tests patch it)
     def run(bg, roots, budget, vw, *, beam_width, max_depth, dedupe):
-        B, A = roots.shape[0], bg.succ0.shape[1]
-        step = max(1, CHUNK_CANDIDATES // (beam_width * A))
-        if step >= B:
-            return fn(bg, roots, budget, vw, beam_width=beam_width, max_depth=max_depth, dedupe=dedupe)
-        out = [fn(bg, roots[i : i + step], budget[i : i + step], vw[i : i + step], beam_width=beam_width,
-                  max_depth=max_depth, dedupe=dedupe) for i in range(0, B, step)]
-        return torch.cat([p for p, _ in out]), torch.cat([v for _, v in out])
+        return chunked_beam_search(bg, roots, budget, vw, beam_width=beam_width, max_depth=max_depth, dedupe=dedupe,
+                                   rank=rank, chunk_candidates=CHUNK_CANDIDATES)
 
     return run
 

@@ -40,7 +40,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["Beam", "BeamGraph", "sparse_cover", "hash_codes", "beam_graph", "beam_init", "beam_step", "beam_search",
-           "projected_beam_search", "path_cover", "PILOT_WIDTH"]
+           "projected_beam_search", "chunked_beam_search", "path_cover", "PILOT_WIDTH", "CHUNK_CANDIDATES"]
 
 NO_VERTEX = -1  # padding of vertex sequences and missing successors
 
@@ -351,3 +351,37 @@ def path_cover(vertex_cover: Tensor, paths: Tensor) -> Tensor:
     """
     c = vertex_cover[paths.clamp(min=0)] & (paths >= 0)[..., None]
     return c.any(-2)
+
+
+#: candidates (trees x beam width x actions) one chunk of :func:`chunked_beam_search` expands at once
+CHUNK_CANDIDATES = 1 << 23
+
+
+def chunked_beam_search(bg: BeamGraph, roots: Tensor, budget: Tensor, value_weights: Tensor, *, beam_width: int,
+                        max_depth: int, dedupe: bool = True, rank: str = "projected",
+                        chunk_candidates: int = CHUNK_CANDIDATES) -> tuple[Tensor, Tensor]:
+    """:func:`projected_beam_search` (``rank="projected"``) or :func:`beam_search` (``"value"``)
+    over the trees in chunks of at most ``chunk_candidates // (beam_width * A)`` trees (the
+    trees are independent: the same result as one call, bounded memory). Unchecked: the inputs
+    of :func:`torchcomm.centralised.best_paths` after its validation.
+
+    Args:
+        bg: :func:`beam_graph` tables.
+        roots: int64 ``[B]``.
+        budget: ``[B]`` in the tables' cost dtype.
+        value_weights: ``[B, D]`` (>= 0).
+        beam_width, max_depth, dedupe: as :func:`beam_search`.
+        rank: ``"projected"`` or ``"value"``.
+        chunk_candidates: ``>= 1``.
+
+    Returns:
+        ``(paths [B, H] int64, value [B])``.
+    """
+    fn = projected_beam_search if rank == "projected" else beam_search
+    B, A = roots.shape[0], bg.succ0.shape[1]
+    step = max(1, chunk_candidates // (beam_width * A))
+    if step >= B:
+        return fn(bg, roots, budget, value_weights, beam_width=beam_width, max_depth=max_depth, dedupe=dedupe)
+    out = [fn(bg, roots[i : i + step], budget[i : i + step], value_weights[i : i + step], beam_width=beam_width,
+              max_depth=max_depth, dedupe=dedupe) for i in range(0, B, step)]
+    return torch.cat([p for p, _ in out]), torch.cat([v for _, v in out])
