@@ -11,19 +11,31 @@ line per variant on stdout. It records only: no decision or random draw changes.
     nice -n 10 .venv/bin/python scripts/info_reselect_trace.py 50 sims64:sims_per_iteration=64 \
         sims64_keep:sims_per_iteration=64,decmcts.reinit=carry_keep
 """
-import json, sys, time
+
+from __future__ import annotations
+
+import json
+import sys
+import time
 from pathlib import Path
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import torch
-torch.set_num_threads(1)
-import torchcomm.experiment.info_gathering as IG
-from torchcomm.experiment import config as C
-from torchcomm.experiment.info_gathering import InfoGatheringConfig
-import info_ablation as A
 
+import torch  # noqa: E402
+
+import info_ablation as A  # noqa: E402
+import torchcomm.experiment.info_gathering as IG  # noqa: E402
+from torchcomm.experiment import config as C  # noqa: E402
+from torchcomm.experiment.info_gathering import InfoGatheringConfig  # noqa: E402
+
+#: every planner built (the last one is the variant's all-to-all planner)
 LOG = []
+
+
 class Tracing(IG.DecMCTS):
+    """A ``DecMCTS`` that appends one record per lock-step iteration to ``self.trace``."""
+
     def __init__(self, *a, **k):
         super().__init__(*a, **k)
         self.trace = []
@@ -49,6 +61,7 @@ class Tracing(IG.DecMCTS):
         return q, ctx
 
 def main():
+    torch.set_num_threads(1)
     trials = int(sys.argv[1]); variants = sys.argv[2:]
     IG.DecMCTS = Tracing
     base = C.apply_overrides(InfoGatheringConfig(), [f"trials={trials}", "scenarios=all-to-all,centralised,independent",
