@@ -417,6 +417,10 @@ def test_budgeted_belief_needs_no_theta_and_records_its_first_actions():
         assert fa["source"] == "budget plan" and fa["n_pair_iterations"] > 0
         assert fa == {**sc.sigma_calibration["planner"]["budget_first_action"], "source": "budget plan"}
     assert res.scenarios["greedy"].sigma_calibration["first_action"]["n_differ"] == 0  # T = 1: nothing to differ
+    # a front-loaded budget spreads over this run's iterations (the variant row's 50 is the default run's)
+    early = InfoGatheringConfig(**{**TINY, "belief": "calibrated_budget_first_contact_early"})
+    pol = make_scenario_policy("planned", early, TrialCoverage(batch.weights), None, batch)
+    assert early.iterations != 50 and pol.budget_iterations == early.iterations
 
 
 def test_belief_config_checks():

@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchcomm.budgeted import off_diagonal_index, step_budgets
+from torchcomm.functional.budget import off_diagonal_index, step_budgets
 from torchcomm.schedule import plan_budget
 
 __all__ = ["share_budgets", "front_loaded_budgets", "team_budget_plan", "unheard_fill", "unheard_floor",

@@ -32,6 +32,8 @@ def make_scenario_policy(name: str, cfg: InfoGatheringConfig, objective, theta, 
             variant = dict(CALIBRATED_VARIANTS[b])
             if "budget_share" in variant:  # a budget: the config's target traffic, θ unused
                 variant["budget_share"] = cfg.target_rate
+                if "budget_iterations" in variant:  # a front-loaded budget spreads over this run's length
+                    variant["budget_iterations"] = cfg.iterations
                 theta = math.inf if theta is None else theta
             pol = CalibratedPlanner(objective, T, theta, num_particles=cfg.particles, alpha=cfg.alpha,
                                     noise_scale=cfg.noise_scale, prior_ctx=pctx, **variant)
