@@ -455,7 +455,7 @@ def test_hybrid_candidates_mean_top_plus_champion(worlds, margin):
 @pytest.mark.parametrize("K", [1, 2, 4])
 def test_pad_candidates_matches_loop(K, champion):
     # the re-selected set: invalid slots = candidate 0; "carry_keep" also puts the old argmax
-    # plan, when absent from the new set, into slot K - 2 (champion rules) or K - 1
+    # plan, when absent from the new set, into slot K - 2 (champion rules) or K - 1 (K >= 2 only)
     from torchcomm.decmcts import REINIT
     from torchcomm.decmcts.candidates import pad_candidates
 
@@ -476,17 +476,16 @@ def test_pad_candidates_matches_loop(K, champion):
             rc = [nc[b, k] if valid[b, k] else nc[b, 0] for k in range(K)]
             k = max(range(K), key=lambda j: float(q[b, j]))
             slot = K - 2 if champion else K - 1
-            if mode == "carry_keep" and slot >= 0 and not any(torch.equal(old[b, k], x) for x in rp):
+            if mode == "carry_keep" and K >= 2 and not any(torch.equal(old[b, k], x) for x in rp):
                 rp[slot], rc[slot] = old[b, k], oc[b, k]
             assert torch.equal(gp[b], torch.stack(rp)) and torch.equal(gc[b], torch.stack(rc))
     gp, _ = pad_candidates(q, old, oc, new, nc, valid, "carry_keep", champion)
     assert torch.equal(gp[0], new[0])
 
 
-def test_carry_keep_plan_stays_in_the_set_until_the_q_update_leaves_it(worlds):
+def test_carry_keep_never_drops_the_plan(worlds):
     # reinit="carry_keep" with the beam champion, all-to-all: at every re-selection the robot's
-    # plan before the step (argmax of its q) is among its new candidates and keeps its q
-    # (renormalised with the new candidates' 1/K, as "carry"); "carry" itself drops plans
+    # plan before the step (argmax of its q) is among its new candidates; "carry" drops plans
     K, iters = 3, 8
     dropped = {}
     for reinit in ("carry", "carry_keep"):

@@ -91,7 +91,7 @@ def pad_candidates(q: Tensor, old_paths: Tensor, old_cover: Tensor, new_paths: T
     (``K - 2`` when slot ``K - 1`` is a champion, ``champion=True``; else ``K - 1``), where
     :func:`reinitialise_q` finds it and carries its probability, so the Q update, not the
     re-selection, moves ``q`` off it. Nothing changes when the plan is already in the new set,
-    or when ``K == 1`` under a champion rule (the only slot is the champion's).
+    or when ``K == 1`` (one slot: keeping the plan there would freeze it, or push out the champion).
 
     Args:
         q: ``[B, K]`` distributions over the old candidates.
@@ -117,7 +117,7 @@ def pad_candidates(q: Tensor, old_paths: Tensor, old_cover: Tensor, new_paths: T
     new_cover = torch.where(valid[..., None], new_cover, new_cover[:, :1])
     K = q.shape[-1]
     slot = K - 2 if champion else K - 1
-    if reinit != "carry_keep" or slot < 0:
+    if reinit != "carry_keep" or K < 2:
         return new_paths, new_cover
     k = q.argmax(-1)[:, None, None]  # [B, 1, 1]
     plan = old_paths.gather(1, k.expand(-1, 1, old_paths.shape[-1]))  # [B, 1, H]
