@@ -15,6 +15,7 @@ import pytest
 from torchcomm.experiment import config as C
 from torchcomm.experiment import records as REC
 from torchcomm.experiment import runtime as RT
+from torchcomm.experiment import seeding as SD
 from torchcomm.experiment.errors import RecordError, RunError, RunFolderError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -375,15 +376,15 @@ def test_a_folder_of_another_seed_scheme_is_refused_before_writing(tmp_path):
         assert {k: v for k, v in _snapshot(out).items() if k.name != "config.json"} == \
             {k: v for k, v in snap.items() if k.name != "config.json"}
     finally:
-        RT._SEED_SCHEMES.pop("toy_seeded", None)
+        SD._SEED_SCHEMES.pop("toy_seeded", None)
     # the sweep hash of such an experiment names the scheme: an additive-seed sweep is another sweep
     from torchcomm.experiment import plan as PL
     from torchcomm.experiment.info_gathering import TINY_WORLD, InfoGatheringConfig
 
     base = InfoGatheringConfig(world=TINY_WORLD, trials=2)
     h = PL.plan_sweep("info_gathering", base).hash
-    saved = RT._SEED_SCHEMES.pop("info_gathering")
+    saved = SD._SEED_SCHEMES.pop("info_gathering")
     try:
         assert PL.plan_sweep("info_gathering", base).hash != h
     finally:
-        RT._SEED_SCHEMES["info_gathering"] = saved
+        SD._SEED_SCHEMES["info_gathering"] = saved
