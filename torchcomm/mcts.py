@@ -61,7 +61,6 @@ Opt-in search levers (defaults keep the behaviour above): ``rollout="greedy"`` /
 from __future__ import annotations
 
 import math
-import os
 from typing import Callable
 
 import torch
@@ -69,12 +68,13 @@ from torch import Tensor
 
 from ._checks import check_int, check_positive, check_same_device, check_tensor
 from .functional import mcts as F
-from .functional.mcts.native import native_available, native_simulations, unsupported
+from .functional.mcts.native import native_simulations, resolve_backend  # resolve_backend: public here too
 from .functional.mcts import (NO_ACTION, NO_NODE, NO_PARENT, NO_VERTEX, ROOT_INDEX, UNVISITED, Graph, PreparedGraph,
                               Tree)
 
-__all__ = ["Graph", "PreparedGraph", "Tree", "check_graph", "init_tree", "prepare_graph", "search", "edge_stats", "rollout_policy",
-           "top_candidates", "path_cost", "ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED"]
+__all__ = ["Graph", "PreparedGraph", "Tree", "check_graph", "init_tree", "prepare_graph", "search",
+           "edge_stats", "rollout_policy", "resolve_backend", "top_candidates", "path_cost", "ROOT_INDEX",
+           "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED"]
 
 
 def check_graph(graph: Graph, num_actions: int | None = None) -> None:
@@ -325,32 +325,6 @@ def search(
     return t
 
 
-def resolve_backend(backend: str, tree: Tree, ctx: F.SearchContext, opts: F.SimOptions, *, compile: bool = False,
-                    grad: bool = False) -> str:
-    """``"numba"`` or ``"torch"``: the backend a search with these options runs on.
-
-    ``"auto"`` picks ``"numba"`` when :func:`torchcomm.functional.mcts.native.unsupported` finds
-    nothing and the native kernels pass their self-check here, else ``"torch"``; the environment
-    variable ``TORCHCOMM_MCTS_BACKEND`` (``torch`` / ``numba``) overrides ``"auto"`` process-wide,
-    for side-by-side checks of whole experiments. ``"numba"`` raises ``ValueError`` naming the
-    unsupported option (or why numba cannot run).
-    """
-    if backend == "auto" and os.environ.get("TORCHCOMM_MCTS_BACKEND", "auto") in ("torch", "numba"):
-        backend = os.environ["TORCHCOMM_MCTS_BACKEND"]  # a process-wide choice (A/B checks)
-    if backend == "torch":
-        return "torch"
-    why = unsupported(tree, ctx, opts, compile=compile, grad=grad)
-    if why is None:
-        why = native_available(tree.cost.dtype)
-        if why is not None:
-            why = f"backend: {why}"
-    if why is None:
-        return "numba"
-    if backend == "numba":
-        raise ValueError(f"backend='numba': {why}")
-    return "torch"
-
-
 _POLICIES: dict = {}
 
 
@@ -388,9 +362,6 @@ def rollout_policy(rollout, temperature: float = 1.0, epsilon: float = 0.1):
     if key not in _POLICIES:
         _POLICIES[key] = maker()
     return _POLICIES[key]
-
-
-_policy = rollout_policy  # the former private name
 
 
 _COMPILED: dict = {}
@@ -524,6 +495,3 @@ def path_cost(paths: Tensor, graph: Graph) -> Tensor:
     seg = lens.min(-1).values
     seg = torch.where(step, seg, torch.zeros_like(seg))
     return seg.sum(-1)
-
-
-_check_graph = check_graph  # old private name (alias this session)

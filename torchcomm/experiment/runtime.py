@@ -56,10 +56,10 @@ from torchcomm.experiment.errors import RecordError, RunError, RunFolderError
 from torchcomm.experiment.seeding import (SEED_SCHEME, batch_subseed, require_seed_scheme, seed_scheme_of,  # noqa: F401
                                          subseed)  # re-exported: the run folder records the scheme
 
-__all__ = ["RUN_FORMAT", "CONFIG_FILE", "RESULTS_FILE", "LOCK_FILE", "PARTIAL_DIR", "RunError", "RunFolderError",
-           "RecordError", "SEED_SCHEME", "subseed", "batch_subseed", "require_seed_scheme", "seed_scheme_of", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
-           "open_run", "begin_outputs",
-           "read_run_config", "config_diff"]
+__all__ = ["RUN_FORMAT", "CONFIG_FILE", "RESULTS_FILE", "LOCK_FILE", "PARTIAL_DIR", "RunError",
+           "RunFolderError", "RecordError", "SEED_SCHEME", "subseed", "batch_subseed", "require_seed_scheme",
+           "seed_scheme_of", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
+           "open_run", "begin_outputs", "read_run_config", "config_diff"]
 
 RUN_FORMAT = "torchcomm.run/1"
 CONFIG_FILE = "config.json"

@@ -21,6 +21,7 @@ simulations.
 from __future__ import annotations
 
 import math
+import os
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -202,3 +203,29 @@ def native_simulations(tree: Tree, ctx: SearchContext, scratch: Scratch, opts: S
             bb, _ = np.nonzero(mask)
             logs = torch.log(torch.from_numpy(pend_tot[mask])).numpy()
             k.resolve(bb.astype(np.int64), pend_p[mask], logs, t[5], t[6], t[7], t[8], t[9], g[9], consts, ints, t[14])
+
+
+def resolve_backend(backend: str, tree: Tree, ctx: SearchContext, opts: SimOptions, *, compile: bool = False,
+                    grad: bool = False) -> str:
+    """``"numba"`` or ``"torch"``: the backend a search with these options runs on.
+
+    ``"auto"`` picks ``"numba"`` when :func:`torchcomm.functional.mcts.native.unsupported` finds
+    nothing and the native kernels pass their self-check here, else ``"torch"``; the environment
+    variable ``TORCHCOMM_MCTS_BACKEND`` (``torch`` / ``numba``) overrides ``"auto"`` process-wide,
+    for side-by-side checks of whole experiments. ``"numba"`` raises ``ValueError`` naming the
+    unsupported option (or why numba cannot run).
+    """
+    if backend == "auto" and os.environ.get("TORCHCOMM_MCTS_BACKEND", "auto") in ("torch", "numba"):
+        backend = os.environ["TORCHCOMM_MCTS_BACKEND"]  # a process-wide choice (A/B checks)
+    if backend == "torch":
+        return "torch"
+    why = unsupported(tree, ctx, opts, compile=compile, grad=grad)
+    if why is None:
+        why = native_available(tree.cost.dtype)
+        if why is not None:
+            why = f"backend: {why}"
+    if why is None:
+        return "numba"
+    if backend == "numba":
+        raise ValueError(f"backend='numba': {why}")
+    return "torch"
