@@ -299,3 +299,23 @@ def test_bad_method_and_iterations():
     for it in (0, 1.5, True):
         with pytest.raises(ValueError, match="iterations"):
             plan_budget(torch.zeros(2, 3, 4), 1, iterations=it)
+
+
+@pytest.mark.parametrize("J,T", [(2, 2), (3, 3), (7, 4)])
+@pytest.mark.parametrize("method", ["auto", "exact", "lagrangian"])
+def test_functional_plan_budget_is_the_checked_one(J, T, method):
+    """The unchecked dispatcher (what the staleness planner calls each iteration) gives the checked
+    API's plan exactly, with an int64 budget of the batch shape, for every method and the auto rule."""
+    if method == "exact" and FB.exact_size(J, T) > EXACT_LIMIT:
+        pytest.skip("the exact joint DP is too large here")
+    g = torch.Generator().manual_seed(J * 10 + T)
+    sigma = torch.rand(3, J, T, T + 1, generator=g, dtype=torch.float64).cumsum(-1)
+    sigma = torch.where(torch.ones(T, T + 1, dtype=torch.bool).tril(1), sigma, torch.zeros((), dtype=sigma.dtype))
+    budget = torch.tensor([[1] * T, [2] * T, [0] + [1] * (T - 1)], dtype=torch.int64)
+    want = plan_budget(sigma, budget, method=method)
+    got = FB.plan_budget(sigma, budget, method=method)
+    assert torch.equal(got.requests, want.requests)
+    assert_close(got.total_sigma, want.total_sigma, rtol=0, atol=0)
+    assert_close(got.lower_bound, want.lower_bound, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="method"):
+        FB.plan_budget(sigma, budget, method="greedy")

@@ -177,10 +177,8 @@ def evaluate(sigma: Tensor, requests: Tensor) -> tuple[Tensor, Tensor]:
 
 # --------------------------------------------------------------------------- budgets
 
-BUDGET_METHODS = ("auto", "exact", "lagrangian")
-#: ``method="auto"`` solves exactly while the joint DP has at most this many transitions per
-#: step (``(2T+1)^J``: J = 3, T = 3 -> 343; J = 4, T = 4 -> 6561; J = 7, T = 4 -> 4.8e6).
-EXACT_LIMIT = 20000
+BUDGET_METHODS = _FB.BUDGET_METHODS  # the same objects as torchcomm.functional.budget's
+EXACT_LIMIT = _FB.EXACT_LIMIT
 
 
 def _check_budget(budget, batch, T: int, device) -> Tensor:
@@ -266,8 +264,4 @@ def plan_budget(sigma: Tensor, budget, *, method: str = "auto", iterations: int 
         raise ValueError(f"iterations: expected an int >= 1, got {iterations!r}")
     J, T = sigma.shape[-3], sigma.shape[-2]
     budget = _check_budget(budget, sigma.shape[:-3], T, sigma.device)
-    if method == "auto":
-        method = "exact" if _FB.exact_size(J, T) <= EXACT_LIMIT else "lagrangian"
-    if method == "exact":
-        return _FB.plan_budget_exact(sigma, budget)
-    return _FB.plan_budget_lagrangian(sigma, budget, iterations=iterations)
+    return _FB.plan_budget(sigma, budget, method=method, iterations=iterations)

@@ -48,6 +48,7 @@ from torchcomm.functional.schedule import evaluate, lexmin, plan
 from torchcomm.functional.budget import (
     BudgetPlan,
     improve_columns,
+    plan_budget,
     plan_budget_exact,
     plan_budget_lagrangian,
     plan_priced,
@@ -120,6 +121,7 @@ __all__ = [
     "plan_priced",
     "schedule_totals",
     "improve_columns",
+    "plan_budget",
     "plan_budget_exact",
     "plan_budget_lagrangian",
     "step_budgets",

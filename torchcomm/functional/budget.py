@@ -20,6 +20,8 @@ Kernels:
     plan_budget_lagrangian: projected-subgradient ascent on ``lambda >= 0`` with the priced
         per-pair DP, a repair to feasibility each round, the best feasible schedule and the
         best dual bound.
+    plan_budget: either of the two by ``method`` (``"auto"``: exact while the joint DP is
+        small); the unchecked twin of :func:`torchcomm.schedule.plan_budget`.
 
 All are pure (no ``.item()``, no data-dependent Python branches, no in-place writes on
 inputs); loops run over ``t`` / rounds only.
@@ -45,6 +47,9 @@ __all__ = [
     "plan_budget_exact",
     "plan_budget_lagrangian",
     "exact_size",
+    "plan_budget",
+    "BUDGET_METHODS",
+    "EXACT_LIMIT",
     "step_budgets",
     "off_diagonal_index",
 ]
@@ -377,3 +382,41 @@ def off_diagonal_index(R: int, device=None) -> Tensor:
     k = torch.arange(R - 1, device=device)
     i = torch.arange(R, device=device).unsqueeze(-1)
     return k + (k >= i).to(torch.int64)
+
+
+BUDGET_METHODS = ("auto", "exact", "lagrangian")
+#: ``method="auto"`` solves exactly while the joint DP has at most this many transitions per
+#: step (``(2T+1)^J``: J = 3, T = 3 -> 343; J = 4, T = 4 -> 6561; J = 7, T = 4 -> 4.8e6).
+EXACT_LIMIT = 20000
+
+
+def plan_budget(sigma: Tensor, budget: Tensor, *, method: str = "auto", iterations: int = 40) -> BudgetPlan:
+    """Least-uncertainty requests within per-step budgets: the exact or the Lagrangian kernel.
+
+    The unchecked twin of :func:`torchcomm.schedule.plan_budget` (which validates and then calls
+    this): ``method`` picks :func:`plan_budget_exact` or :func:`plan_budget_lagrangian`;
+    ``"auto"`` is exact while ``(2T+1)^J <= EXACT_LIMIT`` (a static choice on shapes, so it traces
+    under ``torch.compile``).
+
+    Args:
+        sigma: ``[..., J, T, T+1]`` floating, finite ``>= 0`` on the used entries ``tau <= t``
+            (unused entries must not be NaN: zero them).
+        budget: int64 broadcastable to ``[..., T]``: requests per step.
+        method: one of :data:`BUDGET_METHODS`.
+        iterations: dual rounds of the Lagrangian method (``>= 1``).
+
+    Returns:
+        :class:`BudgetPlan` ``(requests bool [..., J, T], total_sigma [...], lower_bound [...])``.
+
+    Example:
+        >>> sigma = torch.tensor([[[0.0, 0.5]], [[0.0, 0.1]]])  # J = 2, T = 1
+        >>> plan_budget(sigma, torch.tensor([1])).requests[:, 0].tolist()
+        [True, False]
+    """
+    if method == "auto":
+        method = "exact" if exact_size(sigma.shape[-3], sigma.shape[-2]) <= EXACT_LIMIT else "lagrangian"
+    if method == "exact":
+        return plan_budget_exact(sigma, budget)
+    if method == "lagrangian":
+        return plan_budget_lagrangian(sigma, budget, iterations=iterations)
+    raise ValueError(f"method: expected one of {BUDGET_METHODS}, got {method!r}")

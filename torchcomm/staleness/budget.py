@@ -4,7 +4,7 @@ Instead of "ask whenever ``σ > θ``" (a threshold to calibrate to a traffic tar
 ``i`` spends a fixed number of requests ``b_n`` at every iteration ``n`` on the teammates whose
 uncertainty it reduces most: it minimises its accumulated uncertainty over the horizon,
 ``Σ_j Σ_t σ_ij[t-1, τ_j(t)]``, subject to ``Σ_j a_j[s] <= b_{n+s}`` at every step ``s``
-(:func:`torchcomm.schedule.plan_budget`; receding horizon: only ``s = 0`` is executed). With
+(:func:`torchcomm.functional.budget.plan_budget`; receding horizon: only ``s = 0`` is executed). With
 ``b = share · (R - 1)`` requests per requester per iteration (fractional budgets alternate,
 :func:`torchcomm.budgeted.step_budgets`) the traffic is ``share`` by construction — no θ
 calibration — and no requester can starve: every one of them asks ``b_n`` teammates at every
@@ -18,8 +18,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchcomm.functional.budget import off_diagonal_index, step_budgets
-from torchcomm.schedule import plan_budget
+from torchcomm.functional.budget import off_diagonal_index, plan_budget, step_budgets
 
 __all__ = ["share_budgets", "front_loaded_budgets", "team_budget_plan", "unheard_fill", "unheard_floor",
            "first_action_differs"]
@@ -97,8 +96,8 @@ def front_loaded_budgets(share: float, n: Tensor, shape, steps: int, iterations:
 def team_budget_plan(sigma: Tensor, budgets: Tensor, *, method: str = "auto", iterations: int = 40) -> Tensor:
     """Every requester's least-uncertainty schedule within its per-step budgets.
 
-    Requester ``i``'s ``R - 1`` teammates' tables go into :func:`torchcomm.schedule.plan_budget`
-    (least ``Σ_j Σ_t σ_ij[t-1, τ_j(t)]`` with ``Σ_j a_ij[s] <= budgets[i, s]``, ties to fewer
+    Requester ``i``'s ``R - 1`` teammates' tables go into :func:`torchcomm.functional.budget.plan_budget`
+    (unchecked: the planner validates once at its construction; least ``Σ_j Σ_t σ_ij[t-1, τ_j(t)]`` with ``Σ_j a_ij[s] <= budgets[i, s]``, ties to fewer
     requests); the diagonal is never asked.
 
     Args:
