@@ -11,13 +11,15 @@ import torch
 from torchcomm.experiment.info_gathering.config import SCENARIOS
 from torchcomm.experiment.info_gathering.own_view import own_view_summary
 
-__all__ = ["CALIBRATION_TARGETS", "FIRST_ACTION_TARGET", "compute_claims", "correlations", "ratio_summary",
-           "strength_measures", "within"]
+__all__ = ["CALIBRATION_TARGETS", "FIRST_ACTION_TARGET", "SOLO_TARGET", "compute_claims", "correlations",
+           "ratio_summary", "solo_target", "strength_measures", "within"]
 
 #: Issue #9's calibration targets for the planned scenario: ``z_std`` and ``coverage_1sigma`` ranges.
 CALIBRATION_TARGETS = {"z_std": (0.8, 1.25), "coverage_1sigma": (0.6, 0.76)}
 #: Issue #9: the horizon DP's first action should differ from greedy's on at least this share.
 FIRST_ACTION_TARGET = 0.05
+#: Issue #8: ``none``'s per-robot plans should reach this share of the robot's best solo path.
+SOLO_TARGET = 0.95
 
 
 def within(x, lohi) -> bool:
@@ -35,6 +37,11 @@ def correlations(x: torch.Tensor, y: torch.Tensor) -> dict:
     pear = float(torch.corrcoef(torch.stack([x, y]))[0, 1])
     spear = float(torch.corrcoef(torch.stack([rank(x), rank(y)]))[0, 1])
     return {"pearson": pear, "spearman": spear, "n": int(x.numel())}
+
+
+def solo_target(ratio: float) -> dict:
+    """``strength["none_solo_target"]``: ``none``'s mean solo ratio against :data:`SOLO_TARGET`."""
+    return {"ratio": ratio, "target": SOLO_TARGET, "holds": ratio >= SOLO_TARGET}
 
 
 def ratio_summary(a: list, b: list) -> dict:
@@ -82,7 +89,7 @@ def strength_measures(cfg, scen: dict, solo=None, reference_solo=None, own_view=
             out[f"{s}_solo_ratio"] = {"mean": float(r.mean()), "min": float(r.min()), "n": int(r.numel())}
         if "none" in solo:
             r = out["none_solo_ratio"]["mean"]
-            out["none_solo_target"] = {"ratio": r, "target": 0.95, "holds": r >= 0.95}
+            out["none_solo_target"] = solo_target(r)
     if own_view is not None:
         out.update(own_view_summary(own_view, reference_solo))
     if "all-to-all" in scen and len(cfg.counts) > 1:

@@ -1,0 +1,196 @@
+"""The experiment layer shared by the three experiments (issue #10): the information-gathering
+chunk merge keeps every claim of an unchunked run (``none``'s own-view measures, the references,
+the solo ratios), the shared run-folder tail and the shared comm-planner config fields."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchcomm.experiment.errors import SweepError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _equality():
+    sys.path.insert(0, str(ROOT / "tests"))
+    import experiment_equality as EQ
+
+    return EQ
+
+
+def _jsonable(d: dict) -> dict:
+    return json.loads(json.dumps(d))
+
+
+# ----------------------------------------------------------------------------- info-gathering chunk merge
+
+#: a tiny point with ``none`` (its own-view measures) and both references (the solo paths the
+#: ceiling divides by, the beam-width check); three trials, merged from chunks of 2 + 1
+IG_TINY = dict(trials=3, robot_iterations=6, report_every=3, sims_per_iteration=3,
+               scenarios=("none", "centralised", "independent"), reference_beam_width=8, reference_check=True)
+
+
+def _ig_cfg(protocol: str):
+    from torchcomm.experiment.info_gathering import TINY_WORLD, InfoGatheringConfig
+
+    return InfoGatheringConfig(world=TINY_WORLD, protocol=protocol, **IG_TINY)
+
+
+@pytest.fixture(scope="module")
+def ig_whole():
+    """``{protocol: results dict}`` of the unchunked runs."""
+    from torchcomm.experiment.info_gathering import run_info_gathering
+
+    torch.set_num_threads(1)
+    return {p: _jsonable(run_info_gathering(_ig_cfg(p), progress=False).to_dict()) for p in ("worlds", "paper")}
+
+
+def _chunks(cfg, sizes):
+    from torchcomm.experiment.info_gathering import run_info_gathering
+    from torchcomm.experiment.info_gathering.registration import chunk_config
+
+    out, start = [], 0
+    for n in sizes:
+        out.append(_jsonable(run_info_gathering(chunk_config(cfg, n, cfg.seed, start), progress=False).to_dict()))
+        start += n
+    return out
+
+
+def _claims_diff(merged: dict, whole: dict) -> list:
+    """Key-by-key differences of two claims dicts (floats to 1e-12 relative), wall times left out."""
+    EQ = _equality()
+    return EQ.close(EQ._without(merged, "time_s"), EQ._without(whole, "time_s"))
+
+
+def test_sweep_merged_info_point_has_the_claims_of_one_run(ig_whole, tmp_path):
+    """A worlds-protocol point run by the sweep in chunks of 2 + 1 trials (trial offsets) merges
+    to the unchunked run's claims, key by key and in the same order: ``none``'s own-view ratio and
+    ceiling (they used to be dropped), its solo ratio and target, the references' record. The
+    ceiling and the solo paths depend on the worlds only, so they are exactly the whole run's on
+    any config; on this tiny world every search reaches the same plans, so everything is."""
+    from torchcomm.experiment import sweep as S
+
+    cfg = _ig_cfg("worlds")
+    plan = S.plan_sweep("info_gathering", cfg, chunk_trials=2)
+    assert [c.trials for c in plan.points[0].chunks] == [2, 1]
+    merged = S.run_sweep(plan, tmp_path / "sweep", progress=False, log=False).points[0]["results"]
+    whole = ig_whole["worlds"]
+    mc, wc = merged["claims"], whole["claims"]
+    for key in ("none_own_view_ratio", "none_own_view_target", "none_plan_over_own_view_best",
+                "none_own_view_ceiling", "none_solo_ratio", "none_solo_target"):
+        assert key in mc["strength"], key
+    assert mc["strength"]["none_own_view_ceiling"] == wc["strength"]["none_own_view_ceiling"]  # exact
+    assert mc["references"]["solo_fraction"] == wc["references"]["solo_fraction"]
+    assert mc["none_own_view"]["ceiling_full"] == wc["none_own_view"]["ceiling_full"]
+    assert _claims_diff(mc, wc) == []
+    assert list(mc) == list(wc) and list(mc["strength"]) == list(wc["strength"])
+
+
+def test_paper_protocol_chunks_merge_to_the_claims_of_one_run(ig_whole):
+    """The paper protocol (one world, every trial): the same, with ``searched_views`` counting the
+    rows the chunks searched (each chunk searches the world's views once: 2 chunks x R)."""
+    from torchcomm.experiment.info_gathering.merge import merge_info_gathering
+
+    cfg = _ig_cfg("paper")
+    parts = _chunks(cfg, [2, 1])
+    merged = merge_info_gathering(parts, [2, 1], cfg)
+    whole = ig_whole["paper"]
+    mc, wc = merged["claims"], whole["claims"]
+    R = cfg.robots
+    assert wc["none_own_view"]["searched_views"] == R
+    assert mc["none_own_view"]["searched_views"] == sum(p["claims"]["none_own_view"]["searched_views"] for p in parts) == 2 * R
+    mc = {**mc, "none_own_view": {k: v for k, v in mc["none_own_view"].items() if k != "searched_views"}}
+    wc = {**wc, "none_own_view": {k: v for k, v in wc["none_own_view"].items() if k != "searched_views"}}
+    assert _claims_diff(mc, wc) == []
+    # the references' check ran on the one world in each chunk: its numbers are the chunks'
+    conv = merged["claims"]["references"]["convergence"]["centralised"]
+    assert conv["mean_change_points"] == parts[0]["claims"]["references"]["convergence"]["centralised"]["mean_change_points"]
+
+
+def test_merged_own_view_strength_is_that_of_all_trials():
+    """Against a plain loop over the chunks' per-robot measures (chunks whose trials differ):
+    the merged ratio, target, plan share and ceiling are the means / mins over all trials."""
+    from torchcomm.experiment.info_gathering.claims import SOLO_TARGET
+    from torchcomm.experiment.info_gathering.merge import merge_own_view
+    from torchcomm.experiment.info_gathering.own_view import OWN_VIEW_TARGET, own_view_summary
+
+    g = torch.Generator().manual_seed(3)
+    parts, solos = [], []
+    for E in (2, 1, 3):
+        r = (0.5 + torch.rand(E, 4, generator=g, dtype=torch.float64)).tolist()
+        pf = torch.rand(E, 4, generator=g, dtype=torch.float64).tolist()
+        cf = (torch.rand(E, 4, generator=g, dtype=torch.float64) + 0.1).tolist()
+        parts.append({"view_ratio": r, "plan_full": pf, "ceiling_full": cf, "searched_views": E * 4, "beam_width": 8,
+                      "time_s": 0.5})
+        solos.append((torch.rand(E, 4, generator=g, dtype=torch.float64) + 0.2).tolist())
+    m = merge_own_view(parts)
+    assert m["searched_views"] == 24 and m["beam_width"] == 8 and m["time_s"] == 1.5
+    solo = [x for s in solos for x in s]
+    got = own_view_summary(m, solo)
+    ratios = [x for p in parts for row in p["view_ratio"] for x in row]
+    plans = [x for p in parts for row in p["plan_full"] for x in row]
+    ceils = [x for p in parts for row in p["ceiling_full"] for x in row]
+    sol = [x for row in solo for x in row]
+    assert got["none_own_view_ratio"]["mean"] == pytest.approx(sum(ratios) / len(ratios), rel=1e-12)
+    assert got["none_own_view_ratio"]["min"] == min(ratios) and got["none_own_view_ratio"]["n"] == 24
+    assert got["none_own_view_target"]["holds"] == (sum(ratios) / len(ratios) >= OWN_VIEW_TARGET)
+    share = [p / c for p, c in zip(plans, ceils)]
+    assert got["none_plan_over_own_view_best"]["mean"] == pytest.approx(sum(share) / 24, rel=1e-12)
+    ceiling = [c / s for c, s in zip(ceils, sol)]
+    assert got["none_own_view_ceiling"]["mean"] == pytest.approx(sum(ceiling) / 24, rel=1e-12)
+    assert got["none_own_view_ceiling"]["min"] == min(ceiling)
+    assert SOLO_TARGET == OWN_VIEW_TARGET == 0.95
+
+
+def test_merged_solo_ratios_pool_the_chunks():
+    """``<s>_solo_ratio`` (per-trial plans not in results.json) pools the chunks' summaries: the
+    n-weighted mean equals the mean of all the per-robot ratios; ``none_solo_target`` follows."""
+    from torchcomm.experiment.info_gathering.merge import merge_solo_ratios
+
+    values = [[1.0, 0.9, 0.95], [0.8], [0.99, 1.02]]
+    strengths = [{"none_solo_ratio": {"mean": sum(v) / len(v), "min": min(v), "n": len(v)},
+                  "greedy_solo_ratio": {"mean": 1.0, "min": 1.0, "n": len(v)}, "other": {"x": 1}} for v in values]
+    m = merge_solo_ratios(strengths)
+    flat = [x for v in values for x in v]
+    assert m["none_solo_ratio"]["mean"] == pytest.approx(sum(flat) / len(flat), rel=1e-14)
+    assert (m["none_solo_ratio"]["min"], m["none_solo_ratio"]["n"]) == (0.8, 6)
+    assert m["none_solo_target"] == {"ratio": m["none_solo_ratio"]["mean"], "target": 0.95,
+                                     "holds": sum(flat) / len(flat) >= 0.95}
+    assert set(m) == {"none_solo_ratio", "greedy_solo_ratio", "none_solo_target"}
+    with pytest.raises(SweepError, match="solo ratios"):
+        merge_solo_ratios([strengths[0], {"none_solo_ratio": strengths[1]["none_solo_ratio"]}])
+
+
+def test_merge_refuses_chunks_it_cannot_merge_exactly():
+    """Mixed chunks (own-view measures or references in some only), other beam widths, and a
+    field the merge does not know are errors, never a silently dropped claim."""
+    from torchcomm.experiment.info_gathering.merge import merge_own_view, merge_references
+
+    ov = {"view_ratio": [[1.0]], "plan_full": [[0.2]], "ceiling_full": [[0.2]], "searched_views": 1, "beam_width": 8}
+    assert merge_own_view([None, None]) is None
+    with pytest.raises(SweepError, match="some chunks have none's own-view"):
+        merge_own_view([ov, None])
+    with pytest.raises(SweepError, match="beam width"):
+        merge_own_view([ov, {**ov, "beam_width": 16}])
+    with pytest.raises(SweepError, match="unknown own-view fields \\['new'\\]"):
+        merge_own_view([ov, {**ov, "new": 1}])
+    ref = {"beam_width": 8, "max_depth": 5, "solo_fraction": [[0.2]], "convergence": {}}
+    assert merge_references([ref, ref], [1, 1])["solo_fraction"] == [[0.2], [0.2]]
+    with pytest.raises(SweepError, match="references' max_depth"):
+        merge_references([ref, {**ref, "max_depth": 6}], [1, 1])
+    with pytest.raises(SweepError, match="some chunks have reference records"):
+        merge_references([ref, None], [1, 1])
+    conv = {"centralised": {"beam_width_2x": 16, "mean_change_points": 0.5, "max_abs_change_points": 1.0,
+                            "reward_percent_2x_mean": 60.0, "converged": False, "time_s": 0.1}}
+    a = {**ref, "convergence": conv}
+    b = {**ref, "convergence": {"centralised": {**conv["centralised"], "mean_change_points": -0.1,
+                                                "max_abs_change_points": 2.0, "converged": True}}}
+    c = merge_references([a, b], [1, 3])["convergence"]["centralised"]
+    assert c["mean_change_points"] == pytest.approx((0.5 - 0.3) / 4) and c["converged"] is True
+    assert c["max_abs_change_points"] == 2.0 and c["time_s"] == pytest.approx(0.2)
