@@ -515,10 +515,14 @@ def test_prepared_tables_bad_input_names_the_argument():
             call()
 
 
-def test_decmcts_beam_rule_builds_the_tables_once_with_the_same_result():
+def test_decmcts_beam_rule_builds_the_tables_once_with_the_same_result(monkeypatch):
     # the beam rule builds the tables at its first call of a params object and reuses them
-    # (candidates.beam_tables); building them on every call, as before, gives the same
-    # champion paths, covers and q
+    # (candidates.beam_tables, through the functional beam_graph: one build and one
+    # check_beam_inputs per params); building them on every call gives the same champion
+    # paths, covers and q. The rule runs the functional kernels only, never the checked
+    # best_paths / prepare_beam (issue #10: no per-iteration validation, no planner-to-planner call)
+    import torchcomm.centralised as CE
+    import torchcomm.functional.centralised as FC
     from sims.info_world import make_world
     from torchcomm.comm import make_policy
     from torchcomm.decmcts import TrialCoverage, stack_graphs
@@ -531,37 +535,70 @@ def test_decmcts_beam_rule_builds_the_tables_once_with_the_same_result():
     g, V = stack_graphs([w.succ for w in ws], [w.edge_len for w in ws], [w.vertex_cover for w in ws])
     roots = torch.stack([w.starts + e * V for e, w in enumerate(ws)])
     obj = TrialCoverage(torch.stack([w.weights for w in ws]))
-    import torchcomm.centralised as CE
+    calls = {"beam_graph": 0, "search": 0, "check": 0}
+    beam_graph, search, check = FC.beam_graph, FC.chunked_beam_search, CA.check_beam_inputs
 
-    calls, original, original_tables = [], CE.beam_graph, CA.beam_tables
+    def counting(name, fn):
+        def spy(*a, **k):
+            calls[name] += 1
+            return fn(*a, **k)
 
-    def spy(*a, **k):
-        calls.append(1)
-        return original(*a, **k)
+        return spy
 
+    def refuse(*a, **k):
+        raise AssertionError("DecMCTS called the checked beam search")
+
+    monkeypatch.setattr(FC, "beam_graph", counting("beam_graph", beam_graph))
+    monkeypatch.setattr(FC, "chunked_beam_search", counting("search", search))
+    monkeypatch.setattr(CA, "check_beam_inputs", counting("check", check))
+    monkeypatch.setattr(CE, "best_paths", refuse)
+    monkeypatch.setattr(CE, "prepare_beam", refuse)
     outs = []
     for cached in (True, False):
         p = P.make_params(g, roots, TINY_WORLD.budget, obj, iterations=3, sims_per_iteration=4, max_depth=6,
                           num_candidates=4, candidates="beam", reinit="carry", rollout="ratio", beam_width=4,
                           beam_every=1)
-        calls.clear()
         s0 = P.init(p)
         q0, ctx0 = P.initial(p, s0)
-        CE.beam_graph = spy  # prepare_beam and best_paths build the tables through this name
-        if not cached:
-            CA.beam_tables = lambda p: None  # best_paths builds them on every call (before)
-        try:
+        for k in calls:
+            calls[k] = 0
+        with monkeypatch.context() as m:
+            if not cached:
+                m.setattr(CA, "beam_tables", CA.build_beam_tables)  # a build (and a check) per beam call
             res = run_team(obj, q0, make_policy("all-to-all"), iterations=3, own_ctx=ctx0,
                            local_step=P.team_step(p, generator=torch.Generator().manual_seed(3)),
                            local_state=s0, beta_schedule=BetaSchedule(0.05, 0.9, 0.002),
                            generator=torch.Generator().manual_seed(1))
-        finally:
-            CE.beam_graph, CA.beam_tables = original, original_tables
         if cached:
             bg = CA.beam_tables(p)
             assert bg is CA.beam_tables(p) and bg.step.dtype == p.budget.dtype
-        outs.append((res.final.local.champion_paths, res.final.local.champion_cover, res.final.q, len(calls)))
+        outs.append((res.final.local.champion_paths, res.final.local.champion_cover, res.final.q, dict(calls)))
         assert int(res.final.local.champion_changes.sum()) > 0  # the beam champion took part
     (cp, cc, q, n_cached), (cp0, cc0, q0, n_per_call) = outs
-    assert n_cached == 1 and n_per_call == 3  # beam calls at iterations 0, 1, 2
+    # beam calls at iterations 0, 1, 2
+    assert n_cached == {"beam_graph": 1, "search": 3, "check": 1}, n_cached
+    assert n_per_call == {"beam_graph": 3, "search": 3, "check": 3}, n_per_call
     assert torch.equal(cp, cp0) and torch.equal(cc, cc0) and torch.equal(q, q0)
+
+
+def test_decmcts_beam_inputs_checked_once_name_the_argument():
+    # check_beam_inputs: what best_paths checked per beam call beyond make_params / init
+    from torchcomm.decmcts.candidates import check_beam_inputs
+
+    graph = random_graph(0)
+    V, D = graph.vertex_cover.shape
+    roots, bud, w = torch.tensor([[0, 1]]), torch.tensor([1.0, 2.0]), torch.ones(1, D)
+    check_beam_inputs(graph, roots, bud, w)  # fine
+    check_beam_inputs(graph, roots, torch.tensor([math.inf, 0.0]), w)  # inf and 0 allowed
+    empty = Graph(graph.succ[:, :0], graph.edge_len[:, :0], graph.vertex_cover)
+    cases = [
+        ("graph.succ", lambda: check_beam_inputs(empty, roots, bud, w)),
+        ("roots", lambda: check_beam_inputs(graph, roots[:, :0], bud[:0], w)),
+        ("budget", lambda: check_beam_inputs(graph, roots, torch.tensor([1.0, -1.0]), w)),
+        ("budget", lambda: check_beam_inputs(graph, roots, torch.tensor([1.0, math.nan]), w)),
+        ("budget", lambda: check_beam_inputs(graph, roots, torch.tensor([1, 2]), w)),
+        ("budget", lambda: check_beam_inputs(graph, roots, torch.ones(3), w)),
+    ]
+    for name, call in cases:
+        with pytest.raises(ValueError, match=f"^{name}:"):
+            call()

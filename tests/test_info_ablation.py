@@ -98,16 +98,17 @@ def test_own_view_ratio_against_exhaustive_search(policy):
 
 def test_first_beam_width_changes_only_the_first_beam(monkeypatch):
     # first.beam_width=W: iteration 0's beam at width W, the later ones at the planner's own
-    import torchcomm.centralised as CE
+    # (the planner's beam rule runs the functional chunked search, torchcomm.decmcts.candidates)
+    import torchcomm.functional.centralised as FC
 
     A = _script()
-    widths, original = [], CE.best_paths
+    widths, original = [], FC.chunked_beam_search
 
     def spy(*a, beam_width, **k):
         widths.append(beam_width)
         return original(*a, beam_width=beam_width, **k)
 
-    monkeypatch.setattr(CE, "best_paths", spy)
+    monkeypatch.setattr(FC, "chunked_beam_search", spy)
     wide, log = [], []
     pl_w, _ = _run(A._recording(DecMCTS, {"beam_width": 64}, wide), "none", beam_width=1)
     assert widths == [64, 64, 64]  # iterations 0, 2, 4 (beam_every = 2, 5 iterations)

@@ -16,12 +16,14 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
+from torchcomm._checks import check_same_device
+from torchcomm.functional import centralised as FC
 from torchcomm.mcts import Tree
 
 if TYPE_CHECKING:  # annotations only (the planner imports this module)
     from torchcomm.decmcts.planner import DecMCTSParams
 
-__all__ = ["REINIT", "CANDIDATES", "reinitialise_q"]  # pad_candidates: the planner's (not re-exported yet)
+__all__ = ["REINIT", "CANDIDATES", "reinitialise_q"]  # pad_candidates, check_beam_inputs: the planner's (not re-exported yet)
 
 #: ``q`` re-initialisation rules by name; ``"carry_keep"`` is ``"carry"`` whose re-selected set
 #: also keeps the robot's plan (:func:`pad_candidates`)
@@ -158,13 +160,13 @@ def with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, v
     bp, bc, _, upto = best_rollouts(p, tree, node_cover, upto, vw, 1)
     bv = (bc[:, 0].to(vw.dtype) * vw).sum(-1)
     if beam:
-        from torchcomm.centralised import best_paths
-
         t = time.perf_counter()
-        zp, _ = best_paths(p.graph, p.roots.reshape(-1), p.budget, vw.clamp(min=0), beam_width=p.beam_width,
-                           max_depth=p.max_depth, prepared=beam_tables(p))
-        zc = p.graph.vertex_cover[zp.clamp(min=0)] & (zp >= 0)[..., None]
-        zc = zc.any(-2)
+        # the unchecked kernel (torchcomm.centralised.best_paths's search; its checks: once per
+        # params, check_beam_inputs, when the tables are built)
+        bg = beam_tables(p)
+        zp, _ = FC.chunked_beam_search(bg, p.roots.reshape(-1), p.budget.to(bg.step.dtype), vw.clamp(min=0),
+                                       beam_width=p.beam_width, max_depth=p.max_depth, rank="projected")
+        zc = FC.path_cover(p.graph.vertex_cover, zp)
         zv = (zc.to(vw.dtype) * vw).sum(-1)
         use = zv > bv
         bp = torch.where(use[:, None, None], zp[:, None, :], bp)
@@ -185,19 +187,67 @@ def with_champion(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, v
 _BEAM_TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def beam_tables(p: DecMCTSParams):
-    """The beam search's tables of ``p.graph`` (:func:`torchcomm.centralised.prepare_beam`, the
-    graph checked there), built at the first beam call of ``p`` and reused by the later ones
-    (the graph does not change over a run; same results as building them on every call).
+def check_beam_inputs(graph, roots: Tensor, budget: Tensor, weights: Tensor) -> None:
+    """What the beam search of ``candidates="beam"`` needs beyond :func:`~torchcomm.decmcts.make_params`'s
+    checks, validated once per params (``ValueError`` naming the argument).
 
-    Path lengths in the dtype :func:`~torchcomm.centralised.best_paths` gives ``p.budget``
-    (that of the edge lengths promoted with the budget's).
+    These are the checks :func:`torchcomm.centralised.best_paths` made on every beam call
+    that :func:`~torchcomm.decmcts.make_params` (the graph through ``prepare_graph``, the
+    roots' dtype and range, ``beam_width``, ``max_depth``) and :func:`~torchcomm.decmcts.init`
+    (the budget, through ``init_tree``) do not: a graph with ``V >= 1`` vertices and
+    ``A >= 1`` actions, at least one root, a budget ``[B]`` of floats ``>= 0`` (``inf``
+    allowed, no NaN), and one device for the graph, roots, budget and weights. The beam's
+    value weights are made by the planner from the objective each step (finite, ``>= 0``
+    after its clamp) and are not checked again.
+
+    Args:
+        graph: the :class:`~torchcomm.mcts.Graph` (checked by ``prepare_graph``).
+        roots: int64 ``[E, R]`` (or ``[B]``).
+        budget: float ``[B]``, ``B = E * R``.
+        weights: ``[E, D]`` the objective's weights.
+
+    Example:
+        >>> from torchcomm.mcts import Graph
+        >>> g = Graph(torch.tensor([[1], [0]]), torch.ones(2, 1), torch.eye(2, dtype=torch.bool))
+        >>> check_beam_inputs(g, torch.tensor([[0, 1]]), torch.tensor([1.0, 1.0]), torch.ones(1, 2))
+        >>> check_beam_inputs(g, torch.zeros(0, 2, dtype=torch.int64), torch.zeros(0), torch.ones(0, 2))
+        Traceback (most recent call last):
+        ...
+        ValueError: roots: expected at least one root, got shape (0, 2)
+    """
+    V, A = graph.succ.shape
+    if V == 0 or A == 0:
+        raise ValueError(f"graph.succ: expected V >= 1 vertices and A >= 1 actions, got shape {(V, A)}")
+    if roots.numel() == 0:
+        raise ValueError(f"roots: expected at least one root, got shape {tuple(roots.shape)}")
+    B = roots.numel()
+    if not budget.is_floating_point() or tuple(budget.shape) != (B,):
+        raise ValueError(f"budget: expected a float tensor [B] = {(B,)}, got {budget.dtype} {tuple(budget.shape)}")
+    if bool(torch.isnan(budget).any()) or bool((budget < 0).any()):
+        raise ValueError(f"budget: expected values >= 0 (inf allowed), got min {float(budget.min())}")
+    check_same_device(graph=graph.succ, roots=roots, budget=budget, weights=weights)
+
+
+def build_beam_tables(p: DecMCTSParams) -> FC.BeamGraph:
+    """The beam search's tables of ``p.graph`` (:func:`torchcomm.functional.centralised.beam_graph`),
+    built now, after :func:`check_beam_inputs` (uncached; the planner calls :func:`beam_tables`).
+
+    Path lengths in the dtype :func:`torchcomm.centralised.best_paths` gives ``p.budget``: that
+    of the edge lengths promoted with the budget's (the planner passes ``p.budget`` in it).
+    """
+    check_beam_inputs(p.graph, p.roots, p.budget, p.objective.weights)
+    g = p.graph
+    return FC.beam_graph(g.succ, g.edge_len, g.vertex_cover, torch.promote_types(g.edge_len.dtype, p.budget.dtype))
+
+
+def beam_tables(p: DecMCTSParams) -> FC.BeamGraph:
+    """:func:`build_beam_tables` of ``p``, built at the first beam call of ``p`` and reused by
+    the later ones (the graph does not change over a run; same results as building them on
+    every call). One table build, and one validation, per params.
     """
     bg = _BEAM_TABLES.get(p)
     if bg is None:
-        from torchcomm.centralised import prepare_beam
-
-        bg = prepare_beam(p.graph, torch.promote_types(p.graph.edge_len.dtype, p.budget.dtype))
+        bg = build_beam_tables(p)
         _BEAM_TABLES[p] = bg
     return bg
 

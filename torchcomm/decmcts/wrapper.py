@@ -65,8 +65,11 @@ class DecMCTS:
             better by the factor ``1 + hybrid_margin`` under the current view) or ``"beam"``
             (``"hybrid"`` where, at the re-selections of iterations ``n`` with ``n % beam_every
             == 0``, a beam search of width
-            ``beam_width`` under the current view, :func:`torchcomm.centralised.best_paths`,
-            also challenges the champion). Measured (docs/info_gathering_strength.md): the
+            ``beam_width`` under the current view (the search of
+            :func:`torchcomm.centralised.best_paths`, run unchecked through
+            :func:`torchcomm.functional.centralised.chunked_beam_search`; its inputs are checked
+            once per params, :func:`~torchcomm.decmcts.candidates.check_beam_inputs`) also
+            challenges the champion). Measured (docs/info_gathering_strength.md): the
             champion rules need ``reinit="carry"``; with ``"values"`` every champion change
             makes the robot jump to its best response at once, all robots together, and the
             team miscoordinates.
