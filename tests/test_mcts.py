@@ -683,6 +683,89 @@ def test_bitset_cover_gives_the_nibble_reward():
         torch.testing.assert_close(want, (dense.double() * w).sum(-1), rtol=1e-12, atol=1e-12)
 
 
+# --------------------------------------------------------------------------- epsilon_mix
+
+
+def _epsilon_mix_loop(informed, u, n, eps, dtype):
+    """Plain-Python reference of the epsilon-uniform step, element by element (numpy scalars in
+    the tensor's dtype: the kernel's arithmetic, ``u / eps`` then ``* n``, in that precision)."""
+    import numpy as np
+
+    f = np.float32 if dtype == torch.float32 else np.float64
+    out = []
+    for c, uu, nn in zip(informed.reshape(-1).tolist(), u.reshape(-1).tolist(), n.reshape(-1).tolist()):
+        uu = f(uu)
+        if eps > 0 and uu < f(eps):
+            out.append(min(int(uu / f(eps) * f(nn)), max(nn - 1, 0)))
+        else:
+            out.append(c)
+    return torch.tensor(out, dtype=torch.int64).view(informed.shape)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("shape", [(1,), (3,), (2, 3)])
+def test_epsilon_mix_matches_loop_reference(dtype, shape):
+    from torchcomm.functional import mcts as F
+
+    g = torch.Generator().manual_seed(len(shape) * 10 + shape[-1])
+    for eps in (0.0, 0.1, 0.37, 1.0):
+        for _ in range(20):
+            n = torch.randint(0, 6, shape, generator=g)
+            informed = torch.randint(0, 6, shape, generator=g)
+            u = torch.rand(shape, generator=g, dtype=dtype)
+            u = torch.where(torch.rand(shape, generator=g) < 0.2, torch.full_like(u, eps), u)  # u == eps: informed
+            got = F.epsilon_mix(informed, u, n, eps)
+            assert got.dtype == torch.int64 and got.shape == informed.shape
+            assert torch.equal(got, _epsilon_mix_loop(informed, u, n, eps, dtype)), (eps, u, n)
+            ok = n >= 1
+            assert bool(((got < n) | ~ok | (got == informed)).all())  # a uniform column is feasible
+    # u just below 1 with epsilon = 1: the last feasible column, never n
+    u1 = torch.full((4,), 1.0 - torch.finfo(dtype).eps / 2, dtype=dtype)
+    assert F.epsilon_mix(torch.zeros(4, dtype=torch.int64), u1, torch.tensor([1, 2, 3, 5]), 1.0).tolist() == [0, 1, 2, 4]
+
+
+def test_epsilon_mix_is_uniform_on_a_fraction_epsilon_of_the_draws():
+    # an evenly spaced grid of M numbers u: exactly the u < epsilon take the uniform step, and
+    # those spread evenly over the n columns (one grid point of slack per column for rounding)
+    from torchcomm.functional import mcts as F
+
+    M, eps, n = 100_000, 0.25, 7
+    u = (torch.arange(M, dtype=torch.float64) + 0.5) / M
+    col = F.epsilon_mix(torch.full((M,), -1, dtype=torch.int64), u, torch.full((M,), n), eps)
+    assert int((col == -1).sum()) == int((u >= eps).sum()) == 75_000
+    counts = torch.bincount(col[col >= 0], minlength=n)
+    assert counts.shape == (n,) and bool(((counts - eps * M / n).abs() <= 1).all()), counts
+
+
+def test_every_epsilon_rule_takes_its_uniform_step_from_epsilon_mix(monkeypatch):
+    # the greedy rule and Dec-MCTS's ratio / lookahead rules all mix in the uniform step through
+    # the one helper (patched here: each rule returns what the helper returns, with its own epsilon)
+    from torchcomm.decmcts import rollouts
+    from torchcomm.functional import mcts as F
+    from torchcomm.functional.mcts import policies
+    from torchcomm.mcts import prepare_graph
+
+    seen = []
+
+    def fake(informed, u, n, epsilon):
+        seen.append(epsilon)
+        return torch.full_like(informed, -7)
+
+    monkeypatch.setattr(policies, "epsilon_mix", fake)
+    monkeypatch.setattr(rollouts, "epsilon_mix", fake)
+    g = random_graph(8, 3, 4, 0)
+    B = 5
+    ctx = F.make_context(prepare_graph(g, torch.float64), dyadic_weights(B, 4, 0), 0.9, 1)
+    args = (torch.arange(B), torch.zeros(B, dtype=torch.float64), torch.full((B,), 2),
+            torch.rand(B, dtype=torch.float64, generator=torch.Generator().manual_seed(0)),
+            torch.zeros(B, 5, dtype=torch.bool))
+    pols = [F.epsilon_greedy_policy(0.3), rollouts.ratio_policy(0.2),
+            rollouts.lookahead_policy(torch.full((B,), 3.0, dtype=torch.float64), epsilon=0.1)]
+    for pol in pols:
+        assert pol(ctx, *args).tolist() == [-7] * B
+    assert seen == [0.3, 0.2, 0.1]
+
+
 # every name importable from the former single module torchcomm/functional/mcts.py (before the
 # issue #10 split), public and private, with the module of the package that now defines it
 _OLD_FUNCTIONAL_MCTS_NAMES = {
@@ -695,7 +778,9 @@ _OLD_FUNCTIONAL_MCTS_NAMES = {
     "selection": ["best_children", "select"],
     "scratch": ["make_scratch", "tree_scratch"],
     "expansion": ["expand"],
-    "policies": ["uniform_policy", "marginal_values", "softmax_policy", "epsilon_greedy_policy"],
+    "policies": ["uniform_policy", "marginal_values", "softmax_policy", "epsilon_greedy_policy",
+                 # issue #10: the epsilon-uniform step the greedy and Dec-MCTS's ratio rules share (new)
+                 "epsilon_mix"],
     "rollouts": ["rollout"],
     "reward": ["assemble_sequence", "coverage_reward"],
     "backprop": ["backup"],

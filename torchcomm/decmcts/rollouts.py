@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_tensor
+from torchcomm.functional.mcts.policies import epsilon_mix, marginal_values
 
 __all__ = ["ROLLOUTS", "ratio_policy", "lookahead_policy"]
 
@@ -28,7 +29,8 @@ def ratio_policy(epsilon: float = 0.1):
     ``m_a`` the value of the successor's disks not covered yet
     (:func:`torchcomm.functional.mcts.marginal_values`, the robot's value weights); ties go
     to the shorter edge. With probability ``epsilon`` (``u < epsilon``) the step is uniform
-    over the feasible actions instead (``u / epsilon`` rescaled), as the ``"greedy"`` policy.
+    over the feasible actions instead (``u / epsilon`` rescaled,
+    :func:`torchcomm.functional.mcts.epsilon_mix`), as the ``"greedy"`` policy.
 
     Args:
         epsilon: in ``[0, 1]``.
@@ -36,8 +38,6 @@ def ratio_policy(epsilon: float = 0.1):
     Returns:
         ``policy(ctx, vertex, cost, n, u, covered) -> column`` (int64 ``[B]``).
     """
-    from torchcomm.functional.mcts import marginal_values
-
     eps = float(epsilon)
     if not 0.0 <= eps <= 1.0:
         raise ValueError(f"rollout_epsilon: expected a number in [0, 1], got {epsilon!r}")
@@ -50,10 +50,7 @@ def ratio_policy(epsilon: float = 0.1):
         ln = ctx.prep.walk_len.index_select(0, vertex).clamp(min=1e-6)
         ok = torch.arange(A, device=n.device)[None, :] < n[:, None]
         best = torch.where(ok, mv / ln, torch.full_like(mv, -math.inf)).argmax(-1)
-        if eps <= 0.0:
-            return best
-        uni = torch.minimum((u / eps * n).long(), (n - 1).clamp(min=0))
-        return torch.where(u < eps, uni, best)
+        return epsilon_mix(best, u, n, eps)
 
     policy.uses_cover = True
     policy.native = ("ratio", eps)  # the native backend's twin (torchcomm.functional.mcts.native)
@@ -76,7 +73,8 @@ def lookahead_policy(budget: Tensor, *, top: int = 8, epsilon: float = 0.0):
     shorter edge). Only the ``top`` actions of largest one-step ratio ``m_a / l_a`` get the
     lookahead (the others score ``-inf``), which bounds the work per step to ``O(B top A C)``.
     With probability ``epsilon`` (``u < epsilon``) the step is uniform over the feasible
-    actions instead (``u / epsilon`` rescaled), as in :func:`ratio_policy`.
+    actions instead (``u / epsilon`` rescaled, :func:`torchcomm.functional.mcts.epsilon_mix`),
+    as in :func:`ratio_policy`.
 
     Args:
         budget: float ``[B]`` path-length budget of every tree of the search it is used in
@@ -103,8 +101,6 @@ def lookahead_policy(budget: Tensor, *, top: int = 8, epsilon: float = 0.0):
         >>> int(pol(ctx, torch.tensor([0]), torch.tensor([0.0]), torch.tensor([2]), torch.tensor([0.5]), covered))
         1
     """
-    from torchcomm.functional.mcts import marginal_values
-
     check_tensor("budget", budget, floating=True)
     if budget.dim() != 1:
         raise ValueError(f"budget: expected a float tensor [B], got shape {tuple(budget.shape)}")
@@ -141,10 +137,7 @@ def lookahead_policy(budget: Tensor, *, top: int = 8, epsilon: float = 0.0):
         # ties: the shorter edge, i.e. the lower column (topk may list equal ratios in any order)
         best_score = score.amax(-1, keepdim=True)
         best = torch.where(score == best_score, cols, torch.full_like(cols, A)).amin(-1)
-        if eps <= 0.0:
-            return best
-        uni = torch.minimum((u / eps * n).long(), (n - 1).clamp(min=0))
-        return torch.where(u < eps, uni, best)
+        return epsilon_mix(best, u, n, eps)
 
     policy.uses_cover = True
     return policy

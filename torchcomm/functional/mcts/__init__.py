@@ -59,7 +59,7 @@ from torchcomm.functional.mcts.selection import best_children, select  # noqa: F
 from torchcomm.functional.mcts.scratch import make_scratch, tree_scratch  # noqa: F401
 from torchcomm.functional.mcts.expansion import expand  # noqa: F401
 from torchcomm.functional.mcts.policies import (  # noqa: F401
-    epsilon_greedy_policy, marginal_values, softmax_policy, uniform_policy,
+    epsilon_greedy_policy, epsilon_mix, marginal_values, softmax_policy, uniform_policy,
 )
 from torchcomm.functional.mcts.rollouts import rollout  # noqa: F401
 from torchcomm.functional.mcts.reward import assemble_sequence, coverage_reward  # noqa: F401
@@ -71,6 +71,6 @@ __all__ = [
     "Graph", "PreparedGraph", "Tree", "SearchContext", "Scratch", "SimOptions",
     "UNKNOWN", "build_prepared_graph", "make_context", "make_scratch", "tree_scratch", "select", "expand", "rollout", "backup",
     "simulate", "walk_and_score", "best_children", "coverage_reward", "assemble_sequence", "marginal_values",
-    "uniform_policy", "softmax_policy", "epsilon_greedy_policy",
+    "uniform_policy", "softmax_policy", "epsilon_greedy_policy", "epsilon_mix",
     "NIB_SHIFT", "SMALL_INDEX_COUNT", "flat_take", "flat_put", "pick_allowed", "searchsorted_count", "compare_count",
 ]

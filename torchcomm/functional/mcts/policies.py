@@ -1,6 +1,8 @@
 """Rollout policies: one step rule ``policy(ctx, vertex, cost, n, u, covered) -> column``
-(:func:`uniform_policy`, :func:`softmax_policy`, :func:`epsilon_greedy_policy`) and the
-marginal uncovered values :func:`marginal_values` the informed ones rank by.
+(:func:`uniform_policy`, :func:`softmax_policy`, :func:`epsilon_greedy_policy`), the
+marginal uncovered values :func:`marginal_values` the informed ones rank by, and
+:func:`epsilon_mix`, the uniform step an informed rule takes with probability ``epsilon``
+(the greedy rule here, Dec-MCTS's ratio rules in :mod:`torchcomm.decmcts.rollouts`).
 
 B trees, A max actions, C max disks per vertex, D reward disks.
 """
@@ -15,7 +17,7 @@ from torch import Tensor
 
 from torchcomm.functional.mcts.context import SearchContext
 
-__all__ = ["uniform_policy", "marginal_values", "softmax_policy", "epsilon_greedy_policy"]
+__all__ = ["uniform_policy", "marginal_values", "softmax_policy", "epsilon_greedy_policy", "epsilon_mix"]
 
 
 def uniform_policy(ctx: SearchContext, vertex: Tensor, cost: Tensor, n: Tensor, u: Tensor,
@@ -73,6 +75,37 @@ def softmax_policy(temperature: float) -> Callable:
     return policy
 
 
+def epsilon_mix(informed: Tensor, u: Tensor, n: Tensor, epsilon: float) -> Tensor:
+    """The epsilon-uniform step of an informed rollout rule: where ``u < epsilon`` the
+    ``floor(u / epsilon * n)``-th of the ``n`` feasible actions (``u / epsilon`` is uniform
+    on ``[0, 1)`` there; clamped to ``n - 1`` against rounding), elsewhere ``informed``.
+
+    One uniform number per step decides both (the search reads one ``u`` per rollout step),
+    so the mix costs no extra draw. ``epsilon <= 0`` returns ``informed`` as is. ``epsilon``
+    is a Python number (a static branch: no data-dependent Python control flow).
+
+    Args:
+        informed: int64 ``[B]`` the rule's own column.
+        u: float ``[B]`` the step's uniform numbers in ``[0, 1)``.
+        n: int64 ``[B]`` feasible actions (a prefix of the length-sorted row).
+        epsilon: probability of the uniform step, in ``[0, 1]``.
+
+    Returns:
+        int64 ``[B]`` column of the chosen action.
+
+    Example:
+        >>> u = torch.tensor([0.05, 0.5, 0.099])
+        >>> epsilon_mix(torch.tensor([2, 2, 2]), u, torch.tensor([4, 4, 3]), 0.1)  # 0.5 >= 0.1: informed
+        tensor([2, 2, 2])
+        >>> epsilon_mix(torch.tensor([0, 0, 0]), u, torch.tensor([4, 4, 3]), 0.1)
+        tensor([2, 0, 2])
+    """
+    if epsilon <= 0.0:
+        return informed
+    uni = torch.minimum((u / epsilon * n).long(), (n - 1).clamp(min=0))
+    return torch.where(u < epsilon, uni, informed)
+
+
 def epsilon_greedy_policy(epsilon: float) -> Callable:
     """Rollout step: with probability ``epsilon`` (``u < epsilon``) uniform (``u / epsilon``
     rescaled), otherwise the feasible action of largest marginal uncovered value (ties: the
@@ -84,10 +117,7 @@ def epsilon_greedy_policy(epsilon: float) -> Callable:
         A = mv.shape[1]
         ok = torch.arange(A, device=n.device)[None, :] < n[:, None]
         greedy = torch.where(ok, mv, torch.full_like(mv, -math.inf)).argmax(-1)
-        if eps <= 0.0:
-            return greedy
-        uni = torch.minimum((u / eps * n).long(), (n - 1).clamp(min=0))
-        return torch.where(u < eps, uni, greedy)
+        return epsilon_mix(greedy, u, n, eps)
 
     policy.uses_cover = True
     policy.native = ("greedy", eps)  # the native backend's twin (torchcomm.functional.mcts.native)
