@@ -334,7 +334,7 @@ def test_package_layout_and_old_names():
 
     assert CG.BetaConfig is BetaConfig
     pkg = Path(CG.__file__).parent
-    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "claims", "config", "merge", "plots",
+    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "claims", "config", "merge", "plots", "policies",
                                                         "registration", "report", "results", "run"]
     assert all(len(p.read_text().splitlines()) < 300 for p in pkg.glob("*.py"))
 
@@ -353,3 +353,124 @@ def test_the_equality_comparison_can_fail():
     other["results"][1]["requests"][0][1] += 0.25
     other["extra"] = 1
     assert len(EQ.close(other, rec)) == 2
+
+
+# ----------------------------------------------------------------------------- budget variants, paired records (#9)
+
+BUDGET = dict(trials=3, iterations=10, budget_shares=(1.0, 0.2), references=("random",), calibrated=True)
+
+
+@pytest.fixture(scope="module")
+def budget_run():
+    torch.set_num_threads(1)
+    return run_chain_game(ChainGameConfig(calibrated_variant="calibrated_budget", paired=True, **BUDGET), progress=False)
+
+
+def test_budget_variant_sweeps_shares_with_exact_traffic(budget_run):
+    """A budget variant's sweep runs over ``budget_shares``: rows ``planned_share=<s>`` with θ None;
+    every requester spends exactly ⌈N·s·(R−1)⌉ requests over N iterations (a loop over the
+    requesters' budgets, perfect channel), never on a non-neighbour (σ = 0)."""
+    res = budget_run
+    R, I, E = 4, BUDGET["iterations"], BUDGET["trials"]
+    assert [r.name for r in res.rows] == ["planned_share=1", "planned_share=0.2", "random_p=0.2"]
+    for r in res.sweep:
+        assert r.theta is None and r.share in BUDGET["budget_shares"]
+        assert all(r.requests[i][j] == 0.0 for i in range(R) for j in range(R) if abs(i - j) > 1), r.name
+        want = 0
+        for i in range(R):
+            neighbours = sum(1 for j in range(R) if abs(i - j) == 1)
+            per_it = [math.ceil((n + 1) * r.share * (R - 1) - 1e-12) - math.ceil(n * r.share * (R - 1) - 1e-12)
+                      for n in range(I)]
+            want += sum(min(b, neighbours) for b in per_it)
+        assert math.isclose(sum(map(sum, r.requests)), want, rel_tol=1e-12), r.name
+    share1, share02 = res.sweep
+    assert share1.comm_rate_rel_theta0 == 1.0 and math.isclose(share02.comm_rate, 0.2, rel_tol=1e-12)
+    assert res.report_row() is share02
+    sc = res.sigma_calibration
+    assert sc["share"] == 0.2 and sc["theta"] is None and set(sc["rows"]) == {"planned_share=1", "planned_share=0.2"}
+    assert sc["planner"] == "calibrated (calibrated_budget)" and sc["n"] > 0
+    fa = sc["rows"]["planned_share=0.2"]["planner"]["budget_first_action"]
+    assert fa == share02.first_action  # the budget plan's own record, per row
+    assert fa["n_pair_iterations"] == I * R * (R - 1) * E
+    by_id = {c["id"]: c for c in claims(res)}
+    assert by_id["non_neighbours_zero"]["holds"] is True and by_id["cut_keeps_utility"]["numbers"]["share"] == 0.2
+    assert ChainGameResults.from_dict(json.loads(json.dumps(res.to_dict()))) == res
+
+
+def test_never_heard_keywords_do_nothing_in_the_chain_game(budget_run):
+    """Every chain-game copy starts at the true q0: the first-contact and floor budget rows run
+    exactly as their base row (the never-heard keywords are dropped), and front-loaded rows spread
+    over the config's iterations."""
+    from torchcomm.experiment.chain_game.policies import planned_policy
+    from torchcomm.objectives import Chain
+
+    for v in ("calibrated_budget_first_contact", "calibrated_budget_first_contact_floor"):
+        other = run_chain_game(ChainGameConfig(calibrated_variant=v, paired=True, **BUDGET), progress=False)
+        assert other.rows == budget_run.rows, v
+    pol = planned_policy(ChainGameConfig(calibrated=True, calibrated_variant="calibrated_budget_first_contact_early",
+                                         iterations=37), Chain(4, 4), 0.3)
+    assert (pol.budget_share, pol.budget_iterations, pol.unheard_sigma, pol.unheard_floor) == (0.3, 37, None, None)
+
+
+def test_budget_shares_and_paired_fields_are_checked():
+    for bad in ((), (0.0,), (1.5,), (0.2, 0.2), ("a",)):
+        with pytest.raises(ValueError, match="budget_shares"):
+            ChainGameConfig(calibrated=True, calibrated_variant="calibrated_budget", budget_shares=bad)
+    with pytest.raises(ValueError, match="budget_shares"):  # a θ-rule config has no share sweep
+        ChainGameConfig(calibrated=True, calibrated_variant="calibrated", budget_shares=(0.2,))
+    with pytest.raises(ValueError, match="paired"):
+        ChainGameConfig(paired=1)
+    assert ChainGameConfig(calibrated=True, calibrated_variant="particles_budget").budget_variant
+    assert not ChainGameConfig(calibrated=True, calibrated_variant="particles_floor").budget_variant
+
+
+def test_paired_records_change_nothing_and_count_first_actions_like_the_probe():
+    """``paired`` adds per-trial curves and the first-action record and changes nothing else; the
+    per-row first-action counts add up to the information-gathering experiment's batch-wide probe
+    (an independent implementation) on the same run."""
+    from torchcomm.experiment.info_gathering.policies import FirstActionProbe
+    import torchcomm.experiment.chain_game.run as run_mod
+
+    kw = dict(TINY, thetas=(1e-3, 5e-3, 1e-2), references=("random",))
+    plain = run_chain_game(ChainGameConfig(**kw), progress=False)
+    cfg = ChainGameConfig(paired=True, **kw)
+    probes = []
+    orig = run_mod.FirstActionCount
+
+    def spy(policy, theta):  # the batch-wide probe inside our per-trial counter
+        probes.append(FirstActionProbe(policy, theta))
+        return orig(probes[-1], theta)
+
+    run_mod.FirstActionCount = spy
+    try:
+        res = run_chain_game(cfg, progress=False)
+    finally:
+        run_mod.FirstActionCount = orig
+    strip = lambda r: {k: v for k, v in r.to_dict().items() if k not in r.OPTIONAL}  # noqa: E731
+    assert [strip(r) for r in res.rows] == [strip(r) for r in plain.rows]
+    for r in res.rows:
+        u = torch.tensor(r.utility_trials, dtype=torch.float64)  # [I, E]
+        assert u.shape == (TINY["iterations"], TINY["trials"])
+        assert torch.allclose(u.mean(1), torch.tensor(r.utility_mean, dtype=torch.float64), rtol=0, atol=1e-12)
+    total = sum(r.first_action["n_differ"] for r in res.sweep)
+    assert total == probes[0].differ and total > 0
+    assert all(r.first_action["n_pair_iterations"] == TINY["iterations"] * 12 * TINY["trials"] for r in res.sweep)
+    assert "utility_trials" not in json.dumps(plain.to_dict())  # absent unless asked for
+
+
+def test_budget_chunks_merge_to_the_whole_run():
+    """A sweep's chunks of a budget config merge: the share rows' per-trial curves concatenate
+    (the chunk of trials 1..2 holds the whole run's q0 rows), first-action counts add up."""
+    from torchcomm.experiment.chain_game import merge_chain_game
+
+    kw = dict(BUDGET, calibrated_variant="calibrated_budget", paired=True, budget_shares=(0.2,))
+    whole = ChainGameConfig(**kw)
+    a = run_chain_game(ChainGameConfig(**{**kw, "trials": 1}), progress=False)
+    b = run_chain_game(ChainGameConfig(**{**kw, "trials": 2, "trial_offset": 1}), progress=False)
+    m = ChainGameResults.from_dict(merge_chain_game([a.to_dict(), b.to_dict()], [1, 2], whole))
+    r, ra, rb = m.sweep[0], a.sweep[0], b.sweep[0]
+    assert r.share == 0.2 and len(r.utility_trials[0]) == 3
+    assert r.utility_trials[0] == ra.utility_trials[0] + rb.utility_trials[0]
+    assert r.first_action["n_differ"] == ra.first_action["n_differ"] + rb.first_action["n_differ"]
+    assert m.sigma_calibration["share"] == 0.2 and m.sigma_calibration["n"] == a.sigma_calibration["n"] + \
+        b.sigma_calibration["n"]

@@ -15,12 +15,21 @@ from typing import Sequence
 from torchcomm.experiment.chain_game.config import theta_label as _theta_label
 from torchcomm.experiment.chain_game.results import ChainGameResults
 
-__all__ = ["claims", "first_reach"]
+__all__ = ["claims", "first_reach", "sweep_base"]
 
 
 def first_reach(curve: Sequence[float], level: float) -> int | None:
     """1-based iteration where ``curve`` first reaches ``level`` (None if never)."""
     return next((n + 1 for n, v in enumerate(curve) if v >= level), None)
+
+
+def sweep_base(sweep: list):
+    """The sweep's most-talking row, the base of ``comm_rate_rel_theta0``: θ = 0, or the largest
+    share of a budget sweep (share 1 asks every teammate whose σ is positive, as θ = 0 does); None
+    if the sweep has no θ = 0 row."""
+    if sweep and sweep[0].share is not None:
+        return max(sweep, key=lambda r: r.share)
+    return next((r for r in sweep if r.theta == 0.0), None)
 
 
 def claims(results: ChainGameResults, *, target_cut: float = 0.75, most: float = 0.9,
@@ -71,14 +80,14 @@ def claims(results: ChainGameResults, *, target_cut: float = 0.75, most: float =
         per = {}
         for r in sweep:
             e, l = sum(r.requests_per_iteration[:half]), sum(r.requests_per_iteration[half:])
-            per[_theta_label(r.theta)] = {"early": e, "late": l}
-        e, l = per[_theta_label(rep.theta)]["early"], per[_theta_label(rep.theta)]["late"]
+            per[r.sweep_label] = {"early": e, "late": l}
+        e, l = per[rep.sweep_label]["early"], per[rep.sweep_label]["late"]
         out.append({"id": "fewer_late", "claim": "fewer requests in the second half of the iterations than the first",
                     "holds": l < e, "numbers": {"theta": rep.theta, "early": e, "late": l, "per_theta": per,
                                                  "all_theta_hold": all(v["late"] < v["early"] for v in per.values()
                                                                        if v["early"] > 0)}})
-    base = next((r for r in sweep if r.theta == 0.0), None)
-    cands = [r for r in sweep if r.theta and r.comm_rate_rel_theta0 is not None]
+    base = sweep_base(sweep)
+    cands = [r for r in sweep if r is not base and r.comm_rate_rel_theta0 is not None]
     if base is not None and cands:
         r = min(cands, key=lambda r: abs(r.comm_rate_rel_theta0 - (1 - target_cut)))
         fr = r.utility_final / base.utility_final if base.utility_final else None
@@ -87,7 +96,8 @@ def claims(results: ChainGameResults, *, target_cut: float = 0.75, most: float =
                     "claim": f"a θ that cuts communication by ~{100 * target_cut:.0f}% keeps most (>= {100 * most:.0f}%) "
                              "of the θ = 0 final utility",
                     "holds": fr is not None and fr >= most,
-                    "numbers": {"theta": r.theta, "comm_rate": r.comm_rate, "comm_cut": 1 - r.comm_rate_rel_theta0,
+                    "numbers": {"theta": r.theta, **({} if r.share is None else {"share": r.share, "base_share": base.share}),
+                                "comm_rate": r.comm_rate, "comm_cut": 1 - r.comm_rate_rel_theta0,
                                 "utility_final": r.utility_final, "utility_final_theta0": base.utility_final,
                                 "utility_final_ratio": fr, "utility_auc": r.utility_auc,
                                 "utility_auc_theta0": base.utility_auc, "utility_auc_ratio": ar}})

@@ -26,7 +26,7 @@ from torchcomm.experiment.config import added_field
 from torchcomm.experiment.config import require as _require
 from torchcomm.experiment.runtime import subseed
 
-__all__ = ["EXPERIMENT", "REFERENCES", "CHANNELS", "DTYPES", "BetaConfig", "ChainGameConfig", "subseed",
+__all__ = ["EXPERIMENT", "REFERENCES", "CHANNELS", "DTYPES", "BUDGET_SHARES", "BetaConfig", "ChainGameConfig", "subseed",
            "theta_label"]
 
 EXPERIMENT = "chain_game"
@@ -34,6 +34,9 @@ EXPERIMENT = "chain_game"
 REFERENCES = ("all-to-all", "random", "none")
 CHANNELS = ("perfect", "bernoulli", "none")
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+#: The default sweep of a budget variant: request shares (1 = ask whenever σ > 0, the role of θ = 0;
+#: 0.2 = the random reference's traffic; 0.125 = a 75% cut of share 1's traffic on the 4-robot chain).
+BUDGET_SHARES = (1.0, 0.5, 0.3, 0.2, 0.125, 0.1, 0.05)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +73,22 @@ class ChainGameConfig:
             ``calibrated_no_change``, ``calibrated_no_prior``, ``calibrated_no_prior_scale`` and
             ``calibrated_hazard`` run the same planner; ``calibrated_first_contact`` is refused
             (the rule belongs to the information-gathering experiment).
+            A **budget variant** (a row with ``budget_share``: ``calibrated_budget``,
+            ``particles_budget``, ``calibrated_budget_first_contact``, ...) asks a fixed share of its
+            teammates per iteration instead of "where σ > θ", so θ means nothing to it: its sweep runs
+            over ``budget_shares`` instead of ``thetas`` (rows ``planned_share=<s>``, ``theta`` None,
+            ``share`` s; the report row is the share nearest ``random_p``, the random reference's
+            traffic). Every chain-game copy starts at the true ``q0`` (no never-heard teammate), so
+            the never-heard keywords ``unheard_sigma`` / ``unheard_floor`` are dropped there: the
+            ``_first_contact`` / ``_floor`` budget rows run as their base row (tested). A
+            front-loaded row's ``budget_iterations`` is this config's ``iterations``.
+        budget_shares: the request shares of a budget variant's sweep, each in ``(0, 1]``
+            (``b = share · (R - 1)`` requests per requester per iteration; 1 = ask every teammate
+            whose σ is positive, the role of θ = 0). Only with a budget variant.
+        paired: also record what the paired claims need (``docs/belief_calibration.md`` §12):
+            every row's per-trial utility curves (``utility_trials`` ``[I][E]``) and, per planned
+            row, how often the horizon-``T`` first action differs from the one-step rule's
+            (``first_action``). Changes no decision and no random draw.
         device: torch device of the batch (``"cpu"``, ``"cuda"``).
         dtype: ``"float32"`` or ``"float64"``.
         trial_offset: the index of this run's first trial in a larger run (a sweep chunk of
@@ -104,6 +123,8 @@ class ChainGameConfig:
     device: str = "cpu"
     dtype: str = "float64"  # theta = 0 means "any sigma > 0": float64 keeps sigma ~1e-12 near convergence
     trial_offset: int = added_field(0)
+    budget_shares: tuple[float, ...] = added_field(BUDGET_SHARES)
+    paired: bool = added_field(False)
 
     def __post_init__(self):
         for name, lo in (("robots", 2), ("actions", 1), ("iterations", 1), ("trials", 1), ("horizon", 1),
@@ -142,8 +163,23 @@ class ChainGameConfig:
         _require(self.calibrated or self.calibrated_variant == "calibrated_v1",
                  f"calibrated_variant: a calibrated-planner version needs calibrated=True, got "
                  f"calibrated_variant={self.calibrated_variant!r} with calibrated=False")
+        budget = self.budget_variant
+        _require(all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x <= 1 for x in self.budget_shares)
+                 and len(self.budget_shares) > 0 and len(set(self.budget_shares)) == len(self.budget_shares),
+                 f"budget_shares: expected distinct numbers in (0, 1], got {self.budget_shares!r}")
+        _require(budget or self.budget_shares == BUDGET_SHARES,
+                 f"budget_shares: a share sweep needs a budget calibrated_variant, got "
+                 f"calibrated_variant={self.calibrated_variant!r}")
+        _require(isinstance(self.paired, bool), f"paired: expected a bool, got {self.paired!r}")
         _require(self.dtype in DTYPES, f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
         _require(isinstance(self.device, str) and self.device, f"device: expected a device string, got {self.device!r}")
+
+    @property
+    def budget_variant(self) -> bool:
+        """Whether the sweep runs a per-step request budget (``calibrated_variant`` with ``budget_share``)."""
+        from torchcomm.staleness import CALIBRATED_VARIANTS
+
+        return self.calibrated and "budget_share" in CALIBRATED_VARIANTS.get(self.calibrated_variant, {})
 
     @property
     def scenario(self) -> str:

@@ -64,6 +64,7 @@ def merge_chain_game(results: list, trials: list, cfg) -> dict:
         for key in ("requests", "requests_per_iteration", "comm_rate_per_iteration", "requests_by_iteration",
                     "confidence"):
             row[key] = weighted_mean([p[key] for p in parts], trials)
+        merge_optional(row, parts, k)
         extra = set(parts[0]) - set(row)
         if extra:  # a field this merge does not know: refuse rather than drop it
             raise SweepError(f"chain_game merge: unknown row fields {sorted(extra)}")
@@ -92,6 +93,28 @@ def merge_chain_game(results: list, trials: list, cfg) -> dict:
         out["sigma_calibration"] = merge_sigma_calibration([res.get("sigma_calibration") for res in results],
                                                            first["results"])
     return out
+
+
+def merge_optional(row: dict, parts: list, k: int) -> None:
+    """The optional row fields (budget ``share``, ``paired`` runs' ``utility_trials`` and
+    ``first_action``): the share must agree, the per-trial curves are concatenated in chunk order
+    (``[I][E]``), the first-action counts add up. Present in some chunks only: refused."""
+    for key in ("share", "utility_trials", "first_action"):
+        have = [key in p for p in parts]
+        if not any(have):
+            continue
+        if not all(have):
+            raise SweepError(f"chain_game merge: row {k}: {key!r} in some chunks only")
+        if key == "share":
+            if any(p["share"] != parts[0]["share"] for p in parts):
+                raise SweepError(f"chain_game merge: row {k} differs in 'share' across chunks")
+            row["share"] = parts[0]["share"]
+        elif key == "utility_trials":
+            row[key] = [sum((p[key][n] for p in parts), []) for n in range(len(parts[0][key]))]
+        else:
+            d = sum(p[key]["n_differ"] for p in parts)
+            n = sum(p[key]["n_pair_iterations"] for p in parts)
+            row[key] = {"n_differ": d, "n_pair_iterations": n, "rate": d / n if n else None}
 
 
 def merge_sigma_calibration(parts: list, rows: list) -> dict:
@@ -131,10 +154,18 @@ def merge_sigma_calibration(parts: list, rows: list) -> dict:
         merged[name] = m
     theta = parts[0]["theta"]
     report = next((r["name"] for r in rows if r["policy"] == "planned" and r["theta"] == theta), None)
+    extra = {}
+    if "share" in parts[0]:  # a budget sweep: the report row is the share's
+        if any(p.get("share") != parts[0]["share"] for p in parts):
+            raise SweepError("chain_game merge: sigma_calibration: chunks differ in 'share'")
+        extra = {"share": parts[0]["share"]}
+        report = next((r["name"] for r in rows if r.get("share") == parts[0]["share"]), None)
     if report not in merged:
         raise SweepError(f"chain_game merge: sigma_calibration: no row for the report θ {theta!r}")
-    return {"planner": parts[0]["planner"], "theta": theta, **merged[report], "rows": merged,
-            "definition": parts[0]["definition"]}
+    out = {"planner": parts[0]["planner"], "theta": theta, **extra, **merged[report], "rows": merged,
+           "definition": parts[0]["definition"]}
+    out["planner"] = parts[0]["planner"]  # the label (a budget row's own "planner" record stays in its row)
+    return out
 
 
 def chain_name(cfg) -> str:

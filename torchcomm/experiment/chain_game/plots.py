@@ -17,8 +17,12 @@ def pct_label(x: float | None) -> str:
 
 
 def row_label(r: PolicyResult) -> str:
-    name = f"θ={_theta_label(r.theta)}" if r.policy == "planned" else r.name
-    rel = "" if r.comm_rate_rel_theta0 is None else f", {pct_label(r.comm_rate_rel_theta0)} of θ=0"
+    if r.policy == "planned":
+        name = f"share={r.share:g}" if r.share is not None else f"θ={_theta_label(r.theta)}"
+    else:
+        name = r.name
+    base = "share=max" if r.share is not None else "θ=0"
+    rel = "" if r.comm_rate_rel_theta0 is None else f", {pct_label(r.comm_rate_rel_theta0)} of {base}"
     return f"{name}: comm {pct_label(r.comm_rate)}{rel}"
 
 
@@ -71,7 +75,7 @@ def plot_requests_per_iteration(results: ChainGameResults):
     sweep = results.sweep
     for k, r in enumerate(sweep):
         ax.plot(range(1, len(r.requests_per_iteration) + 1), r.requests_per_iteration,
-                color=colormaps["viridis"](k / max(1, len(sweep) - 1) * 0.9), label=f"θ={_theta_label(r.theta)}")
+                color=colormaps["viridis"](k / max(1, len(sweep) - 1) * 0.9), label=row_label(r).split(":")[0])
     R = results.config.robots
     ax.set_ylim(-0.2, R * (R - 1) + 0.2)
     ax.set_xlabel("iteration")

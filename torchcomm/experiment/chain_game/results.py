@@ -18,6 +18,7 @@ import math
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.chain_game.config import EXPERIMENT, ChainGameConfig
+from torchcomm.experiment.chain_game.config import theta_label as _theta_label
 
 __all__ = ["PolicyResult", "ChainGameResults"]
 
@@ -43,6 +44,25 @@ class PolicyResult:
     comm_rate_per_iteration: list  # [I]  delivered / (R (R-1)) at iteration n
     requests_by_iteration: list  # [I][R][R]  mean requests per trial at iteration n, per pair
     confidence: list  # [I][R]  mean over trials of max_k q^i[k] after iteration n (convergence)
+    # optional (absent from results.json when None, so the rows of earlier configs are as before):
+    share: float | None = None  # the request share of a budget variant's row (theta is then None)
+    utility_trials: list | None = None  # [I][E]  per-trial E_q[g] (config ``paired``)
+    first_action: dict | None = None  # horizon-T first action vs the one-step rule (``paired``, planned rows)
+
+    #: the optional fields, written only when set
+    OPTIONAL = ("share", "utility_trials", "first_action")
+
+    @property
+    def sweep_label(self) -> str:
+        """``"0.001"`` for a θ row, ``"share=0.2"`` for a budget share row (the sweep's keys)."""
+        return f"share={self.share:g}" if self.share is not None else _theta_label(self.theta)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        for k in self.OPTIONAL:
+            if d[k] is None:
+                del d[k]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "PolicyResult":
@@ -91,6 +111,8 @@ class ChainGameResults:
         sweep = self.sweep
         if not sweep:
             return None
+        if sweep[0].share is not None:  # a budget sweep: the share nearest the random reference's traffic
+            return min(sweep, key=lambda r: abs(r.share - self.config.random_p))
         t0 = self.config.report_theta
 
         def dist(r):
@@ -108,7 +130,7 @@ class ChainGameResults:
             "config": _config.to_dict(self.config),
             "timing": self.timing,
             "environment": self.environment,
-            "results": [dataclasses.asdict(r) for r in self.rows],
+            "results": [r.to_dict() for r in self.rows],
         }
         if self.sigma_calibration is not None:  # absent by default: results.json as before
             d["sigma_calibration"] = self.sigma_calibration

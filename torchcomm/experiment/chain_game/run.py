@@ -19,6 +19,9 @@ from torchcomm.experiment.progress import iteration_bar
 from torchcomm.experiment import config as _config
 from torchcomm.experiment.chain_game.config import DTYPES, EXPERIMENT, ChainGameConfig, subseed, theta_label
 from torchcomm.experiment.runtime import batch_subseed
+from torchcomm.experiment.chain_game.claims import sweep_base
+from torchcomm.experiment.chain_game.policies import (FirstActionCount, chain_budget_variant, first_action_record,
+                                                      planned_policy)
 from torchcomm.experiment.chain_game.report import write_outputs
 from torchcomm.experiment.chain_game.results import ChainGameResults, PolicyResult
 from torchcomm.experiment.config import ConfigError
@@ -26,7 +29,8 @@ from torchcomm.experiment.runtime import open_run
 from torchcomm.team import gradient_step, run_team
 
 __all__ = ["run_chain_game", "check_device", "rows_from", "calibration_summary", "environment_info",
-           "planned_policy", "progress_bar", "run_body"]
+           "planned_policy", "progress_bar", "run_body", "budget_sweep", "chain_budget_variant", "FirstActionCount",
+           "first_action_record"]  # planned_policy .. first_action_record: from chain_game.policies
 
 
 def check_device(cfg: ChainGameConfig) -> torch.device:
@@ -68,21 +72,6 @@ def rows_from(name, policy, theta, utility, requests, delivered, confidence, R) 
         requests_by_iteration=by_it.tolist(),
         confidence=confidence.detach().to("cpu", torch.float64).mean(1).tolist(),
     )
-
-
-def planned_policy(cfg: ChainGameConfig, objective, theta):
-    """The sweep's policy: today's planner (measured if ``cfg.calibration``) or the calibrated one."""
-    from torchcomm.staleness import CALIBRATED_VARIANTS, CalibratedPlanner, MeasuredPolicy
-
-    if cfg.calibrated:
-        return CalibratedPlanner(objective, cfg.horizon, theta, num_particles=cfg.particles, alpha=cfg.alpha,
-                                 noise_scale=cfg.noise_scale, **CALIBRATED_VARIANTS[cfg.calibrated_variant])
-    kw = dict(objective=objective, horizon=cfg.horizon, theta=theta, num_particles=cfg.particles, alpha=cfg.alpha,
-              noise_scale=cfg.noise_scale)
-    if cfg.belief != "particles":
-        kw["belief"] = cfg.belief
-    policy = make_policy("planned", **kw)
-    return MeasuredPolicy(policy, objective, cfg.alpha) if cfg.calibration else policy
 
 
 def calibration_summary(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict:
@@ -163,15 +152,19 @@ def run_body(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResu
     beta = cfg.beta.schedule()
     local_step = gradient_step(objective, cfg.alpha)
     channel = make_channel(cfg.channel, **({"loss": cfg.channel_loss} if cfg.channel == "bernoulli" else {}))
-    runs = (1 if cfg.thetas else 0) + len(cfg.references)
+    runs = (len(cfg.budget_shares) if cfg.budget_variant else 1 if cfg.thetas else 0) + len(cfg.references)
     bar, owned = progress_bar(progress, total=I * runs)
     rows, timing = [], {"sweep_s": None, "sweep_iteration_s": [], "references_s": {}}
     calib = None
     try:
-        if cfg.thetas:
+        if cfg.budget_variant:
+            calib = budget_sweep(cfg, objective, q0, local_step, beta, channel, bar, device, rows, timing)
+        elif cfg.thetas:
             G = len(cfg.thetas)
             theta = torch.tensor(cfg.thetas, dtype=dtype, device=device).repeat_interleave(n).view(G * n, 1, 1)
             policy = planned_policy(cfg, objective, theta)
+            if cfg.paired:
+                policy = FirstActionCount(policy, theta)
             stamps, conf = [time.perf_counter()], []
 
             def tick(n, state, *_):
@@ -193,6 +186,10 @@ def run_body(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResu
             for k, t in enumerate(cfg.thetas):
                 rows.append(rows_from(f"planned_theta={theta_label(t)}", "planned", float(t),
                                        u[:, k], rq[:, k], dl[:, k], cf[:, k], R))
+                if cfg.paired:
+                    rows[-1].utility_trials = u[:, k].double().tolist()
+                    c = None if policy.counts is None else policy.counts.view(G, n)[k]
+                    rows[-1].first_action = first_action_record(c, I * R * (R - 1) if c is None else policy.pairs)
             if hasattr(policy, "stats"):
                 calib = calibration_summary(cfg, policy.stats(res.final.comm), rows[-G:], n)
         for ref in cfg.references:
@@ -208,12 +205,66 @@ def run_body(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResu
             timing["references_s"][ref] = time.perf_counter() - t0
             label = f"random_p={cfg.random_p:g}" if ref == "random" else ref
             rows.append(rows_from(label, ref, None, res.utility, res.requests, res.delivered, torch.stack(conf), R))
+            if cfg.paired:
+                rows[-1].utility_trials = res.utility.detach().double().tolist()
     finally:
         if owned and bar is not None:
             bar.close()
     timing["total_s"] = time.perf_counter() - t_start
-    base = next((r for r in rows if r.theta == 0.0), None)
+    base = sweep_base([r for r in rows if r.policy == "planned"])
     for r in rows:
         if base is not None and base.comm_rate > 0:
             r.comm_rate_rel_theta0 = r.comm_rate / base.comm_rate
     return ChainGameResults(name, cfg, rows, timing, environment_info(cfg), sigma_calibration=calib)
+
+
+def budget_sweep(cfg: ChainGameConfig, objective, q0, local_step, beta, channel, bar, device, rows: list,
+                 timing: dict) -> dict:
+    """A budget variant's sweep: one :func:`run_team` per share of ``cfg.budget_shares`` (the
+    planner's share is a number, not a per-trial tensor), each on the run's ``q0`` with the
+    ``"planned"`` stream (common random numbers across shares); appends the rows to ``rows``,
+    fills ``timing``'s sweep entries and returns ``sigma_calibration`` (per share, report row =
+    the share nearest ``random_p``; each row's ``planner`` record holds the budget plan's own
+    first-action count)."""
+    from torchcomm.staleness import calibration_record
+
+    R, I, n, o = cfg.robots, cfg.iterations, cfg.trials, cfg.trial_offset
+    per, its = {}, [0.0] * I
+    t_sweep = 0.0
+    for share in cfg.budget_shares:
+        policy = planned_policy(cfg, objective, share)
+        stamps, conf = [time.perf_counter()], []
+
+        def tick(k, state, *_):
+            conf.append(state.q.amax(-1))
+            stamps.append(time.perf_counter())
+
+        if bar is not None and hasattr(bar, "set_description"):
+            bar.set_description(f"{EXPERIMENT} planned share={share:g}")
+        res = run_team(objective, q0, policy, iterations=I, local_step=local_step, beta_schedule=beta,
+                       horizon=cfg.horizon, channel=channel, callback=tick, progress=bar,
+                       generator=torch.Generator(device=device).manual_seed(batch_subseed(cfg.seed, "planned", offset=o)))
+        t_sweep += stamps[-1] - stamps[0]
+        its = [a + (c - b) for a, b, c in zip(its, stamps[:-1], stamps[1:])]
+        row = rows_from(f"planned_share={share:g}", "planned", None, res.utility, res.requests, res.delivered,
+                        torch.stack(conf), R)
+        row.share = float(share)
+        st = res.final.comm
+        if cfg.paired:
+            row.utility_trials = res.utility.detach().double().tolist()
+            differ = st.fa_differ if cfg.horizon > 1 else None
+            row.first_action = first_action_record(differ, I * R * (R - 1))
+        rows.append(row)
+        rec = calibration_record(policy.stats(st))
+        rec["planner"] = policy.planner_record(st)
+        per[row.name] = rec
+    timing["sweep_s"], timing["sweep_iteration_s"] = t_sweep, its
+    report = min(cfg.budget_shares, key=lambda s: abs(s - cfg.random_p))
+    name = f"planned_share={report:g}"
+    top = {k: v for k, v in per[name].items() if k != "planner"}  # its budget record stays in its row
+    return {"planner": f"calibrated ({cfg.calibrated_variant})", "theta": None, "share": report, **top,
+            "rows": per,
+            "definition": "e = E_i[f^i | fresh q^j] - E_i[f^i | i's noiseless one-step prediction of q^j]; "
+                          "z = e / sigma[i, j, t=1, tau=1] of the table decided the step the reply was requested; "
+                          "tau = iterations since the copy in use was fresh"}
+
