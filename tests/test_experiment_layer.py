@@ -194,3 +194,100 @@ def test_merge_refuses_chunks_it_cannot_merge_exactly():
     c = merge_references([a, b], [1, 3])["convergence"]["centralised"]
     assert c["mean_change_points"] == pytest.approx((0.5 - 0.3) / 4) and c["converged"] is True
     assert c["max_abs_change_points"] == 2.0 and c["time_s"] == pytest.approx(0.2)
+
+
+# ----------------------------------------------------------------------------- the comm-planner fields
+
+#: ``config_hash(., 16)`` computed by the code before the comm-planner fields moved into
+#: CommPlannerConfig (commit 60910e5: each config declared them itself); the information-gathering
+#: and budget overrides pin ``reinit``, so the Dec-MCTS default does not enter
+RECORDED_HASHES = {
+    ("chain_game", ()): "8836d5de8753f864",
+    ("chain_game", ("alpha=0.3", "horizon=2", "beta.gamma=0.5", "particles=7", "noise_scale=0.02")): "0914493369430966",
+    ("chain_game", ("trial_offset=3", "horizon=1")): "f1ba1858a254fa88",
+    ("info_gathering", ("reinit=carry",)): "c440c3e0e333e5f4",
+    ("info_gathering", ("reinit=carry", "alpha=0.3", "horizon=2", "beta.gamma=0.5", "particles=7",
+                        "noise_scale=0.02")): "8b0aae252588fb73",
+    ("budget", ("info.reinit=values",)): "4201856ff852792c",
+    ("budget", ("info.reinit=values", "info.alpha=0.3", "chain.horizon=2", "chain.noise_scale=0.2",
+                "chain.beta.beta0=2.0", "info.particles=3")): "891a5be3c6ca1b9e",
+}
+
+
+def _config_classes():
+    from torchcomm.experiment.budget import BudgetConfig, ChainBudgetConfig, InfoBudgetConfig
+    from torchcomm.experiment.chain_game import ChainGameConfig
+    from torchcomm.experiment.info_gathering import InfoGatheringConfig
+
+    return {"chain_game": ChainGameConfig, "info_gathering": InfoGatheringConfig, "budget": BudgetConfig,
+            "chain_part": ChainBudgetConfig, "info_part": InfoBudgetConfig}
+
+
+def test_comm_planner_fields_are_shared_and_keep_keys_defaults_and_hashes():
+    """The chain game, information gathering and both budget parts inherit one CommPlannerConfig:
+    the keys, each experiment's defaults and the config hashes recorded before the move."""
+    from torchcomm.experiment import config as C
+    from torchcomm.experiment.beta import BetaConfig
+    from torchcomm.experiment.comm_config import COMM_FIELDS, CommPlannerConfig
+    from torchcomm.experiment.planner_config import DecMCTSConfig
+
+    cls = _config_classes()
+    for name in ("chain_game", "info_gathering", "chain_part", "info_part"):
+        assert issubclass(cls[name], CommPlannerConfig), name
+        assert set(COMM_FIELDS) <= set(C.flat_keys(cls[name])) | {"beta"}
+    assert issubclass(cls["info_gathering"], DecMCTSConfig) and issubclass(cls["info_part"], DecMCTSConfig)
+    assert COMM_FIELDS == ("horizon", "particles", "alpha", "noise_scale", "beta")
+    chain = (3, 10, 0.5, 0.1, BetaConfig())
+    info = (4, 10, 0.5, 0.01, BetaConfig(0.05, 0.9, 0.002))
+    for name, want in (("chain_game", chain), ("chain_part", chain), ("info_gathering", info), ("info_part", info)):
+        assert tuple(getattr(cls[name](), k) for k in COMM_FIELDS) == want, name
+    for (experiment, overrides), h in RECORDED_HASHES.items():
+        assert C.config_hash(C.apply_overrides(cls[experiment](), list(overrides)), 16) == h, (experiment, overrides)
+    b = cls["budget"]()
+    assert C.from_dict(cls["budget"], C.to_dict(b)) == b
+    assert (b.info.reinit, b.info.max_depth, b.info.horizon, b.chain.horizon) == ("values", 10, 4, 3)
+
+
+@pytest.mark.parametrize("experiment,prefix", [("chain_game", ""), ("info_gathering", ""), ("budget", "chain."),
+                                               ("budget", "info.")])
+def test_one_validation_of_the_comm_fields_names_the_key(experiment, prefix):
+    """One check for every config (the budget parts' alpha / noise_scale went unchecked before);
+    the Dec-MCTS fields of a config inheriting both are still checked."""
+    from torchcomm.experiment import config as C
+
+    cfg = _config_classes()[experiment]()
+    for key, bad, msg in (("alpha", "0", "alpha: expected > 0, got 0.0"), ("alpha", "nan", "alpha: expected > 0"),
+                          ("noise_scale", "-1", "noise_scale: expected >= 0, got -1.0"),
+                          ("horizon", "0", "horizon: expected an int >= 1, got 0"),
+                          ("particles", "0", "particles: expected an int >= 1, got 0"),
+                          ("beta.gamma", "2", "beta: expected beta0 > 0, beta_min > 0, gamma in \\(0, 1\\]")):
+        with pytest.raises(C.ConfigError, match=msg):
+            C.apply_overrides(cfg, [f"{prefix}{key}={bad}"])
+    if experiment != "chain_game":
+        key = "num_candidates" if experiment == "info_gathering" else f"{prefix}num_candidates"
+        if experiment == "info_gathering" or prefix == "info.":
+            with pytest.raises(C.ConfigError, match="num_candidates: expected an int >= 1"):
+                C.apply_overrides(cfg, [f"{key}=0"])
+
+
+def test_run_folder_of_the_former_key_order_resumes(tmp_path):
+    """A ``config.json`` written before the move lists the comm fields at their former place; the
+    folder resumes (the identity is the mapping, not its order) and its records are read back."""
+    from torchcomm.experiment.chain_game import ChainGameConfig
+    from torchcomm.experiment.runtime import CONFIG_FILE, open_run
+
+    cfg = ChainGameConfig(trials=2, iterations=3)
+    with open_run(tmp_path / "run", "chain_game", cfg) as run:
+        run.write_record("part_0", {"x": 1.5})
+    path = tmp_path / "run" / CONFIG_FILE
+    manifest = json.loads(path.read_text())
+    new = manifest["config"]
+    assert list(new)[:5] == ["horizon", "particles", "alpha", "noise_scale", "beta"]
+    keys = [k for k in new if k not in ("horizon", "particles", "alpha", "noise_scale", "beta")]
+    at = keys.index("thetas") + 1  # the former order: robots .. thetas, horizon .. beta, init ..
+    old = keys[:at] + ["horizon", "particles", "alpha", "noise_scale", "beta"] + keys[at:]
+    path.write_text(json.dumps({**manifest, "config": {k: new[k] for k in old}}, indent=2))
+    with open_run(tmp_path / "run", "chain_game", cfg) as run:
+        assert run.new is False and run.records() == {"part_0": {"x": 1.5}}
+    with pytest.raises(ValueError, match="horizon: 3 -> 4"):
+        open_run(tmp_path / "run", "chain_game", dataclasses.replace(cfg, horizon=4)).open()

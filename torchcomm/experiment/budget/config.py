@@ -22,6 +22,7 @@ import math
 from sims.info_world import WorldConfig
 from torchcomm.budgeted import BUDGET_CHANNELS, BUDGET_POLICIES
 from torchcomm.experiment.beta import BetaConfig
+from torchcomm.experiment.comm_config import CommPlannerConfig
 from torchcomm.experiment.config import require as _require
 from torchcomm.experiment.runtime import subseed
 from torchcomm.experiment.planner_config import DecMCTSConfig
@@ -37,8 +38,11 @@ Beta = BetaConfig  # old name of the β-schedule config of this experiment
 
 
 @dataclasses.dataclass(frozen=True)
-class ChainBudgetConfig:
+class ChainBudgetConfig(CommPlannerConfig):
     """The chain-game part (defaults: the chain-game experiment's setup, R = 4, A = 4, T = 3, P = 10).
+
+    ``horizon``, ``particles``, ``alpha``, ``noise_scale``, ``beta`` are the comm-planner fields of
+    :class:`~torchcomm.experiment.comm_config.CommPlannerConfig` (inherited, at its defaults).
 
     Attributes:
         robots, actions, iterations, trials, horizon, particles, alpha, noise_scale, beta,
@@ -56,11 +60,6 @@ class ChainBudgetConfig:
     actions: int = 4
     iterations: int = 100
     trials: int = 100
-    horizon: int = 3
-    particles: int = 10
-    alpha: float = 0.5
-    noise_scale: float = 0.1
-    beta: BetaConfig = BetaConfig()
     init: str = "random"
     channels: tuple[str, ...] = ("perfect", "contention", "broadcast-contention")
     capacity: float = 4.0
@@ -71,8 +70,12 @@ class ChainBudgetConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class InfoBudgetConfig(DecMCTSConfig):
+class InfoBudgetConfig(CommPlannerConfig, DecMCTSConfig):
     """The Dec-MCTS information-gathering part, reduced (defaults: 10 worlds, 20 lock-step iterations).
+
+    ``horizon``, ``particles``, ``alpha``, ``noise_scale``, ``beta`` are the comm-planner fields of
+    :class:`~torchcomm.experiment.comm_config.CommPlannerConfig` (inherited; here the
+    information-gathering defaults ``horizon=4``, ``noise_scale=0.01``, ``beta=BetaConfig(0.05, 0.9, 0.002)``).
 
     Attributes:
         world: the world generator's choices (the information-gathering defaults: R = 8, V = 1000).
@@ -94,10 +97,8 @@ class InfoBudgetConfig(DecMCTSConfig):
     iterations: int = 20
     reinit: str = "values"  # the Dec-MCTS fields' defaults of this experiment
     max_depth: int = 10
-    alpha: float = 0.5
-    beta: BetaConfig = BetaConfig(0.05, 0.9, 0.002)
+    beta: BetaConfig = BetaConfig(0.05, 0.9, 0.002)  # the comm-planner fields' defaults of this part
     noise_scale: float = 0.01
-    particles: int = 10
     horizon: int = 4
     unheard_sigma: float = 1.0
     channels: tuple[str, ...] = ("perfect", "contention")
@@ -162,7 +163,7 @@ class BudgetConfig:
             _require(all(r in REFERENCES for r in part.references), f"references: expected a subset of {REFERENCES}")
             _require(part.theta_grid and all(t > 0 for t in part.theta_grid) and list(part.theta_grid) == sorted(part.theta_grid),
                      f"theta_grid: expected increasing θ > 0, got {part.theta_grid!r}")
-            for name in ("trials", "iterations", "horizon", "particles", "calibration_trials"):
+            for name in ("trials", "iterations", "calibration_trials"):  # horizon, particles: CommPlannerConfig
                 v = getattr(part, name)
                 _require(isinstance(v, int) and not isinstance(v, bool) and v >= 1,
                          f"{name}: expected an int >= 1, got {v!r}")

@@ -22,6 +22,7 @@ import math
 import torch
 
 from torchcomm.experiment.beta import BetaConfig
+from torchcomm.experiment.comm_config import CommPlannerConfig
 from torchcomm.experiment.config import added_field
 from torchcomm.experiment.config import require as _require
 from torchcomm.experiment.runtime import subseed
@@ -40,8 +41,12 @@ BUDGET_SHARES = (1.0, 0.5, 0.3, 0.2, 0.125, 0.1, 0.05)
 
 
 @dataclasses.dataclass(frozen=True)
-class ChainGameConfig:
+class ChainGameConfig(CommPlannerConfig):
     """Config of the chain-game experiment (defaults: the full DESIGN §3 A sweep).
+
+    ``horizon``, ``particles``, ``alpha``, ``noise_scale`` and ``beta`` are the comm-planner
+    fields of :class:`~torchcomm.experiment.comm_config.CommPlannerConfig` (inherited, at its
+    defaults: those of this experiment).
 
     Attributes:
         robots: ``R``.
@@ -105,11 +110,6 @@ class ChainGameConfig:
     trials: int = 100
     seed: int = 0
     thetas: tuple[float, ...] = (0.0, 1e-4, 3e-4, 1e-3, 3e-3, 5e-3, 7e-3, 1e-2, 3e-2, 1e-1)
-    horizon: int = 3
-    particles: int = 10
-    alpha: float = 0.5
-    noise_scale: float = 0.1
-    beta: BetaConfig = BetaConfig()
     init: str = "random"
     references: tuple[str, ...] = REFERENCES
     random_p: float = 0.2
@@ -127,8 +127,8 @@ class ChainGameConfig:
     paired: bool = added_field(False)
 
     def __post_init__(self):
-        for name, lo in (("robots", 2), ("actions", 1), ("iterations", 1), ("trials", 1), ("horizon", 1),
-                         ("particles", 1)):
+        self.check_comm()  # the shared comm-planner fields: horizon, particles, alpha, noise_scale, beta
+        for name, lo in (("robots", 2), ("actions", 1), ("iterations", 1), ("trials", 1)):
             v = getattr(self, name)
             _require(isinstance(v, int) and not isinstance(v, bool) and v >= lo,
                   f"{name}: expected an int >= {lo}, got {v!r}")
@@ -138,9 +138,6 @@ class ChainGameConfig:
         _require(all(isinstance(t, (int, float)) and not math.isnan(t) and t >= 0 for t in self.thetas),
               f"thetas: expected numbers >= 0, got {self.thetas!r}")
         _require(len(set(self.thetas)) == len(self.thetas), f"thetas: expected distinct values, got {self.thetas!r}")
-        _require(self.alpha > 0, f"alpha: expected > 0, got {self.alpha!r}")
-        _require(self.noise_scale >= 0, f"noise_scale: expected >= 0, got {self.noise_scale!r}")
-        _require(isinstance(self.beta, BetaConfig), f"beta: expected a BetaConfig, got {self.beta!r}")
         from sims.chain import INITS
 
         _require(self.init in INITS, f"init: expected one of {INITS}, got {self.init!r}")

@@ -8,6 +8,7 @@ import math
 
 from torchcomm.decmcts import CANDIDATES, ROLLOUTS
 from torchcomm.experiment.beta import BetaConfig
+from torchcomm.experiment.comm_config import CommPlannerConfig
 from torchcomm.experiment.config import added_field
 from torchcomm.experiment.config import require as _require
 from torchcomm.experiment.planner_config import DecMCTSConfig
@@ -46,8 +47,13 @@ BELIEFS = ("particles", "gaussian") + CALIBRATED_BELIEFS
 
 
 @dataclasses.dataclass(frozen=True)
-class InfoGatheringConfig(DecMCTSConfig):
+class InfoGatheringConfig(CommPlannerConfig, DecMCTSConfig):
     """Config of the information-gathering experiment (defaults: the full DESIGN §3 B run).
+
+    The Dec-MCTS fields are :class:`~torchcomm.experiment.planner_config.DecMCTSConfig`'s and
+    ``alpha``, ``beta``, ``noise_scale``, ``particles``, ``horizon`` the comm-planner fields of
+    :class:`~torchcomm.experiment.comm_config.CommPlannerConfig` (inherited; here ``horizon=4``,
+    ``noise_scale=0.01``, ``beta=BetaConfig(0.05, 0.9, 0.002)``).
 
     Attributes:
         protocol: ``"paper"`` (default): one fixed environment ``make_world(world, paper_seed)``
@@ -128,10 +134,8 @@ class InfoGatheringConfig(DecMCTSConfig):
     scenarios: tuple[str, ...] = ALL_SCENARIOS
     robot_iterations: int = 400
     report_every: int = 50
-    alpha: float = 0.5
-    beta: BetaConfig = BetaConfig(0.05, 0.9, 0.002)
+    beta: BetaConfig = BetaConfig(0.05, 0.9, 0.002)  # the comm-planner fields' defaults of this experiment
     noise_scale: float = 0.01
-    particles: int = 10
     horizon: int = 4
     random_p: float = 0.2
     target_rate: float = 0.2
@@ -160,8 +164,9 @@ class InfoGatheringConfig(DecMCTSConfig):
 
     def __post_init__(self):
         self.check_decmcts()  # the shared Dec-MCTS fields
-        for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1), ("particles", 1),
-                         ("horizon", 1), ("calibration_trials", 1), ("calibration_grid", 1),
+        self.check_comm()  # the shared comm-planner fields
+        for name, lo in (("trials", 1), ("robot_iterations", 1), ("report_every", 1),
+                         ("calibration_trials", 1), ("calibration_grid", 1),
                          ("calibration_rounds", 1), ("seed", 0), ("example_trial", 0), ("paper_seed", 0), ("trial_offset", 0),
                          ("reference_beam_width", 1), ("prior_walks", 1)):
             v = getattr(self, name)
@@ -176,10 +181,6 @@ class InfoGatheringConfig(DecMCTSConfig):
         _require(self.rollout_temperature > 0 and 0 <= self.rollout_epsilon <= 1,
                  f"rollout_temperature > 0 and rollout_epsilon in [0, 1] expected, got {self.rollout_temperature}, "
                  f"{self.rollout_epsilon}")
-        _require(self.alpha > 0 and self.noise_scale >= 0,
-                 f"alpha > 0, noise_scale >= 0 expected, got {self.alpha}, {self.noise_scale}")
-        b = self.beta
-        _require(b.beta0 > 0 and b.beta_min > 0 and 0 < b.gamma <= 1, f"beta: expected beta0 > 0, beta_min > 0, gamma in (0, 1], got {b!r}")
         _require(0 <= self.random_p <= 1 and 0 < self.target_rate < 1, f"random_p in [0, 1], target_rate in (0, 1) expected, got {self.random_p}, {self.target_rate}")
         for name in ("planned_theta", "greedy_theta"):
             v = getattr(self, name)
