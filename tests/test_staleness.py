@@ -537,9 +537,9 @@ def test_package_reexports_and_variant_table():
     from pathlib import Path
 
     pkg = Path(st.__file__).parent
-    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "budget", "learn", "measure", "planner", "report",
-                                                             "variants"]
-    assert all(len(p.read_text().splitlines()) < 400 for p in pkg.glob("*.py"))
+    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "budget", "learn", "measure", "planner", "prior",
+                                                             "report", "variants"]
+    assert all(len(p.read_text().splitlines()) < 500 for p in pkg.glob("*.py"))  # the team's bound (session 16)
     olds = {"_Pending": "Pending", "_measure": "measure_replies", "_prediction": "one_step_prediction",
             "_MeasureState": "MeasureState", "_tol": "rounding_tolerance", "_own": "own_views", "_own_ctx": "own_context",
             "_summ": "summary_of_totals", "_summary_of_sums": "summary_of_sums", "_hazard_grid": "hazard_grid"}

@@ -28,8 +28,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from torchcomm._checks import check_int
 from torchcomm.staleness.measure import Measured, update_stats
+from torchcomm.staleness.prior import walk_covers
 
 __all__ = ["substituted_local", "change_probability", "hazard_grid", "hazard_mle", "random_walk_cover", "pool",
            "estimates", "curve",
@@ -151,26 +151,9 @@ def random_walk_cover(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, root
     Returns:
         ``[E, R, D]`` probabilities (``budget``'s dtype).
     """
-    check_int("walks", walks, minimum=1)
-    check_int("max_depth", max_depth, minimum=0)
-    E, R = roots.shape
-    A = succ.shape[1]
-    if uniforms is not None and uniforms.shape != (max_depth, E, R, walks, A):
-        raise ValueError(f"uniforms: expected shape {(max_depth, E, R, walks, A)}, got {tuple(uniforms.shape)}")
-    v = roots.unsqueeze(-1).expand(E, R, walks).reshape(-1)
-    b = budget.to(edge_len.dtype).unsqueeze(-1).expand(E, R, walks).reshape(-1).clone()
-    cov = vertex_cover[v].clone()
-    for s in range(max_depth):
-        nxt, ln = succ[v], edge_len[v]  # [M, A]
-        ok = (nxt >= 0) & (ln <= b[:, None])
-        u = (torch.rand(ok.shape, generator=generator, device=succ.device) if uniforms is None
-             else uniforms[s].reshape(-1, A))  # drawn step by step: [E*R*W, A]
-        a = u.masked_fill(~ok, -1.0).argmax(-1, keepdim=True)
-        can = ok.any(-1)
-        b = torch.where(can, b - ln.gather(1, a).squeeze(1), b)
-        v = torch.where(can, nxt.gather(1, a).squeeze(1), v)
-        cov |= vertex_cover[v]
-    return cov.view(E, R, walks, -1).to(budget.dtype).mean(2)
+    # one implementation: the mean of the individual walks' covers (the same draws)
+    return walk_covers(succ, edge_len, vertex_cover, roots, budget, walks=walks, max_depth=max_depth,
+                       uniforms=uniforms, generator=generator).to(budget.dtype).mean(2)
 
 
 # ----------------------------------------------------------------------------- the estimators, all [E, R, R]

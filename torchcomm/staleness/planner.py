@@ -31,6 +31,7 @@ from torchcomm.staleness.budget import unheard_floor as floor_unheard
 from torchcomm.staleness import learn as _learn_mod
 from torchcomm.staleness.variants import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS  # noqa: F401  (kept importable here)
 from torchcomm.staleness.learn import change_probability
+from torchcomm.staleness.prior import PRIOR_KINDS, PRIOR_PLANS, reachable_prior_m2
 from torchcomm.staleness.measure import (TAU_BINS, CalibrationStats, MemoDecision, Measured, Pending, init_stats,
                                          measure_replies, one_step_prediction)
 
@@ -154,6 +155,27 @@ class CalibratedPlanner(CommPolicy):
             observer ``i`` assigns to all its teammates at the same node
             (:func:`~torchcomm.staleness.budget.unheard_floor`), in the σ that is planned on,
             reported and measured (``unheard_sigma``, if given, still overrides the plan's).
+        prior_walks: ``None`` (default: the prior ``m⁰²`` from ``prior_ctx``, a uniform ``q`` over the
+            mean cover) or bool ``[E, R, W, D]``: every robot's reachable plans (e.g.
+            :func:`~torchcomm.staleness.prior.walk_covers`, coverage objectives only). The prior of
+            every pair is then the mean squared move of ``i``'s utility over them
+            (:func:`~torchcomm.staleness.prior.reachable_prior_m2`, ``docs/belief_calibration.md`` §11):
+            exactly 0 for a teammate that can reach nothing the observer values, positive for one that
+            overlaps. It replaces ``m⁰²`` everywhere (the never-heard node, the shrinkage targets, the
+            learned factor ``c_i``).
+        prior_kind: the observer side of the reachable prior, one of
+            :data:`~torchcomm.staleness.prior.PRIOR_KINDS` (``"reach"``: ``i`` at its own reachable
+            plans; ``"current"``: at its current candidates and ``q^i``); used with ``prior_walks`` only.
+        prior_plans: which reachable plans the caller builds for ``prior_walks``, one of
+            :data:`~torchcomm.staleness.prior.PRIOR_PLANS` (``"walks"``: random walks; ``"paths"``:
+            direct paths to reachable targets); a label of the variant rows that the planner records.
+        unheard_model: the "no reply since the start" node of a never-heard pair: ``"prior"``
+            (default) its prior ``c_i m⁰²`` alone; ``"stale"``: the copy is the teammate's start plan,
+            which every observer knew exactly at iteration 0, so it is a copy of staleness
+            ``age + t`` like any other — the learned staleness term at ``τ_eff = age + t`` (the
+            pair factor shrunk towards the relative prior ``s⁰_ij``: 0 for a teammate that cannot
+            move ``E[f^i]``) — and at least the prior ``c_i m⁰²`` (before any reply the learned
+            term is 0). Only with a prior and candidate sets (a context).
     """
 
     name = "planned"
@@ -164,7 +186,9 @@ class CalibratedPlanner(CommPolicy):
                  bins: int = TAU_BINS, noise_fit: str = "mean", forget: float = 1.0, prior_scale: bool = False,
                  staleness: str = "hazard", budget_share: float | None = None, budget_method: str = "auto",
                  unheard_sigma: float | None = None, max_age: int | None = None,
-                 budget_iterations: int | None = None, unheard_floor: float | None = None, budget_front: float = 1.0):
+                 budget_iterations: int | None = None, unheard_floor: float | None = None, budget_front: float = 1.0,
+                 prior_walks: Tensor | None = None, prior_kind: str = "reach", unheard_model: str = "prior",
+                 prior_plans: str = "walks"):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -213,6 +237,23 @@ class CalibratedPlanner(CommPolicy):
                                               and not isinstance(unheard_floor, bool) and 0 <= unheard_floor <= 1):
             raise ValueError(f"unheard_floor: expected None or a quantile in [0, 1], got {unheard_floor!r}")
         self.unheard_floor = None if unheard_floor is None else float(unheard_floor)
+        if prior_kind not in PRIOR_KINDS:
+            raise ValueError(f"prior_kind: expected one of {PRIOR_KINDS}, got {prior_kind!r}")
+        if prior_walks is not None:
+            check_tensor("prior_walks", prior_walks, min_dim=4)
+            if prior_walks.dim() != 4:
+                raise ValueError(f"prior_walks: expected shape [E, R, W, D], got {tuple(prior_walks.shape)}")
+            w = getattr(objective, "weights", None)
+            if not isinstance(w, Tensor) or w.shape[-1] != prior_walks.shape[-1]:
+                raise ValueError(f"prior_walks: expected a coverage objective with weights [.., D={prior_walks.shape[-1]}], "
+                                 f"got {type(objective).__name__} with weights {None if w is None else tuple(w.shape)}")
+        self.prior_walks, self.prior_kind = prior_walks, prior_kind
+        if unheard_model not in ("prior", "stale"):
+            raise ValueError(f"unheard_model: expected 'prior' or 'stale', got {unheard_model!r}")
+        self.unheard_model = unheard_model
+        if prior_plans not in PRIOR_PLANS:
+            raise ValueError(f"prior_plans: expected one of {PRIOR_PLANS}, got {prior_plans!r}")
+        self.prior_plans = prior_plans
 
     def __repr__(self) -> str:
         extra = "" if (self.noise_fit, self.forget, self.prior_scale, self.staleness) == ("mean", 1.0, False, "hazard") \
@@ -224,9 +265,19 @@ class CalibratedPlanner(CommPolicy):
                 extra += f", budget_iterations={self.budget_iterations}, budget_front={self.budget_front}"
         if self.unheard_floor is not None:
             extra += f", unheard_floor={self.unheard_floor}"
+        if self.prior_walks is not None:
+            extra += (f", prior_walks=W{self.prior_walks.shape[2]}, prior_kind={self.prior_kind!r}, "
+                      f"prior_plans={self.prior_plans!r}")
+        if self.unheard_model != "prior":
+            extra += f", unheard_model={self.unheard_model!r}"
         return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
                 f"noise_scale={self.noise_scale}, change={self.change}, fit_noise={self.fit_noise}, "
-                f"prior={self.use_prior and self.prior_ctx is not None}{extra})")
+                f"prior={self._has_prior}{extra})")
+
+    @property
+    def _has_prior(self) -> bool:
+        """Whether never-heard teammates get a prior (``prior`` on and prior candidates or walks given)."""
+        return self.use_prior and (self.prior_ctx is not None or self.prior_walks is not None)
 
     def init(self, views):
         check_tensor("views", views, min_dim=4, floating=True)
@@ -236,7 +287,7 @@ class CalibratedPlanner(CommPolicy):
         dev = views.device
         R = views.shape[1]
         heard = torch.ones(shape, dtype=torch.bool, device=dev)
-        if (self.use_prior and self.prior_ctx is not None) or self.unheard_sigma is not None \
+        if self._has_prior or self.unheard_sigma is not None \
                 or self.unheard_floor is not None:
             heard = torch.eye(R, dtype=torch.bool, device=dev).expand(shape).clone()
         z = torch.zeros(shape, dtype=torch.float64, device=dev)
@@ -277,8 +328,10 @@ class CalibratedPlanner(CommPolicy):
 
     def _prior_m2(self, views, ctx):
         """``[E, R, R]`` float64: m⁰² of every pair under the current views (0 on the diagonal), or None."""
-        if not (self.use_prior and self.prior_ctx is not None):
+        if not self._has_prior:
             return None
+        if self.prior_walks is not None:  # the reachable plans' mean squared move (§11)
+            return reachable_prior_m2(views, ctx[0], self.objective.weights, self.prior_walks, kind=self.prior_kind)
         return _learn_mod.prior_m2(self.objective, views, ctx, self.prior_ctx)
 
     def decide(self, state, views, *ctx, betas=1.0, generator=None):
@@ -293,7 +346,7 @@ class CalibratedPlanner(CommPolicy):
         table = uncertainty_table(views, st.particles, self.objective, *ctx, alpha=self.alpha, betas=betas,
                                   noise_scale=self.noise_scale, horizon=T, mask=self.mask, generator=generator)
         prior_m2 = None
-        if self.use_prior and self.prior_ctx is not None:
+        if self._has_prior and (self.prior_walks is None or ctx):  # walks need the candidates' cover
             pctx = self.objective.prepare(*ctx, dtype=views.dtype) if hasattr(self.objective, "prepare") else ctx
             prior_m2 = self._prior_m2(views, tuple(pctx))
         kappa2, hazard, m2 = self.estimates(st, prior_m2)
@@ -314,7 +367,10 @@ class CalibratedPlanner(CommPolicy):
                 never = ~st.heard
                 col = (tau == t).expand(T, T + 1)  # the no-reply nodes
                 p0 = prior_m2 * self.prior_factor(st) if self.prior_scale else prior_m2
-                ch = torch.where(never[..., None, None] & col, p0[..., None, None].expand_as(ch), ch)
+                p0 = p0[..., None, None].expand_as(ch)
+                if self.unheard_model == "stale":  # a copy from the start: the staleness term at its age, at least p0
+                    p0 = torch.maximum(p0, ch)
+                ch = torch.where(never[..., None, None] & col, p0, ch)
             ch[..., 0] = 0.0
             sig2 = sig2 + ch
         if self.fit_noise and self.noise_fit == "drift":

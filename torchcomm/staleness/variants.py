@@ -61,6 +61,33 @@ CALIBRATED_VARIANTS = {
     # before any run, not tuned); θ is calibrated as for the others
     "calibrated_floor": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95, max_age=10),
     "particles_floor": dict(change=False, fit_noise=False, prior=False, unheard_sigma=1.0, max_age=10),
+    # session 16, §11 (issue #9, deliver 4): no first-contact rule — the never-heard prior is the mean
+    # squared move of the observer's utility over the teammate's reachable plans (random walks from its
+    # start within its budget; torchcomm.staleness.prior). The experiment passes the walks (prior_walks)
+    # for rows with a prior_kind; without walks (the chain game) the row is the calibrated_budget one.
+    # "reach": the observer at its own reachable plans too; "current": at its current candidates.
+    "calibrated_budget_reach": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                    budget_share=0.2, prior_kind="reach"),
+    "calibrated_budget_current": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                      budget_share=0.2, prior_kind="current"),
+    # the never-heard copy is the teammate's start plan (known to all at iteration 0): a copy of staleness
+    # age + t like any other, its pair factor shrunk towards the reachable relative prior (0 if isolated)
+    "calibrated_budget_stale": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                    budget_share=0.2, prior_kind="reach", unheard_model="stale"),
+    # the same with direct paths to reachable targets as the reachable plans (walks diffuse around the start)
+    "calibrated_budget_stale_paths": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                          budget_share=0.2, prior_kind="reach", unheard_model="stale",
+                                          prior_plans="paths"),
+    # the observer at its current candidates and q^i (what a reply's move e is measured with), the teammate
+    # at its direct paths / random walks
+    "calibrated_budget_stale_current_paths": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                  forget=0.95, budget_share=0.2, prior_kind="current",
+                                                  unheard_model="stale", prior_plans="paths"),
+    "calibrated_budget_stale_current": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                            budget_share=0.2, prior_kind="current", unheard_model="stale"),
+    # ablation: the same without the reachable walks (the mean-cover prior m0² of calibrated_budget)
+    "calibrated_budget_stale_meancover": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                              budget_share=0.2, unheard_model="stale"),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)

@@ -14,6 +14,7 @@ from torchcomm.experiment.info_gathering.config import CALIBRATED_BELIEFS, CALIB
 from torchcomm.experiment.info_gathering.worlds import TrialBatch, prior_cover
 from torchcomm.schedule import plan as _plan_schedule
 from torchcomm.staleness import CalibratedPlanner
+from torchcomm.staleness.prior import target_path_covers, walk_covers
 
 __all__ = ["make_scenario_policy", "FirstActionProbe", "TimedPolicy", "search_options"]
 
@@ -35,6 +36,8 @@ def make_scenario_policy(name: str, cfg: InfoGatheringConfig, objective, theta, 
                 if "budget_iterations" in variant:  # a front-loaded budget spreads over this run's length
                     variant["budget_iterations"] = cfg.iterations
                 theta = math.inf if theta is None else theta
+            if "prior_kind" in variant:  # the reachable prior (§11): the walks whose mean is p0, one per walk
+                variant["prior_walks"] = prior_walks(cfg, batch, variant.get("prior_plans", "walks"))
             pol = CalibratedPlanner(objective, T, theta, num_particles=cfg.particles, alpha=cfg.alpha,
                                     noise_scale=cfg.noise_scale, prior_ctx=pctx, **variant)
             return FirstContact(pol) if b == "calibrated_first_contact" else pol
@@ -46,6 +49,20 @@ def make_scenario_policy(name: str, cfg: InfoGatheringConfig, objective, theta, 
             kw["horizon"] = cfg.horizon
         return FirstContact(make_policy(name, **kw))
     return make_policy(name)
+
+
+def prior_walks(cfg: InfoGatheringConfig, batch: "TrialBatch", plans: str = "walks") -> torch.Tensor:
+    """bool ``[E, R, W, D]``: the ``cfg.prior_walks`` reachable plans of every robot — random walks whose
+    mean cover is :func:`~torchcomm.experiment.info_gathering.worlds.prior_cover` (the same generator and
+    draws), or (``plans="paths"``) direct paths to reachable targets drawn with that generator."""
+    g = batch.graph
+    gen = torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed())
+    if plans == "paths":
+        return target_path_covers(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget,
+                                  walks=cfg.prior_walks, generator=gen)
+    return walk_covers(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=cfg.prior_walks,
+                       max_depth=cfg.depth,
+                       generator=torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed()))
 
 
 class FirstActionProbe:
