@@ -471,28 +471,85 @@ def test_calibration_report_tables_read_run_folders(tiny_run):
 # ----------------------------------------------------------------------------- the package (issue #10)
 
 
-@pytest.mark.parametrize("case", ["tiny", "tiny_calibrated_worlds", "paper"])
-def test_numbers_equal_the_single_module_recording(case):
-    """Issue #10 "same config -> same numbers": the package reproduces the numbers the single
-    module (commit 383b198) recorded in tests/data/equality_info_gathering.json (everything but
-    wall times and machine). ``paper`` is the default config reduced (R = 8, V = 1000, every
-    scenario and reference, θ calibrated); its worlds-protocol twin is compared by
-    `python tests/experiment_equality.py compare info_gathering`; old and new code side by side
-    by `... side-by-side-info`."""
+def _equality():
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import experiment_equality as EQ
 
+    return EQ
+
+
+#: the information-gathering equality fixture as it was before ``reinit="carry_keep"`` became the
+#: default (session 16): a byte-identical copy of tests/data/equality_info_gathering.json at commit
+#: 4ef524e, every case recorded under ``reinit="carry"`` (the single module's numbers, hashed seeds)
+CARRY_FIXTURE = ROOT / "tests" / "data" / "equality_info_gathering_carry.json"
+
+
+@pytest.mark.parametrize("case", ["tiny", "tiny_calibrated_worlds", "paper"])
+def test_numbers_equal_the_recording(case):
+    """Issue #10 "same config -> same numbers": the package reproduces the numbers recorded in
+    tests/data/equality_info_gathering.json (everything but wall times and machine). ``paper`` is
+    the default config reduced (R = 8, V = 1000, every scenario and reference, θ calibrated); its
+    worlds-protocol twin is compared by `python tests/experiment_equality.py compare
+    info_gathering`. The fixture was re-recorded on purpose once the default became
+    ``reinit="carry_keep"`` (session 16; ``python tests/experiment_equality.py record
+    info_gathering``); that only the default moved is
+    :func:`test_reinit_carry_reproduces_the_numbers_before_the_default_changed`."""
+    EQ = _equality()
     got = EQ.run_case("info_gathering", case)
     want = EQ.recorded("info_gathering")[case]
+    assert want["config"]["reinit"] == "carry_keep"
     assert EQ.close(got, want) == []
     assert C.config_hash(EQ.info_cases()[case]) == C.config_hash(C.from_dict(InfoGatheringConfig, want["config"]))
 
 
-def test_default_config_hash_unchanged():
-    """The package's config is the module's: same JSON, same hash (recorded before the split)."""
-    assert C.config_hash(InfoGatheringConfig()) == "c440c3e0"
+@pytest.mark.parametrize("case", ["tiny", "paper"])
+def test_reinit_carry_reproduces_the_numbers_before_the_default_changed(case):
+    """Only the default moved (session 16): the cases with ``--set reinit=carry`` give exactly the
+    numbers recorded before, under the old default (:data:`CARRY_FIXTURE`: the single module's
+    numbers, re-recorded only for the seed scheme); and the ``paper`` case's numbers did change with
+    the default (the re-recording was needed). The worlds-protocol and calibrated twins are compared
+    the same way by the command in docs/info_gathering_strength.md, session 16."""
+    EQ = _equality()
+    want = json.loads(CARRY_FIXTURE.read_text())[case]
+    assert want["config"]["reinit"] == "carry"
+    cfg = C.apply_overrides(EQ.info_cases()[case], ["reinit=carry"])
+    torch.set_num_threads(1)
+    got = EQ.numbers(run_info_gathering(cfg, progress=False, run_name=f"equality_info_gathering_{case}").to_dict())
+    assert EQ.close(got, want) == []
+    assert C.config_hash(cfg) == C.config_hash(C.from_dict(InfoGatheringConfig, want["config"]))
+    if case == "paper":
+        now = EQ.recorded("info_gathering")[case]
+        assert now["scenarios"]["all-to-all"]["reward_percent_by_trial"] != want["scenarios"]["all-to-all"]["reward_percent_by_trial"]
+
+
+def test_default_config_hash():
+    """The default config's hash moved once, on purpose, with ``reinit="carry_keep"`` (session 16);
+    ``reinit=carry`` is the config of every run folder written before (the hash recorded before
+    the package split), so such a folder resumes only under ``--set reinit=carry``; with the new
+    default it is refused as another config, naming ``reinit``."""
+    assert InfoGatheringConfig().reinit == "carry_keep"
+    assert C.config_hash(InfoGatheringConfig()) == "de00da82"
+    assert C.config_hash(C.apply_overrides(InfoGatheringConfig(), ["reinit=carry"])) == "c440c3e0"
+
+
+def test_old_default_run_folder_is_refused_under_the_new_default(tmp_path):
+    """A run folder written under the old default (``reinit="carry"``) does not resume silently as
+    ``carry_keep``: refused before anything is written, the message naming ``reinit``; it
+    resumes with ``--set reinit=carry``."""
+    from torchcomm.experiment.errors import RunFolderError
+    from torchcomm.experiment.runtime import open_run
+
+    old = C.apply_overrides(InfoGatheringConfig(**TINY), ["reinit=carry"])
+    with open_run(tmp_path / "run", "info_gathering", old) as run:
+        run.write_record("part_0", {"x": 1})
+    before = sorted(p.name for p in (tmp_path / "run").rglob("*"))
+    with pytest.raises(RunFolderError, match="reinit: 'carry' -> 'carry_keep'"):
+        open_run(tmp_path / "run", "info_gathering", InfoGatheringConfig(**TINY)).open()
+    assert sorted(p.name for p in (tmp_path / "run").rglob("*")) == before
+    with open_run(tmp_path / "run", "info_gathering", old) as run:
+        assert run.records()["part_0"] == {"x": 1}
 
 
 #: every name the single module torchcomm/experiment/info_gathering.py defined or imported

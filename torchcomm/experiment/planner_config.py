@@ -43,9 +43,13 @@ class DecMCTSConfig:
         reselect_every: re-select ``X̂`` every this many iterations (``τ_n`` = that times
             ``sims_per_iteration`` simulations).
         reinit: re-initialisation of ``q`` on a changed candidate set, one of
-            :data:`~torchcomm.decmcts.REINIT`: ``"carry"`` (kept candidates keep their
-            probability, new ones enter with ``1/K``), ``"values"`` (Boltzmann of the
-            conditional utilities at β, the paper's) or ``"uniform"``.
+            :data:`~torchcomm.decmcts.REINIT`: ``"carry_keep"`` (default since session 16:
+            ``"carry"`` that never drops the robot's plan, its candidate of largest ``q``, in a
+            re-selection; it removes the all-to-all collapses of stronger searches,
+            ``docs/info_gathering_strength.md``), ``"carry"`` (kept candidates keep their
+            probability, new ones enter with ``1/K``; the default before session 16),
+            ``"values"`` (Boltzmann of the conditional utilities at β, the paper's and the
+            :class:`~torchcomm.decmcts.DecMCTS` class default) or ``"uniform"``.
         max_depth: max edges per path (``None`` where the experiment allows it: derived from
             the budget).
         duct_gamma: D-UCT discount γ.
@@ -55,7 +59,7 @@ class DecMCTSConfig:
     sims_per_iteration: int = 16
     num_candidates: int = 10
     reselect_every: int = 1
-    reinit: str = "carry"
+    reinit: str = "carry_keep"  # "carry" before session 16 (a deliberate change; the fixture was re-recorded)
     max_depth: int | None = None
     duct_gamma: float = 0.9
     c_p: float = 0.1
