@@ -4,7 +4,8 @@
 (read with ``git show``; default 24fd73e, the start of session 15) swapped into
 :mod:`torchcomm.centralised`, and ``best_paths`` without ``prepared`` (the tables rebuilt on
 every call, as DecMCTS did). *After*: the current kernels and ``best_paths(...,
-prepared=prepare_beam(graph, dtype))`` built once (as ``make_params`` now does). The workload
+prepared=prepare_beam(graph, dtype))`` built once (as DecMCTS did in session 15; since session 16
+it calls the same kernels through ``torchcomm.functional.centralised``, ``bench_beam_champion.py``). The workload
 is the information-gathering default: the paper world stacked ``E`` times (``E * 8`` trees),
 width 16, depth 10, budget 60, float32, view weights = the disk weights times U(0, 1). Calls
 alternate (before, after, before, ...); the median CPU time (``time.process_time``, one thread)

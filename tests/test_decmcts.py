@@ -183,6 +183,10 @@ def test_roots_out_of_range_rejected_naming_roots(worlds):
     for bad in (roots + g.succ.shape[0], roots - roots - 1):
         with pytest.raises(ValueError, match="roots"):
             DecMCTS(g, bad, TINY.budget, obj, iterations=2)
+    with pytest.raises(ValueError, match=r"roots: expected int64 \[E, R\] with E, R >= 1"):  # no robot (was a reshape error)
+        DecMCTS(g, roots[:, :0], TINY.budget, obj, iterations=2)
+    with pytest.raises(ValueError, match="beam_width"):  # the beam champion's inputs, checked when the params are made
+        DecMCTS(g, roots, TINY.budget, obj, iterations=2, candidates="beam", beam_width=0)
     with pytest.raises(ValueError, match="candidates"):
         DecMCTS(g, roots, TINY.budget, obj, iterations=2, candidates="best")
     with pytest.raises(ValueError, match="search_options"):

@@ -114,8 +114,7 @@ def sideways(path: Path) -> list[str]:
 #: names as aliases read from the functional package's old private aliases (tests/test_mcts.py
 #: checks ``M._take is F._take``); the same objects by their public names would be
 #: ``_pick, _take, _put = F.pick_allowed, F.flat_take, F.flat_put``
-ALLOWED_PRIVATE = {"torchcomm/mcts.py": {"torchcomm.functional.mcts._pick", "torchcomm.functional.mcts._take",
-                                         "torchcomm.functional.mcts._put"}}
+ALLOWED_PRIVATE: dict[str, set[str]] = {}  # none left (torchcomm/mcts.py's old aliases use the public names)
 
 
 def private_imports(path: Path) -> list[str]:
@@ -201,12 +200,13 @@ def test_decmcts_reaches_the_beam_search_through_the_functional_layer():
     assert not any(within(n, "torchcomm.centralised") for n in names)
 
 
-def test_staleness_loops_call_the_functional_budget_planner():
-    # the staleness budget planner plans every iteration: the kernel, not the checked dispatcher
-    bad = [f"{p.name}:{line}" for p in files("torchcomm.staleness") for line, s, n in imports_of(p)
+@pytest.mark.parametrize("planner", ["torchcomm.staleness", "torchcomm.budgeted"])
+def test_budget_loops_call_the_functional_budget_planner(planner):
+    # the staleness and budgeted planners plan every iteration: the kernel, not the checked dispatcher
+    bad = [f"{p.name}:{line}" for p in files(planner) for line, s, n in imports_of(p)
            if n == "plan_budget" and not within(s, "torchcomm.functional")]
     assert bad == []
-    names = {fqn(s, n) for p in files("torchcomm.staleness") for _, s, n in imports_of(p)}
+    names = {fqn(s, n) for p in files(planner) for _, s, n in imports_of(p)}
     assert "torchcomm.functional.budget.plan_budget" in names
 
 

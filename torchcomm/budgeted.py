@@ -58,8 +58,7 @@ from torch import Tensor
 
 from torchcomm._checks import check_int, check_positive, check_tensor
 from torchcomm.comm import BeliefPlanner, Channel, CommPolicy, ContentionChannel, NoChannel, PerfectChannel
-from torchcomm.functional.budget import off_diagonal_index, step_budgets  # re-exported (same objects)
-from torchcomm.schedule import BUDGET_METHODS, plan_budget
+from torchcomm.functional.budget import BUDGET_METHODS, off_diagonal_index, plan_budget, step_budgets  # re-exported (same objects)
 
 __all__ = [
     "step_budgets",
@@ -215,7 +214,7 @@ class BudgetedPlanner(_BeliefBased):
     """``budgeted(T, b)``: least total accumulated σ over the horizon within ``b_n`` requests per step.
 
     Each iteration: the :class:`~torchcomm.comm.BeliefPlanner` tables ``sigma [..., R, R, T, T+1]``,
-    each requester's ``R - 1`` teammates' tables into :func:`torchcomm.schedule.plan_budget`
+    each requester's ``R - 1`` teammates' tables into :func:`torchcomm.functional.budget.plan_budget`
     with the budgets ``b_n .. b_{n+T-1}`` of :func:`step_budgets`; the schedule's first step
     is executed (receding horizon).
 

@@ -12,7 +12,8 @@ beam search for the best path of each of ``B`` trees, batched over trees: on the
 graph of :func:`torchcomm.decmcts.stack_graphs` (trial ``e``'s vertex ``v`` is ``e*V + v``) or
 on one graph shared by every trial. The kernels are in :mod:`torchcomm.functional.centralised`.
 A caller that searches one graph many times builds its tables once (:func:`prepare_beam`) and
-passes them as ``best_paths(..., prepared=...)`` (DecMCTS's ``candidates="beam"`` rule does).
+passes them as ``best_paths(..., prepared=...)``. (DecMCTS's ``candidates="beam"`` rule, a planner
+itself, calls the functional kernels directly: :func:`torchcomm.decmcts.candidates.beam_tables`.)
 
 Shape letters (DESIGN.md §4): ``E`` trials, ``R`` robots, ``D`` reward disks, ``V`` vertices,
 ``A`` max actions, ``H = max_depth + 1`` vertices of a path, ``B`` trees.
@@ -151,8 +152,7 @@ def _search(rank):
 def prepare_beam(graph: Graph, cost_dtype: torch.dtype | None = None) -> BeamGraph:
     """The beam search's tables of ``graph``, validated and built once (for :func:`best_paths`'s ``prepared``).
 
-    A caller that searches the same graph many times (DecMCTS's ``candidates="beam"`` rule)
-    builds them here once instead of on every call; results are the same.
+    A caller that searches the same graph many times builds them here once instead of on every call; results are the same.
 
     Args:
         graph: the :class:`~torchcomm.mcts.Graph` (checked here).

@@ -378,7 +378,7 @@ def _compiled(opts: F.SimOptions):
 
 
 # old private helpers, now in torchcomm.functional.mcts (aliases kept this session)
-_pick, _take, _put = F._pick, F._take, F._put
+_pick, _take, _put = F.pick_allowed, F.flat_take, F.flat_put  # the same objects
 
 
 def _prepare_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:

@@ -14,9 +14,8 @@ Every robot of every trial owns one tree; all ``B = E*R`` trees move through one
 2. **Grow the tree** by ``sims_per_iteration`` simulations (trees persist across iterations).
 3. **Re-select** ``X̂^i`` = the top ``K`` nodes (:func:`torchcomm.mcts.top_candidates`) every
    ``reselect_every`` iterations (``τ_n = reselect_every * sims_per_iteration`` simulations).
-   Rows with fewer than ``K`` real candidates are padded with duplicates of the best one
-   (no mask, so no NaN and no special case downstream; a duplicate only splits its
-   candidate's probability, never changes the argmax plan).
+   Rows with fewer than ``K`` real candidates are padded with duplicates of the best one (no
+   mask, no NaN; a duplicate only splits its candidate's probability, never the argmax plan).
 4. **Re-initialise** ``q^i`` when the candidate set changed (some new candidate's path is
    not among the old ones); when it did not change, ``q^i`` is carried over, permuted to
    the new order. Choice (``reinit``):
@@ -26,10 +25,10 @@ Every robot of every trial owns one tree; all ``B = E*R`` trees move through one
      converges to for fixed utilities, so a changed set does not throw the optimisation
      back to uniform (early on, the set changes almost every iteration);
    * ``"uniform"``: ``q^i = 1/K``;
-   * ``"carry"``: a candidate that was in the old set keeps its old probability, a new one
-     enters with ``1/K``, then renormalised (the Q update, not the re-initialisation, moves
-     ``q`` towards the new candidates: no jump to the best response when one candidate
-     changes, so robots that change their sets at the same time do not all jump at once).
+   * ``"carry"``: an old candidate keeps its probability, a new one enters with ``1/K``,
+     renormalised (the Q update moves ``q`` to new candidates: robots that change their sets
+     together do not all jump to best responses at once); ``"carry_keep"``: ``"carry"``, and a
+     plan that a re-selection would drop goes back into the weakest slot (the experiment's default).
 5. **Update** ``q^i <- Q(q^i, c)`` (:func:`torchcomm.update.q_update`, Eq. 2) with
    ``c[k] = E[f^i | x^i = k]`` under ``i``'s own view; β is the run's cooling schedule.
 
@@ -39,10 +38,9 @@ The plan of robot ``i`` is its candidate ``argmax_k q^i[k]``.
 static configuration once (a frozen :class:`DecMCTSParams`), :func:`init` makes the
 :class:`DecMCTSState` (trees, candidates and covers, champion, node covers, counters) and
 :func:`step` ``(params, state, n, team, beta, *, generator) -> (state, q, ctx)`` is one
-iteration, unchecked. :func:`team_step` makes it a ``local_step`` of
-:func:`torchcomm.team.run_team` whose planner state lives in the team state
-(``TeamState.local``). Every tensor they create is on the inputs' device. The stateful
-wrapper is :class:`torchcomm.decmcts.DecMCTS` (:mod:`torchcomm.decmcts.wrapper`).
+iteration, unchecked. :func:`team_step` makes it a ``local_step`` of :func:`torchcomm.team.run_team`
+whose planner state lives in ``TeamState.local``. Every tensor they create is on the inputs'
+device. The stateful wrapper is :class:`torchcomm.decmcts.DecMCTS` (:mod:`torchcomm.decmcts.wrapper`).
 """
 
 from __future__ import annotations
@@ -55,8 +53,8 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int, check_positive, check_tensor
-from torchcomm.decmcts.candidates import (CANDIDATES, REINIT, add_seconds, best_rollouts, pad_candidates, reinitialise_q,
-                                          with_champion)
+from torchcomm.decmcts.candidates import (CANDIDATES, REINIT, add_seconds, best_rollouts, check_beam_inputs, pad_candidates,
+                                          reinitialise_q, with_champion)
 from torchcomm.decmcts.objective import TrialCoverage
 from torchcomm.decmcts.rollouts import ROLLOUTS, lookahead_policy, ratio_policy
 from torchcomm.functional import mcts as F
@@ -150,12 +148,11 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
         ValueError: naming the argument, for any invalid input.
     """
     check_tensor("roots", roots)
-    if roots.dim() != 2 or roots.dtype != torch.int64:
-        raise ValueError(f"roots: expected int64 [E, R], got {roots.dtype} {tuple(roots.shape)}")
+    if roots.dim() != 2 or roots.dtype != torch.int64 or 0 in roots.shape:
+        raise ValueError(f"roots: expected int64 [E, R] with E, R >= 1, got {roots.dtype} {tuple(roots.shape)}")
     V = graph.succ.shape[0]
-    if roots.numel() and (int(roots.min()) < 0 or int(roots.max()) >= V):
-        raise ValueError(f"roots: expected vertices of the graph in [0, {V}), got [{int(roots.min())}, "
-                         f"{int(roots.max())}]")
+    if int(roots.min()) < 0 or int(roots.max()) >= V:
+        raise ValueError(f"roots: expected vertices of the graph in [0, {V}), got [{int(roots.min())}, {int(roots.max())}]")
     if candidates not in CANDIDATES:
         raise ValueError(f"candidates: expected one of {CANDIDATES}, got {candidates!r}")
     if search_options is not None and not isinstance(search_options, dict):
@@ -210,7 +207,10 @@ def make_params(graph: Graph, roots: Tensor, budget, objective: TrialCoverage, *
         sim = F.SimOptions(two_cp=2.0 * float(c_p), first=False, normalise=bool(opts.get("normalise_uct", False)),
                            policy=rollout_policy(opts.get("rollout", "uniform"), opts.get("rollout_temperature", 1.0),
                                                   opts.get("rollout_epsilon", 0.1)), reward=None)
-    return DecMCTSParams(graph, prepare_graph(graph, dt), roots, bud, objective, E, R, K, S, iterations,
+    prepared = prepare_graph(graph, dt)  # checks the graph
+    if candidates == "beam":  # the beam champion's own needs, here once rather than at its first call
+        check_beam_inputs(graph, roots, bud, objective.weights)
+    return DecMCTSParams(graph, prepared, roots, bud, objective, E, R, K, S, iterations,
                          reselect_every, max_depth, float(alpha), reinit, float(gamma), float(c_p), share, candidates,
                          float(hybrid_margin), beam_width, beam_every, opts, donate, sim, backend)
 
