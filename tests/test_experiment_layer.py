@@ -291,3 +291,111 @@ def test_run_folder_of_the_former_key_order_resumes(tmp_path):
         assert run.new is False and run.records() == {"part_0": {"x": 1.5}}
     with pytest.raises(ValueError, match="horizon: 3 -> 4"):
         open_run(tmp_path / "run", "chain_game", dataclasses.replace(cfg, horizon=4)).open()
+
+
+# ----------------------------------------------------------------------------- the run-folder tail
+
+
+@dataclasses.dataclass(frozen=True)
+class _Toy:
+    trials: int = 2
+    seed: int = 0
+
+
+class _ToyResult:
+    def __init__(self, total):
+        self.total = total
+
+    def to_dict(self):
+        return {"total": self.total}
+
+
+def test_run_in_folder_writes_results_last_and_a_killed_run_never_looks_finished(tmp_path):
+    from torchcomm.experiment.errors import RunError
+    from torchcomm.experiment.runtime import CONFIG_FILE, RESULTS_FILE, NoRunFolder, run_in_folder
+
+    out = tmp_path / "run"
+    seen = []
+
+    def body(run):
+        seen.append((run.new, (out / CONFIG_FILE).exists(), (out / RESULTS_FILE).exists()))
+        if run.read_record("part") is None:
+            run.write_record("part", {"x": 2.5})
+        return _ToyResult(run.read_record("part")["x"])
+
+    def write(res, path):
+        assert isinstance(path, Path) and not (path / RESULTS_FILE).exists()
+        (path / "report.md").write_text(f"total {res.total}\n")
+        (path / RESULTS_FILE).write_text(json.dumps(res.to_dict()))
+
+    assert run_in_folder(out, "toy", _Toy(), body, write).total == 2.5
+    assert json.loads((out / RESULTS_FILE).read_text()) == {"total": 2.5}
+    # the same run again (a resume): results.json is gone while the body runs, the record is read back
+    assert run_in_folder(out, "toy", _Toy(), body, write).total == 2.5
+    assert seen == [(True, True, False), (False, True, False)]
+
+    def killed(res, path):
+        (path / "report.md").write_text("half")
+        raise KeyboardInterrupt  # killed while writing its outputs
+
+    with pytest.raises(KeyboardInterrupt):
+        run_in_folder(out, "toy", _Toy(), body, killed)
+    assert not (out / RESULTS_FILE).exists() and (out / CONFIG_FILE).exists()
+    with pytest.raises(RunError, match="without writing .*results.json"):
+        run_in_folder(out, "toy", _Toy(), body, lambda res, path: None)
+    run_in_folder(out, "toy", _Toy(), body)  # no writer: results.json = result.to_dict(), last
+    assert json.loads((out / RESULTS_FILE).read_text()) == {"total": 2.5}
+    # no folder: nothing written, the writer not called
+    got = run_in_folder(None, "toy", _Toy(), lambda run: (type(run), run.read_record("part")), killed)
+    assert got == (NoRunFolder, None)
+    with pytest.raises(ValueError, match="holds another config of toy"):
+        run_in_folder(out, "toy", _Toy(trials=3), body, write)
+
+
+def _tiny_runs():
+    from torchcomm.experiment.budget import BudgetConfig, ChainBudgetConfig, GapConfig, run_budget
+    from torchcomm.experiment.chain_game import ChainGameConfig, run_chain_game
+    from torchcomm.experiment.info_gathering import TINY_WORLD, InfoGatheringConfig, run_info_gathering
+
+    return {
+        "chain_game": (run_chain_game, ChainGameConfig(trials=2, iterations=3, thetas=(1e-3,), references=("none",))),
+        "info_gathering": (run_info_gathering, InfoGatheringConfig(world=TINY_WORLD, trials=1, robot_iterations=3,
+                                                                   report_every=3, sims_per_iteration=2,
+                                                                   scenarios=("none",))),
+        "budget": (run_budget, BudgetConfig(experiments=("chain",), budgets=(1.0,), planned=False,
+                                            chain=ChainBudgetConfig(trials=2, iterations=3, channels=("perfect",),
+                                                                    references=()),
+                                            gap=GapConfig(sizes=((3, 2),), tables=2, dual_iterations=2))),
+    }
+
+
+@pytest.mark.parametrize("experiment", ["chain_game", "info_gathering", "budget"])
+def test_each_experiment_writes_results_last_through_the_shared_tail(experiment, tmp_path, monkeypatch):
+    """Every experiment's run function ends in the shared tail: killed while writing its outputs,
+    the folder holds no results.json; run again, it finishes with results.json = the returned
+    results; the machine record keeps its keys (in order)."""
+    import importlib
+
+    from torchcomm.experiment.logging import read_results
+
+    torch.set_num_threads(1)
+    mod = importlib.import_module(f"torchcomm.experiment.{experiment}.run")
+    run, cfg = _tiny_runs()[experiment]
+    real = mod.write_outputs
+
+    def killed(results, out, **kw):
+        (Path(out) / "partial_report.md").write_text("half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(mod, "write_outputs", killed)
+    out = tmp_path / experiment
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, out=out, progress=False, run_name="tail")
+    assert (out / "config.json").exists() and not (out / "results.json").exists()
+    monkeypatch.setattr(mod, "write_outputs", real)
+    res = run(cfg, out=out, progress=False, run_name="tail")
+    assert read_results(out) == _jsonable(res.to_dict())
+    base = ["torch", "device", "threads", "cpu_count", "platform", "python"]
+    want = {"chain_game": base, "info_gathering": base + ["processor"],
+            "budget": ["torch", "threads", "cpu_count", "platform", "python", "loadavg_start", "loadavg_end"]}
+    assert list(res.environment) == want[experiment]

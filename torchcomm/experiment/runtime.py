@@ -47,7 +47,7 @@ import contextlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
@@ -59,7 +59,7 @@ from torchcomm.experiment.seeding import (SEED_SCHEME, batch_subseed, require_se
 __all__ = ["RUN_FORMAT", "CONFIG_FILE", "RESULTS_FILE", "LOCK_FILE", "PARTIAL_DIR", "RunError",
            "RunFolderError", "RecordError", "SEED_SCHEME", "subseed", "batch_subseed", "require_seed_scheme",
            "seed_scheme_of", "folder_lock", "check_writable", "check_run_folder", "RunFolder", "NoRunFolder",
-           "open_run", "begin_outputs", "read_run_config", "config_diff"]
+           "open_run", "run_in_folder", "begin_outputs", "read_run_config", "config_diff"]
 
 RUN_FORMAT = "torchcomm.run/1"
 CONFIG_FILE = "config.json"
@@ -419,3 +419,60 @@ def open_run(path, experiment: str, config, **kwargs) -> "RunFolder | NoRunFolde
     if path is None:
         return NoRunFolder(experiment, config, **kwargs)
     return RunFolder(path, experiment, config, **kwargs)
+
+
+def run_in_folder(out, experiment: str, config, body: Callable[[Any], Any],
+                  write: Callable[[Any, Path], Any] | None = None, *, run_name: str | None = None) -> Any:
+    """The tail of every experiment's run function: ``body(run)`` inside the run folder ``out``,
+    then its outputs, ``results.json`` last.
+
+    :func:`open_run` holds the folder for the whole call (a lock; a folder of another
+    experiment or config refused before anything is written; ``config.json`` first; a stale
+    ``results.json`` removed), ``body`` runs with the open folder (its checkpoints), and with
+    ``out`` given ``write(result, out)`` writes the experiment's outputs (reports, figures,
+    TensorBoard) under the same lock, ``results.json`` last. A killed run therefore never looks
+    finished, and a run that returned always does: a ``write`` that leaves no ``results.json``
+    is an error.
+
+    Args:
+        out: the run folder, or ``None``: nothing is written (``body`` gets a
+            :class:`NoRunFolder`, ``write`` is not called).
+        experiment: the experiment's name.
+        config: the run's config dataclass instance (checked by the caller).
+        body: ``run -> result``, the experiment's work.
+        write: ``(result, out) -> Any``, the experiment's writer (its ``write_outputs``); ``None``:
+            ``results.json`` is ``result.to_dict()``, written last.
+        run_name: written into ``config.json``.
+
+    Returns:
+        ``body``'s result.
+
+    Raises:
+        RunFolderError: ``out`` cannot hold this run (nothing written).
+        RunError: ``write`` returned without writing ``results.json``.
+
+    Example:
+        >>> import dataclasses, json, tempfile, pathlib
+        >>> @dataclasses.dataclass(frozen=True)
+        ... class Toy:
+        ...     seed: int = 0
+        >>> class Res:
+        ...     def to_dict(self):
+        ...         return {"sum": 3}
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     got = run_in_folder(pathlib.Path(d) / "run", "toy", Toy(), lambda run: Res())
+        ...     json.loads((pathlib.Path(d) / "run" / RESULTS_FILE).read_text())
+        {'sum': 3}
+    """
+    path = None if out is None else Path(out)
+    with open_run(path, experiment, config, run_name=run_name) as run:
+        result = body(run)
+        if path is not None:
+            if write is None:
+                run.write_results(result.to_dict())
+            else:
+                write(result, path)
+                if not (path / RESULTS_FILE).is_file():
+                    raise RunError(f"{experiment}: its writer returned without writing {path / RESULTS_FILE}; a "
+                                   "finished run must write its results last")
+    return result

@@ -1,5 +1,5 @@
 """Running the budget experiment inside the shared run folder
-(:func:`torchcomm.experiment.runtime.open_run`): a lock, a foreign folder refused before
+(:func:`torchcomm.experiment.runtime.run_in_folder`): a lock, a foreign folder refused before
 anything is written, one checksummed checkpoint per environment x channel
 (``partial/<env>_<channel>.json``) and one for the kernel-gap table (``partial/kernel_gap.json``),
 ``results.json`` written last; a killed run resumes from its checkpoints.
@@ -12,10 +12,7 @@ results are built from.
 
 from __future__ import annotations
 
-import os
-import platform
 import time
-from pathlib import Path
 
 import torch
 
@@ -28,7 +25,9 @@ from torchcomm.experiment.budget.report import write_outputs
 from torchcomm.experiment.budget.results import BudgetResults
 from torchcomm.experiment.budget.stats import mean_se, paired, theta_for
 from torchcomm.experiment.config import ConfigError
-from torchcomm.experiment.runtime import open_run
+from torchcomm.experiment.environment import environment_info as machine_info
+from torchcomm.experiment.environment import load_average
+from torchcomm.experiment.runtime import run_in_folder
 
 __all__ = ["run_budget", "environment_info", "load_average", "make_row"]
 
@@ -111,16 +110,9 @@ def _run_channel(cfg: BudgetConfig, env: Env, which: str, ch: str, log, bar=None
 
 
 def environment_info() -> dict:
-    return {"torch": torch.__version__, "threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
-            "platform": platform.platform(), "python": platform.python_version(),
-            "loadavg_start": load_average()}
-
-
-def load_average():
-    try:
-        return Path("/proc/loadavg").read_text().split()[:3]
-    except OSError:
-        return None
+    """``results.json["environment"]``: the shared machine record (no device: each environment
+    has its own) with the load average at the start (``loadavg_end`` is added at the end)."""
+    return machine_info(loadavg_start=load_average())
 
 
 def run_budget(cfg: BudgetConfig | None = None, out=None, progress=None, *, run_name: str | None = None,
@@ -152,11 +144,9 @@ def run_budget(cfg: BudgetConfig | None = None, out=None, progress=None, *, run_
         raise ConfigError(f"cfg: expected a BudgetConfig, got {type(cfg).__name__}")
     log = log or (lambda s: None)
     name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
-    with open_run(None if out is None else Path(out), EXPERIMENT, cfg, run_name=name) as run:
-        results = _run(cfg, name, run, progress, log)
-        if out is not None:
-            write_outputs(results, out)  # results.json last
-    return results
+    # the shared run-folder tail: the checks and the lock, config.json first, results.json last
+    return run_in_folder(out, EXPERIMENT, cfg, lambda run: _run(cfg, name, run, progress, log), write_outputs,
+                         run_name=name)
 
 
 def _checkpoint(run, key: str, compute, log) -> dict:

@@ -1,5 +1,5 @@
 """Running the chain game: the whole θ sweep as one batched ``run_team`` call, each reference
-policy as one more, inside the shared run folder (:func:`torchcomm.experiment.runtime.open_run`).
+policy as one more, inside the shared run folder (:func:`torchcomm.experiment.runtime.run_in_folder`).
 
 See the package docstring (:mod:`torchcomm.experiment.chain_game`) for the choices and seeds.
 """
@@ -7,10 +7,7 @@ See the package docstring (:mod:`torchcomm.experiment.chain_game`) for the choic
 from __future__ import annotations
 
 import math
-import os
-import platform
 import time
-from pathlib import Path
 
 import torch
 
@@ -25,7 +22,8 @@ from torchcomm.experiment.chain_game.policies import (FirstActionCount, chain_bu
 from torchcomm.experiment.chain_game.report import write_outputs
 from torchcomm.experiment.chain_game.results import ChainGameResults, PolicyResult
 from torchcomm.experiment.config import ConfigError
-from torchcomm.experiment.runtime import open_run
+from torchcomm.experiment.environment import environment_info as machine_info
+from torchcomm.experiment.runtime import run_in_folder
 from torchcomm.team import gradient_step, run_team
 
 __all__ = ["run_chain_game", "check_device", "rows_from", "calibration_summary", "environment_info",
@@ -102,8 +100,8 @@ def calibration_summary(cfg: ChainGameConfig, stats, rows: list, n: int) -> dict
 
 
 def environment_info(cfg: ChainGameConfig) -> dict:
-    return {"torch": torch.__version__, "device": cfg.device, "threads": torch.get_num_threads(),
-            "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
+    """``results.json["environment"]``: the shared machine record with the config's device."""
+    return machine_info(cfg.device)
 
 
 def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, *,
@@ -125,15 +123,12 @@ def run_chain_game(cfg: ChainGameConfig | None = None, out=None, progress=None, 
     if not isinstance(cfg, ChainGameConfig):
         raise ConfigError(f"cfg: expected a ChainGameConfig, got {type(cfg).__name__}")
 
-    device = check_device(cfg)
+    device = check_device(cfg)  # before the folder is touched
     name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
-    # The shared run-folder runtime: a lock; a folder of another experiment or config refused
-    # before anything is written; config.json first, results.json last.
-    with open_run(None if out is None else Path(out), EXPERIMENT, cfg, run_name=name):
-        results = run_body(cfg, name, device, progress)
-        if out is not None:
-            write_outputs(results, out)
-    return results
+    # the shared run-folder tail: a lock, a foreign folder refused before anything is written,
+    # config.json first, then the outputs with results.json last
+    return run_in_folder(out, EXPERIMENT, cfg, lambda run: run_body(cfg, name, device, progress), write_outputs,
+                         run_name=name)
 
 
 def run_body(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResults:

@@ -4,7 +4,6 @@ partial records, resume, results last): worlds, calibrations, references, scenar
 from __future__ import annotations
 
 import dataclasses
-import os
 import platform
 import time
 from pathlib import Path
@@ -14,6 +13,7 @@ import torch
 from torchcomm.experiment.progress import iteration_bar
 from torchcomm.experiment import config as _config
 from torchcomm.experiment.config import ConfigError
+from torchcomm.experiment.environment import environment_info as machine_info
 from torchcomm.experiment.info_gathering.calibration import calibrate
 from torchcomm.experiment.info_gathering.claims import compute_claims
 from torchcomm.experiment.info_gathering.config import EXPERIMENT, SCENARIOS, InfoGatheringConfig
@@ -23,15 +23,14 @@ from torchcomm.experiment.info_gathering.report import fmt, write_outputs
 from torchcomm.experiment.info_gathering.results import InfoGatheringResults, ScenarioResult
 from torchcomm.experiment.info_gathering.scenario import plan_solo, run_scenario, scenario_result
 from torchcomm.experiment.info_gathering.worlds import TrialBatch, load_worlds, reachable_overlap
-from torchcomm.experiment.runtime import open_run
+from torchcomm.experiment.runtime import run_in_folder
 
 __all__ = ["run_info_gathering", "environment_info", "progress_bar", "run_all"]
 
 
 def environment_info(cfg) -> dict:
-    return {"torch": torch.__version__, "device": cfg.device, "threads": torch.get_num_threads(),
-            "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-            "processor": platform.processor()}
+    """``results.json["environment"]``: the shared machine record with the device and the processor."""
+    return machine_info(cfg.device, processor=platform.processor())
 
 
 def progress_bar(progress, total: int):
@@ -64,13 +63,11 @@ def run_info_gathering(cfg: InfoGatheringConfig | None = None, out=None, progres
         raise ConfigError(f"cfg: expected an InfoGatheringConfig, got {type(cfg).__name__}")
     name = run_name or _config.run_name(EXPERIMENT, cfg.scenario, cfg)
     out = None if out is None else Path(out)
-    # The shared run-folder runtime: a lock; a folder of another experiment or config refused
-    # before anything is written; config.json first, results.json last; checksummed
-    # checkpoint records (an edited, truncated or foreign one is an error naming the file).
-    with open_run(out, EXPERIMENT, cfg, run_name=name) as run:
-        results, worlds = run_all(cfg, name, out, run, progress, log)
-        if out is not None:
-            write_outputs(results, out, worlds=worlds)
+    # the shared run-folder tail: a lock; a folder of another experiment or config refused before
+    # anything is written; config.json first; checksummed checkpoint records (an edited,
+    # truncated or foreign one is an error naming the file); results.json last
+    results, _ = run_in_folder(out, EXPERIMENT, cfg, lambda run: run_all(cfg, name, out, run, progress, log),
+                               lambda got, path: write_outputs(got[0], path, worlds=got[1]), run_name=name)
     return results
 
 
