@@ -101,14 +101,28 @@ def _prior_loop(views, cover, walks, weights, kind):
     return out
 
 
-@pytest.mark.parametrize("kind", ["reach", "current"])
+@pytest.mark.parametrize("kind", ["reach", "current", "current_or_reach"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("E", [1, 3])
 def test_reachable_prior_matches_pair_loop(kind, dtype, E):
     views, cover, walks, weights = _case(E, dtype=dtype, seed=E)
+    if kind == "current_or_reach":  # observer 1 of trial 0 at its start, a disk nobody else can reach
+        cover = cover.clone()
+        cover[0, 1, :, :, 0] = False  # nobody covers disk 0 in observer 1's copies ...
+        cover[0, 1, 1] = False
+        cover[0, 1, 1, :, 0] = True  # ... but observer 1 itself, with every candidate
+        walks = walks.clone()
+        walks[0, :, :, 0] = False
+        walks[0, 1, :, 0] = True
     w = weights / weights.sum(-1, keepdim=True)  # TrialCoverage normalises: compare on the same weights
     got = reachable_prior_m2(views, cover, w, walks, kind=kind)
-    ref = _prior_loop(views, cover, walks, w, kind)
+    if kind == "current_or_reach":
+        cur, reach = (_prior_loop(views, cover, walks, w, k) for k in ("current", "reach"))
+        blank = (cur == 0).all(-1, keepdim=True)
+        assert bool(blank[0, 1]) and not bool(blank.all())
+        ref = torch.where(blank, reach, cur)
+    else:
+        ref = _prior_loop(views, cover, walks, w, kind)
     assert got.dtype == torch.float64 and got.shape == (E, 3, 3) and float(ref.max()) > 0
     tol = 1e-12 if dtype == torch.float64 else 1e-6
     assert torch.allclose(got, ref, rtol=tol * 10, atol=tol * float(ref.max()))
@@ -168,6 +182,8 @@ def test_tiny_world_isolated_zero_exactly_overlapping_positive(dtype):
     # that both can reach vertices 1 and 2. This is the flaw of evaluating the prior at trivial candidates.
     cur = reachable_prior_m2(views, cover, w, walks, kind="current")[0]
     assert float(cur[0, 1]) == 0.0 and float(cur[1, 0]) == 0.0
+    both = reachable_prior_m2(views, cover, w, walks, kind="current_or_reach")[0]
+    assert torch.equal(both, reach)  # every observer is still at its start: its reachable plans
 
 
 def test_planner_asks_overlapping_never_heard_first_and_never_the_isolated():

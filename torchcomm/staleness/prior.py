@@ -36,7 +36,7 @@ from torchcomm.functional.objectives import coverage_probabilities, exclusive_pr
 __all__ = ["PRIOR_KINDS", "PRIOR_PLANS", "walk_covers", "target_path_covers", "pair_disk_values", "reachable_prior_m2"]
 
 #: the observer side of :func:`reachable_prior_m2`
-PRIOR_KINDS = ("reach", "current")
+PRIOR_KINDS = ("reach", "current", "current_or_reach")
 #: the reachable plans ``Π_j``: random walks (:func:`walk_covers`) or direct paths to reachable targets
 #: (:func:`target_path_covers`)
 PRIOR_PLANS = ("walks", "paths")
@@ -199,7 +199,10 @@ def reachable_prior_m2(views: Tensor, cover: Tensor, weights: Tensor, walks: Ten
     - ``kind = "reach"``: ``mean_{w', w} (Σ_d a_ijd c^i_{w'd} (p_ijd - c^j_{wd}))²`` over all
       ``W × W`` pairs of a walk of ``i`` and a walk of ``j``;
     - ``kind = "current"``: ``mean_w (Σ_d a_ijd p_iid (p_ijd - c^j_{wd}))²`` (``i`` at its current
-      candidates and ``q^i``).
+      candidates and ``q^i``);
+    - ``kind = "current_or_reach"``: ``"current"``, except for an observer whose current candidates no
+      teammate's reachable plan can move (its whole row 0, e.g. candidates that are still its start):
+      its next candidates are unknown, so that row is ``"reach"`` (isolated pairs stay exactly 0).
 
     Args:
         views: ``[E, R, R, K]`` the observers' views.
@@ -227,16 +230,26 @@ def reachable_prior_m2(views: Tensor, cover: Tensor, weights: Tensor, walks: Ten
     R = views.shape[-2]
     idx = torch.arange(R, device=views.device)
     # e = Σ_d g_d (p_ijd - c^j_wd) = (g · p_ij) - (g · c^j_w): two contractions, no [.., W, D] difference tensor
-    if kind == "current":
-        g = a * p[:, idx, idx].unsqueeze(2)  # [E, R(i), R(j), D]: i at its own q and candidates
-        e = (g * p).sum(-1, keepdim=True) - torch.einsum("eijd,ejwd->eijw", g, c)  # [E, R, R, W]
-        m2 = (e * e).mean(-1)
-    else:
-        # g_{ijw'd} = a_ijd c^i_{w'd}: i at its own walk w'
-        ap = torch.einsum("eiwd,eijd->eijw", c, a * p)  # [E, R(i), R(j), W(i)]
-        m2 = torch.empty(a.shape[:-1], dtype=dt, device=a.device)
-        for i in range(R):  # one observer at a time: [E, R(j), W, D] slabs, not [E, R, R, W, D]
-            g = a[:, i].unsqueeze(-2) * c[:, i].unsqueeze(1)  # [E, R(j), W(i), D]
-            e = ap[:, i].unsqueeze(-1) - torch.matmul(g, c.transpose(-1, -2))  # [E, R(j), W(i), W(j)]
-            m2[:, i] = (e * e).mean((-1, -2))
-    return m2 * (~torch.eye(R, dtype=torch.bool, device=views.device))
+    off = ~torch.eye(R, dtype=torch.bool, device=views.device)
+    if kind == "reach":
+        return _reach_m2(a, p, c) * off
+    g = a * p[:, idx, idx].unsqueeze(2)  # [E, R(i), R(j), D]: i at its own q and candidates
+    e = (g * p).sum(-1, keepdim=True) - torch.einsum("eijd,ejwd->eijw", g, c)  # [E, R, R, W]
+    m2 = (e * e).mean(-1) * off
+    if kind == "current_or_reach":
+        blank = ~(m2 > 0).any(-1, keepdim=True)  # [E, R(i), 1]: nobody can move i's current utility
+        if bool(blank.any()):
+            m2 = torch.where(blank, _reach_m2(a, p, c) * off, m2)
+    return m2
+
+
+def _reach_m2(a: Tensor, p: Tensor, c: Tensor) -> Tensor:
+    """``[E, R, R]``: ``mean_{w', w} (Σ_d a_ijd c^i_{w'd} (p_ijd - c^j_{wd}))²`` (``"reach"``)."""
+    R = a.shape[1]
+    ap = torch.einsum("eiwd,eijd->eijw", c, a * p)  # [E, R(i), R(j), W(i)]
+    m2 = torch.empty(a.shape[:-1], dtype=a.dtype, device=a.device)
+    for i in range(R):  # one observer at a time: [E, R(j), W, D] slabs, not [E, R, R, W, D]
+        g = a[:, i].unsqueeze(-2) * c[:, i].unsqueeze(1)  # [E, R(j), W(i), D]: i at its own walk w'
+        e = ap[:, i].unsqueeze(-1) - torch.matmul(g, c.transpose(-1, -2))  # [E, R(j), W(i), W(j)]
+        m2[:, i] = (e * e).mean((-1, -2))
+    return m2

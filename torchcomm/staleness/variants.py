@@ -83,6 +83,11 @@ CALIBRATED_VARIANTS = {
     "calibrated_budget_stale_current_paths": dict(staleness="curve", noise_fit="moment", prior_scale=True,
                                                   forget=0.95, budget_share=0.2, prior_kind="current",
                                                   unheard_model="stale", prior_plans="paths"),
+    # "current", except an observer whose current candidates nobody can move (still its start): its reachable plans
+    "calibrated_budget_stale_current_or_reach_paths": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                           forget=0.95, budget_share=0.2,
+                                                           prior_kind="current_or_reach", unheard_model="stale",
+                                                           prior_plans="paths"),
     "calibrated_budget_stale_current": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                             budget_share=0.2, prior_kind="current", unheard_model="stale"),
     # ablation: the same without the reachable walks (the mean-cover prior m0² of calibrated_budget)
