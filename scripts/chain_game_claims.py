@@ -10,7 +10,7 @@ random reference's (in each run separately: greedy's θ is its own); for a budge
 nearest ``random_p`` (= 0.2: 20% of the teammates per iteration by construction, no θ at all).
 
 Usage:
-    nice -n 10 python scripts/chain_game_claims.py --out runs/h31/chain --trials 100 --threads 1
+    nice -n 10 python scripts/chain_game_claims.py --out runs/h31/chain --trials 30 --threads 1
     python scripts/chain_game_claims.py --out runs/h31/chain --table-only      # the tables again
 
 Beliefs (``--beliefs``): ``today`` (the particle θ rule, measured), ``calibrated`` (the second
@@ -31,8 +31,7 @@ import torch  # noqa: E402
 
 from torchcomm.experiment.chain_game import ChainGameConfig, ChainGameResults, claims, run_chain_game  # noqa: E402
 
-BELIEFS = ("today", "calibrated", "calibrated_budget", "particles_budget", "calibrated_budget_first_contact_early",
-           "particles_floor")
+BELIEFS = ("today", "calibrated", "calibrated_budget", "particles_budget", "calibrated_budget_first_contact_early")
 COUNTS = (10, 25, 50, 100)  # iterations at which the paired differences are reported
 
 
@@ -40,7 +39,10 @@ def config(belief: str, horizon: int, trials: int, iterations: int) -> ChainGame
     kw = dict(trials=trials, iterations=iterations, horizon=horizon, paired=True)
     if belief == "today":
         return ChainGameConfig(calibration=True, **kw)
-    return ChainGameConfig(calibrated=True, calibrated_variant=belief, **kw)
+    cfg = ChainGameConfig(calibrated=True, calibrated_variant=belief, **kw)
+    if cfg.budget_variant and horizon == 1:  # greedy is compared at the random reference's share only
+        cfg = ChainGameConfig(calibrated=True, calibrated_variant=belief, budget_shares=(cfg.random_p,), **kw)
+    return cfg
 
 
 def run_or_load(folder: Path, cfg: ChainGameConfig) -> ChainGameResults:
@@ -138,7 +140,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--beliefs", default=",".join(BELIEFS))
-    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--trials", type=int, default=30)
     ap.add_argument("--iterations", type=int, default=100)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--table-only", action="store_true", help="only read finished runs")
