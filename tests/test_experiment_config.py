@@ -205,9 +205,10 @@ def test_shared_decmcts_config_keeps_keys_and_hashes():
     from torchcomm.experiment.planner_config import DECMCTS_FIELDS, DecMCTSConfig
 
     assert issubclass(InfoGatheringConfig, DecMCTSConfig) and issubclass(InfoBudgetConfig, DecMCTSConfig)
-    recorded = {  # config_hash(., 16) before the move
+    recorded = {  # config_hash(., 16) before the move (the information-gathering default was reinit="carry"
+        # then; it became "carry_keep" on purpose in 18c6cf8, which moved its default hash to de00da82)
         BudgetConfig(): "4201856ff852792c",
-        InfoGatheringConfig(): "c440c3e0e333e5f4",
+        C.apply_overrides(InfoGatheringConfig(), ["reinit=carry"]): "c440c3e0e333e5f4",
         C.apply_overrides(BudgetConfig(), ["info.reinit=carry", "info.max_depth=8"]): "bb7e852f62e61ebf",
         C.apply_overrides(InfoGatheringConfig(), ["reinit=values", "max_depth=8", "sims_per_iteration=4"]):
             "bdf78dc5ceed7cf0",
@@ -218,7 +219,8 @@ def test_shared_decmcts_config_keeps_keys_and_hashes():
     assert set(DECMCTS_FIELDS) <= info_keys and {f"info.{k}" for k in DECMCTS_FIELDS} <= budget_keys
     assert (len(info_keys), len(budget_keys)) == (68, 74)
     b = InfoBudgetConfig()
-    assert (b.reinit, b.max_depth, InfoGatheringConfig().reinit, InfoGatheringConfig().max_depth) == ("values", 10, "carry", None)
+    assert (b.reinit, b.max_depth, InfoGatheringConfig().reinit, InfoGatheringConfig().max_depth) == (
+        "values", 10, "carry_keep", None)
     assert C.from_dict(BudgetConfig, C.to_dict(BudgetConfig())) == BudgetConfig()
     # one validation for both, naming the key
     for cls, key in ((InfoGatheringConfig, "reinit"), (BudgetConfig, "info.reinit")):
@@ -231,5 +233,5 @@ def test_shared_decmcts_config_keeps_keys_and_hashes():
 
     assert cli.field_docs(InfoBudgetConfig)["c_p"] == cli.field_docs(InfoGatheringConfig)["c_p"] != ""
     assert DecMCTSConfig(sims_per_iteration=3).decmcts_kwargs(depth=7) == {
-        "sims_per_iteration": 3, "num_candidates": 10, "reselect_every": 1, "reinit": "carry", "max_depth": 7,
+        "sims_per_iteration": 3, "num_candidates": 10, "reselect_every": 1, "reinit": "carry_keep", "max_depth": 7,
         "gamma": 0.9, "c_p": 0.1}

@@ -77,7 +77,7 @@ class InfoGatheringConfig(CommPlannerConfig, DecMCTSConfig):
         report_every: report the reward every this many robot-iterations.
         sims_per_iteration, num_candidates, reselect_every, reinit, duct_gamma, c_p: the
             Dec-MCTS fields of :class:`~torchcomm.experiment.planner_config.DecMCTSConfig`
-            (inherited, documented there; defaults 16, 10, 1, ``"carry"``, 0.9, 0.1).
+            (inherited, documented there; defaults 16, 10, 1, ``"carry_keep"``, 0.9, 0.1).
         max_depth: max edges per path; ``None``: ``ceil(budget / (0.6 * connection_radius))``
             (budget 60 -> 10, 120 -> 20: 95% of the PRM's edges are longer than 6).
         alpha: step size of Eq. 2 (robots and the planner's model of them).
@@ -119,8 +119,9 @@ class InfoGatheringConfig(CommPlannerConfig, DecMCTSConfig):
             the ablation is in ``docs/info_gathering_strength.md``). The defaults (issue #8):
             the ratio rollout, 16 simulations, ``candidates="beam"`` (the top ``K - 1`` nodes by
             discounted mean plus a champion path, challenged every 5 iterations by a width-16
-            beam search under the robot's own view) with ``reinit="carry"``; the paper's
-            Dec-MCTS is ``--set rollout=uniform --set candidates=mean --set reinit=values``.
+            beam search under the robot's own view) with ``reinit="carry_keep"`` (``"carry"``
+            before session 16); the paper's Dec-MCTS is ``--set rollout=uniform --set
+            candidates=mean --set reinit=values``.
         device: torch device.
         dtype: ``"float32"`` or ``"float64"``.
         cache_worlds: keep generated worlds in ``out/worlds`` (resumed runs reuse them).
