@@ -90,6 +90,12 @@ CALIBRATED_VARIANTS = {
                                                            prior_plans="paths"),
     "calibrated_budget_stale_current": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                             budget_share=0.2, prior_kind="current", unheard_model="stale"),
+    # ablation: first contact kept (within the budget), the belief's own σ with the reachable prior and the stale
+    # model (the σ that is measured and reported; the plan's never-heard nodes are unheard_sigma)
+    "calibrated_budget_first_contact_reach": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                  forget=0.95, budget_share=0.2, unheard_sigma=1.0,
+                                                  prior_kind="current_or_reach", unheard_model="stale",
+                                                  prior_plans="paths"),
     # ablation: the same without the reachable walks (the mean-cover prior m0² of calibrated_budget)
     "calibrated_budget_stale_meancover": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                               budget_share=0.2, unheard_model="stale"),
