@@ -113,6 +113,34 @@ def test_paper_protocol_chunks_merge_to_the_claims_of_one_run(ig_whole):
     assert conv["mean_change_points"] == parts[0]["claims"]["references"]["convergence"]["centralised"]["mean_change_points"]
 
 
+def _key_paths(d, prefix: str = "") -> set:
+    out = set()
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out |= {f"{prefix}/{k}"} | _key_paths(v, f"{prefix}/{k}")
+    return out
+
+
+@pytest.mark.parametrize("kw", [dict(scenarios=("all-to-all", "none")),
+                                dict(scenarios=("none", "independent", "random"), reference_check=False)],
+                         ids=["no_references", "independent_unchecked"])
+def test_merged_claims_have_the_keys_of_one_run(kw):
+    """Whatever the scenarios, a merged point has exactly the claim keys of an unchunked run (no
+    claim dropped, none added, never the ``{"chunks": ...}`` fallback). The numbers of policies
+    that draw from the batched streams (all-to-all, random) are the chunks' own draws, so only
+    the keys are compared here."""
+    from torchcomm.experiment.info_gathering import TINY_WORLD, InfoGatheringConfig, run_info_gathering
+    from torchcomm.experiment.info_gathering.merge import merge_info_gathering
+
+    torch.set_num_threads(1)
+    cfg = InfoGatheringConfig(world=TINY_WORLD, trials=3, robot_iterations=6, report_every=3, sims_per_iteration=3,
+                              reference_beam_width=8, protocol="worlds", **kw)
+    whole = _jsonable(run_info_gathering(cfg, progress=False).to_dict())
+    merged = merge_info_gathering(_chunks(cfg, [2, 1]), [2, 1], cfg)
+    assert "chunks" not in merged["claims"]
+    assert _key_paths(merged["claims"]) == _key_paths(whole["claims"])
+
+
 def test_merged_own_view_strength_is_that_of_all_trials():
     """Against a plain loop over the chunks' per-robot measures (chunks whose trials differ):
     the merged ratio, target, plan share and ceiling are the means / mins over all trials."""
