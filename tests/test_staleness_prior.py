@@ -366,3 +366,45 @@ def test_tiny_world_paths_isolated_zero_overlapping_positive():
     m2 = reachable_prior_m2(views, cover, torch.full((1, D), 1.0 / D, dtype=torch.float64), paths)[0]
     assert all(float(m2[i, j]) == 0.0 for i, j in ((0, 2), (2, 0), (1, 2), (2, 1)))
     assert float(m2[0, 1]) > 0 and float(m2[1, 0]) > 0
+
+
+def test_prior_fit_first_learns_c_from_first_replies_only():
+    """``prior_fit="first"``: the prior sums take the first replies of never-heard pairs only (e² and the
+    prior at their decision), every other learned sum takes exactly the other replies (as if the first
+    ones were not measured), and the calibration statistics take every reply."""
+    from torchcomm.staleness import learn as L
+    from torchcomm.staleness.measure import Measured
+
+    E, R = 2, 3
+    views, cover, walks, weights = _case(E, R=R, seed=5)
+    pol = CalibratedPlanner(TrialCoverage(weights), 2, 1e-3, 4, prior_walks=walks, staleness="curve",
+                            noise_fit="moment", prior_scale=True, bins=4)
+    st = _learned(pol, views)
+    g = torch.Generator().manual_seed(8)
+    mask = torch.rand(E, R, R, generator=g) < 0.7
+    mask &= ~torch.eye(R, dtype=torch.bool)
+    unheard = torch.rand(E, R, R, generator=g) < 0.5
+    pm = torch.rand(E, R, R, generator=g, dtype=torch.float64) * 1e-3
+    from torchcomm.staleness.measure import Pending
+
+    z = torch.zeros(E, R, R, dtype=torch.float64)
+    pend = Pending(views, (cover,), z[..., 0], z + 0.01, z + 0.005, st.age, mask, pm, unheard=unheard)
+    st = st._replace(pending=pend)
+    m = Measured(torch.randn(E, R, R, generator=g, dtype=torch.float64) * 1e-2, z + 1e-12,
+                 torch.randint(1, 5, (E, R, R), generator=g), torch.rand(E, R, R, generator=g) < 0.5, mask)
+    got = L.learn(st, m, 4, prior_fit="first")
+    first = mask & unheard
+    rest = L.learn(st, m._replace(mask=mask & ~first), 4)
+    for k in L.LEARNED:
+        if k in ("sum_e2_prior", "sum_m02_prior", "n_prior"):
+            continue
+        assert torch.equal(getattr(got, k), getattr(rest, k)), k
+    e2 = m.e ** 2
+    wp = first & (pm > 0)
+    assert torch.allclose(got.sum_e2_prior - st.sum_e2_prior, torch.where(wp, e2, 0.0))
+    assert torch.allclose(got.sum_m02_prior - st.sum_m02_prior, torch.where(wp, pm, 0.0))
+    assert torch.equal(got.n_prior - st.n_prior, wp.double())
+    allm = L.learn(st, m, 4)
+    assert all(torch.equal(a, b) for a, b in zip(got.stats, allm.stats))
+    with pytest.raises(ValueError, match="prior_fit"):
+        CalibratedPlanner(TrialCoverage(weights), 2, 1.0, prior_fit="all")

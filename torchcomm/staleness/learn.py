@@ -276,12 +276,22 @@ def decay(state, forget: float):
     return state._replace(**{k: getattr(state, k) * forget for k in LEARNED})
 
 
-def learn(state, m: Measured, bins: int):
+def learn(state, m: Measured, bins: int, *, prior_fit: str = "changed"):
     """Add the measured replies ``m`` to the learned sums and the calibration statistics of
-    ``state`` (its ``pending`` holds what the last decision predicted). Pure: a new state."""
+    ``state`` (its ``pending`` holds what the last decision predicted). Pure: a new state.
+
+    ``prior_fit``: ``"changed"`` (default): the prior factor ``c_i`` learns from every changed reply
+    with a positive prior; ``"first"``: from the first replies of never-heard teammates only (the
+    replies the prior predicts; ``pending.unheard``), which then feed no other learned sum (the
+    staleness curve, the change model and the noise fit learn from the later replies); the
+    calibration statistics count every reply either way."""
     st = state
     p = st.pending
     stats = update_stats(st.stats, m.e, p.sigma, m.tau, m.mask, m.tol)
+    first = None
+    if prior_fit == "first" and p.unheard is not None:
+        first = m.mask & p.unheard
+        m = m._replace(mask=m.mask & ~first)
     B = bins
     onehot = torch.nn.functional.one_hot((m.tau.clamp(1, B) - 1).long(), B).double()
     e2 = m.e.double() ** 2
@@ -293,7 +303,7 @@ def learn(state, m: Measured, bins: int):
     zero = torch.zeros_like(e2)
     if p.prior_m2 is not None:  # changed replies with a positive prior: evidence on c_i
         pm = p.prior_m2.double()
-        wp = ch & (pm > 0)
+        wp = (first if first is not None else ch) & (pm > 0)
         prior_sums = dict(sum_e2_prior=st.sum_e2_prior + torch.where(wp, e2, zero),
                           sum_m02_prior=st.sum_m02_prior + torch.where(wp, pm, zero),
                           n_prior=st.n_prior + wp.double())

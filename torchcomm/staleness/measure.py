@@ -161,6 +161,7 @@ class Pending(NamedTuple):
     age: Tensor  # int64 [E, R, R]  age of the copy in use at that decide
     delivered: Tensor  # bool [E, R, R]  the replies that arrived (set by observe)
     prior_m2: Tensor | None = None  # [E, R, R]  the never-heard prior m0^2 at that decide (CalibratedPlanner)
+    unheard: Tensor | None = None  # bool [E, R, R]  pairs never heard before that decide (CalibratedPlanner)
 
 
 class Measured(NamedTuple):

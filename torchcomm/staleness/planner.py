@@ -169,6 +169,9 @@ class CalibratedPlanner(CommPolicy):
         prior_plans: which reachable plans the caller builds for ``prior_walks``, one of
             :data:`~torchcomm.staleness.prior.PRIOR_PLANS` (``"walks"``: random walks; ``"paths"``:
             direct paths to reachable targets); a label of the variant rows that the planner records.
+        prior_fit: what the prior factor ``c_i`` learns from (``prior_scale``): ``"changed"`` (default) every
+            changed reply with a positive prior; ``"first"``: the first replies of never-heard teammates
+            only, which then feed no other learned sum (:func:`~torchcomm.staleness.learn.learn`).
         unheard_model: the "no reply since the start" node of a never-heard pair: ``"prior"``
             (default) its prior ``c_i m⁰²`` alone; ``"stale"``: the copy is the teammate's start plan,
             which every observer knew exactly at iteration 0, so it is a copy of staleness
@@ -188,7 +191,7 @@ class CalibratedPlanner(CommPolicy):
                  unheard_sigma: float | None = None, max_age: int | None = None,
                  budget_iterations: int | None = None, unheard_floor: float | None = None, budget_front: float = 1.0,
                  prior_walks: Tensor | None = None, prior_kind: str = "reach", unheard_model: str = "prior",
-                 prior_plans: str = "walks"):
+                 prior_plans: str = "walks", prior_fit: str = "changed"):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -254,6 +257,9 @@ class CalibratedPlanner(CommPolicy):
         if prior_plans not in PRIOR_PLANS:
             raise ValueError(f"prior_plans: expected one of {PRIOR_PLANS}, got {prior_plans!r}")
         self.prior_plans = prior_plans
+        if prior_fit not in ("changed", "first"):
+            raise ValueError(f"prior_fit: expected 'changed' or 'first', got {prior_fit!r}")
+        self.prior_fit = prior_fit
 
     def __repr__(self) -> str:
         extra = "" if (self.noise_fit, self.forget, self.prior_scale, self.staleness) == ("mean", 1.0, False, "hazard") \
@@ -270,6 +276,8 @@ class CalibratedPlanner(CommPolicy):
                       f"prior_plans={self.prior_plans!r}")
         if self.unheard_model != "prior":
             extra += f", unheard_model={self.unheard_model!r}"
+        if self.prior_fit != "changed":
+            extra += f", prior_fit={self.prior_fit!r}"
         return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
                 f"noise_scale={self.noise_scale}, change={self.change}, fit_noise={self.fit_noise}, "
                 f"prior={self._has_prior}{extra})")
@@ -438,7 +446,9 @@ class CalibratedPlanner(CommPolicy):
         return _learn_mod.decay(st, self.forget)
 
     def _learn(self, st: CalibratedState, m: Measured) -> CalibratedState:
-        return _learn_mod.learn(st, m, self.bins)
+        if self.prior_fit == "changed":
+            return _learn_mod.learn(st, m, self.bins)
+        return _learn_mod.learn(st, m, self.bins, prior_fit=self.prior_fit)
 
     def observe(self, state, decision, delivered, views):
         if delivered.shape != views.shape[:-1]:
@@ -446,7 +456,7 @@ class CalibratedPlanner(CommPolicy):
         st, pv, ctx, loc, s1, sref, prior_m2 = decision.memo
         point = views.unsqueeze(-2).expand_as(decision.advanced)
         particles = torch.where(delivered[..., None, None], point, decision.advanced)
-        pending = Pending(pv, ctx, loc, s1, sref, st.age, delivered, prior_m2)
+        pending = Pending(pv, ctx, loc, s1, sref, st.age, delivered, prior_m2, unheard=~st.heard)
         age = torch.where(delivered, 0, st.age + 1)
         n = None if st.n is None else st.n + 1
         return st._replace(particles=particles, age=age, heard=st.heard | delivered, pending=pending, n=n)

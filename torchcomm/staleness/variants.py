@@ -88,6 +88,11 @@ CALIBRATED_VARIANTS = {
                                                            forget=0.95, budget_share=0.2,
                                                            prior_kind="current_or_reach", unheard_model="stale",
                                                            prior_plans="paths"),
+    # the prior factor c_i learned from the first replies only (what the prior predicts), which then stay out
+    # of the staleness curve (a first reply is not a staleness move: it replaces the start plan)
+    "calibrated_budget_stale_first": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                          budget_share=0.2, prior_kind="current_or_reach", unheard_model="stale",
+                                          prior_plans="paths", prior_fit="first"),
     "calibrated_budget_stale_current": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                             budget_share=0.2, prior_kind="current", unheard_model="stale"),
     # ablation: first contact kept (within the budget), the belief's own σ with the reachable prior and the stale
