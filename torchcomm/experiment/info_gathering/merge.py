@@ -16,15 +16,13 @@ from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.errors import SweepError
 from torchcomm.experiment.info_gathering.claims import compute_claims, solo_target
+from torchcomm.experiment.info_gathering.references import REFERENCE_CONVERGED_POINTS  # re-exported (the same rule)
 from torchcomm.experiment.info_gathering.results import ScenarioResult
 from torchcomm.experiment.stats import pooled_std_n1, sum_tree, weighted_mean
 
 __all__ = ["merge_info_gathering", "ig_name", "merge_sigma_calibration", "merge_claims", "merge_own_view",
            "merge_references", "merge_solo_ratios", "REFERENCE_CONVERGED_POINTS"]
 
-#: a reference has converged when doubling its beam width moves the mean reward by less than
-#: this many points (the rule of :func:`~torchcomm.experiment.info_gathering.references.run_references`)
-REFERENCE_CONVERGED_POINTS = 0.3
 
 
 def merge_info_gathering(results: list, trials: list, cfg) -> dict:

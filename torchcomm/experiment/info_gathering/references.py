@@ -12,7 +12,11 @@ from torchcomm.experiment.info_gathering.config import InfoGatheringConfig
 from torchcomm.experiment.info_gathering.results import ScenarioResult
 from torchcomm.experiment.info_gathering.worlds import TrialBatch
 
-__all__ = ["run_references"]
+__all__ = ["run_references", "REFERENCE_CONVERGED_POINTS"]
+
+#: the reference beam search counts as converged when doubling its width changes the mean by less
+#: than this many points (the sweep merge re-decides it with the same number)
+REFERENCE_CONVERGED_POINTS = 0.3
 
 
 def run_references(cfg: InfoGatheringConfig, batch: TrialBatch, *, log=None) -> dict:
@@ -52,7 +56,7 @@ def run_references(cfg: InfoGatheringConfig, batch: TrialBatch, *, log=None) -> 
             conv[name] = {"beam_width_2x": 2 * cfg.reference_beam_width, "mean_change_points": float(d.mean()),
                           "max_abs_change_points": float(d.abs().max()),
                           "reward_percent_2x_mean": float(100 * p2.reward.double().mean()),
-                          "converged": bool(abs(float(d.mean())) < 0.3), "time_s": time.perf_counter() - t2}
+                          "converged": bool(abs(float(d.mean())) < REFERENCE_CONVERGED_POINTS), "time_s": time.perf_counter() - t2}
         if name == "independent":
             so = plan.solo.double().cpu()
             out["solo_fraction"] = (so.expand(batch.E, -1) if one else so).tolist()
