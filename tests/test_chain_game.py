@@ -474,3 +474,15 @@ def test_budget_chunks_merge_to_the_whole_run():
     assert r.first_action["n_differ"] == ra.first_action["n_differ"] + rb.first_action["n_differ"]
     assert m.sigma_calibration["share"] == 0.2 and m.sigma_calibration["n"] == a.sigma_calibration["n"] + \
         b.sigma_calibration["n"]
+
+
+def test_theta_rule_variant_with_first_contact_never_asks_non_neighbours():
+    """``particles_floor`` (θ rule, floor max_age, first contact) in the chain game: the first-contact
+    keyword is dropped (every copy starts at q0), so non-neighbours (σ = 0) are never asked, while
+    the floor still asks every neighbour whose copy is ``max_age`` old."""
+    res = run_chain_game(ChainGameConfig(trials=3, iterations=25, thetas=(1.0,), references=(), calibrated=True,
+                                         calibrated_variant="particles_floor"), progress=False)
+    r, R = res.sweep[0], 4
+    assert all(r.requests[i][j] == 0.0 for i in range(R) for j in range(R) if abs(i - j) > 1)
+    # θ = 1 asks nobody through the DP: only the floor asks, every 10 iterations, each neighbour
+    assert all(r.requests[i][j] == 2.0 for i in range(R) for j in range(R) if abs(i - j) == 1)

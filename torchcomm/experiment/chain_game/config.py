@@ -84,8 +84,9 @@ class ChainGameConfig(CommPlannerConfig):
             over ``budget_shares`` instead of ``thetas`` (rows ``planned_share=<s>``, ``theta`` None,
             ``share`` s; the report row is the share nearest ``random_p``, the random reference's
             traffic). Every chain-game copy starts at the true ``q0`` (no never-heard teammate), so
-            the never-heard keywords ``unheard_sigma`` / ``unheard_floor`` are dropped there: the
-            ``_first_contact`` / ``_floor`` budget rows run as their base row (tested). A
+            the never-heard keywords ``unheard_sigma`` / ``unheard_floor`` are dropped there (for
+            every variant, θ-rule rows such as ``particles_floor`` too): the ``_first_contact`` /
+            ``_floor`` budget rows run as their base row (tested). A
             front-loaded row's ``budget_iterations`` is this config's ``iterations``.
         budget_shares: the request shares of a budget variant's sweep, each in ``(0, 1]``
             (``b = share · (R - 1)`` requests per requester per iteration; 1 = ask every teammate

@@ -19,7 +19,11 @@ import torch
 from torchcomm.comm import make_policy
 from torchcomm.experiment.chain_game.config import ChainGameConfig
 
-__all__ = ["planned_policy", "chain_budget_variant", "FirstActionCount", "first_action_record"]
+__all__ = ["planned_policy", "chain_budget_variant", "FirstActionCount", "first_action_record", "NEVER_HEARD"]
+
+#: The :class:`~torchcomm.staleness.CalibratedPlanner` keywords that act only on never-heard teammates
+#: (dropped in the chain game, where every copy starts at the true ``q0``).
+NEVER_HEARD = ("unheard_sigma", "unheard_floor")
 
 
 def planned_policy(cfg: ChainGameConfig, objective, theta):
@@ -27,7 +31,10 @@ def planned_policy(cfg: ChainGameConfig, objective, theta):
     from torchcomm.staleness import CALIBRATED_VARIANTS, CalibratedPlanner, MeasuredPolicy
 
     if cfg.calibrated:
-        variant = dict(CALIBRATED_VARIANTS[cfg.calibrated_variant])
+        # every chain-game copy starts at the true q0: no teammate is never heard, so the never-heard
+        # keywords would only spend first requests on non-neighbours, whose σ is 0 (particles_floor's
+        # first contact did exactly that: 1 request per non-neighbour pair and trial)
+        variant = {k: v for k, v in CALIBRATED_VARIANTS[cfg.calibrated_variant].items() if k not in NEVER_HEARD}
         if "budget_share" in variant:  # theta is the share here (budget_sweep)
             variant = chain_budget_variant(cfg, variant, theta)
             theta = math.inf
@@ -46,7 +53,7 @@ def chain_budget_variant(cfg: ChainGameConfig, variant: dict, share: float) -> d
     the sweep's ``share``; ``budget_iterations`` (front-loaded rows) = the config's iterations; the
     never-heard keywords dropped (every chain-game copy starts at the true ``q0``: no teammate is
     never heard, so ``unheard_sigma`` would only spend first requests on non-neighbours whose σ is 0)."""
-    out = {k: v for k, v in variant.items() if k not in ("unheard_sigma", "unheard_floor")}
+    out = {k: v for k, v in variant.items() if k not in NEVER_HEARD}
     out["budget_share"] = float(share)
     if "budget_iterations" in out:
         out["budget_iterations"] = cfg.iterations
