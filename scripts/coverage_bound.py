@@ -142,7 +142,15 @@ def spike_shares(d: dict) -> dict:
         return out
 
     by = {f"tau={t}" if t < TAUS[-1] else f"tau>={t}": shares(tau == t) for t in TAUS}
-    return {"all": shares(torch.ones_like(e, dtype=torch.bool)), "by_tau": by, "rms_e": rms}
+    # the slab alone: its kurtosis, and the share of its moves inside ±(RMS of all moves) (a Gaussian
+    # slab of the same h would give P(|x| <= sqrt(h) rms_slab) = erf(sqrt(h / 2)))
+    slab = d["e"][e > tol]
+    h = slab.numel() / max(e.numel(), 1)
+    kurt = float((slab - slab.mean()).pow(4).mean() / (slab - slab.mean()).pow(2).mean() ** 2) if slab.numel() > 3 else None
+    inside = float((slab.abs() <= rms).double().mean()) if slab.numel() else None
+    return {"all": shares(torch.ones_like(e, dtype=torch.bool)), "by_tau": by, "rms_e": rms,
+            "slab": {"kurtosis": kurt, "inside_rms_of_all": inside, "gaussian_slab_inside": math.erf(math.sqrt(h / 2)),
+                     "coverage_at_rms_if_gaussian_slab": (1 - h) + h * math.erf(math.sqrt(h / 2))}}
 
 
 def cells(d: dict, edges: torch.Tensor | None) -> torch.Tensor:
@@ -256,6 +264,10 @@ def markdown(res: dict) -> str:
             continue
         lines.append(f"| {k} | {v['n']} | {v['h_rounding']:.3f} | {v['h_1e-09']:.3f} | {v['h_1e-06']:.3f} | "
                      f"{v['h_0.0001']:.3f} | {v['coverage_bound']:.3f} |")
+    sl = se["slab"]
+    lines += ["", f"Slab (|e| > rounding): kurtosis {sl['kurtosis']:.1f}; inside ±RMS(all e) {sl['inside_rms_of_all']:.3f} "
+              f"(a Gaussian slab: {sl['gaussian_slab_inside']:.3f}, total coverage at σ = RMS then "
+              f"{sl['coverage_at_rms_if_gaussian_slab']:.3f})"]
     lines += ["", "| σ (fitted on the fit seeds) | z_std eval | coverage eval | z_std fit | coverage fit |",
               "|---|---|---|---|---|"]
     for name, v in res["families"].items():
