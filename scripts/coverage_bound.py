@@ -120,11 +120,11 @@ def tau_bin(tau: torch.Tensor) -> torch.Tensor:
 
 
 def calib(e: torch.Tensor, s: torch.Tensor, tol: torch.Tensor) -> dict:
-    """z_std (σ > 0), coverage (σ = 0 counts if e = 0 up to rounding): the experiment's definitions."""
+    """z_std (σ > 0, population std as the experiment), coverage (σ = 0 counts if e = 0 up to rounding): the experiment's definitions."""
     pos = s > 0
     z = e[pos] / s[pos]
     cov = torch.where(pos, e.abs() <= s, e.abs() <= tol)
-    return {"z_std": float(z.std()) if z.numel() > 1 else None, "coverage": float(cov.double().mean()),
+    return {"z_std": float(z.std(correction=0)) if z.numel() > 1 else None, "coverage": float(cov.double().mean()),
             "n": int(e.numel())}
 
 

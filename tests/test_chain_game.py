@@ -486,3 +486,41 @@ def test_theta_rule_variant_with_first_contact_never_asks_non_neighbours():
     assert all(r.requests[i][j] == 0.0 for i in range(R) for j in range(R) if abs(i - j) > 1)
     # θ = 1 asks nobody through the DP: only the floor asks, every 10 iterations, each neighbour
     assert all(r.requests[i][j] == 2.0 for i in range(R) for j in range(R) if abs(i - j) == 1)
+
+
+def test_coverage_bound_recorder_matches_the_experiment_and_the_bound_is_exact(tmp_path):
+    """scripts/coverage_bound.py: the recorded replies of a chain run give back the experiment's own
+    n, z_std and coverage; every σ covers at least the 1 − h zero moves; the least coverage at
+    z_rms <= zmax over σ constant per cell equals a brute force over all σ choices (tiny data)."""
+    import itertools
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import coverage_bound as CB
+
+    orig = (CB.measure_mod.measure_replies, CB.planner_mod.measure_replies)
+    try:
+        rows = CB.record_replies()
+        res = run_chain_game(ChainGameConfig(trials=3, iterations=12, thetas=(1e-4,), references=(), calibration=True),
+                             progress=False)
+    finally:
+        CB.measure_mod.measure_replies, CB.planner_mod.measure_replies = orig
+    t = torch.tensor(rows, dtype=torch.float64)
+    d = {c: t[:, k] for k, c in enumerate(CB.COLUMNS)}
+    got, sc = CB.calib(d["e"], d["sigma"], d["tol"]), res.sigma_calibration
+    assert got["n"] == sc["n"] and math.isclose(got["coverage"], sc["coverage_1sigma"], rel_tol=1e-12)
+    assert math.isclose(got["z_std"], sc["z_std"], rel_tol=1e-9)
+    h = CB.spike_shares(d)["all"]
+    assert got["coverage"] >= h["coverage_bound"] - 1e-12
+    # brute force: 2 cells (τ = 1, 2), 3 moves each, σ from {just below each |e|, above all}
+    e = torch.tensor([0.0, 0.1, 1.0, 0.2, 0.3, 2.0], dtype=torch.float64)
+    tiny = {"e": e, "tau": torch.tensor([1.0, 1, 1, 2, 2, 2]), "tol": torch.zeros(6, dtype=torch.float64),
+            "prev_e2": torch.full((6,), float("nan"), dtype=torch.float64)}
+    for zmax in (0.8, 1.25, 3.0):
+        best = math.inf
+        cand = lambda x: [v * (1 - 1e-9) for v in x if v > 0] + [2 * max(x)]  # noqa: E731
+        for s1, s2 in itertools.product(cand([0.0, 0.1, 1.0]), cand([0.2, 0.3, 2.0])):
+            sig = torch.tensor([s1] * 3 + [s2] * 3, dtype=torch.float64)
+            if float(((e / sig) ** 2).mean()) <= zmax ** 2:
+                best = min(best, float((e.abs() <= sig).double().mean()))
+        m = CB.min_coverage(tiny, None, zmax=zmax)
+        assert m["dual_lower_bound"] <= best + 1e-9 <= m["min_coverage"] + 2e-9, (zmax, best, m)
