@@ -42,7 +42,8 @@ def requests_markdown(results: ChainGameResults) -> str:
     report = results.report_row()
     ordered = ([report] if report else []) + [r for r in results.rows if r is not report]
     for r in ordered:
-        lines += [f"## {r.name} — comm rate {pct_label(r.comm_rate)}, {pct_label(r.comm_rate_rel_theta0)} of θ = 0", ""]
+        base = "the largest share" if r.share is not None or (report is not None and report.share is not None) else "θ = 0"
+        lines += [f"## {r.name} — comm rate {pct_label(r.comm_rate)}, {pct_label(r.comm_rate_rel_theta0)} of {base}", ""]
         lines += md_matrix(r.requests) + [""]
     return "\n".join(lines)
 
