@@ -8,6 +8,12 @@ is over the sorted JSON, so field order does not enter it). An experiment whose 
 differ redeclares the field with its own default (the budget experiment: ``reinit="values"``,
 ``max_depth=10``).
 
+One default moved on purpose since (session 16): ``reinit`` is ``"carry_keep"``, not ``"carry"``.
+``reinit`` is a plain field, so the information-gathering default config's hash moved with it
+(``c440c3e0`` -> ``de00da82``); ``--set reinit=carry`` has the old hash, and a run folder written
+under the old default is refused as another config unless run with it (never resumed as
+``"carry_keep"``).
+
 Example:
     >>> import dataclasses
     >>> @dataclasses.dataclass(frozen=True)
