@@ -212,16 +212,23 @@ def test_planner_asks_overlapping_never_heard_first_and_never_the_isolated():
         assert torch.allclose(d.sigma[0, 0, 1, t, t + 1].double() ** 2, ref[0, 1], rtol=1e-9)
 
 
-def test_prior_kind_without_walks_is_the_calibrated_budget_row():
-    """The chain game passes no walks: a prior_kind row then decides exactly as calibrated_budget."""
+@pytest.mark.parametrize("row", [r for r, kw in CALIBRATED_VARIANTS.items()
+                                 if {"prior_kind", "unheard_model", "prior_fit"} & set(kw) and "unheard_sigma" not in kw])
+def test_new_rows_without_walks_are_the_calibrated_budget_row(row):
+    """The chain game passes no plans and has no never-heard teammate: every new row then decides and
+    learns exactly as calibrated_budget over a few steps of a chain team."""
     g = torch.Generator().manual_seed(2)
     views = torch.rand(2, 3, 3, 3, generator=g, dtype=torch.float64)
     views = views / views.sum(-1, keepdim=True)
     a = CalibratedPlanner(Chain(3, 3), 2, float("inf"), 4, **CALIBRATED_VARIANTS["calibrated_budget"])
-    b = CalibratedPlanner(Chain(3, 3), 2, float("inf"), 4, **CALIBRATED_VARIANTS["calibrated_budget_reach"])
-    da = a.decide(a.init(views), views, generator=torch.Generator().manual_seed(1))
-    db = b.decide(b.init(views), views, generator=torch.Generator().manual_seed(1))
-    assert torch.equal(da.requests, db.requests) and torch.equal(da.sigma, db.sigma)
+    b = CalibratedPlanner(Chain(3, 3), 2, float("inf"), 4, **CALIBRATED_VARIANTS[row])
+    sa, sb = a.init(views), b.init(views)
+    for n in range(4):
+        da = a.decide(sa, views, generator=torch.Generator().manual_seed(n))
+        db = b.decide(sb, views, generator=torch.Generator().manual_seed(n))
+        assert torch.equal(da.requests, db.requests) and torch.equal(da.sigma, db.sigma), n
+        views = torch.roll(views, 1, -1)  # the teammates move: replies show real moves
+        sa, sb = a.observe(sa, da, da.requests, views), b.observe(sb, db, db.requests, views)
 
 
 def test_bad_input():

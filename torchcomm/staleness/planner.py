@@ -168,7 +168,8 @@ class CalibratedPlanner(CommPolicy):
             plans; ``"current"``: at its current candidates and ``q^i``); used with ``prior_walks`` only.
         prior_plans: which reachable plans the caller builds for ``prior_walks``, one of
             :data:`~torchcomm.staleness.prior.PRIOR_PLANS` (``"walks"``: random walks; ``"paths"``:
-            direct paths to reachable targets); a label of the variant rows that the planner records.
+            direct paths to reachable targets; ``"solo"``: best solo plans under random views); a label of the
+            variant rows that the planner records.
         prior_fit: what the prior factor ``c_i`` learns from (``prior_scale``): ``"changed"`` (default) every
             changed reply with a positive prior; ``"first"``: the first replies of never-heard teammates
             only, which then feed no other learned sum (:func:`~torchcomm.staleness.learn.learn`).

@@ -33,13 +33,14 @@ from torch import Tensor
 from torchcomm._checks import check_int
 from torchcomm.functional.objectives import coverage_probabilities, exclusive_prod
 
-__all__ = ["PRIOR_KINDS", "PRIOR_PLANS", "walk_covers", "target_path_covers", "pair_disk_values", "reachable_prior_m2"]
+__all__ = ["PRIOR_KINDS", "PRIOR_PLANS", "walk_covers", "target_path_covers", "solo_plan_covers", "pair_disk_values",
+           "reachable_prior_m2"]
 
 #: the observer side of :func:`reachable_prior_m2`
 PRIOR_KINDS = ("reach", "current", "current_or_reach")
 #: the reachable plans ``Π_j``: random walks (:func:`walk_covers`) or direct paths to reachable targets
-#: (:func:`target_path_covers`)
-PRIOR_PLANS = ("walks", "paths")
+#: (:func:`target_path_covers`) or best solo plans under random views (:func:`solo_plan_covers`)
+PRIOR_PLANS = ("walks", "paths", "solo")
 
 
 def walk_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor, budget: Tensor, *,
@@ -162,6 +163,47 @@ def target_path_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roo
         v = torch.where(p >= 0, p, v)
         cov |= vertex_cover[v]
     return cov.view(E, R, walks, -1)
+
+
+def solo_plan_covers(graph, roots: Tensor, budget: Tensor, weights: Tensor, *, walks: int, beam_width: int,
+                     max_depth: int, generator: torch.Generator | None = None) -> Tensor:
+    """The covers of ``W`` best solo plans of every robot, each under a random view of what the others take.
+
+    A teammate plans its best path against its own copies of the others, which the observer does not
+    know: plan ``w`` of robot ``j`` is its best path (the centralised beam search,
+    :func:`torchcomm.centralised.best_paths`) under the weights ``w_d m_wd`` with ``m_wd`` a fair coin per
+    disk (a random half of the disks taken by others: no information either way). Trials with the same
+    starts, budgets and weights (the paper protocol) share one draw.
+
+    Args:
+        graph: the :class:`~torchcomm.mcts.Graph` (``succ [V, A]``, ``edge_len [V, A]``, ``vertex_cover [V, D]``).
+        roots: int64 ``[E, R]`` start vertices.
+        budget: ``[E, R]`` path-length budgets.
+        weights: ``[E, D]`` disk weights.
+        walks: ``W >= 1`` plans per robot.
+        beam_width: the beam search's width.
+        max_depth: max edges per plan.
+        generator: random generator (the coins).
+
+    Returns:
+        bool ``[E, R, W, D]``.
+    """
+    from torchcomm.centralised import best_paths
+
+    check_int("walks", walks, minimum=1)
+    E, R = roots.shape
+    succ, edge_len, vc = graph
+    D = vc.shape[1]
+    same = bool((roots == roots[:1]).all() and (budget == budget[:1]).all() and (weights == weights[:1]).all())
+    Eu = 1 if same else E
+    coins = torch.rand(Eu, R, walks, D, generator=generator, device=weights.device) < 0.5
+    vw = weights[:Eu, None, None, :].to(edge_len.dtype) * coins  # [Eu, R, W, D]
+    rt = roots[:Eu, :, None].expand(Eu, R, walks).reshape(-1)
+    bd = budget[:Eu, :, None].expand(Eu, R, walks).reshape(-1).to(edge_len.dtype)
+    paths, _ = best_paths(graph, rt, bd, vw.reshape(-1, D), beam_width=beam_width, max_depth=max_depth)  # [B, H]
+    ok = paths >= 0
+    cov = (vc[paths.clamp_min(0)] & ok.unsqueeze(-1)).any(1)  # [B, D]
+    return cov.view(Eu, R, walks, D).expand(E, R, walks, D)
 
 
 def pair_disk_values(views: Tensor, cover: Tensor, weights: Tensor) -> tuple[Tensor, Tensor]:

@@ -93,6 +93,10 @@ CALIBRATED_VARIANTS = {
     "calibrated_budget_stale_first": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                           budget_share=0.2, prior_kind="current_or_reach", unheard_model="stale",
                                           prior_plans="paths", prior_fit="first"),
+    # the same with the teammates' best solo plans under random views (what a teammate plans, not where it can go)
+    "calibrated_budget_stale_first_solo": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                               budget_share=0.2, prior_kind="current_or_reach", unheard_model="stale",
+                                               prior_plans="solo", prior_fit="first"),
     "calibrated_budget_stale_current": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                             budget_share=0.2, prior_kind="current", unheard_model="stale"),
     # ablation: first contact kept (within the budget), the belief's own σ with the reachable prior and the stale

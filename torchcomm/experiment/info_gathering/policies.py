@@ -14,7 +14,7 @@ from torchcomm.experiment.info_gathering.config import CALIBRATED_BELIEFS, CALIB
 from torchcomm.experiment.info_gathering.worlds import TrialBatch, prior_cover
 from torchcomm.schedule import plan as _plan_schedule
 from torchcomm.staleness import CalibratedPlanner
-from torchcomm.staleness.prior import target_path_covers, walk_covers
+from torchcomm.staleness.prior import solo_plan_covers, target_path_covers, walk_covers
 
 __all__ = ["make_scenario_policy", "FirstActionProbe", "TimedPolicy", "search_options"]
 
@@ -54,12 +54,16 @@ def make_scenario_policy(name: str, cfg: InfoGatheringConfig, objective, theta, 
 def prior_walks(cfg: InfoGatheringConfig, batch: "TrialBatch", plans: str = "walks") -> torch.Tensor:
     """bool ``[E, R, W, D]``: the ``cfg.prior_walks`` reachable plans of every robot — random walks whose
     mean cover is :func:`~torchcomm.experiment.info_gathering.worlds.prior_cover` (the same generator and
-    draws), or (``plans="paths"``) direct paths to reachable targets drawn with that generator."""
+    draws), or (``plans="paths"``) direct paths to reachable targets drawn with that generator, or
+    (``plans="solo"``) best solo plans under random views (beam width 32)."""
     g = batch.graph
     gen = torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed())
     if plans == "paths":
         return target_path_covers(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget,
                                   walks=cfg.prior_walks, generator=gen)
+    if plans == "solo":
+        return solo_plan_covers(g, batch.roots, batch.budget, batch.weights, walks=cfg.prior_walks, beam_width=32,
+                                max_depth=cfg.depth, generator=gen)
     return walk_covers(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=cfg.prior_walks,
                        max_depth=cfg.depth,
                        generator=torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed()))
