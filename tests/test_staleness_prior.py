@@ -415,3 +415,49 @@ def test_prior_fit_first_learns_c_from_first_replies_only():
     assert all(torch.equal(a, b) for a, b in zip(got.stats, allm.stats))
     with pytest.raises(ValueError, match="prior_fit"):
         CalibratedPlanner(TrialCoverage(weights), 2, 1.0, prior_fit="all")
+
+
+def _all_paths(succ, length, root, budget, depth):
+    out = []
+
+    def go(v, b, seq):
+        out.append(list(seq))
+        if len(seq) > depth:
+            return
+        for a in range(succ.shape[1]):
+            u = int(succ[v, a])
+            if u >= 0 and float(length[v, a]) <= b + 1e-12:
+                go(u, b - float(length[v, a]), seq + [u])
+
+    go(root, budget, [root])
+    return out
+
+
+def test_solo_plans_are_best_paths_under_their_random_views():
+    """Tiny world (beam wider than its states: exact): every plan's value under its coin-masked weights
+    equals the brute-force best over all paths within the budget; isolated pairs get σ⁰ = 0 exactly."""
+    from torchcomm.mcts import Graph
+    from torchcomm.staleness.prior import solo_plan_covers
+
+    succ, length, vc, roots, budget = _tiny_world()
+    D, W = vc.shape[1], 6
+    weights = torch.tensor([[1.0, 2.0, 3.0, 1.5, 0.5, 2.5]], dtype=torch.float64)
+    out = solo_plan_covers(Graph(succ, length, vc), roots, budget, weights, walks=W, beam_width=64, max_depth=2,
+                           generator=torch.Generator().manual_seed(3))
+    coins = torch.rand(1, 3, W, D, generator=torch.Generator().manual_seed(3)) < 0.5  # the same draws
+    for r in range(3):
+        paths = _all_paths(succ, length, int(roots[0, r]), 2.0, 2)
+        for w in range(W):
+            vw = weights[0] * coins[0, r, w]
+            best = max(float((vw * vc[p].any(0)).sum()) for p in paths)
+            assert float((vw * out[0, r, w]).sum()) == pytest.approx(best, rel=1e-12)
+            assert any(torch.equal(out[0, r, w], vc[p].any(0)) for p in paths)  # the cover of a feasible path
+    # the paper protocol's trials share one draw: E copies of a trial give E copies of its plans
+    many = solo_plan_covers(Graph(succ, length, vc), roots.expand(3, 3), budget.expand(3, 3), weights.expand(3, D),
+                            walks=W, beam_width=64, max_depth=2, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(many, out.expand(3, 3, W, D))
+    K = 2
+    cover = vc[roots[0]].view(1, 1, 3, 1, D).expand(1, 3, 3, K, D)
+    views = torch.full((1, 3, 3, K), 0.5, dtype=torch.float64)
+    m2 = reachable_prior_m2(views, cover, weights / weights.sum(), out, kind="current_or_reach")[0]
+    assert all(float(m2[i, j]) == 0.0 for i, j in ((0, 2), (2, 0), (1, 2), (2, 1)))
