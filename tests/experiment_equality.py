@@ -29,6 +29,11 @@ information-gathering fixture was re-recorded then (its configs unchanged; the c
 the old and new numbers is ``seed-scheme fixture`` and ``docs/seed_scheme_comparison.md``).
 The chain-game and budget fixtures did not move (their streams were hashed already; the
 budget's Dec-MCTS worlds, which were not, have no fixture).
+
+**The information-gathering default moved once more, on purpose** (session 16: ``reinit`` is
+``"carry_keep"``, commit 18c6cf8): the fixture was re-recorded; the one before it is kept as
+``tests/data/equality_info_gathering_carry.json``, which ``--set reinit=carry`` reproduces
+(``tests/test_info_gathering.py``) and which ``seed-scheme fixture`` compares.
 """
 
 from __future__ import annotations
@@ -480,7 +485,10 @@ def _main(argv) -> int:
         # seed-scheme BEFORE AFTER [NAME]: two results.json of one config, additive vs hashed seeds;
         # seed-scheme-fixture: the info-gathering fixture of SEED_SCHEME_COMMIT vs today's file
         if argv[1:2] == ["fixture"]:
-            was, now = _recorded_at(SEED_SCHEME_COMMIT, "info_gathering"), recorded("info_gathering")
+            # the hashed-seed fixture of that change is kept as equality_info_gathering_carry.json (the
+            # reinit default moved to carry_keep afterwards, a second deliberate re-record)
+            was = _recorded_at(SEED_SCHEME_COMMIT, "info_gathering")
+            now = json.loads((DATA / "equality_info_gathering_carry.json").read_text())
             pairs = [(f"fixture {k}", was[k], now[k]) for k in sorted(now)]
         else:
             pairs = [(argv[3] if len(argv) > 3 else argv[2], json.loads(Path(argv[1]).read_text()),
