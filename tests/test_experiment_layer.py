@@ -427,3 +427,37 @@ def test_each_experiment_writes_results_last_through_the_shared_tail(experiment,
     want = {"chain_game": base, "info_gathering": base + ["processor"],
             "budget": ["torch", "threads", "cpu_count", "platform", "python", "loadavg_start", "loadavg_end"]}
     assert list(res.environment) == want[experiment]
+
+
+def test_write_run_outputs_shared_order_results_last(tmp_path):
+    """The shared writer of every experiment's report: tables, figures, TensorBoard, results.json
+    last; a writer killed on the way (here: TensorBoard raises) leaves no results.json, and a stale
+    one from an earlier run is gone before anything else is written."""
+    import dataclasses
+
+    from torchcomm.experiment.outputs import write_run_outputs
+
+    @dataclasses.dataclass(frozen=True)
+    class Toy:
+        seed: int = 0
+
+    calls = []
+
+    def figs():
+        calls.append("figures")
+        return {}
+
+    def tb_fail(out, f):
+        assert not (out / "results.json").exists() and (out / "t.md").exists() and (out / "r.csv").exists()
+        raise RuntimeError("killed")
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "results.json").write_text("{}")  # stale
+    with pytest.raises(RuntimeError, match="killed"):
+        write_run_outputs(out, Toy(), "toy", "toy", {"a": 1}, texts={"t.md": "x"}, csvs={"r.csv": [{"k": 1}]},
+                          make_figures=figs, tensorboard=tb_fail)
+    assert not (out / "results.json").exists() and calls == ["figures"]
+    calls.clear()
+    write_run_outputs(out, Toy(), "toy", "toy", {"a": 1}, make_figures=figs, figures=False)
+    assert calls == [] and json.loads((out / "results.json").read_text()) == {"a": 1}

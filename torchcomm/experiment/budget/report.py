@@ -5,14 +5,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from torchcomm.experiment.runtime import begin_outputs
+from torchcomm.experiment.outputs import write_run_outputs
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.budget.config import EXPERIMENT
 from torchcomm.experiment.budget.plots import plot_budget
 from torchcomm.experiment.budget.results import BudgetResults
 
-__all__ = ["markdown_tables", "write_outputs", "row_label"]
+__all__ = ["markdown_tables", "write_outputs", "write_tensorboard", "row_label"]
 
 
 def row_label(r: dict) -> str:
@@ -64,15 +64,24 @@ def write_outputs(res: BudgetResults, out) -> Path:
     Returns:
         the run folder.
     """
-    out = begin_outputs(out, res.config, EXPERIMENT, res.run_name)  # results.json is written last
-    _log.write_csv(out / "results.csv", res.summary_rows())
-    _log.write_text(out / "tables.md", markdown_tables(res))
-    figs = {}
-    for env in res.config.experiments:
-        figs[f"budget_{env}"] = plot_budget(res, env, "final")
-        figs[f"budget_{env}_auc"] = plot_budget(res, env, "auc")
-    _log.write_figures(out, figs)
-    w = _log.open_writer(out / "tensorboard")
+
+    def make_figures() -> dict:
+        figs = {}
+        for env in res.config.experiments:
+            figs[f"budget_{env}"] = plot_budget(res, env, "final")
+            figs[f"budget_{env}_auc"] = plot_budget(res, env, "auc")
+        return figs
+
+    return write_run_outputs(out, res.config, EXPERIMENT, res.run_name, res.to_dict(),
+                             csvs={"results.csv": res.summary_rows()}, texts={"tables.md": markdown_tables(res)},
+                             make_figures=make_figures,
+                             tensorboard=lambda o, figs: write_tensorboard(res, o / "tensorboard", figs))
+
+
+def write_tensorboard(res: BudgetResults, logdir: Path, figs: dict) -> None:
+    """One TensorBoard run in ``logdir``: every row's utility curve, the figures, and the hparams
+    with the budgeted rows' final utility and requests per robot as metrics."""
+    w = _log.open_writer(logdir)
     try:
         for r in res.rows:
             tag = f"utility/{r['experiment']}/{r['channel']}/{row_label(r).replace(' ', '_')}"
@@ -88,8 +97,6 @@ def write_outputs(res: BudgetResults, out) -> Path:
         _log.log_hparams(w, _config.to_dict(res.config), metrics)
     finally:
         w.close()
-    _log.write_json(out / "results.json", res.to_dict())
-    return out
 
 
 # the old private names, kept as aliases this session (issue #10: no private name imported across modules)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from torchcomm.experiment.runtime import begin_outputs
+from torchcomm.experiment.outputs import write_run_outputs
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.info_gathering.claims import CALIBRATION_TARGETS
@@ -27,7 +27,6 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
     ``requests_<scenario>.png``, ``calibration.png`` (σ calibration of planned / greedy) and
     TensorBoard runs ``tb/<scenario>/`` into ``out``."""
     cfg = results.config
-    out = begin_outputs(out, cfg, EXPERIMENT, results.run_name)  # results.json is written last
     md = [f"# {results.run_name}", "", "Reward collected (% of total, mean ± std over "
           f"{cfg.trials} trials) after each count of robot-iterations.", "", results.table(), ""]
     strength = strength_lines(results)
@@ -38,10 +37,10 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
         md += [f"Calibration of σ at the delivered replies (belief `{cfg.belief}`; targets: z_std in "
                f"{list(CALIBRATION_TARGETS['z_std'])}, coverage in {list(CALIBRATION_TARGETS['coverage_1sigma'])}).",
                "", calibration_table(results), ""]
-    _log.write_text(out / "results.md", "\n".join(md))
-    figs = {}
-    if figures or tensorboard:
-        figs["reward"] = plot_reward(results)
+
+    def make_figures() -> dict:
+        nonlocal worlds
+        figs = {"reward": plot_reward(results)}
         if worlds is None:
             from sims.info_world import make_world
 
@@ -51,16 +50,15 @@ def write_outputs(results: InfoGatheringResults, out, *, worlds=None, tensorboar
             if s != "none" and s not in REFERENCES:
                 figs[f"requests_{s}"] = _log.matrix_figure(r.request_rates, fmt="{:.2f}",
                                                            title=f"{s}: request rate (requester x replier)")
-        cal = calibrations(results)
         if cal:
             figs["calibration"] = plot_calibration(
                 cal, title=f"{results.run_name}: z = e / σ at delivered replies (belief {cfg.belief!r})")
-    if figures:
-        _log.write_figures(out, figs)
-    if tensorboard:
-        write_tensorboard(results, out / "tb", figs)
-    _log.write_json(out / "results.json", results.to_dict())
-    return out
+        return figs
+
+    tb = (lambda o, figs: write_tensorboard(results, o / "tb", figs)) if tensorboard else None
+    return write_run_outputs(out, cfg, EXPERIMENT, results.run_name, results.to_dict(),
+                             texts={"results.md": "\n".join(md)}, make_figures=make_figures, figures=figures,
+                             tensorboard=tb)
 
 
 def strength_lines(results: InfoGatheringResults) -> list:
