@@ -65,7 +65,7 @@ def merge_chain_game(results: list, trials: list, cfg) -> dict:
                     "confidence"):
             row[key] = weighted_mean([p[key] for p in parts], trials)
         merge_optional(row, parts, k)
-        extra = set(parts[0]) - set(row)
+        extra = {key for key in set(parts[0]) - set(row) if not (key in OPTIONAL_ROW_FIELDS and parts[0][key] is None)}
         if extra:  # a field this merge does not know: refuse rather than drop it
             raise SweepError(f"chain_game merge: unknown row fields {sorted(extra)}")
         rows.append(row)
@@ -95,12 +95,17 @@ def merge_chain_game(results: list, trials: list, cfg) -> dict:
     return out
 
 
+#: the row fields only some runs have (a budget sweep's ``share``, a ``paired`` run's per-trial data);
+#: unset (``None``) they are absent
+OPTIONAL_ROW_FIELDS = ("share", "utility_trials", "first_action")
+
+
 def merge_optional(row: dict, parts: list, k: int) -> None:
     """The optional row fields (budget ``share``, ``paired`` runs' ``utility_trials`` and
     ``first_action``): the share must agree, the per-trial curves are concatenated in chunk order
     (``[I][E]``), the first-action counts add up. Present in some chunks only: refused."""
-    for key in ("share", "utility_trials", "first_action"):
-        have = [key in p for p in parts]
+    for key in OPTIONAL_ROW_FIELDS:
+        have = [p.get(key) is not None for p in parts]  # a row's unset field (None) is absent, not data
         if not any(have):
             continue
         if not all(have):

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-from torchcomm.experiment.runtime import begin_outputs
+from torchcomm.experiment.outputs import write_run_outputs
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.chain_game.config import EXPERIMENT
@@ -57,12 +57,7 @@ def write_outputs(results: ChainGameResults, out, *, tensorboard: bool = True, f
     Returns:
         the run folder.
     """
-    cfg = results.config
-    out = begin_outputs(out, cfg, EXPERIMENT, results.run_name)  # results.json is written last
-    _log.write_csv(out / "results.csv", results.summary_rows())
-    _log.write_text(out / "requests.md", requests_markdown(results))
-    figs = {}
-    if figures or tensorboard:
+    def make_figures() -> dict:
         figs = {"utility": plot_utility(results), "requests": plot_requests(results),
                 "requests_per_iteration": plot_requests_per_iteration(results)}
         if results.sigma_calibration is not None:
@@ -70,12 +65,13 @@ def write_outputs(results: ChainGameResults, out, *, tensorboard: bool = True, f
             figs["calibration"] = plot_calibration(
                 {name: v for name, v in sc["rows"].items() if v["n"] > 0},
                 title=f"Chain game, {sc['planner']}: z = e / σ at delivered replies")
-    if figures:
-        _log.write_figures(out, figs)
-    if tensorboard:
-        write_tensorboard(results, out / "tb", figs)
-    _log.write_json(out / "results.json", results.to_dict())
-    return out
+        return figs
+
+    tb = (lambda o, figs: write_tensorboard(results, o / "tb", figs)) if tensorboard else None
+    return write_run_outputs(out, results.config, EXPERIMENT, results.run_name, results.to_dict(),
+                             csvs={"results.csv": results.summary_rows()},
+                             texts={"requests.md": requests_markdown(results)}, make_figures=make_figures,
+                             figures=figures, tensorboard=tb)
 
 
 def write_tensorboard(results: ChainGameResults, logdir: Path, figs: dict) -> None:
