@@ -461,3 +461,22 @@ def test_solo_plans_are_best_paths_under_their_random_views():
     views = torch.full((1, 3, 3, K), 0.5, dtype=torch.float64)
     m2 = reachable_prior_m2(views, cover, weights / weights.sum(), out, kind="current_or_reach")[0]
     assert all(float(m2[i, j]) == 0.0 for i, j in ((0, 2), (2, 0), (1, 2), (2, 1)))
+
+
+def test_experiment_paths_per_world_equal_the_stacked_graph():
+    """Generated worlds: the experiment computes the direct paths on each world's own graph (the stacked
+    graph's Bellman-Ford would run over every world); on the tiny worlds that gives exactly the covers of
+    the stacked computation (same draws), and the paper protocol's one world is the stacked call itself."""
+    from torchcomm.experiment.info_gathering import TINY_WORLD, InfoGatheringConfig
+    from torchcomm.experiment.info_gathering.policies import prior_walks
+    from torchcomm.experiment.info_gathering.worlds import TrialBatch, load_worlds
+    from torchcomm.staleness.prior import target_path_covers
+
+    for proto, trials in (("worlds", 3), ("paper", 2)):
+        cfg = InfoGatheringConfig(protocol=proto, trials=trials, world=TINY_WORLD)
+        b = TrialBatch(load_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"),
+                       trials=cfg.trials if proto == "paper" else None)
+        g = b.graph
+        ref = target_path_covers(g.succ, g.edge_len, g.vertex_cover, b.roots, b.budget, walks=cfg.prior_walks,
+                                 generator=torch.Generator().manual_seed(cfg.prior_seed()))
+        assert torch.equal(prior_walks(cfg, b, "paths"), ref), proto

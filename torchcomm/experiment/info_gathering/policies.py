@@ -59,8 +59,17 @@ def prior_walks(cfg: InfoGatheringConfig, batch: "TrialBatch", plans: str = "wal
     g = batch.graph
     gen = torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed())
     if plans == "paths":
-        return target_path_covers(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget,
-                                  walks=cfg.prior_walks, generator=gen)
+        if batch.shared:
+            return target_path_covers(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget,
+                                      walks=cfg.prior_walks, generator=gen)
+        # generated worlds: each world's own graph (the stacked graph's Bellman-Ford would run over every world)
+        out = []
+        for e, w in enumerate(batch.worlds):
+            el = w.edge_len.to(device=batch.weights.device, dtype=g.edge_len.dtype)
+            out.append(target_path_covers(w.succ.to(el.device), el, w.vertex_cover.to(el.device),
+                                          batch.roots[e:e + 1] - batch.offset[e], batch.budget[e:e + 1],
+                                          walks=cfg.prior_walks, generator=gen))
+        return torch.cat(out)
     if plans == "solo":
         return solo_plan_covers(g, batch.roots, batch.budget, batch.weights, walks=cfg.prior_walks, beam_width=32,
                                 max_depth=cfg.depth, generator=gen)
