@@ -224,3 +224,10 @@ def test_no_module_imports_a_private_name_of_another(sub):
     paths = sorted(root.rglob("*.py")) if sub else sorted(PKG.glob("*.py"))
     bad = [b for p in paths for b in private_imports(p)]
     assert bad == []
+
+
+def test_staleness_planner_calls_no_checked_schedule_api():
+    # CalibratedPlanner plans every iteration: theta is checked at its construction, sigma is its own
+    bad = [f"{p.name}:{line}: {fqn(s, n)}" for p in files("torchcomm.staleness") for line, s, n in imports_of(p)
+           if within(s, "torchcomm.schedule") or fqn(s, n).startswith("torchcomm.schedule")]
+    assert bad == []

@@ -24,7 +24,8 @@ from torch import Tensor
 from torchcomm._checks import check_int, check_positive, check_tensor
 from torchcomm.belief import point_belief, uncertainty_table
 from torchcomm.comm import CommPolicy
-from torchcomm.schedule import BUDGET_METHODS, plan
+from torchcomm.functional.budget import BUDGET_METHODS
+from torchcomm.functional.schedule import plan  # unchecked: theta is checked once here, sigma is the planner's own
 from torchcomm.staleness.budget import (first_action_differs, front_loaded_budgets, share_budgets, team_budget_plan,
                                         unheard_fill)
 from torchcomm.staleness.budget import unheard_floor as floor_unheard
@@ -396,7 +397,7 @@ class CalibratedPlanner(CommPolicy):
         sigma = sig2.sqrt().to(views.dtype).masked_fill(eye[..., None, None], 0.0)
         if self.budget_share is None:
             s = sigma if self.unheard_sigma is None else unheard_fill(sigma, st.heard, self.unheard_sigma)
-            schedule, cost = plan(s, self.theta)
+            schedule, cost = plan(s, torch.as_tensor(self.theta, dtype=s.dtype, device=s.device))
             requests = schedule[..., 0] & ~eye
             if self.max_age is not None:  # the floor: no copy that can move E[f^i] gets older than max_age
                 requests = requests | ((st.age + 1 >= self.max_age) & (sigma[..., 0, 1] > 0) & ~eye)

@@ -188,9 +188,11 @@ def solo_plan_covers(graph, roots: Tensor, budget: Tensor, weights: Tensor, *, w
     Returns:
         bool ``[E, R, W, D]``.
     """
-    from torchcomm.centralised import best_paths
+    from torchcomm.functional import centralised as FC  # a planner reaches the beam search through the kernels
 
     check_int("walks", walks, minimum=1)
+    check_int("beam_width", beam_width, minimum=1)
+    check_int("max_depth", max_depth, minimum=1)
     E, R = roots.shape
     succ, edge_len, vc = graph
     D = vc.shape[1]
@@ -200,7 +202,9 @@ def solo_plan_covers(graph, roots: Tensor, budget: Tensor, weights: Tensor, *, w
     vw = weights[:Eu, None, None, :].to(edge_len.dtype) * coins  # [Eu, R, W, D]
     rt = roots[:Eu, :, None].expand(Eu, R, walks).reshape(-1)
     bd = budget[:Eu, :, None].expand(Eu, R, walks).reshape(-1).to(edge_len.dtype)
-    paths, _ = best_paths(graph, rt, bd, vw.reshape(-1, D), beam_width=beam_width, max_depth=max_depth)  # [B, H]
+    bg = FC.beam_graph(succ, edge_len, vc, bd.dtype)
+    paths, _ = FC.chunked_beam_search(bg, rt, bd, vw.reshape(-1, D), beam_width=beam_width,
+                                      max_depth=max_depth)  # [B, H]
     ok = paths >= 0
     cov = (vc[paths.clamp_min(0)] & ok.unsqueeze(-1)).any(1)  # [B, D]
     return cov.view(Eu, R, walks, D).expand(E, R, walks, D)
