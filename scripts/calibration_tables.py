@@ -114,7 +114,7 @@ def ig_tables(folders, random_from=None, greedy=True) -> str:
         early = d["claims"].get("planned_more_requests_early", {})
         sp = (ov.get("pair_corr") or {}).get("spearman")
         lines.append(
-            f"| {b} | {p['theta']:.3g} | {100 * p['comm_rate']:.1f}% | {p['reward_percent_mean'][-1]:.2f} | "
+            f"| {b} | {_f(p['theta'], '{:.3g}')} | {100 * p['comm_rate']:.1f}% | {p['reward_percent_mean'][-1]:.2f} | "
             + " | ".join(cells) + f" | {hg} | {_f(fa, '{:.2%}')} | {_f(ov.get('asked_rate_most_isolated'))} / "
             f"{_f(ov.get('asked_rate_mean'))} | {_f(sp, '{:.2f}')} | "
             f"{_f(early.get('requests_per_iteration_first_half_excl_iteration0'), '{:.1f}')} / "
