@@ -322,14 +322,15 @@ def test_numbers_equal_the_recorded_pre_package_run(case):
 def test_package_layout_and_old_names():
     """One package, one job per module; every old public (and private) name still importable."""
     import torchcomm.experiment.chain_game as CG
-    from torchcomm.experiment import _chain_game_sweep as old_adapter
     from torchcomm.experiment import sweep as S
 
     for name in CG.__all__:
         assert hasattr(CG, name), name
     for name in ("subseed", "_rows_from", "_theta_label", "BetaConfig", "check_device", "plot_calibration"):
         assert hasattr(CG, name), name
-    assert old_adapter.merge_chain_game is CG.merge_chain_game is S.merge_chain_game
+    assert CG.merge_chain_game is S.merge_chain_game
+    with pytest.raises(ImportError):  # the old adapter module is gone (session 16): the package is the one home
+        import torchcomm.experiment._chain_game_sweep  # noqa: F401
     from torchcomm.experiment.beta import BetaConfig
 
     assert CG.BetaConfig is BetaConfig

@@ -433,7 +433,7 @@ def test_belief_config_checks():
 
 def test_sweep_merge_sums_sigma_calibration(tiny_run):
     """Two chunks merge: the calibration sums add and the summary is that of the sums."""
-    from torchcomm.experiment._info_gathering_sweep import merge_info_gathering
+    from torchcomm.experiment.info_gathering import merge_info_gathering
 
     cfg, res, out = tiny_run
     d = json.loads((out / "results.json").read_text())
@@ -568,19 +568,18 @@ OLD_NAMES = (
 
 def test_package_layout_and_old_names():
     """One package, one job per module (each < 400 lines); every old name still importable,
-    the old sweep adapter an alias; the registry finds the package (no BUILTIN entry)."""
+    the old sweep adapter gone; the registry finds the package (no BUILTIN entry)."""
     import torchcomm.experiment.info_gathering as IG
-    from torchcomm.experiment import _info_gathering_sweep as old_adapter
     from torchcomm.experiment import registry
     from torchcomm.experiment import sweep as S
 
     missing = [n for n in OLD_NAMES + list(IG.__all__) if not hasattr(IG, n)]
     assert not missing
     assert IG.EXPERIMENT == "info_gathering"
-    for n in ("merge_info_gathering", "ig_name", "run", "chunk_config", "summary_rows", "_merge_sigma_calibration"):
-        assert hasattr(old_adapter, n), n
-    assert old_adapter.merge_info_gathering is IG.merge_info_gathering is S.merge_info_gathering
-    assert old_adapter.EXPERIMENT is registry.get_experiment("info_gathering") is IG.registration.EXPERIMENT
+    assert IG.merge_info_gathering is S.merge_info_gathering
+    with pytest.raises(ImportError):  # the old adapter module is gone (session 16): the package is the one home
+        import torchcomm.experiment._info_gathering_sweep  # noqa: F401
+    assert registry.get_experiment("info_gathering") is IG.registration.EXPERIMENT
     assert IG.registration.EXPERIMENT.run.__module__ == "torchcomm.experiment.info_gathering.registration"
     assert "info_gathering" not in registry.BUILTIN and "info_gathering" in registry.experiments()
     pkg = Path(IG.__file__).parent

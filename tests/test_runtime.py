@@ -285,8 +285,7 @@ def test_checksum_is_of_the_written_json():
 def test_sweep_imports_no_experiment():
     code = ("import sys; import torchcomm.experiment.sweep as S; "
             "bad = [m for m in sys.modules if m.startswith(('torchcomm.experiment.chain_game', 'torchcomm.experiment.budget', "
-            "'torchcomm.experiment.info_gathering', 'torchcomm.experiment._chain_game_sweep', "
-            "'torchcomm.experiment._info_gathering_sweep'))]; "
+            "'torchcomm.experiment.info_gathering'))]; "
             "assert not bad, bad; assert 'chain_game' in S.experiments(); "
             "S.get_experiment('chain_game'); assert 'torchcomm.experiment.chain_game.registration' in sys.modules; "
             "assert S.merge_chain_game.__module__ == 'torchcomm.experiment.chain_game.merge'; "

@@ -26,8 +26,7 @@ Modules, one job each:
   registration), :mod:`~torchcomm.experiment.budget` (config, envs, run, stats, gap,
   results, plots, report, registration) and :mod:`~torchcomm.experiment.info_gathering`
   (config, worlds, policies, scenario, calibration, references, claims, results, merge, run,
-  plots, report, registration). ``_chain_game_sweep`` and ``_info_gathering_sweep`` are the
-  old adapters' names, kept as aliases.
+  plots, report, registration).
 """
 
 from torchcomm.experiment.config import (
