@@ -54,7 +54,9 @@ from torchcomm.experiment.info_gathering import InfoGatheringConfig, run_info_ga
 
 #: The default variants (docs/info_gathering_strength.md): the old levers, then the second pass's
 #: (rollout ``ratio2``, candidates ``hybrid`` / ``beam``, ``decmcts.reinit=carry``), then session
-#: 15's beam widths (the names of its tables; ``sims64`` is the old lever).
+#: 15's beam widths (the names of its tables; ``sims64`` is the old lever). Every variant is relative
+#: to today's defaults: since session 16 ``reinit`` is ``"carry_keep"``, so ``baseline`` / ``sims64`` /
+#: ``bw256`` are session 15's ``*_keep`` rows, and its tables need ``--set decmcts.reinit=carry``.
 VARIANTS = {
     "baseline": [],
     "sims64": ["sims_per_iteration=64"],
