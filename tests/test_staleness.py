@@ -543,8 +543,12 @@ def test_package_reexports_and_variant_table():
     olds = {"_Pending": "Pending", "_measure": "measure_replies", "_prediction": "one_step_prediction",
             "_MeasureState": "MeasureState", "_tol": "rounding_tolerance", "_own": "own_views", "_own_ctx": "own_context",
             "_summ": "summary_of_totals", "_summary_of_sums": "summary_of_sums", "_hazard_grid": "hazard_grid"}
-    for old, new in olds.items():  # the single module's private names still resolve, to the public objects
-        assert getattr(st, old) is getattr(st, new), old
+    for old, new in olds.items():  # the single module's private names are gone (issue #10); the public ones stay
+        assert hasattr(st, new) and new in st.__all__, new
+        assert not hasattr(st, old), old
+    from torchcomm.staleness import learn, measure, report
+
+    assert not [n for m in (learn, measure, report) for n in olds if hasattr(m, n)]
     import ast
 
     for p in pkg.glob("*.py"):  # issue #10: no _private name imported across modules

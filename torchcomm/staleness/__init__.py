@@ -58,11 +58,6 @@ from torchcomm.staleness.measure import MeasureState, own_context, own_views, ro
 from torchcomm.staleness.report import summary_of_sums, summary_of_totals
 from torchcomm.staleness.learn import hazard_grid
 
-# old private names of the single module (kept working this session; issue #10: public names above)
-_MeasureState, _Pending, _measure, _prediction = MeasureState, Pending, measure_replies, one_step_prediction
-_own, _own_ctx, _tol = own_views, own_context, rounding_tolerance
-_summ, _summary_of_sums, _hazard_grid = summary_of_totals, summary_of_sums, hazard_grid
-
 __all__ = [
     "TAU_BINS",
     "CalibrationStats",

@@ -318,6 +318,3 @@ def learn(state, m: Measured, bins: int, *, prior_fit: str = "changed"):
                        sum_r2_drift=st.sum_r2_drift + torch.where(same, (e2 - sref * sref).clamp_min(0.0), zero),
                        sum_tau_drift=st.sum_tau_drift + torch.where(same, m.tau.double(), zero),
                        sum_e2_bin=st.sum_e2_bin + onehot * torch.where(m.mask, e2, zero).unsqueeze(-1), **prior_sums)
-
-
-_hazard_grid = hazard_grid  # old private name (kept working this session)

@@ -306,8 +306,3 @@ class MeasuredPolicy(CommPolicy):
         inner = self.policy.observe(state.inner, d, delivered, views)
         pending = Pending(pv, ctx, loc, s1, s1, state.age, delivered)
         return MeasureState(inner, stats, pending, torch.where(delivered, 0, state.age + 1))
-
-
-# old private names (kept working this session)
-_Pending, _measure, _prediction = Pending, measure_replies, one_step_prediction
-_MeasureState, _own, _own_ctx, _tol = MeasureState, own_views, own_context, rounding_tolerance

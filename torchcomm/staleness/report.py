@@ -159,6 +159,3 @@ def plot_calibration(summaries: dict, *, title: str = ""):
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
-
-
-_summ, _summary_of_sums = summary_of_totals, summary_of_sums  # old private names (kept working this session)
