@@ -9,7 +9,8 @@ import pytest
 import torch
 from torch.testing import assert_close
 
-from torchcomm.schedule import _plan, evaluate, plan
+from torchcomm.functional.schedule import plan as plan_kernel
+from torchcomm.schedule import evaluate, plan
 
 BATCHES = [(1,), (3,), (2, 3)]
 DTYPES = [torch.float32, torch.float64]
@@ -233,14 +234,14 @@ def test_evaluate_agrees_with_plan():
 
 
 def test_core_traces_without_graph_breaks():
-    """The private core has no data-dependent Python control flow (dynamo fullgraph)."""
+    """The unchecked kernel has no data-dependent Python control flow (dynamo fullgraph)."""
     gen = torch.Generator().manual_seed(9)
     sigma = random_table((4,), 5, gen)
     sigma[..., :, 0] = 0.0
     theta = torch.full((4,), 0.5, dtype=torch.float64)
-    compiled = torch.compile(_plan, fullgraph=True, backend="eager")
+    compiled = torch.compile(plan_kernel, fullgraph=True, backend="eager")
     r1, c1 = compiled(sigma, theta)
-    r2, c2 = _plan(sigma, theta)
+    r2, c2 = plan_kernel(sigma, theta)
     assert torch.equal(r1, r2) and torch.equal(c1, c2)
 
 

@@ -177,15 +177,11 @@ def test_update_rejects_meta_generators_and_dtype_mismatch():
         uniform(torch.tensor([1, 0]))
 
 
-def test_private_aliases_are_the_public_kernels():
-    # belief.py / _reference.py import these old names; they must keep computing the same thing
+def test_old_private_aliases_are_gone():
+    # issue #10: the unchecked kernels are torchcomm.functional.update's public names (belief.py and
+    # _reference.py import them from there); the old private aliases of this module are gone
+    import torchcomm.update as U
     from torchcomm import functional as F
-    from torchcomm.update import _noisy_q_update, _noisy_q_update_fused, _q_update
 
-    g = torch.Generator().manual_seed(4)
-    q = rand_dist((2, 5, 3), g)
-    c = torch.rand(2, 1, 3, generator=g, dtype=torch.float64)
-    n = torch.randn(2, 5, 3, generator=g, dtype=torch.float64)
-    assert _q_update is F.q_update
-    assert torch.equal(_noisy_q_update_fused(q, c, n, 0.3, 0.5, 0.2, None), F.noisy_q_update_nograd(q, c, 0.3, 0.5, 0.2, n))
-    assert torch.equal(_noisy_q_update(q, c, 0.3, 0.5, 0.2 * n, None), F.q_update(q, c + 0.2 * n, 0.3, 0.5))
+    assert not [n for n in ("_q_update", "_noisy_q_update_fused", "_noisy_q_update") if hasattr(U, n)]
+    assert F.q_update is F.update.q_update and F.noisy_q_update_nograd is F.update.noisy_q_update_nograd

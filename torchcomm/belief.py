@@ -69,11 +69,6 @@ def as_betas(betas, T: int, like: Tensor) -> Tensor:
     return b
 
 
-def _predict(views, objective, ctx, alpha, betas, T, mask):
-    # kept as an alias of the public functional kernel
-    return _fb.predict(views, objective, ctx, alpha, betas, T, mask)
-
-
 def check_views(views, objective, ctx, mask) -> None:
     """Boundary check of team views ``[..., R, R, K]`` against the objective and its context."""
     check_tensor("views", views, min_dim=3, floating=True)
@@ -137,7 +132,7 @@ def predict(
     """
     check_views(views, objective, ctx, mask)
     check_common(alpha, betas, horizon, views)
-    return _predict(views, objective, ctx, alpha, as_betas(betas, horizon, views), horizon, mask)
+    return _fb.predict(views, objective, ctx, alpha, as_betas(betas, horizon, views), horizon, mask)
 
 
 def _needs_grad(*xs) -> bool:

@@ -76,15 +76,6 @@ def _check_theta(theta, sigma: Tensor) -> Tensor:
     return theta
 
 
-# --------------------------------------------------------------------------- kernel
-
-# The unchecked kernels live in torchcomm.functional.schedule; the old private names stay
-# as aliases (others import them this session).
-_lexmin = _F.lexmin
-_plan = _F.plan
-_evaluate = _F.evaluate
-
-
 # --------------------------------------------------------------------------- public
 
 
@@ -131,7 +122,7 @@ def plan(sigma: Tensor, theta) -> tuple[Tensor, Tensor]:
     """
     sigma = _check_sigma(sigma)
     theta = _check_theta(theta, sigma)
-    return _plan(sigma, theta)
+    return _F.plan(sigma, theta)
 
 
 def evaluate(sigma: Tensor, requests: Tensor) -> tuple[Tensor, Tensor]:
@@ -172,7 +163,7 @@ def evaluate(sigma: Tensor, requests: Tensor) -> tuple[Tensor, Tensor]:
             f"requests: expected leading dims broadcastable with sigma.shape[:-2] = "
             f"{tuple(sigma.shape[:-2])}, got {tuple(requests.shape[:-1])}"
         ) from None
-    return _evaluate(sigma, requests)
+    return _F.evaluate(sigma, requests)
 
 
 # --------------------------------------------------------------------------- budgets

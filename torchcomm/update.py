@@ -68,22 +68,6 @@ def uniform(mask: Tensor, dtype: torch.dtype | None = None) -> Tensor:
     return _F.uniform(mask, dtype)
 
 
-#: Kept for modules that imported the kernels under their old private names
-#: (``torchcomm.functional.update`` is the public home).
-_q_update = _F.q_update
-
-
-def _noisy_q_update_fused(q: Tensor, cond: Tensor, noise: Tensor, alpha: float, beta: float, noise_scale: float,
-                          mask: Tensor | None) -> Tensor:
-    # Old argument order of torchcomm.functional.noisy_q_update_nograd.
-    return _F.noisy_q_update_nograd(q, cond, alpha, beta, noise_scale, noise, mask)
-
-
-def _noisy_q_update(q, cond, alpha, beta, noise, mask):
-    # ``noise`` already scaled (old private helper).
-    return _F.q_update(q, cond + noise, alpha, beta, mask)
-
-
 def _check_update_args(q, cond, alpha, beta, mask, noise_scale=None):
     check_tensor("q", q, min_dim=1, floating=True)
     check_tensor("cond", cond, min_dim=1, floating=True)
