@@ -560,19 +560,21 @@ def test_beam_candidates_champion_is_best_of_tree_and_beam(worlds):
 _OLD_NAMES = [
     "CANDIDATES", "CommPolicy", "Coverage", "DecMCTS", "DecMCTSParams", "DecMCTSState", "F", "FirstContact", "Graph",
     "NamedTuple", "PreparedGraph", "REINIT", "ROLLOUTS", "Sequence", "Tensor", "Tree", "TrialCoverage",
-    "_ContactState", "_RATIO_POLICIES", "_State", "_UNCHECKED_OPTIONS", "_add", "_best_rollouts", "_grow",
-    "_with_champion", "annotations", "candidate_costs", "check_int", "check_positive", "check_tensor", "dataclasses",
+    "_ContactState", "_RATIO_POLICIES", "_UNCHECKED_OPTIONS", "_grow", "annotations", "candidate_costs", "check_int", "check_positive", "check_tensor", "dataclasses",
     "exclusive_prod", "functional_q_update", "init", "init_tree", "initial", "lookahead_policy", "make_params", "math",
     "own_value_weights", "path_cost", "plan_reward", "plans", "prepare_graph", "ratio_policy", "reinitialise_q",
     "rollout_policy", "search", "stack_graphs", "step", "team_step", "time", "top_candidates", "torch"]
+
+#: the old private aliases of the single module, gone in session 17 (issue #10), and their public names
+_GONE = {"_State": "DecMCTSState", "_add": "add_seconds", "_with_champion": "with_champion",
+         "_best_rollouts": "best_rollouts"}
 
 #: the package's modules, one job each, and where each defined name lives
 _LAYOUT = {
     "objective": ["TrialCoverage", "stack_graphs", "plan_reward"],
     "rollouts": ["ROLLOUTS", "_RATIO_POLICIES", "ratio_policy", "lookahead_policy"],
-    "candidates": ["REINIT", "CANDIDATES", "reinitialise_q", "_add", "_with_champion", "_best_rollouts",
-                   "add_seconds", "with_champion", "best_rollouts"],
-    "planner": ["DecMCTSState", "_State", "DecMCTSParams", "make_params", "_UNCHECKED_OPTIONS", "_grow", "init",
+    "candidates": ["REINIT", "CANDIDATES", "reinitialise_q", "add_seconds", "with_champion", "best_rollouts"],
+    "planner": ["DecMCTSState", "DecMCTSParams", "make_params", "_UNCHECKED_OPTIONS", "_grow", "init",
                 "initial", "own_value_weights", "step", "plans", "candidate_costs", "team_step"],
     "wrapper": ["DecMCTS"],
     "first_contact": ["_ContactState", "FirstContact"],
@@ -602,7 +604,7 @@ def test_package_layout_one_job_per_module_each_under_400_lines():
 
 
 def test_no_module_imports_a_private_name_from_another_module():
-    # issue #10: modules use each other's public names; only __init__ re-exports the old private ones
+    # issue #10: modules use each other's public names (the old private aliases are gone)
     import pathlib
     import re
 
@@ -614,10 +616,11 @@ def test_no_module_imports_a_private_name_from_another_module():
         for names in re.findall(r"^from torchcomm[\w.]* import \(?([^)\n]*(?:\n[^)\n]*)*?)\)?$", p.read_text(), re.M):
             private = [n.strip() for n in names.replace("\n", ",").split(",") if n.strip().startswith("_")]
             assert not private, (p.name, private)
-    from torchcomm.decmcts import candidates
+    from torchcomm.decmcts import candidates, planner
 
-    assert pkg._add is candidates.add_seconds and pkg._with_champion is candidates.with_champion
-    assert pkg._best_rollouts is candidates.best_rollouts
+    assert not [n for m in (pkg, candidates, planner) for n in _GONE if hasattr(m, n)]
+    assert all(getattr(pkg, new) is getattr(planner if new == "DecMCTSState" else candidates, new)
+               for new in _GONE.values())
 
 
 def test_every_old_name_is_importable_from_the_package():
@@ -628,7 +631,6 @@ def test_every_old_name_is_importable_from_the_package():
     ns = {}
     exec("from torchcomm.decmcts import " + ", ".join(_OLD_NAMES), ns)
     assert all(ns[n] is getattr(pkg, n) for n in _OLD_NAMES)
-    assert pkg._State is pkg.DecMCTSState
     # the ratio-policy cache is one dict: a policy made through the package is the one the planner uses
     from torchcomm.decmcts import rollouts
 

@@ -237,5 +237,6 @@ def test_wrapper_keeps_every_attribute_of_before(batch):
     assert pl.plans(q0).shape == (E, R, 6) and pl.candidate_costs().shape == (E, R, 3)
     views, copies = q0[:, None].expand(-1, R, -1, -1), c0[:, None].expand(-1, R, -1, -1, -1)
     assert pl.own_value_weights(views, copies).shape == (E, R, g.vertex_cover.shape[1])
-    cp, cc = pl._champion  # old private names, aliases this session
-    assert torch.equal(cp, pl.state.paths[:, 0]) and pl._node_cover.shape[:2] == (E * R, 3 * 4 + 1)
+    assert torch.equal(pl.state.champion_paths, pl.state.paths[:, 0])
+    assert pl.state.node_cover.shape[:2] == (E * R, 3 * 4 + 1)
+    assert not hasattr(pl, "_champion") and not hasattr(pl, "_node_cover")  # the old private names are gone (#10)

@@ -38,9 +38,8 @@ from __future__ import annotations
 
 from torchcomm.decmcts.objective import TrialCoverage, plan_reward, stack_graphs
 from torchcomm.decmcts.rollouts import _RATIO_POLICIES, ROLLOUTS, lookahead_policy, ratio_policy
-from torchcomm.decmcts.candidates import (CANDIDATES, REINIT, _add, _best_rollouts, _with_champion,
-                                          add_seconds, best_rollouts, reinitialise_q, with_champion)
-from torchcomm.decmcts.planner import (_UNCHECKED_OPTIONS, DecMCTSParams, DecMCTSState, _grow, _State,
+from torchcomm.decmcts.candidates import CANDIDATES, REINIT, add_seconds, best_rollouts, reinitialise_q, with_champion
+from torchcomm.decmcts.planner import (_UNCHECKED_OPTIONS, DecMCTSParams, DecMCTSState, _grow,
                                        candidate_costs, init, initial, make_params, own_value_weights, plans, step,
                                        team_step)
 from torchcomm.decmcts.wrapper import DecMCTS

@@ -290,8 +290,3 @@ def best_rollouts(p: DecMCTSParams, tree: Tree, node_cover: Tensor, upto: int, v
     cover = node_cover.gather(1, idx[..., None].expand(B, K, D))
     paths = torch.where(valid[..., None], paths, torch.full_like(paths, -1))
     return paths, cover & valid[..., None], valid, upto
-
-
-# the former private names (aliases of the same objects; issue #10: no _private name is imported
-# across modules)
-_add, _with_champion, _best_rollouts = add_seconds, with_champion, best_rollouts

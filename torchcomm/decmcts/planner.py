@@ -83,10 +83,6 @@ class DecMCTSState(NamedTuple):
     champion_changes: Tensor  # int64 [E, R] champion replacements ("hybrid" / "beam")
 
 
-#: the old private name of the state (aliases stay this session)
-_State = DecMCTSState
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class DecMCTSParams:
     """Static configuration of Dec-MCTS, validated once by :func:`make_params` (see
@@ -396,4 +392,3 @@ def team_step(params: DecMCTSParams, *, generator: torch.Generator | None = None
         return q, ctx, s
 
     return local_step
-

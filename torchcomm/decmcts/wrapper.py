@@ -135,8 +135,6 @@ class DecMCTS:
     # the per-iteration counters, read from the state
     changed_count = property(lambda self: self.state.changed_count)
     champion_changes = property(lambda self: self.state.champion_changes)
-    _champion = property(lambda self: (self.state.champion_paths, self.state.champion_cover))  # old private name
-    _node_cover = property(lambda self: self.state.node_cover)  # old private name
 
     # ------------------------------------------------------------------ team interface
 
