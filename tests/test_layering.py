@@ -110,11 +110,8 @@ def sideways(path: Path) -> list[str]:
     return bad
 
 
-#: known exceptions, each to be removed with its fix: torchcomm/mcts.py keeps the old private
-#: names as aliases read from the functional package's old private aliases (tests/test_mcts.py
-#: checks ``M._take is F._take``); the same objects by their public names would be
-#: ``_pick, _take, _put = F.pick_allowed, F.flat_take, F.flat_put``
-ALLOWED_PRIVATE: dict[str, set[str]] = {}  # none left (torchcomm/mcts.py's old aliases use the public names)
+#: known exceptions, each to be removed with its fix
+ALLOWED_PRIVATE: dict[str, set[str]] = {}  # none left (torchcomm/mcts.py's old aliases are gone, issue #10)
 
 
 def private_imports(path: Path) -> list[str]:

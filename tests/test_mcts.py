@@ -851,7 +851,8 @@ def test_functional_mcts_layout_one_job_per_module_and_every_old_name():
     import torchcomm.mcts as M
     from torchcomm.decmcts import planner
 
-    assert M.F is F and planner.F is F and M._take is F._take and M.Graph is F.Graph
+    assert M.F is F and planner.F is F and M.Graph is F.Graph
+    assert not [n for n in ("_pick", "_take", "_put", "_prepare_graph") if hasattr(M, n)]  # old aliases gone (#10)
 
 
 def test_top_candidates_accepts_the_prepared_graph():

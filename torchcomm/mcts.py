@@ -306,7 +306,7 @@ def search(
     opts = F.SimOptions(two_cp=2.0 * float(c_p), first=expand == "first", normalise=bool(normalise_uct),
                         policy=policy, reward=reward)
     scratch = F.tree_scratch(t, prep, ctx, opts, gamma)
-    if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see _pick)
+    if uniforms is not None:  # a cast may round up to 1: keep u < 1 (see F.pick_allowed)
         uniforms = uniforms.to(dt).clamp(max=1.0 - torch.finfo(dt).eps / 2)
     grad = value_weights.requires_grad or t.cost.requires_grad
     if backend != "torch" and resolve_backend(backend, t, ctx, opts, compile=compile, grad=grad) == "numba":
@@ -375,15 +375,6 @@ def _compiled(opts: F.SimOptions):
 
         _COMPILED[opts] = torch.compile(step, dynamic=False, fullgraph=True)
     return _COMPILED[opts]
-
-
-# old private helpers, now in torchcomm.functional.mcts (aliases kept this session)
-_pick, _take, _put = F.pick_allowed, F.flat_take, F.flat_put  # the same objects
-
-
-def _prepare_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:
-    """Old private name (kept as an alias this session): :func:`prepare_graph` without checks."""
-    return F.build_prepared_graph(graph, dt)
 
 
 def prepare_graph(graph: Graph, dtype: torch.dtype | None = None) -> PreparedGraph:
