@@ -392,12 +392,14 @@ def test_budget_registers_itself_and_sweeps_one_chunk_per_point(tmp_path):
 
 
 def test_package_layout_and_old_names():
-    """One package, one job per module; every old public (and private) name still importable."""
+    """One package, one job per module; every old public name still importable, the old private aliases gone."""
     import torchcomm.experiment.budget as BU
 
-    for name in BU.__all__ + ["subseed", "_Env", "_Recorder", "_row", "_mean_se", "_theta_for", "_gap_summary",
-                              "REFERENCES", "Beta"]:
+    for name in BU.__all__ + ["subseed", "Env", "Recorder", "make_row", "mean_se", "theta_for", "gap_summary",
+                              "row_label", "environment_info", "load_average", "REFERENCES", "Beta"]:
         assert hasattr(BU, name), name
+    old = ["_Env", "_Recorder", "_label", "_environment", "_loadavg", "_row", "_mean_se", "_gap_summary", "_theta_for"]
+    assert not [(m.__name__, n) for m in (BU, BU.envs, BU.report, BU.run, BU.stats) for n in old if hasattr(m, n)]
     pkg = Path(BU.__file__).parent
     assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "config", "envs", "gap", "plots", "registration",
                                                         "report", "results", "run", "stats"]

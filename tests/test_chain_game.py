@@ -3,6 +3,7 @@ progress bar, notebook."""
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
@@ -320,14 +321,21 @@ def test_numbers_equal_the_recorded_pre_package_run(case):
 
 
 def test_package_layout_and_old_names():
-    """One package, one job per module; every old public (and private) name still importable."""
+    """One package, one job per module; every old public name still importable, the old private aliases gone."""
     import torchcomm.experiment.chain_game as CG
     from torchcomm.experiment import sweep as S
 
     for name in CG.__all__:
         assert hasattr(CG, name), name
-    for name in ("subseed", "_rows_from", "_theta_label", "BetaConfig", "check_device", "plot_calibration"):
+    for name in ("subseed", "rows_from", "theta_label", "BetaConfig", "check_device", "plot_calibration"):
         assert hasattr(CG, name), name
+    old = ["_first_reach", "_label", "_pct", "_md_matrix", "_write_tensorboard", "_calibration", "_environment",
+           "_planned_policy", "_progress", "_rows_from", "_run", "_theta_label"]  # the old private aliases (issue #10)
+    assert not [n for n in old if hasattr(CG, n)]
+    where = {"claims": ["_first_reach"], "config": ["_theta_label"], "plots": ["_label", "_pct"],
+             "report": ["_md_matrix", "_write_tensorboard"]}  # where each was defined
+    mod = {m: importlib.import_module(f"torchcomm.experiment.chain_game.{m}") for m in where}
+    assert not [(m, n) for m, names in where.items() for n in names if hasattr(mod[m], n)]
     assert CG.merge_chain_game is S.merge_chain_game
     with pytest.raises(ImportError):  # the old adapter module is gone (session 16): the package is the one home
         import torchcomm.experiment._chain_game_sweep  # noqa: F401

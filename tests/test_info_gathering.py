@@ -18,12 +18,12 @@ from torchcomm.experiment.info_gathering import (
     TINY_WORLD,
     InfoGatheringConfig,
     InfoGatheringResults,
-    _Batch,
-    _rates,
-    _run,
-    _worlds,
+    TrialBatch,
     calibrate,
+    load_worlds,
     run_info_gathering,
+    run_scenario,
+    trial_rates,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,7 +49,7 @@ def test_calibration_hits_target_rate():
     # reaches 1e-2 so that the target lies inside it on these calibration worlds
     cfg = InfoGatheringConfig(**{**TINY, "calibration_grid": 4, "robot_iterations": 60, "protocol": "worlds",
                                  "calibration_trials": 3, "theta_range": (1e-7, 1e-2)})
-    worlds = _worlds(cfg, cfg.calibration_seeds(), None)
+    worlds = load_worlds(cfg, cfg.calibration_seeds(), None)
     assert len(worlds) == 3 and not set(cfg.calibration_seeds()) & set(cfg.world_seeds())
     cal = calibrate(cfg, "greedy", worlds)
     assert cfg.theta_range[0] < cal["theta"] < cfg.theta_range[1]
@@ -58,10 +58,10 @@ def test_calibration_hits_target_rate():
     assert rates[0] > cfg.target_rate > rates[-1]
     assert abs(cal["verified_rate"] - cfg.target_rate) <= 0.05
     # the verification is an ordinary run of the calibrated θ on the calibration worlds
-    _, res, _, _ = _run(cfg, _Batch(worlds, 1, torch.float32, torch.device("cpu")), "greedy", cal["theta"],
+    _, res, _, _ = run_scenario(cfg, TrialBatch(worlds, 1, torch.float32, torch.device("cpu")), "greedy", cal["theta"],
                         cfg.calibration_policy_seed("greedy", cfg.calibration_rounds),
                         search_seed=cfg.calibration_search_seed("greedy"))
-    assert float(_rates(res).mean()) == pytest.approx(cal["verified_rate"])
+    assert float(trial_rates(res).mean()) == pytest.approx(cal["verified_rate"])
 
 
 def test_calibration_seeds_disjoint_and_results_schema(tiny_run):
@@ -209,11 +209,11 @@ def test_worlds_protocol_per_trial_worlds_and_solo_ratio():
 
     cfg = InfoGatheringConfig(**{**TINY, "protocol": "worlds", "trials": 2, "reference_check": False,
                                  "scenarios": ("none", "independent")})
-    batch = _Batch(_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"))
+    batch = TrialBatch(load_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"))
     assert not batch.shared and batch.offset == [0, batch.graph.succ.shape[0] // 2]
-    reward, res, planner, _ = _run(cfg, batch, "none", None, 7)
-    solo = ig._plan_solo(planner, res.final.q, batch.weights)
-    refs = ig._references(cfg, batch)
+    reward, res, planner, _ = run_scenario(cfg, batch, "none", None, 7)
+    solo = ig.plan_solo(planner, res.final.q, batch.weights)
+    refs = ig.run_references(cfg, batch)
     for e, seed in enumerate(cfg.world_seeds()):
         w = make_world(cfg.world, seed)
         ref = independent(Graph(w.succ, w.edge_len, w.vertex_cover), w.starts[None], w.budget, w.weights[None],
@@ -228,7 +228,7 @@ def test_worlds_protocol_per_trial_worlds_and_solo_ratio():
             val = sum(float(w.weights[d]) for d in disks) / float(w.weights.sum())
             assert float(solo[e, i]) == pytest.approx(val, abs=1e-6)
     scen = {"independent": ig.ScenarioResult.from_dict(refs["scenarios"]["independent"])}
-    st = ig._strength(cfg, scen, {"none": solo.tolist()}, refs["solo_fraction"])
+    st = ig.strength_measures(cfg, scen, {"none": solo.tolist()}, refs["solo_fraction"])
     ratio = (solo / torch.tensor(refs["solo_fraction"], dtype=torch.float64)).mean()
     assert st["none_solo_ratio"]["mean"] == pytest.approx(float(ratio))
 
@@ -297,13 +297,13 @@ def test_measurement_changes_no_decision_and_counts_every_reply():
     requests and deliveries bit for bit; every delivered off-diagonal reply but the last
     iteration's is measured; the first-action counter sees every off-diagonal pair-iteration."""
     cfg = InfoGatheringConfig(**TINY)
-    batch = _Batch(_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"), trials=cfg.trials)
+    batch = TrialBatch(load_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"), trials=cfg.trials)
     R = cfg.robots
     off = ~torch.eye(R, dtype=torch.bool)
     for name, theta in (("planned", 3e-5), ("greedy", 3e-5)):
-        r0, res0, _, _ = _run(cfg, batch, name, theta, 11)
+        r0, res0, _, _ = run_scenario(cfg, batch, name, theta, 11)
         m = {}
-        r1, res1, _, _ = _run(cfg, batch, name, theta, 11, measure=m)
+        r1, res1, _, _ = run_scenario(cfg, batch, name, theta, 11, measure=m)
         assert torch.equal(r0, r1) and torch.equal(res0.requests, res1.requests)
         assert torch.equal(res0.delivered, res1.delivered) and torch.equal(res0.final.q, res1.final.q)
         sc = m["sigma_calibration"]
@@ -317,9 +317,9 @@ def test_measurement_changes_no_decision_and_counts_every_reply():
 
 
 def test_first_action_counter_matches_loop():
-    """_FirstAction against a per-pair loop of the T = 1 DP on the table's first row."""
+    """FirstActionProbe against a per-pair loop of the T = 1 DP on the table's first row."""
     from torchcomm.comm import Decision
-    from torchcomm.experiment.info_gathering import _FirstAction
+    from torchcomm.experiment.info_gathering import FirstActionProbe
     from torchcomm.schedule import plan
 
     g = torch.Generator().manual_seed(3)
@@ -340,7 +340,7 @@ def test_first_action_counter_matches_loop():
         def observe(self, *a):
             return None
 
-    p = _FirstAction(Fixed(), theta)
+    p = FirstActionProbe(Fixed(), theta)
     p.decide(None, torch.zeros(E, R, R, 2))
     differ = 0
     for e in range(E):
@@ -376,15 +376,15 @@ def test_results_carry_sigma_calibration_figure_and_tensorboard(tiny_run):
 def test_calibrated_belief_variant_runs_and_is_measured(belief):
     """The config field selects issue #9's belief: CalibratedPlanner (no first-contact rule),
     its θ bracket is calibrated_theta_range, and its replies are measured too."""
-    from torchcomm.experiment.info_gathering import _policy
+    from torchcomm.experiment.info_gathering import make_scenario_policy
     from torchcomm.staleness import CalibratedPlanner
 
     cfg = InfoGatheringConfig(**{**TINY, "belief": belief, "scenarios": ("planned",), "planned_theta": 1e-3})
     assert cfg.theta_bracket == cfg.calibrated_theta_range
-    batch = _Batch(_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"), trials=cfg.trials)
+    batch = TrialBatch(load_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"), trials=cfg.trials)
     from torchcomm.decmcts import TrialCoverage
 
-    pol = _policy("planned", cfg, TrialCoverage(batch.weights), 1e-3, batch)
+    pol = make_scenario_policy("planned", cfg, TrialCoverage(batch.weights), 1e-3, batch)
     assert isinstance(pol, CalibratedPlanner) and pol.use_prior == (belief != "calibrated_no_prior")
     assert pol.staleness == ("hazard" if belief == "calibrated_v1" else "curve")
     res = run_info_gathering(cfg, progress=False)
@@ -552,29 +552,41 @@ def test_old_default_run_folder_is_refused_under_the_new_default(tmp_path):
         assert run.records()["part_0"] == {"x": 1}
 
 
-#: every name the single module torchcomm/experiment/info_gathering.py defined or imported
+#: every public name the single module torchcomm/experiment/info_gathering.py defined or imported
 #: (commit 383b198), stdlib modules and torch aside
 OLD_NAMES = (
     "EXPERIMENT SCENARIOS REFERENCES ALL_SCENARIOS PROTOCOLS TINY_WORLD CALIBRATION_OFFSET CALIBRATED_VARIANTS "
-    "CALIBRATED_BELIEFS BELIEFS InfoGatheringConfig ScenarioResult InfoGatheringResults _worlds _Batch "
-    "reachable_overlap prior_cover _policy _FirstAction _Timed _search_options _run _fmt _rates calibrate "
-    "_environment _progress _plan_solo _references _scenario_result _corr _ratio _strength compute_claims "
-    "CALIBRATION_TARGETS FIRST_ACTION_TARGET _within run_info_gathering _run_all plot_reward plot_paths "
-    "write_outputs _calibrations calibration_table _write_tensorboard make_policy CANDIDATES REINIT ROLLOUTS "
-    "DecMCTS FirstContact TrialCoverage plan_reward stack_graphs Graph BetaConfig ConfigError read_file open_run "
-    "CalibratedPlanner MeasuredPolicy calibration_record plot_calibration random_walk_cover run_team WorldConfig "
-    "PAPER_SEED PAPER_WORLD").split()
+    "CALIBRATED_BELIEFS BELIEFS InfoGatheringConfig ScenarioResult InfoGatheringResults reachable_overlap "
+    "prior_cover calibrate compute_claims CALIBRATION_TARGETS FIRST_ACTION_TARGET run_info_gathering "
+    "plot_reward plot_paths write_outputs calibration_table make_policy CANDIDATES REINIT ROLLOUTS DecMCTS "
+    "FirstContact TrialCoverage plan_reward stack_graphs Graph BetaConfig ConfigError read_file open_run "
+    "CalibratedPlanner MeasuredPolicy calibration_record plot_calibration random_walk_cover run_team "
+    "WorldConfig PAPER_SEED PAPER_WORLD").split()
+
+#: its private names, kept as aliases until session 17 (issue #10: gone), and their public homes
+OLD_PRIVATE = {
+    "_corr": "correlations", "_ratio": "ratio_summary", "_strength": "strength_measures", "_within": "within",
+    "_policy": "make_scenario_policy", "_FirstAction": "FirstActionProbe", "_Timed": "TimedPolicy",
+    "_search_options": "search_options", "_references": "run_references", "_fmt": "fmt",
+    "_calibrations": "calibrations", "_write_tensorboard": "write_tensorboard", "_environment": "environment_info",
+    "_progress": "progress_bar", "_run_all": "run_all", "_run": "run_scenario", "_rates": "trial_rates",
+    "_plan_solo": "plan_solo", "_scenario_result": "scenario_result", "_worlds": "load_worlds",
+    "_Batch": "TrialBatch"}
 
 
 def test_package_layout_and_old_names():
-    """One package, one job per module (each < 400 lines); every old name still importable,
-    the old sweep adapter gone; the registry finds the package (no BUILTIN entry)."""
+    """One package, one job per module (each < 400 lines); every old public name still importable
+    (the old private aliases gone), the old sweep adapter gone; the registry finds the package (no BUILTIN entry)."""
     import torchcomm.experiment.info_gathering as IG
     from torchcomm.experiment import registry
     from torchcomm.experiment import sweep as S
 
-    missing = [n for n in OLD_NAMES + list(IG.__all__) if not hasattr(IG, n)]
+    missing = [n for n in OLD_NAMES + list(OLD_PRIVATE.values()) + list(IG.__all__) if not hasattr(IG, n)]
     assert not missing
+    assert not [n for n in OLD_PRIVATE if hasattr(IG, n)]  # the old private aliases are gone (issue #10)
+    mods = [getattr(IG, m) for m in ("claims", "merge", "policies", "references", "report", "run", "scenario", "worlds")]
+    assert not [(m.__name__, n) for m in mods for n in OLD_PRIVATE if hasattr(m, n)]
+    assert not hasattr(IG.merge, "_merge_sigma_calibration") and not hasattr(IG.registration, "_experiment")
     assert IG.EXPERIMENT == "info_gathering"
     assert IG.merge_info_gathering is S.merge_info_gathering
     with pytest.raises(ImportError):  # the old adapter module is gone (session 16): the package is the one home

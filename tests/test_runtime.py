@@ -337,10 +337,12 @@ def test_no_private_name_imported_across_modules_of_the_experiment_layer():
     assert bad == []
     from torchcomm.experiment import budget as B, chain_game as CG, info_gathering as IG
 
-    assert IG._run is IG.run_scenario and IG._Batch is IG.TrialBatch and IG._worlds is IG.load_worlds
-    assert IG._rates is IG.trial_rates and IG._references is IG.run_references and IG._fmt is IG.fmt
-    assert CG._run is CG.run_body and CG._write_tensorboard is CG.write_tensorboard and CG._label is CG.row_label
-    assert B._Env is B.Env and B._mean_se is B.mean_se and B._gap_summary is B.gap_summary and B._label is B.row_label
+    public = {IG: ["run_scenario", "TrialBatch", "load_worlds", "trial_rates", "run_references", "fmt"],
+              CG: ["run_body", "write_tensorboard", "row_label"], B: ["Env", "mean_se", "gap_summary", "row_label"]}
+    assert not [(m.__name__, n) for m, names in public.items() for n in names if not hasattr(m, n)]
+    old = {IG: ["_run", "_Batch", "_worlds", "_rates", "_references", "_fmt"], CG: ["_run", "_write_tensorboard", "_label"],
+           B: ["_Env", "_mean_se", "_gap_summary", "_label"]}  # the old private aliases are gone (issue #10)
+    assert not [(m.__name__, n) for m, names in old.items() for n in names if hasattr(m, n)]
 
 
 def test_a_folder_of_another_seed_scheme_is_refused_before_writing(tmp_path):

@@ -17,7 +17,7 @@ import torch
 
 from torchcomm.experiment import config as C
 from torchcomm.experiment import sweep as S
-from torchcomm.experiment.chain_game import ChainGameConfig, _rows_from, run_chain_game
+from torchcomm.experiment.chain_game import ChainGameConfig, rows_from, run_chain_game
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "sweep.py"
@@ -105,7 +105,7 @@ def test_merge_chain_game_equals_statistics_of_all_trials():
     sizes = [2, 3, 1]
 
     def result(sl, th):
-        rows = [_rows_from(f"planned_theta={t:g}", "planned", t, u[:, sl] + t, rq[:, sl], dl[:, sl], cf[:, sl], R)
+        rows = [rows_from(f"planned_theta={t:g}", "planned", t, u[:, sl] + t, rq[:, sl], dl[:, sl], cf[:, sl], R)
                 for t in th]
         return {"experiment": "chain_game", "run_name": "x", "config": {}, "timing": {"total_s": 1.0},
                 "environment": {}, "results": [dataclasses.asdict(r) for r in rows]}

@@ -105,15 +105,3 @@ __all__ = [
     "markdown_tables",
     "replace_rows",
 ]
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_Env = Env
-_Recorder = Recorder
-_label = row_label
-_environment = environment_info
-_loadavg = load_average
-_row = make_row
-_mean_se = mean_se
-_gap_summary = gap_summary
-_theta_for = theta_for

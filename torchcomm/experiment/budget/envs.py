@@ -161,8 +161,3 @@ class Env:
             "recorder": rec,
             "planner_s": rec.seconds,
         }
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_Env = Env
-_Recorder = Recorder

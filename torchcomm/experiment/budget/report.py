@@ -97,7 +97,3 @@ def write_tensorboard(res: BudgetResults, logdir: Path, figs: dict) -> None:
         _log.log_hparams(w, _config.to_dict(res.config), metrics)
     finally:
         w.close()
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_label = row_label

@@ -202,9 +202,3 @@ def _run(cfg: BudgetConfig, name: str, run, progress, log) -> BudgetResults:
     timing["total_s"] = time.perf_counter() - t_start
     env_info["loadavg_end"] = load_average()
     return BudgetResults(name, cfg, rows, gap, calibration, timing, env_info)
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_environment = environment_info
-_loadavg = load_average
-_row = make_row

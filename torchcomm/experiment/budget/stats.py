@@ -63,9 +63,3 @@ def theta_for(rates: list, thetas: list, target: float) -> float:
             w = (ys[k] - target) / (ys[k] - ys[k + 1])
             return math.exp(xs[k] + w * (xs[k + 1] - xs[k]))
     return math.exp(xs[-1])
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_mean_se = mean_se
-_gap_summary = gap_summary
-_theta_for = theta_for

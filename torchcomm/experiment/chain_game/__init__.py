@@ -121,18 +121,3 @@ __all__ = [
     "theta_label",
     "rows_from",
 ]
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_first_reach = first_reach
-_label = row_label
-_pct = pct_label
-_md_matrix = md_matrix
-_write_tensorboard = write_tensorboard
-_calibration = calibration_summary
-_environment = environment_info
-_planned_policy = planned_policy
-_progress = progress_bar
-_rows_from = rows_from
-_run = run_body
-_theta_label = theta_label

@@ -110,7 +110,3 @@ def claims(results: ChainGameResults, *, target_cut: float = 0.75, most: float =
                                 "trials": cfg.trials, "thetas": len(cfg.thetas), "iterations": cfg.iterations,
                                 "full_size": full}})
     return out
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_first_reach = first_reach

@@ -188,6 +188,3 @@ class ChainGameConfig(CommPlannerConfig):
 def theta_label(theta: float) -> str:
     """How a θ is written in row names (``planned_theta=0.001``) and tables."""
     return f"{theta:g}"
-
-
-_theta_label = theta_label  # old private name

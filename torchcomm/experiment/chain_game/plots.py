@@ -84,8 +84,3 @@ def plot_requests_per_iteration(results: ChainGameResults):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_label = row_label
-_pct = pct_label

@@ -119,8 +119,3 @@ def write_tensorboard(results: ChainGameResults, logdir: Path, figs: dict) -> No
                 _log.log_figure(w, f"figures/{k}", fig)
         finally:
             w.close()
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_md_matrix = md_matrix
-_write_tensorboard = write_tensorboard

@@ -218,27 +218,3 @@ __all__ = [
     "own_view_summary",
     "OWN_VIEW_TARGET",
 ]
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_corr = correlations
-_ratio = ratio_summary
-_strength = strength_measures
-_within = within
-_policy = make_scenario_policy
-_FirstAction = FirstActionProbe
-_Timed = TimedPolicy
-_search_options = search_options
-_references = run_references
-_fmt = fmt
-_calibrations = calibrations
-_write_tensorboard = write_tensorboard
-_environment = environment_info
-_progress = progress_bar
-_run_all = run_all
-_run = run_scenario
-_rates = trial_rates
-_plan_solo = plan_solo
-_scenario_result = scenario_result
-_worlds = load_worlds
-_Batch = TrialBatch

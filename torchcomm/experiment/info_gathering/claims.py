@@ -184,10 +184,3 @@ def compute_claims(cfg, scen: dict, overlap: torch.Tensor, *, solo=None, referen
             out["planned_first_action_differs_from_greedy"] = {
                 **fa, "target": FIRST_ACTION_TARGET, "holds": fa["rate"] >= FIRST_ACTION_TARGET}
     return out
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_corr = correlations
-_ratio = ratio_summary
-_strength = strength_measures
-_within = within

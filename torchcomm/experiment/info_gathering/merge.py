@@ -297,7 +297,3 @@ def merge_sigma_calibration(parts: list):
 def ig_name(cfg) -> str:
     """Deterministic run name of a chunk (no date)."""
     return f"info_gathering_{cfg.scenario}_{_config.config_hash(cfg)}"
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_merge_sigma_calibration = merge_sigma_calibration

@@ -142,10 +142,3 @@ def search_options(cfg: InfoGatheringConfig) -> dict:
     if cfg.candidates != "mean":
         out["candidates"] = cfg.candidates
     return out
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_policy = make_scenario_policy
-_FirstAction = FirstActionProbe
-_Timed = TimedPolicy
-_search_options = search_options

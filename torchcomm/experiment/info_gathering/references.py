@@ -79,7 +79,3 @@ def run_references(cfg: InfoGatheringConfig, batch: TrialBatch, *, log=None) -> 
                 + (f"; 2x beam: {conv[name]['mean_change_points']:+.2f} points" if name in conv else ""))
     out["convergence"] = conv
     return out
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_references = run_references

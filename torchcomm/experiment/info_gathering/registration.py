@@ -48,9 +48,6 @@ def make_experiment() -> Experiment:
 EXPERIMENT = register(make_experiment())
 
 
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_experiment = make_experiment
-
 #: its numbers moved with the hashed sub-seeds (commit 6e6cc27): run folders and sweeps of the
 #: additive seeds are refused, never resumed or merged (torchcomm.experiment.runtime)
 require_seed_scheme(NAME)

@@ -161,9 +161,3 @@ def write_tensorboard(results: InfoGatheringResults, logdir: Path, figs: dict) -
                     _log.log_figure(w, f"figures/{k}", figs[k])
         finally:
             w.close()
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_fmt = fmt
-_calibrations = calibrations
-_write_tensorboard = write_tensorboard

@@ -197,9 +197,3 @@ def run_all(cfg: InfoGatheringConfig, name: str, out, run, progress, log):
     results = InfoGatheringResults(name, cfg, cfg.counts, cfg.count_iterations, scen, calibration,
                                    overlap.tolist(), claims, timing, environment_info(cfg))
     return results, worlds
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_environment = environment_info
-_progress = progress_bar
-_run_all = run_all

@@ -112,10 +112,3 @@ def scenario_result(cfg, name, theta, reward, res, planner, timing, batch=None) 
         reward_percent_by_trial=pct[idx].tolist(),
         example_paths=[[v for v in p if v >= 0] for p in plans.tolist()],
         time_s=timing)
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_run = run_scenario
-_rates = trial_rates
-_plan_solo = plan_solo
-_scenario_result = scenario_result

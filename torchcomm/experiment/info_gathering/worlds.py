@@ -97,8 +97,3 @@ def prior_cover(cfg: InfoGatheringConfig, batch: "TrialBatch") -> torch.Tensor:
     return random_walk_cover(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=cfg.prior_walks,
                              max_depth=cfg.depth,
                              generator=torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed()))
-
-
-# the old private names, kept as aliases this session (issue #10: no private name imported across modules)
-_worlds = load_worlds
-_Batch = TrialBatch
