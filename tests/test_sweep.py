@@ -426,7 +426,7 @@ def ray_local():
     """One local Ray (127.0.0.1, 2 CPUs, no dashboard) for the module; skipped without Ray."""
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     ray = pytest.importorskip("ray", exc_type=ImportError)  # absent or broken: skip
-    S._import_ray(local=True)
+    S.import_ray(local=True)
     tmp = tempfile.mkdtemp(prefix="tcray-", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
     ray.init(address="local", num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", _temp_dir=tmp,
              object_store_memory=100 * 1024 ** 2, log_to_driver=False, configure_logging=False)

@@ -54,7 +54,7 @@ from pathlib import Path
 from torchcomm.experiment import config as _config
 from torchcomm.experiment import logging as _log
 from torchcomm.experiment.backends import BACKEND_FNS, BACKENDS, execute_chunk
-from torchcomm.experiment.backends import import_ray as _import_ray  # noqa: F401  (old private name)
+from torchcomm.experiment.backends import import_ray
 from torchcomm.experiment.chunk_records import check_folder as _check_folder
 from torchcomm.experiment.chunk_records import locked as _locked
 from torchcomm.experiment.chunk_records import make_record as _record
@@ -215,7 +215,7 @@ def run_sweep(plan: SweepPlan, out, *, backend: str = "local", address: str | No
     log = (lambda msg: None) if log is False else (log or stderr_log)
     out = Path(out)
     if backend == "ray":
-        _import_ray(local=address is None)  # a missing Ray is an error before anything is written
+        import_ray(local=address is None)  # a missing Ray is an error before anything is written
     if not (backend == "ray" and address is not None):  # a remote cluster checks its own devices
         for dev in sorted({getattr(p.config, "device", "cpu") for p in plan.points}):
             check_device(dev)
