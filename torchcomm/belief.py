@@ -240,7 +240,3 @@ def uncertainty_table(
         check_finite("noise", noise)
     return _uncertainty_table(views, particles, objective, ctx, alpha, as_betas(betas, T, views), noise_scale, T, mask, noise,
                               compile=compile)
-
-
-# Old private names (this session's aliases; the checks are public above).
-_betas, _check_views, _check_common = as_betas, check_views, check_common
