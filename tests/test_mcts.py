@@ -651,9 +651,9 @@ def test_binary_search_feasible_count_equals_the_comparison():
         bud[20:60] = math.inf
         want = ((nan_rows + rc) <= bud).sum(-1, keepdim=True)
         cap = bud.clamp(max=torch.finfo(dt).max)
-        got = F._searchsorted_count(inf_rows + rc, cap)
+        got = F.searchsorted_count(inf_rows + rc, cap)
         assert torch.equal(got, want)
-        assert torch.equal(F._compare_count(inf_rows + rc, cap), want)
+        assert torch.equal(F.compare_count(inf_rows + rc, cap), want)
 
 
 def test_bitset_cover_gives_the_nibble_reward():
@@ -677,7 +677,7 @@ def test_bitset_cover_gives_the_nibble_reward():
             acc = acc | words[:, j]
         D4 = ctx.reward_table.shape[1]
         nib = acc.view(torch.uint8)[:, :D4].long()
-        want = F._take(ctx.reward_table, ctx.table_base + nib).sum(-1)
+        want = F.flat_take(ctx.reward_table, ctx.table_base + nib).sum(-1)
         assert torch.equal(F.coverage_reward(ctx, seq), want)
         dense = (cover[seq.clamp(max=V - 1)] & (seq < V)[..., None]).any(1)
         torch.testing.assert_close(want, (dense.double() * w).sum(-1), rtol=1e-12, atol=1e-12)
@@ -767,13 +767,12 @@ def test_every_epsilon_rule_takes_its_uniform_step_from_epsilon_mix(monkeypatch)
 
 
 # every name importable from the former single module torchcomm/functional/mcts.py (before the
-# issue #10 split), public and private, with the module of the package that now defines it
+# issue #10 split), public (the former private aliases are gone), with the module that now defines it
 _OLD_FUNCTIONAL_MCTS_NAMES = {
     "tree": ["ROOT_INDEX", "NO_NODE", "NO_PARENT", "NO_ACTION", "NO_VERTEX", "UNVISITED", "UNKNOWN", "Graph", "Tree"],
-    "graph": ["PreparedGraph", "_NIB_SHIFT", "build_prepared_graph", "NIB_SHIFT"],
+    "graph": ["PreparedGraph", "build_prepared_graph", "NIB_SHIFT"],
     "context": ["SearchContext", "Scratch", "SimOptions", "make_context"],
-    "indexing": ["_SMALL", "_take", "_put", "_pick", "_searchsorted_count", "_compare_count",
-                 # issue #10: their public names (the private ones are aliases of the same objects)
+    "indexing": [  # issue #10: the former private names (_SMALL, _take, ...) are gone, these are their public names
                  "SMALL_INDEX_COUNT", "flat_take", "flat_put", "pick_allowed", "searchsorted_count", "compare_count"],
     "selection": ["best_children", "select"],
     "scratch": ["make_scratch", "tree_scratch"],
@@ -789,8 +788,8 @@ _OLD_FUNCTIONAL_MCTS_NAMES = {
 
 
 def test_functional_mcts_modules_import_no_private_name_from_each_other():
-    # issue #10: the package's modules use each other's public names (the old private names stay
-    # importable from the package and their modules, as aliases of the same objects)
+    # issue #10: the package's modules use each other's public names (the old private aliases are
+    # gone from the package and their modules)
     import re
     from pathlib import Path
 
@@ -802,9 +801,10 @@ def test_functional_mcts_modules_import_no_private_name_from_each_other():
         for names in re.findall(r"^from torchcomm[\w.]* import \(?([^)\n]*(?:\n[^)\n]*)*?)\)?$", p.read_text(), re.M):
             private = [n.strip() for n in names.replace("\n", ",").split(",") if n.strip().startswith("_")]
             assert not private, (p.name, private)
-    assert F._take is F.flat_take and F._put is F.flat_put and F._pick is F.pick_allowed
-    assert F._searchsorted_count is F.searchsorted_count and F._compare_count is F.compare_count
-    assert F._NIB_SHIFT is F.NIB_SHIFT and F._SMALL == F.SMALL_INDEX_COUNT
+    from torchcomm.functional.mcts import graph, indexing
+
+    gone = ["_take", "_put", "_pick", "_searchsorted_count", "_compare_count", "_SMALL", "_NIB_SHIFT"]
+    assert not [(m.__name__, n) for m in (F, graph, indexing) for n in gone if hasattr(m, n)]  # the old aliases
 
 
 def test_functional_mcts_layout_one_job_per_module_and_every_old_name():
@@ -846,7 +846,7 @@ def test_functional_mcts_layout_one_job_per_module_and_every_old_name():
 
     assert simulation.select is F.select and simulation.expand is F.expand and simulation.backup is F.backup
     assert simulation.rollout is F.rollout and simulation.coverage_reward is F.coverage_reward
-    assert backprop.best_children is F.best_children and expansion.flat_take is F._take is backprop.flat_take
+    assert backprop.best_children is F.best_children and expansion.flat_take is F.flat_take is backprop.flat_take
     # the checked layer and the planner still hold the same objects
     import torchcomm.mcts as M
     from torchcomm.decmcts import planner

@@ -49,11 +49,10 @@ from torch import Tensor  # noqa: F401
 from torchcomm.functional.mcts.tree import (  # noqa: F401
     NO_ACTION, NO_NODE, NO_PARENT, NO_VERTEX, ROOT_INDEX, UNKNOWN, UNVISITED, Graph, Tree,
 )
-from torchcomm.functional.mcts.graph import NIB_SHIFT, _NIB_SHIFT, PreparedGraph, build_prepared_graph  # noqa: F401
+from torchcomm.functional.mcts.graph import NIB_SHIFT, PreparedGraph, build_prepared_graph  # noqa: F401
 from torchcomm.functional.mcts.context import Scratch, SearchContext, SimOptions, make_context  # noqa: F401
 from torchcomm.functional.mcts.indexing import (  # noqa: F401
     SMALL_INDEX_COUNT, compare_count, flat_put, flat_take, pick_allowed, searchsorted_count,
-    _SMALL, _compare_count, _pick, _put, _searchsorted_count, _take,
 )
 from torchcomm.functional.mcts.selection import best_children, select  # noqa: F401
 from torchcomm.functional.mcts.scratch import make_scratch, tree_scratch  # noqa: F401

@@ -35,7 +35,6 @@ class PreparedGraph(NamedTuple):
 
 
 NIB_SHIFT = (0, 1, 2, 3)  # bit k of a nibble <-> disk 4j + k
-_NIB_SHIFT = NIB_SHIFT  # the former private name
 
 
 def build_prepared_graph(graph: Graph, dt: torch.dtype) -> PreparedGraph:

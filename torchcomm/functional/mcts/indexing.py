@@ -1,8 +1,6 @@
 """Flat-index primitives shared by the search kernels: :func:`flat_take` / :func:`flat_put` (one
 dispatch for few indices), :func:`pick_allowed` (the ``floor(u * n)``-th allowed action) and the
 feasible-prefix counters :func:`searchsorted_count` (eager) / :func:`compare_count` (compiled).
-The former private names (``_take``, ``_put``, ``_pick``, ``_searchsorted_count``,
-``_compare_count``, ``_SMALL``) are aliases of the same objects (issue #10).
 
 B trees, A actions per row.
 """
@@ -49,8 +47,3 @@ def searchsorted_count(cand: Tensor, bud: Tensor) -> Tensor:
 def compare_count(cand: Tensor, bud: Tensor) -> Tensor:
     """:func:`searchsorted_count` as compare + sum (fuses under ``torch.compile``)."""
     return (cand <= bud).sum(-1, keepdim=True)
-
-
-# the former private names (aliases of the same objects this session)
-_SMALL, _take, _put, _pick = SMALL_INDEX_COUNT, flat_take, flat_put, pick_allowed
-_searchsorted_count, _compare_count = searchsorted_count, compare_count
