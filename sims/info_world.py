@@ -42,11 +42,6 @@ from sims.world_types import World, WorldConfig, check_int, check_number
 __all__ = ["WorldConfig", "World", "make_world", "save_world", "load_world", "plot_world", "free_points",
            "PAPER_WORLD", "PAPER_SEED", "paper_world"]
 
-# the old private names of the one-module version, kept as aliases (the same objects)
-_sample_free, _edges, _dead_ends, _pad = sample_free, dubins_edges, dead_ends, pad_successors
-_graph, _cover, _flat, _TENSORS = successor_graph, disk_cover, flat_edges, WORLD_TENSORS
-_curves, _path_list, _positive, _int = edge_curves, path_lists, check_number, check_int
-
 
 def make_world(cfg: WorldConfig, seed: int) -> World:
     """Generate a world, deterministically from ``seed`` (local generator, no global RNG).

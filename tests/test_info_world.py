@@ -310,18 +310,18 @@ def test_the_fixture_check_can_fail():
 
 
 def test_the_split_modules_are_reexported_as_the_same_objects():
-    # issue #10: sims/info_world.py (551 lines) was split along its jobs; every old name stays
+    # issue #10: sims/info_world.py (551 lines) was split along its jobs; every old public name stays,
+    # the old private aliases are gone (session 17)
     import sims.info_world as iw
     from sims import prm, world_io, world_plot, world_types
 
     same = {"WorldConfig": world_types.WorldConfig, "World": world_types.World, "free_points": prm.free_points,
-            "save_world": world_io.save_world, "load_world": world_io.load_world, "plot_world": world_plot.plot_world,
-            "_sample_free": prm.sample_free, "_edges": prm.dubins_edges, "_dead_ends": prm.dead_ends,
-            "_pad": prm.pad_successors, "_graph": prm.successor_graph, "_cover": prm.disk_cover,
-            "_flat": prm.flat_edges, "_TENSORS": world_io.WORLD_TENSORS, "_curves": world_plot.edge_curves,
-            "_path_list": world_plot.path_lists, "_positive": world_types.check_number, "_int": world_types.check_int}
+            "save_world": world_io.save_world, "load_world": world_io.load_world, "plot_world": world_plot.plot_world}
     for name, obj in same.items():
         assert getattr(iw, name) is obj, name
+    gone = ["_sample_free", "_edges", "_dead_ends", "_pad", "_graph", "_cover", "_flat", "_TENSORS", "_curves",
+            "_path_list", "_positive", "_int"]
+    assert not [n for n in gone if hasattr(iw, n)]
     assert set(iw.__all__) == {"WorldConfig", "World", "make_world", "save_world", "load_world", "plot_world",
                                "free_points", "PAPER_WORLD", "PAPER_SEED", "paper_world"}
     assert all(hasattr(iw, n) for n in iw.__all__)
