@@ -18,6 +18,7 @@ import torch
 from torchcomm.experiment import config as C
 from torchcomm.experiment import sweep as S
 from torchcomm.experiment.chain_game import ChainGameConfig, rows_from, run_chain_game
+from torchcomm.experiment.chain_game.merge import chain_name
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "sweep.py"
@@ -191,7 +192,7 @@ def test_one_chunk_is_the_plain_run(device, tmp_path):
     res = S.run_sweep(plan, tmp_path / "sw", progress=False, log=False)
     for p, (name, numbers) in zip(plan.points, res.numbers()):
         torch.set_num_threads(1)
-        ref = run_chain_game(p.config, progress=False, run_name=S._chain_name(p.config)).to_dict()
+        ref = run_chain_game(p.config, progress=False, run_name=chain_name(p.config)).to_dict()
         ref = json.loads(json.dumps(ref))
         assert numbers == {k: v for k, v in ref.items() if k not in ("timing", "environment")}
         assert numbers["config"]["device"] == str(device)

@@ -95,9 +95,7 @@ __all__ = [
 # resolved on first access so that importing the sweep imports no experiment.
 _MOVED = {
     "merge_chain_game": ("torchcomm.experiment.chain_game.merge", "merge_chain_game"),
-    "_chain_name": ("torchcomm.experiment.chain_game.merge", "chain_name"),
     "merge_info_gathering": ("torchcomm.experiment.info_gathering.merge", "merge_info_gathering"),
-    "_ig_name": ("torchcomm.experiment.info_gathering.merge", "ig_name"),
 }
 
 
