@@ -160,18 +160,8 @@ def run_body(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResu
             policy = planned_policy(cfg, objective, theta)
             if cfg.paired:
                 policy = FirstActionCount(policy, theta)
-            stamps, conf = [time.perf_counter()], []
-
-            def tick(n, state, *_):
-                conf.append(state.q.amax(-1))
-                stamps.append(time.perf_counter())
-
-            if bar is not None and hasattr(bar, "set_description"):
-                bar.set_description(f"{EXPERIMENT} planned x{G} θ")
-            res = run_team(objective, q0.repeat(G, 1, 1), policy, iterations=I, local_step=local_step,
-                           beta_schedule=beta, horizon=cfg.horizon, channel=channel, callback=tick,
-                           generator=torch.Generator(device=device).manual_seed(
-                               batch_subseed(cfg.seed, "planned", offset=o)), progress=bar)
+            res, stamps, conf = run_planned(cfg, objective, q0.repeat(G, 1, 1), policy, local_step, beta, channel,
+                                            bar, device, f"planned x{G} θ")
             timing["sweep_s"] = stamps[-1] - stamps[0]
             timing["sweep_iteration_s"] = [b - a for a, b in zip(stamps[:-1], stamps[1:])]
             u = res.utility.view(I, G, n)
@@ -213,6 +203,29 @@ def run_body(cfg: ChainGameConfig, name: str, device, progress) -> ChainGameResu
     return ChainGameResults(name, cfg, rows, timing, environment_info(cfg), sigma_calibration=calib)
 
 
+def run_planned(cfg: ChainGameConfig, objective, q0, policy, local_step, beta, channel, bar, device, label: str):
+    """One :func:`run_team` of a planned policy on the ``"planned"`` stream (common random numbers
+    across the θ rows and across a budget variant's shares), timed per iteration.
+
+    Returns:
+        ``(res, stamps, conf)``: the :class:`~torchcomm.team.TeamResult`, ``I + 1`` wall-clock
+        stamps (before the first iteration, after each) and the ``I`` confidences ``q.amax(-1)``.
+    """
+    stamps, conf = [time.perf_counter()], []
+
+    def tick(k, state, *_):
+        conf.append(state.q.amax(-1))
+        stamps.append(time.perf_counter())
+
+    if bar is not None and hasattr(bar, "set_description"):
+        bar.set_description(f"{EXPERIMENT} {label}")
+    res = run_team(objective, q0, policy, iterations=cfg.iterations, local_step=local_step, beta_schedule=beta,
+                   horizon=cfg.horizon, channel=channel, callback=tick, progress=bar,
+                   generator=torch.Generator(device=device).manual_seed(
+                       batch_subseed(cfg.seed, "planned", offset=cfg.trial_offset)))
+    return res, stamps, conf
+
+
 def budget_sweep(cfg: ChainGameConfig, objective, q0, local_step, beta, channel, bar, device, rows: list,
                  timing: dict) -> dict:
     """A budget variant's sweep: one :func:`run_team` per share of ``cfg.budget_shares`` (the
@@ -223,22 +236,13 @@ def budget_sweep(cfg: ChainGameConfig, objective, q0, local_step, beta, channel,
     first-action count)."""
     from torchcomm.staleness import calibration_record
 
-    R, I, n, o = cfg.robots, cfg.iterations, cfg.trials, cfg.trial_offset
+    R, I = cfg.robots, cfg.iterations
     per, its = {}, [0.0] * I
     t_sweep = 0.0
     for share in cfg.budget_shares:
         policy = planned_policy(cfg, objective, share)
-        stamps, conf = [time.perf_counter()], []
-
-        def tick(k, state, *_):
-            conf.append(state.q.amax(-1))
-            stamps.append(time.perf_counter())
-
-        if bar is not None and hasattr(bar, "set_description"):
-            bar.set_description(f"{EXPERIMENT} planned share={share:g}")
-        res = run_team(objective, q0, policy, iterations=I, local_step=local_step, beta_schedule=beta,
-                       horizon=cfg.horizon, channel=channel, callback=tick, progress=bar,
-                       generator=torch.Generator(device=device).manual_seed(batch_subseed(cfg.seed, "planned", offset=o)))
+        res, stamps, conf = run_planned(cfg, objective, q0, policy, local_step, beta, channel, bar, device,
+                                        f"planned share={share:g}")
         t_sweep += stamps[-1] - stamps[0]
         its = [a + (c - b) for a, b, c in zip(its, stamps[:-1], stamps[1:])]
         row = rows_from(f"planned_share={share:g}", "planned", None, res.utility, res.requests, res.delivered,
