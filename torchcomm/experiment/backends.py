@@ -53,12 +53,12 @@ def execute_chunk(experiment: str | Experiment, config: dict, threads: int) -> d
 
 
 
-def _run_local(plan: SweepPlan, todo: list, **_) -> Iterator:
+def run_local(plan: SweepPlan, todo: list, **_) -> Iterator:
     for c in todo:
         yield c, execute_chunk(plan.experiment.name, _config.to_dict(c.config), plan.threads)
 
 
-def _import_ray(local: bool):
+def import_ray(local: bool):
     """Import Ray; for a local Ray first set ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (with it
     off, Ray binds its services to 127.0.0.1; Ray reads it at import). No private Ray API:
     if Ray was imported earlier without the variable, a warning says so instead."""
@@ -86,9 +86,9 @@ def _ray_temp_dir(out: Path) -> tuple:
     return tempfile.mkdtemp(prefix="tcray-", dir="/tmp"), True
 
 
-def _run_ray(plan: SweepPlan, todo: list, *, out: Path, address: str | None, num_cpus: int,
+def run_ray(plan: SweepPlan, todo: list, *, out: Path, address: str | None, num_cpus: int,
              gpus_per_chunk: float | None, log, **_) -> Iterator:
-    ray = _import_ray(local=address is None)
+    ray = import_ray(local=address is None)
 
     def gpus(c: Chunk) -> float:
         if gpus_per_chunk is not None:
@@ -134,9 +134,4 @@ def _run_ray(plan: SweepPlan, todo: list, *, out: Path, address: str | None, num
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-
-
-
-run_local, run_ray, import_ray = _run_local, _run_ray, _import_ray
-BACKEND_FNS = {"local": _run_local, "ray": _run_ray}
-_BACKEND_FNS = BACKEND_FNS
+BACKEND_FNS = {"local": run_local, "ray": run_ray}

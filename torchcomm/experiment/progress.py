@@ -65,7 +65,3 @@ def stderr_log(msg: str) -> None:
     """Print a status line ``[sweep] msg`` to stderr."""
     print(f"[sweep] {msg}", file=sys.stderr, flush=True)
 
-
-
-_Progress = Progress
-_stderr_log = stderr_log
