@@ -33,6 +33,7 @@ from torchcomm.staleness import learn as _learn_mod
 from torchcomm.staleness.variants import CALIBRATED_BELIEFS, CALIBRATED_VARIANTS  # noqa: F401  (kept importable here)
 from torchcomm.staleness.learn import change_probability
 from torchcomm.staleness.prior import PRIOR_KINDS, PRIOR_PLANS, reachable_prior_m2
+from torchcomm.staleness.plans import PlanPrior, plan_prior_m2
 from torchcomm.staleness.measure import (TAU_BINS, CalibrationStats, MemoDecision, Measured, Pending, init_stats,
                                          measure_replies, one_step_prediction)
 
@@ -163,7 +164,8 @@ class CalibratedPlanner(CommPolicy):
             (:func:`~torchcomm.staleness.prior.reachable_prior_m2`, ``docs/belief_calibration.md`` §11):
             exactly 0 for a teammate that can reach nothing the observer values, positive for one that
             overlaps. It replaces ``m⁰²`` everywhere (the never-heard node, the shrinkage targets, the
-            learned factor ``c_i``).
+            learned factor ``c_i``). Or a :class:`~torchcomm.staleness.plans.PlanPrior` (§13: every direct
+            path's moments, or the cover model learned from the heard teammates' plans).
         prior_kind: the observer side of the reachable prior, one of
             :data:`~torchcomm.staleness.prior.PRIOR_KINDS` (``"reach"``: ``i`` at its own reachable
             plans; ``"current"``: at its current candidates and ``q^i``); used with ``prior_walks`` only.
@@ -192,7 +194,7 @@ class CalibratedPlanner(CommPolicy):
                  staleness: str = "hazard", budget_share: float | None = None, budget_method: str = "auto",
                  unheard_sigma: float | None = None, max_age: int | None = None,
                  budget_iterations: int | None = None, unheard_floor: float | None = None, budget_front: float = 1.0,
-                 prior_walks: Tensor | None = None, prior_kind: str = "reach", unheard_model: str = "prior",
+                 prior_walks: "Tensor | PlanPrior | None" = None, prior_kind: str = "reach", unheard_model: str = "prior",
                  prior_plans: str = "walks", prior_fit: str = "changed"):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
@@ -244,7 +246,12 @@ class CalibratedPlanner(CommPolicy):
         self.unheard_floor = None if unheard_floor is None else float(unheard_floor)
         if prior_kind not in PRIOR_KINDS:
             raise ValueError(f"prior_kind: expected one of {PRIOR_KINDS}, got {prior_kind!r}")
-        if prior_walks is not None:
+        if isinstance(prior_walks, PlanPrior):
+            w = getattr(objective, "weights", None)
+            if not isinstance(w, Tensor) or w.shape[-1] != prior_walks.mean.shape[-1]:
+                raise ValueError(f"prior_walks: expected a coverage objective with weights [.., D={prior_walks.mean.shape[-1]}]"
+                                 f", got {type(objective).__name__}")
+        elif prior_walks is not None:
             check_tensor("prior_walks", prior_walks, min_dim=4)
             if prior_walks.dim() != 4:
                 raise ValueError(f"prior_walks: expected shape [E, R, W, D], got {tuple(prior_walks.shape)}")
@@ -274,7 +281,8 @@ class CalibratedPlanner(CommPolicy):
         if self.unheard_floor is not None:
             extra += f", unheard_floor={self.unheard_floor}"
         if self.prior_walks is not None:
-            extra += (f", prior_walks=W{self.prior_walks.shape[2]}, prior_kind={self.prior_kind!r}, "
+            W = "moments" if isinstance(self.prior_walks, PlanPrior) else self.prior_walks.shape[2]
+            extra += (f", prior_walks=W{W}, prior_kind={self.prior_kind!r}, "
                       f"prior_plans={self.prior_plans!r}")
         if self.unheard_model != "prior":
             extra += f", unheard_model={self.unheard_model!r}"
@@ -336,10 +344,12 @@ class CalibratedPlanner(CommPolicy):
         (:func:`~torchcomm.staleness.learn.prior_factor`)."""
         return _learn_mod.prior_factor(state, shrink=self.shrink, prior_scale=self.prior_scale)
 
-    def _prior_m2(self, views, ctx):
+    def _prior_m2(self, views, ctx, heard=None):
         """``[E, R, R]`` float64: m⁰² of every pair under the current views (0 on the diagonal), or None."""
         if not self._has_prior:
             return None
+        if isinstance(self.prior_walks, PlanPrior):  # §13: a plan model (moments / learned covers)
+            return plan_prior_m2(self.prior_walks, views, ctx[0], self.objective.weights, heard, kind=self.prior_kind)
         if self.prior_walks is not None:  # the reachable plans' mean squared move (§11)
             return reachable_prior_m2(views, ctx[0], self.objective.weights, self.prior_walks, kind=self.prior_kind)
         return _learn_mod.prior_m2(self.objective, views, ctx, self.prior_ctx)
@@ -358,7 +368,7 @@ class CalibratedPlanner(CommPolicy):
         prior_m2 = None
         if self._has_prior and (self.prior_walks is None or ctx):  # walks need the candidates' cover
             pctx = self.objective.prepare(*ctx, dtype=views.dtype) if hasattr(self.objective, "prepare") else ctx
-            prior_m2 = self._prior_m2(views, tuple(pctx))
+            prior_m2 = self._prior_m2(views, tuple(pctx), heard=st.heard)
         kappa2, hazard, m2 = self.estimates(st, prior_m2)
         sig2 = kappa2[..., None, None] * table.sigma.double() ** 2  # [E, R, R, T, T+1]
         if self.change and ctx:  # candidate sets: without them (the chain game) only the noise moves a copy

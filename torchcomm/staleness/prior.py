@@ -33,14 +33,15 @@ from torch import Tensor
 from torchcomm._checks import check_int
 from torchcomm.functional.objectives import coverage_probabilities, exclusive_prod
 
-__all__ = ["PRIOR_KINDS", "PRIOR_PLANS", "walk_covers", "target_path_covers", "solo_plan_covers", "pair_disk_values",
+__all__ = ["PRIOR_KINDS", "PRIOR_PLANS", "walk_covers", "shortest_paths", "target_path_covers", "solo_plan_covers", "pair_disk_values",
            "reachable_prior_m2"]
 
 #: the observer side of :func:`reachable_prior_m2`
 PRIOR_KINDS = ("reach", "current", "current_or_reach")
 #: the reachable plans ``Π_j``: random walks (:func:`walk_covers`) or direct paths to reachable targets
-#: (:func:`target_path_covers`) or best solo plans under random views (:func:`solo_plan_covers`)
-PRIOR_PLANS = ("walks", "paths", "solo")
+#: (:func:`target_path_covers`) or best solo plans under random views (:func:`solo_plan_covers`); §13 (the
+#: moments of :mod:`torchcomm.staleness.plans`): every direct path enumerated, or the learned cover model
+PRIOR_PLANS = ("walks", "paths", "solo", "all_paths", "learned")
 
 
 def walk_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor, budget: Tensor, *,
@@ -98,6 +99,49 @@ def walk_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Ten
     return cov.view(E, R, walks, -1)
 
 
+def shortest_paths(succ: Tensor, edge_len: Tensor, roots: Tensor) -> tuple[Tensor, Tensor]:
+    """``(dist [M, V], pred [M, V])``: shortest path lengths from every root and each vertex's predecessor.
+
+    Batched Bellman–Ford over the distinct roots (until no distance improves), ties broken towards the
+    largest predecessor index; ``pred = -1`` at the root and at unreachable vertices.
+
+    Args:
+        succ: int64 ``[V, A]`` successors (``-1`` = none).
+        edge_len: ``[V, A]`` positive edge lengths.
+        roots: int64 ``[M]`` start vertices.
+
+    Returns:
+        the pair (``dist`` in ``edge_len``'s dtype, ``inf`` where unreachable; ``pred`` int64).
+
+    Example:
+        >>> succ = torch.tensor([[1], [2], [-1]]); ln = torch.ones(3, 1)
+        >>> shortest_paths(succ, ln, torch.tensor([0]))
+        (tensor([[0., 1., 2.]]), tensor([[-1,  0,  1]]))
+    """
+    V, A = succ.shape
+    dt = edge_len.dtype
+    inf = torch.tensor(float("inf"), dtype=dt, device=succ.device)
+    uroots, inv = torch.unique(roots.reshape(-1), return_inverse=True)  # distances depend on the start only
+    U = uroots.shape[0]
+    valid = succ >= 0
+    tgt = succ.clamp_min(0).reshape(1, V * A).expand(U, V * A)
+    src = torch.arange(V, device=succ.device).view(1, V, 1).expand(U, V, A).reshape(U, V * A)
+    dist = torch.full((U, V), float("inf"), dtype=dt, device=succ.device)
+    dist[torch.arange(U, device=succ.device), uroots] = 0
+    pred = torch.full((U, V), -1, dtype=torch.int64, device=succ.device)
+    for _ in range(V):  # Bellman-Ford: at most V - 1 rounds improve
+        cand = torch.where(valid, dist.unsqueeze(-1) + edge_len, inf).reshape(U, V * A)
+        new = dist.scatter_reduce(1, tgt, cand, "amin")
+        better = new < dist
+        if not bool(better.any()):
+            break
+        hit = (cand == new.gather(1, tgt)) & valid.reshape(1, V * A) & better.gather(1, tgt)
+        p_new = torch.full_like(pred, -1).scatter_reduce(1, tgt, torch.where(hit, src, -1), "amax")
+        pred = torch.where(better, p_new, pred)
+        dist = new
+    return dist[inv], pred[inv]
+
+
 def target_path_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor, budget: Tensor, *,
                        walks: int, generator: torch.Generator | None = None) -> Tensor:
     """The covers of ``W`` direct paths of every robot: a shortest path from its start to a target
@@ -130,29 +174,10 @@ def target_path_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roo
     """
     check_int("walks", walks, minimum=1)
     E, R = roots.shape
-    V, A = succ.shape
+    V = succ.shape[0]
     M = E * R
     dt = edge_len.dtype
-    inf = torch.tensor(float("inf"), dtype=dt, device=succ.device)
-    uroots, inv = torch.unique(roots.reshape(-1), return_inverse=True)  # distances depend on the start only
-    U = uroots.shape[0]
-    valid = succ >= 0
-    tgt = succ.clamp_min(0).reshape(1, V * A).expand(U, V * A)
-    src = torch.arange(V, device=succ.device).view(1, V, 1).expand(U, V, A).reshape(U, V * A)
-    dist = torch.full((U, V), float("inf"), dtype=dt, device=succ.device)
-    dist[torch.arange(U, device=succ.device), uroots] = 0
-    pred = torch.full((U, V), -1, dtype=torch.int64, device=succ.device)
-    for _ in range(V):  # Bellman-Ford: at most V - 1 rounds improve
-        cand = torch.where(valid, dist.unsqueeze(-1) + edge_len, inf).reshape(U, V * A)
-        new = dist.scatter_reduce(1, tgt, cand, "amin")
-        better = new < dist
-        if not bool(better.any()):
-            break
-        hit = (cand == new.gather(1, tgt)) & valid.reshape(1, V * A) & better.gather(1, tgt)
-        p_new = torch.full_like(pred, -1).scatter_reduce(1, tgt, torch.where(hit, src, -1), "amax")
-        pred = torch.where(better, p_new, pred)
-        dist = new
-    dist, pred = dist[inv], pred[inv]  # [M, V] per robot row
+    dist, pred = shortest_paths(succ, edge_len, roots.reshape(-1))  # [M, V] per robot row
     ok = dist <= budget.reshape(M, 1).to(dt)  # [M, V] reachable within the budget (the start included)
     v = torch.multinomial(ok.to(dt), walks, replacement=True, generator=generator)  # [M, W]
     cov = vertex_cover[v].clone()  # [M, W, D]

@@ -108,6 +108,22 @@ CALIBRATED_VARIANTS = {
     # ablation: the same without the reachable walks (the mean-cover prior m0² of calibrated_budget)
     "calibrated_budget_stale_meancover": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
                                               budget_share=0.2, unheard_model="stale"),
+    # session 17, helper-33 (§13): the never-heard plan set closer to what teammates choose, as
+    # calibrated_budget_stale_first otherwise. "all_paths": every direct path (one per vertex within the
+    # budget, exact moments, no sampling: σ⁰ = 0 iff no plan within the budget touches the observer's disks);
+    # "learned": a Bernoulli cover model per observer, P(cover d) by the disk's distance / budget (10 bins),
+    # fitted from the heard teammates' copies (the real plans received); every direct path before any reply
+    "calibrated_budget_stale_first_allpaths": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                   forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
+                                                   unheard_model="stale", prior_plans="all_paths", prior_fit="first"),
+    "calibrated_budget_stale_first_learned": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                  forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
+                                                  unheard_model="stale", prior_plans="learned", prior_fit="first"),
+    # ablation: first contact kept, the σ measured with every direct path (do the σ⁰ = 0 first replies go?)
+    "calibrated_budget_first_contact_allpaths": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                     forget=0.95, budget_share=0.2, unheard_sigma=1.0,
+                                                     prior_kind="current_or_reach", unheard_model="stale",
+                                                     prior_plans="all_paths"),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)

@@ -14,6 +14,7 @@ from torchcomm.experiment.info_gathering.config import CALIBRATED_BELIEFS, CALIB
 from torchcomm.experiment.info_gathering.worlds import TrialBatch, prior_cover
 from torchcomm.schedule import plan as _plan_schedule
 from torchcomm.staleness import CalibratedPlanner
+from torchcomm.staleness.plans import COVER_BINS, PlanPrior, direct_path_moments
 from torchcomm.staleness.prior import solo_plan_covers, target_path_covers, walk_covers
 
 __all__ = ["make_scenario_policy", "FirstActionProbe", "TimedPolicy", "search_options"]
@@ -55,8 +56,11 @@ def prior_walks(cfg: InfoGatheringConfig, batch: "TrialBatch", plans: str = "wal
     """bool ``[E, R, W, D]``: the ``cfg.prior_walks`` reachable plans of every robot — random walks whose
     mean cover is :func:`~torchcomm.experiment.info_gathering.worlds.prior_cover` (the same generator and
     draws), or (``plans="paths"``) direct paths to reachable targets drawn with that generator, or
-    (``plans="solo"``) best solo plans under random views (beam width 32)."""
+    (``plans="solo"``) best solo plans under random views (beam width 32); ``"all_paths"`` / ``"learned"``:
+    a :class:`~torchcomm.staleness.plans.PlanPrior` (:func:`direct_path_prior`)."""
     g = batch.graph
+    if plans in ("all_paths", "learned"):  # §13: every direct path's moments (and the learned cover model)
+        return direct_path_prior(batch, bins=COVER_BINS if plans == "learned" else 0)
     gen = torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed())
     if plans == "paths":
         if batch.shared:
@@ -76,6 +80,20 @@ def prior_walks(cfg: InfoGatheringConfig, batch: "TrialBatch", plans: str = "wal
     return walk_covers(g.succ, g.edge_len, g.vertex_cover, batch.roots, batch.budget, walks=cfg.prior_walks,
                        max_depth=cfg.depth,
                        generator=torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed()))
+
+
+def direct_path_prior(batch: "TrialBatch", bins: int = 0) -> PlanPrior:
+    """The :class:`~torchcomm.staleness.plans.PlanPrior` of every direct path of every robot (one trial's
+    moments shared by all when the trials are one world's; else each world on its own graph)."""
+    g = batch.graph
+    if batch.shared:
+        return direct_path_moments(g.succ, g.edge_len, g.vertex_cover, batch.roots[:1], batch.budget[:1], bins=bins)
+    parts = []
+    for e, w in enumerate(batch.worlds):
+        el = w.edge_len.to(device=batch.weights.device, dtype=g.edge_len.dtype)
+        parts.append(direct_path_moments(w.succ.to(el.device), el, w.vertex_cover.to(el.device),
+                                         batch.roots[e:e + 1] - batch.offset[e], batch.budget[e:e + 1], bins=bins))
+    return PlanPrior(*(torch.cat(x) for x in zip(*(p[:4] for p in parts))), bins)
 
 
 class FirstActionProbe:
