@@ -33,7 +33,8 @@ from torchcomm.staleness.prior import walk_covers
 
 __all__ = ["substituted_local", "change_probability", "hazard_grid", "hazard_mle", "random_walk_cover", "pool",
            "estimates", "curve",
-           "drift", "prior_factor", "prior_m2", "LEARNED", "decay", "learn"]
+           "drift", "prior_factor", "prior_m2", "LEARNED", "LEARNED_OPTIONAL", "CURVE_FITS", "PRIOR_FITS",
+           "check_learning", "decay", "learn"]
 
 
 # ----------------------------------------------------------------------------- kernels
@@ -204,15 +205,25 @@ def estimates(state, prior_m2: Tensor | None = None, *, shrink: float, noise_fit
     return kappa2, hazard, m2
 
 
-def curve(state, prior_m2: Tensor | None = None, *, shrink: float) -> tuple:
+def curve(state, prior_m2: Tensor | None = None, *, shrink: float, curve_fit: str = "pooled") -> tuple:
     """``(g, s)``: observer ``i``'s staleness curve ``g [E, R, R, B]`` (the same for every ``j``)
     and the pair factors ``s [E, R, R]`` (``staleness="curve"``). With ``prior_m2`` the pair
     factors shrink towards the pair's relative prior ``s⁰_ij = m⁰²_ij / mean_{j'≠i} m⁰²_ij'``
-    (0 for a teammate that cannot change ``i``'s utility), else towards 1."""
+    (0 for a teammate that cannot change ``i``'s utility), else towards 1.
+
+    ``curve_fit`` (:data:`CURVE_FITS`): ``"pooled"`` (default) ``g_i(b)`` is the mean ``e²`` of the
+    observer's replies in bin ``b``, ``(Σ_j E_ijb + λ ḡ) / (Σ_j n_ijb + λ)``; ``"pair"``: the same with
+    every reply weighted by its pair's factor, ``(Σ_j E_ijb + λ ḡ) / (Σ_j S_ijb + λ)`` with ``S_ijb`` the
+    sum of ``s_ij`` at the replies (``state.sum_s_bin``, :func:`learn`), the ratio estimator of
+    ``e²_ij(τ) = s_ij g_i(τ)``: the growth *within* a pair, not confounded by which pairs the planner
+    leaves unasked for long (``docs/belief_horizon.md``). ``ḡ`` the overall ratio; cummax in ``τ``."""
     lam = shrink
     n_b = state.hist_changed + state.hist_same  # [E, R, R, B]
     e_b = state.sum_e2_bin
-    pe, pn = pool(e_b), pool(n_b)  # [E, R, R, B]
+    w_b = n_b
+    if curve_fit == "pair":
+        w_b = state.sum_s_bin if getattr(state, "sum_s_bin", None) is not None else torch.zeros_like(e_b)
+    pe, pn = pool(e_b), pool(w_b)  # [E, R, R, B]
     overall = pe.sum(-1, keepdim=True) / (pn.sum(-1, keepdim=True) + lam)
     g = (pe + lam * overall) / (pn + lam)
     g = torch.cummax(g, dim=-1).values  # staler is never expected to move less
@@ -271,32 +282,65 @@ LEARNED = ("hist_changed", "hist_same", "sum_e2_changed", "sum_z2_same", "n_same
            "sum_e2_prior", "sum_m02_prior", "n_prior", "sum_r2_drift", "sum_tau_drift", "sum_e2_bin")
 
 
+#: learned sums that only some options fill (``None`` otherwise): decayed when present
+LEARNED_OPTIONAL = ("sum_s_bin",)
+
+#: the options of the learning side: :func:`curve`'s ``curve_fit`` and :func:`learn`'s ``prior_fit``
+CURVE_FITS = ("pooled", "pair")
+PRIOR_FITS = ("changed", "first", "first_curve")
+
+
+def check_learning(prior_fit: str, curve_fit: str) -> tuple[str, str]:
+    """``(prior_fit, curve_fit)`` checked against :data:`PRIOR_FITS` / :data:`CURVE_FITS` (``ValueError`` naming the argument)."""
+    if prior_fit not in PRIOR_FITS:
+        raise ValueError(f"prior_fit: expected one of {PRIOR_FITS}, got {prior_fit!r}")
+    if curve_fit not in CURVE_FITS:
+        raise ValueError(f"curve_fit: expected one of {CURVE_FITS}, got {curve_fit!r}")
+    return prior_fit, curve_fit
+
+
 def decay(state, forget: float):
-    """Every :data:`LEARNED` sum of ``state`` times ``forget`` (exponential forgetting)."""
-    return state._replace(**{k: getattr(state, k) * forget for k in LEARNED})
+    """Every :data:`LEARNED` sum of ``state`` (and every :data:`LEARNED_OPTIONAL` one it has) times ``forget``
+    (exponential forgetting)."""
+    extra = {k: v * forget for k in LEARNED_OPTIONAL if (v := getattr(state, k, None)) is not None}
+    return state._replace(**{k: getattr(state, k) * forget for k in LEARNED}, **extra)
 
 
-def learn(state, m: Measured, bins: int, *, prior_fit: str = "changed"):
+def learn(state, m: Measured, bins: int, *, prior_fit: str = "changed", curve_fit: str = "pooled",
+          shrink: float | None = None):
     """Add the measured replies ``m`` to the learned sums and the calibration statistics of
     ``state`` (its ``pending`` holds what the last decision predicted). Pure: a new state.
 
-    ``prior_fit``: ``"changed"`` (default): the prior factor ``c_i`` learns from every changed reply
-    with a positive prior; ``"first"``: from the first replies of never-heard teammates only (the
+    ``prior_fit`` (:data:`PRIOR_FITS`): ``"changed"`` (default): the prior factor ``c_i`` learns from every
+    changed reply with a positive prior; ``"first"``: from the first replies of never-heard teammates only (the
     replies the prior predicts; ``pending.unheard``), which then feed no other learned sum (the
-    staleness curve, the change model and the noise fit learn from the later replies); the
-    calibration statistics count every reply either way."""
+    staleness curve, the change model and the noise fit learn from the later replies); ``"first_curve"``: as
+    ``"first"``, but the first replies also feed the staleness curve's sums (``sum_e2_bin`` and the per-bin
+    counts ``hist_changed`` / ``hist_same``) at their true staleness ``τ = age + 1`` — under
+    ``unheard_model="stale"`` a never-heard copy is priced by that curve, so its first reply is evidence on
+    it; the noise fit and the change size still learn from the later replies only. The calibration
+    statistics count every reply either way.
+
+    ``curve_fit="pair"`` (with ``shrink``, the planner's ``λ``): also add, per bin, the pair factor ``s_ij``
+    of :func:`curve` (``curve_fit="pair"``, on ``state`` before these replies, with the decision's prior
+    ``pending.prior_m2``) of every reply that feeds the curve to ``state.sum_s_bin`` (``None``: from 0);
+    ``"pooled"`` (default) leaves ``sum_s_bin`` as it is."""
     st = state
     p = st.pending
     stats = update_stats(st.stats, m.e, p.sigma, m.tau, m.mask, m.tol)
     first = None
-    if prior_fit == "first" and p.unheard is not None:
+    mc = m.mask  # the replies that feed the staleness curve's sums
+    if prior_fit in ("first", "first_curve") and p.unheard is not None:
         first = m.mask & p.unheard
         m = m._replace(mask=m.mask & ~first)
+        if prior_fit == "first":
+            mc = m.mask
     B = bins
     onehot = torch.nn.functional.one_hot((m.tau.clamp(1, B) - 1).long(), B).double()
     e2 = m.e.double() ** 2
     ch = m.changed & m.mask
     same = ~m.changed & m.mask
+    chc, samec = m.changed & mc, ~m.changed & mc  # the curve's counts (= ch, same unless "first_curve")
     sref = p.sigma_ref.double()
     pos = same & (sref > 0)
     z2 = torch.where(pos, e2 / torch.where(pos, sref, torch.ones_like(sref)) ** 2, torch.zeros_like(e2))
@@ -309,12 +353,18 @@ def learn(state, m: Measured, bins: int, *, prior_fit: str = "changed"):
                           n_prior=st.n_prior + wp.double())
     else:
         prior_sums = {}
-    return st._replace(stats=stats, hist_changed=st.hist_changed + onehot * ch.double().unsqueeze(-1),
-                       hist_same=st.hist_same + onehot * same.double().unsqueeze(-1),
+    if curve_fit == "pair":
+        if shrink is None:
+            raise ValueError("shrink: expected the planner's λ with curve_fit='pair', got None")
+        _, sf = curve(st, p.prior_m2, shrink=shrink, curve_fit="pair")  # [E, R, R] the factors in use
+        prev = st.sum_s_bin if getattr(st, "sum_s_bin", None) is not None else torch.zeros_like(st.sum_e2_bin)
+        prior_sums["sum_s_bin"] = prev + onehot * torch.where(mc, sf, zero).unsqueeze(-1)
+    return st._replace(stats=stats, hist_changed=st.hist_changed + onehot * chc.double().unsqueeze(-1),
+                       hist_same=st.hist_same + onehot * samec.double().unsqueeze(-1),
                        sum_e2_changed=st.sum_e2_changed + torch.where(ch, e2, zero),
                        sum_z2_same=st.sum_z2_same + z2, n_same=st.n_same + pos.double(),
                        sum_e2_same=st.sum_e2_same + torch.where(pos, e2, zero),
                        sum_s2_same=st.sum_s2_same + torch.where(pos, sref * sref, zero),
                        sum_r2_drift=st.sum_r2_drift + torch.where(same, (e2 - sref * sref).clamp_min(0.0), zero),
                        sum_tau_drift=st.sum_tau_drift + torch.where(same, m.tau.double(), zero),
-                       sum_e2_bin=st.sum_e2_bin + onehot * torch.where(m.mask, e2, zero).unsqueeze(-1), **prior_sums)
+                       sum_e2_bin=st.sum_e2_bin + onehot * torch.where(mc, e2, zero).unsqueeze(-1), **prior_sums)

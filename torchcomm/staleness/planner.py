@@ -61,6 +61,7 @@ class CalibratedState(NamedTuple):
     sum_tau_drift: Tensor | None = None  # [E, R, R]  sum of their staleness tau
     sum_e2_bin: Tensor | None = None  # [E, R, R, B]  sum of e^2 over every measured reply, per staleness bin (curve)
     n: Tensor | None = None  # int64 []  iteration counter (the budgets of budget_share)
+    sum_s_bin: Tensor | None = None  # [E, R, R, B]  sum of the pair factors s_ij at the curve's replies (curve_fit="pair")
     fa_differ: Tensor | None = None  # [E]  pair-iterations whose first action differs from the one-step budget plan
     fa_pairs: Tensor | None = None  # [E]  off-diagonal pair-iterations counted
 
@@ -175,7 +176,10 @@ class CalibratedPlanner(CommPolicy):
             variant rows that the planner records.
         prior_fit: what the prior factor ``c_i`` learns from (``prior_scale``): ``"changed"`` (default) every
             changed reply with a positive prior; ``"first"``: the first replies of never-heard teammates
-            only, which then feed no other learned sum (:func:`~torchcomm.staleness.learn.learn`).
+            only, which then feed no other learned sum (:func:`~torchcomm.staleness.learn.learn`); ``"first_curve"``:
+            as ``"first"``, and the first replies feed the staleness curve too, at their true staleness.
+        curve_fit: ``"pooled"`` (default) or ``"pair"``: the curve ``g_i(τ)`` as the ratio estimator of
+            ``e² = s_ij g_i(τ)`` (each reply weighted by its pair factor; :func:`~torchcomm.staleness.learn.curve`).
         unheard_model: the "no reply since the start" node of a never-heard pair: ``"prior"``
             (default) its prior ``c_i m⁰²`` alone; ``"stale"``: the copy is the teammate's start plan,
             which every observer knew exactly at iteration 0, so it is a copy of staleness
@@ -195,7 +199,7 @@ class CalibratedPlanner(CommPolicy):
                  unheard_sigma: float | None = None, max_age: int | None = None,
                  budget_iterations: int | None = None, unheard_floor: float | None = None, budget_front: float = 1.0,
                  prior_walks: "Tensor | PlanPrior | None" = None, prior_kind: str = "reach", unheard_model: str = "prior",
-                 prior_plans: str = "walks", prior_fit: str = "changed"):
+                 prior_plans: str = "walks", prior_fit: str = "changed", curve_fit: str = "pooled"):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -266,9 +270,7 @@ class CalibratedPlanner(CommPolicy):
         if prior_plans not in PRIOR_PLANS:
             raise ValueError(f"prior_plans: expected one of {PRIOR_PLANS}, got {prior_plans!r}")
         self.prior_plans = prior_plans
-        if prior_fit not in ("changed", "first"):
-            raise ValueError(f"prior_fit: expected 'changed' or 'first', got {prior_fit!r}")
-        self.prior_fit = prior_fit
+        self.prior_fit, self.curve_fit = _learn_mod.check_learning(prior_fit, curve_fit)
 
     def __repr__(self) -> str:
         extra = "" if (self.noise_fit, self.forget, self.prior_scale, self.staleness) == ("mean", 1.0, False, "hazard") \
@@ -288,6 +290,8 @@ class CalibratedPlanner(CommPolicy):
             extra += f", unheard_model={self.unheard_model!r}"
         if self.prior_fit != "changed":
             extra += f", prior_fit={self.prior_fit!r}"
+        if self.curve_fit != "pooled":
+            extra += f", curve_fit={self.curve_fit!r}"
         return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
                 f"noise_scale={self.noise_scale}, change={self.change}, fit_noise={self.fit_noise}, "
                 f"prior={self._has_prior}{extra})")
@@ -333,7 +337,7 @@ class CalibratedPlanner(CommPolicy):
     def curve(self, state: CalibratedState, prior_m2: Tensor | None = None) -> tuple:
         """``(g [E, R, R, B], s [E, R, R])``: the staleness curve and the pair factors
         (:func:`~torchcomm.staleness.learn.curve`)."""
-        return _learn_mod.curve(state, prior_m2, shrink=self.shrink)
+        return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit)
 
     def drift(self, state: CalibratedState) -> Tensor:
         """``[E, R, R]`` float64: the drift variance per step ``d²`` (:func:`~torchcomm.staleness.learn.drift`)."""
@@ -458,9 +462,9 @@ class CalibratedPlanner(CommPolicy):
         return _learn_mod.decay(st, self.forget)
 
     def _learn(self, st: CalibratedState, m: Measured) -> CalibratedState:
-        if self.prior_fit == "changed":
+        if (self.prior_fit, self.curve_fit) == ("changed", "pooled"):
             return _learn_mod.learn(st, m, self.bins)
-        return _learn_mod.learn(st, m, self.bins, prior_fit=self.prior_fit)
+        return _learn_mod.learn(st, m, self.bins, prior_fit=self.prior_fit, curve_fit=self.curve_fit, shrink=self.shrink)
 
     def observe(self, state, decision, delivered, views):
         if delivered.shape != views.shape[:-1]:

@@ -124,6 +124,21 @@ CALIBRATED_VARIANTS = {
                                                      forget=0.95, budget_share=0.2, unheard_sigma=1.0,
                                                      prior_kind="current_or_reach", unheard_model="stale",
                                                      prior_plans="all_paths"),
+    # session 17, helper-34 (docs/belief_horizon.md): calibrated_budget_stale_first with the staleness curve
+    # fitted within pairs (curve_fit="pair": each reply weighted by its pair factor, the ratio estimator of
+    # e² = s_ij g_i(τ); the pooled curve is flattened by which pairs the planner leaves unasked), and/or
+    # with the first replies feeding the curve at their true staleness (prior_fit="first_curve": the stale
+    # model prices a never-heard copy by that curve)
+    "calibrated_budget_stale_first_pair": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                               budget_share=0.2, prior_kind="current_or_reach", unheard_model="stale",
+                                               prior_plans="paths", prior_fit="first", curve_fit="pair"),
+    "calibrated_budget_stale_first_curve": dict(staleness="curve", noise_fit="moment", prior_scale=True, forget=0.95,
+                                                budget_share=0.2, prior_kind="current_or_reach", unheard_model="stale",
+                                                prior_plans="paths", prior_fit="first_curve"),
+    "calibrated_budget_stale_first_curve_pair": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                     forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
+                                                     unheard_model="stale", prior_plans="paths",
+                                                     prior_fit="first_curve", curve_fit="pair"),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
