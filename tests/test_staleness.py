@@ -537,8 +537,8 @@ def test_package_reexports_and_variant_table():
     from pathlib import Path
 
     pkg = Path(st.__file__).parent
-    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "budget", "learn", "measure", "planner", "prior",
-                                                             "report", "variants"]
+    assert sorted(p.stem for p in pkg.glob("*.py")) == ["__init__", "budget", "learn", "measure", "planner", "plans",
+                                                             "prior", "report", "variants"]
     assert all(len(p.read_text().splitlines()) < 500 for p in pkg.glob("*.py"))  # the team's bound (session 16)
     olds = {"_Pending": "Pending", "_measure": "measure_replies", "_prediction": "one_step_prediction",
             "_MeasureState": "MeasureState", "_tol": "rounding_tolerance", "_own": "own_views", "_own_ctx": "own_context",
