@@ -133,6 +133,7 @@ def main(argv=None) -> int:
         return out
 
     scores = {b: combine(diff(b)) for b in beliefs}
+    counts = runs["paper"][beliefs[0]][1]["counts"] if beliefs else []
     cand = [b for b in beliefs if is_candidate(b, CALIBRATED_VARIANTS)]
     print("| belief | candidate | keywords | paper: planned − random @400 | worlds: planned − random @400 | "
           "mean of the two |")
@@ -162,6 +163,18 @@ def main(argv=None) -> int:
         (mp, sp), (mw, sw) = diff(chosen, b)
         m, s = combine([(mp, sp), (mw, sw)])
         print(f"| `{chosen}` − `{b}` | {mp:+.2f} ± {sp:.2f} | {mw:+.2f} ± {sw:.2f} | {m:+.2f} ± {s:.2f} |")
+    print("\nplanned − random at every reported count from 100 (paired, points, mean ± SE):")
+    print("\n| belief | protocol | " + " | ".join(f"@{c}" for c in counts if c >= 100) + " |")
+    print("|---|---|" + "---|" * sum(c >= 100 for c in counts))
+    for b in sorted(beliefs, key=lambda b: -scores[b][0]):
+        for proto in ("paper", "worlds"):
+            r = runs[proto][b][1]
+            cells = []
+            for i, c in enumerate(r["counts"]):
+                if c >= 100:
+                    m, s = mean_se([p - q for p, q in zip(by_trial(r, "planned", i), by_trial(r, "random", i))])
+                    cells.append(f"{m:+.2f} ± {s:.2f}")
+            print(f"| `{b}` | {proto} | " + " | ".join(cells) + " |")
     return 0
 
 
