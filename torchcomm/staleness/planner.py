@@ -61,9 +61,9 @@ class CalibratedState(NamedTuple):
     sum_tau_drift: Tensor | None = None  # [E, R, R]  sum of their staleness tau
     sum_e2_bin: Tensor | None = None  # [E, R, R, B]  sum of e^2 over every measured reply, per staleness bin (curve)
     n: Tensor | None = None  # int64 []  iteration counter (the budgets of budget_share)
-    sum_s_bin: Tensor | None = None  # [E, R, R, B]  sum of the pair factors s_ij at the curve's replies (curve_fit="pair")
     fa_differ: Tensor | None = None  # [E]  pair-iterations whose first action differs from the one-step budget plan
     fa_pairs: Tensor | None = None  # [E]  off-diagonal pair-iterations counted
+    sum_s_bin: Tensor | None = None  # [E, R, R, B]  sum of the pair factors s_ij at the curve's replies (curve_fit="pair")
 
 
 class CalibratedPlanner(CommPolicy):
