@@ -326,3 +326,38 @@ def test_bad_input():
         CalibratedPlanner(TrialCoverage(torch.ones(1, 4)), 2, 1.0, prior_walks=pp)
     assert isinstance(pp, PlanPrior) and torch.equal(disk_reach_ratio(vc, torch.zeros(1, 3, 6), budget), 
                                                      torch.where(vc.any(0), 0.0, float("inf")).double().expand(1, 3, 6))
+
+
+def test_learned_model_with_sampled_fallback():
+    """``PlanPrior.fallback``: the observers that have heard nobody get the sampled plans' prior exactly
+    (as ``reachable_prior_m2``), the others the Bernoulli model; the experiment's ``"learned_paths"`` falls
+    back to its ``"paths"``."""
+    E, R, K, D, V = 2, 3, 2, 5, 9
+    succ, length, g = _graph(seed=23, V=V)
+    vc = torch.rand(V, D, generator=g) < 0.4
+    roots = torch.randint(0, V, (E, R), generator=g)
+    budget = torch.full((E, R), 2.5, dtype=torch.float64)
+    walks = torch.rand(E, R, 6, D, generator=g) < 0.4
+    pp = direct_path_moments(succ, length, vc, roots, budget, bins=3)._replace(fallback=walks)
+    views = torch.rand(E, R, R, K, generator=g, dtype=torch.float64) + 0.1
+    views = views / views.sum(-1, keepdim=True)
+    cover = torch.rand(E, R, R, K, D, generator=g) < 0.4
+    w = torch.rand(E, D, generator=g, dtype=torch.float64) + 0.1
+    for kind in ("current", "current_or_reach"):
+        sampled = reachable_prior_m2(views, cover, w, walks, kind=kind)
+        assert torch.equal(plan_prior_m2(pp, views, cover, w, None, kind=kind), sampled)
+        heard = torch.eye(R, dtype=torch.bool).expand(E, R, R).clone()
+        heard[1, 0, 2] = True
+        got = plan_prior_m2(pp, views, cover, w, heard, kind=kind)
+        a, p = pair_disk_values(views, cover, w)
+        pi, fitted = learned_cover_rates(p, heard, pp.ratio, 3)
+        assert torch.equal(got[~fitted], sampled[~fitted])
+        assert torch.equal(got[1, 0], bernoulli_prior_m2(views, cover, w, pi, kind=kind)[1, 0])
+    from torchcomm.experiment.info_gathering import TINY_WORLD, InfoGatheringConfig
+    from torchcomm.experiment.info_gathering.policies import prior_walks
+    from torchcomm.experiment.info_gathering.worlds import TrialBatch, load_worlds
+
+    cfg = InfoGatheringConfig(protocol="worlds", trials=2, world=TINY_WORLD)
+    b = TrialBatch(load_worlds(cfg, cfg.world_seeds(), None), 1, torch.float32, torch.device("cpu"))
+    lp = prior_walks(cfg, b, "learned_paths")
+    assert lp.bins > 0 and torch.equal(lp.fallback, prior_walks(cfg, b, "paths"))

@@ -23,7 +23,8 @@ Two plan models (:class:`PlanPrior`):
     σ⁰²_ij = (g · (p_ij - π_ij))² + Σ_d g_d² π_ijd (1 - π_ijd)                                       ("current")
     σ⁰²_ij = (Σ_d a_d π_iid δ_d)² + Σ_d a_d² (v_iid δ_d² + π_iid v_ijd),  δ = p_ij - π_ij, v = π (1 - π)  ("reach")
 
-  An observer that has heard nobody yet uses the enumerated direct paths (the fallback).
+  An observer that has heard nobody yet uses the enumerated direct paths (the fallback), or, with
+  ``PlanPrior.fallback``, the prior of given sampled plans (e.g. §11's 64 direct paths).
 
 ``kind = "current_or_reach"`` as in :func:`~torchcomm.staleness.prior.reachable_prior_m2`: "reach" for an
 observer row that is 0 under "current". Batched over all pairs ``[E, R, R]``; references in
@@ -41,7 +42,7 @@ import torch
 from torch import Tensor
 
 from torchcomm._checks import check_int
-from torchcomm.staleness.prior import PRIOR_KINDS, pair_disk_values, shortest_paths
+from torchcomm.staleness.prior import PRIOR_KINDS, pair_disk_values, reachable_prior_m2, shortest_paths
 
 __all__ = ["COVER_BINS", "PlanPrior", "direct_path_covers", "direct_path_moments", "disk_reach_ratio", "moment_prior_m2",
            "bernoulli_prior_m2", "learned_cover_rates", "plan_prior_m2"]
@@ -56,7 +57,10 @@ class PlanPrior(NamedTuple):
     ``mean [E, R, D]`` and ``cov [E, R, D, D]`` (float64): the plan set's mean cover and covariance;
     ``second [E, R, D, D]``: its second moment ``E[c c^T]``; ``ratio [E, R, D]``: the disk's distance
     from the robot's start over its budget (``inf``: unreachable); ``bins``: ``0`` = the plan set alone,
-    ``B >= 1`` = the learned cover model with ``B`` bins (the plan set before any reply).
+    ``B >= 1`` = the learned cover model with ``B`` bins (the plan set before any reply); ``fallback``:
+    ``None`` or bool ``[E, R, W, D]`` sampled plans whose prior
+    (:func:`~torchcomm.staleness.prior.reachable_prior_m2`) the learned model falls back to instead of the
+    moments (an observer that has heard nobody decides exactly as with those plans).
     """
 
     mean: Tensor
@@ -64,6 +68,7 @@ class PlanPrior(NamedTuple):
     second: Tensor
     ratio: Tensor
     bins: int = 0
+    fallback: Tensor | None = None
 
 
 def direct_path_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor,
@@ -256,7 +261,10 @@ def plan_prior_m2(prior: PlanPrior, views: Tensor, cover: Tensor, weights: Tenso
         heard: bool ``[E, R, R]`` (the learned model's data; ``None``: nobody heard).
         kind: one of :data:`~torchcomm.staleness.prior.PRIOR_KINDS`.
     """
-    m2 = moment_prior_m2(views, cover, weights, prior.mean, prior.cov, prior.second, kind=kind)
+    if prior.fallback is not None:
+        m2 = reachable_prior_m2(views, cover, weights, prior.fallback, kind=kind)
+    else:
+        m2 = moment_prior_m2(views, cover, weights, prior.mean, prior.cov, prior.second, kind=kind)
     if prior.bins == 0 or heard is None:
         return m2
     a, p = pair_disk_values(views.double(), cover, weights.double())

@@ -40,8 +40,9 @@ __all__ = ["PRIOR_KINDS", "PRIOR_PLANS", "walk_covers", "shortest_paths", "targe
 PRIOR_KINDS = ("reach", "current", "current_or_reach")
 #: the reachable plans ``Π_j``: random walks (:func:`walk_covers`) or direct paths to reachable targets
 #: (:func:`target_path_covers`) or best solo plans under random views (:func:`solo_plan_covers`); §13 (the
-#: moments of :mod:`torchcomm.staleness.plans`): every direct path enumerated, or the learned cover model
-PRIOR_PLANS = ("walks", "paths", "solo", "all_paths", "learned")
+#: moments of :mod:`torchcomm.staleness.plans`): every direct path enumerated, or the learned cover model (falling
+#: back to every direct path, or with ``"learned_paths"`` to the sampled ``"paths"``)
+PRIOR_PLANS = ("walks", "paths", "solo", "all_paths", "learned", "learned_paths")
 
 
 def walk_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor, budget: Tensor, *,

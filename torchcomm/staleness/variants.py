@@ -124,6 +124,13 @@ CALIBRATED_VARIANTS = {
                                                      forget=0.95, budget_share=0.2, unheard_sigma=1.0,
                                                      prior_kind="current_or_reach", unheard_model="stale",
                                                      prior_plans="all_paths"),
+    # the learned cover model with §11's 64 sampled direct paths before any reply (an observer that has heard
+    # nobody decides as calibrated_budget_stale_first); added after the paper evaluation of the two rows above
+    # had shown their early deficit (§13.5), chosen on the calibration seeds
+    "calibrated_budget_stale_first_learned_paths": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                        forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
+                                                        unheard_model="stale", prior_plans="learned_paths",
+                                                        prior_fit="first"),
     # session 17, helper-34 (docs/belief_horizon.md): calibrated_budget_stale_first with the staleness curve
     # fitted within pairs (curve_fit="pair": each reply weighted by its pair factor, the ratio estimator of
     # e² = s_ij g_i(τ); the pooled curve is flattened by which pairs the planner leaves unasked), and/or

@@ -56,11 +56,14 @@ def prior_walks(cfg: InfoGatheringConfig, batch: "TrialBatch", plans: str = "wal
     """bool ``[E, R, W, D]``: the ``cfg.prior_walks`` reachable plans of every robot — random walks whose
     mean cover is :func:`~torchcomm.experiment.info_gathering.worlds.prior_cover` (the same generator and
     draws), or (``plans="paths"``) direct paths to reachable targets drawn with that generator, or
-    (``plans="solo"``) best solo plans under random views (beam width 32); ``"all_paths"`` / ``"learned"``:
-    a :class:`~torchcomm.staleness.plans.PlanPrior` (:func:`direct_path_prior`)."""
+    (``plans="solo"``) best solo plans under random views (beam width 32); ``"all_paths"`` / ``"learned"`` /
+    ``"learned_paths"``: a :class:`~torchcomm.staleness.plans.PlanPrior` (:func:`direct_path_prior`; the last
+    with the ``"paths"`` as its fallback)."""
     g = batch.graph
     if plans in ("all_paths", "learned"):  # §13: every direct path's moments (and the learned cover model)
         return direct_path_prior(batch, bins=COVER_BINS if plans == "learned" else 0)
+    if plans == "learned_paths":  # §13: the learned cover model, before any reply the sampled direct paths
+        return direct_path_prior(batch, bins=COVER_BINS)._replace(fallback=prior_walks(cfg, batch, "paths"))
     gen = torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed())
     if plans == "paths":
         if batch.shared:
