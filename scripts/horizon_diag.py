@@ -42,7 +42,6 @@ if __package__ in (None, ""):
 
 import torch  # noqa: E402
 
-from torchcomm.decmcts import plan_reward  # noqa: E402,F401
 from torchcomm.experiment.info_gathering import scenario as _scenario  # noqa: E402
 from torchcomm.experiment.info_gathering.config import InfoGatheringConfig  # noqa: E402
 from torchcomm.experiment.info_gathering.worlds import TrialBatch, load_worlds, reachable_overlap  # noqa: E402
@@ -284,10 +283,6 @@ def analyse(runs: dict, T: int = 4) -> dict:
     return out
 
 
-def _save(run: dict, path: Path) -> None:
-    torch.save(run, path)
-
-
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True, type=Path)
@@ -309,7 +304,7 @@ def main(argv=None) -> None:
                 continue
             t0 = time.time()
             runs[(b, s)] = run_diag(b, s, seed=a.seed, trials=a.trials)
-            _save(runs[(b, s)], p)
+            torch.save(runs[(b, s)], p)
             print(f"{b} {s}: {time.time() - t0:.0f} s, final {100 * float(runs[(b, s)]['reward'][-1].mean()):.2f}",
                   flush=True)
     res = analyse(runs)
