@@ -15,6 +15,7 @@ from torchcomm.objectives import Chain
 from torchcomm.staleness import (CalibratedPlanner, MeasuredPolicy, Measured, calibration_summary, change_probability,
                                  hazard_mle, init_stats, set_changed, substituted_local, update_stats)
 from torchcomm.team import BetaSchedule, gradient_step, run_team
+from staleness_refs import random_learned_state
 
 DTYPES = (torch.float32, torch.float64)
 
@@ -374,24 +375,7 @@ def test_calibration_info_script_smoke(tmp_path):
 
 def _learned_state(pol, views, seed=6):
     """A state with random learned counts and sums (every field the options read)."""
-    g = torch.Generator().manual_seed(seed)
-    st = pol.init(views)
-    E, R = views.shape[:2]
-    B = pol.bins
-
-    def r(*shape, scale=1.0):
-        return scale * torch.rand(*shape, generator=g, dtype=torch.float64)
-
-    return st._replace(age=torch.randint(0, 6, (E, R, R), generator=g),
-                       hist_changed=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
-                       hist_same=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
-                       sum_e2_changed=r(E, R, R, scale=1e-3), sum_z2_same=r(E, R, R, scale=3.0),
-                       n_same=torch.randint(0, 4, (E, R, R), generator=g).double(),
-                       sum_e2_same=r(E, R, R, scale=1e-4), sum_s2_same=r(E, R, R, scale=1e-4),
-                       sum_e2_prior=r(E, R, R, scale=1e-3), sum_m02_prior=r(E, R, R, scale=1e-3),
-                       n_prior=torch.randint(0, 3, (E, R, R), generator=g).double(),
-                       sum_r2_drift=r(E, R, R, scale=1e-5), sum_tau_drift=torch.randint(0, 5, (E, R, R), generator=g).double(),
-                       sum_e2_bin=r(E, R, R, B, scale=1e-3))
+    return random_learned_state(pol, views, seed)
 
 
 def test_moment_fit_curve_drift_and_prior_factor_match_pair_loop():

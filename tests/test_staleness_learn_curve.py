@@ -19,6 +19,7 @@ from torchcomm.decmcts import TrialCoverage
 from torchcomm.staleness import CalibratedPlanner
 from torchcomm.staleness import learn as L
 from torchcomm.staleness.measure import Measured, Pending
+from staleness_refs import random_learned_state
 
 B, LAM = 4, 2.0
 
@@ -34,27 +35,7 @@ def _case(E, R=3, K=2, D=5, W=3, seed=0):
 
 
 def _state(pol, views, seed=4, sum_s=True):
-    g = torch.Generator().manual_seed(seed)
-    st = pol.init(views)
-    E, R = views.shape[:2]
-
-    def r(*shape, scale=1.0):
-        return scale * torch.rand(*shape, generator=g, dtype=torch.float64)
-
-    heard = torch.ones(E, R, R, dtype=torch.bool)
-    heard[:, 0, 2] = False
-    return st._replace(age=torch.randint(0, 6, (E, R, R), generator=g), heard=heard,
-                       hist_changed=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
-                       hist_same=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
-                       sum_e2_changed=r(E, R, R, scale=1e-3), sum_z2_same=r(E, R, R, scale=3.0),
-                       n_same=torch.randint(0, 4, (E, R, R), generator=g).double(),
-                       sum_e2_same=r(E, R, R, scale=1e-4), sum_s2_same=r(E, R, R, scale=1e-4),
-                       sum_e2_prior=r(E, R, R, scale=1e-3), sum_m02_prior=r(E, R, R, scale=1e-3),
-                       n_prior=torch.randint(1, 3, (E, R, R), generator=g).double(),
-                       sum_r2_drift=r(E, R, R, scale=1e-5),
-                       sum_tau_drift=torch.randint(0, 5, (E, R, R), generator=g).double(),
-                       sum_e2_bin=r(E, R, R, B, scale=1e-3),
-                       sum_s_bin=r(E, R, R, B, scale=3.0) if sum_s else None)
+    return random_learned_state(pol, views, seed, unheard=((0, 2),), n_prior_low=1, sum_s_bin=sum_s)
 
 
 def _planner(weights, walks, **kw):

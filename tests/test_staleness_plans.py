@@ -20,6 +20,7 @@ from torchcomm.staleness.plans import (PlanPrior, bernoulli_prior_m2, direct_pat
                                        disk_reach_ratio, learned_cover_rates, moment_prior_m2, plan_prior_m2)
 from torchcomm.staleness.prior import pair_disk_values, reachable_prior_m2
 from torchcomm.staleness.variants import CALIBRATED_VARIANTS
+from staleness_refs import dijkstra
 
 
 def _local(obj, q, cover, i):
@@ -61,23 +62,6 @@ def _graph(seed=4, V=12, A=3):
     return succ, length, g
 
 
-def _dijkstra(succ, length, root):
-    import heapq
-
-    dist = {root: 0.0}
-    todo = [(0.0, root)]
-    while todo:
-        d, v = heapq.heappop(todo)
-        if d > dist[v]:
-            continue
-        for a in range(succ.shape[1]):
-            u = int(succ[v, a])
-            if u >= 0 and d + float(length[v, a]) < dist.get(u, float("inf")):
-                dist[u] = d + float(length[v, a])
-                heapq.heappush(todo, (dist[u], u))
-    return dist
-
-
 def test_direct_paths_are_shortest_paths_to_every_vertex_within_budget():
     succ, length, g = _graph()
     V, E, R = succ.shape[0], 2, 2
@@ -89,7 +73,7 @@ def test_direct_paths_are_shortest_paths_to_every_vertex_within_budget():
     for e in range(E):
         for r in range(R):
             root = int(roots[e, r])
-            ref = _dijkstra(succ, length, root)
+            ref = dijkstra(succ, length, root)
             for v in range(V):
                 assert float(dist[e, r, v]) == pytest.approx(ref.get(v, float("inf")), rel=1e-12)
                 assert bool(ok[e, r, v]) == (ref.get(v, float("inf")) <= 2.5)
@@ -100,7 +84,7 @@ def test_direct_paths_are_shortest_paths_to_every_vertex_within_budget():
                 sub = succ.clone()  # the path's vertices induce a subgraph with the same distance to v
                 sub[~torch.isin(sub, torch.tensor(S))] = -1
                 sub[[u for u in range(V) if u not in S]] = -1
-                assert _dijkstra(sub, length, root).get(v) == pytest.approx(ref[v], rel=1e-12)
+                assert dijkstra(sub, length, root).get(v) == pytest.approx(ref[v], rel=1e-12)
 
 
 @pytest.mark.parametrize("kind", ["current", "reach", "current_or_reach"])

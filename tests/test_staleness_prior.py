@@ -16,6 +16,7 @@ from torchcomm.objectives import Chain
 from torchcomm.staleness import CalibratedPlanner, random_walk_cover
 from torchcomm.staleness.prior import pair_disk_values, reachable_prior_m2, walk_covers
 from torchcomm.staleness.variants import CALIBRATED_VARIANTS
+from staleness_refs import dijkstra, random_learned_state
 
 
 def _walk_loop(succ, length, vc, roots, budget, u):
@@ -251,26 +252,7 @@ def test_bad_input():
 
 def _learned(pol, views, seed=4):
     """A state with random learned counts and sums, and two never-heard pairs."""
-    g = torch.Generator().manual_seed(seed)
-    st = pol.init(views)
-    E, R = views.shape[:2]
-    B = pol.bins
-
-    def r(*shape, scale=1.0):
-        return scale * torch.rand(*shape, generator=g, dtype=torch.float64)
-
-    heard = torch.ones(E, R, R, dtype=torch.bool)
-    heard[:, 0, 2] = heard[:, 1, 0] = False
-    return st._replace(age=torch.randint(0, 6, (E, R, R), generator=g), heard=heard,
-                       hist_changed=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
-                       hist_same=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
-                       sum_e2_changed=r(E, R, R, scale=1e-3), sum_z2_same=r(E, R, R, scale=3.0),
-                       n_same=torch.randint(0, 4, (E, R, R), generator=g).double(),
-                       sum_e2_same=r(E, R, R, scale=1e-4), sum_s2_same=r(E, R, R, scale=1e-4),
-                       sum_e2_prior=r(E, R, R, scale=1e-3), sum_m02_prior=r(E, R, R, scale=1e-3),
-                       n_prior=torch.randint(1, 3, (E, R, R), generator=g).double(),
-                       sum_r2_drift=r(E, R, R, scale=1e-5), sum_tau_drift=torch.randint(0, 5, (E, R, R), generator=g).double(),
-                       sum_e2_bin=r(E, R, R, B, scale=1e-3))
+    return random_learned_state(pol, views, seed, unheard=((0, 2), (1, 0)), n_prior_low=1)
 
 
 @pytest.mark.parametrize("model", ["prior", "stale"])
@@ -316,23 +298,6 @@ def test_never_heard_node_matches_loop(model):
     assert checked == 2 * T
 
 
-def _dijkstra(succ, length, root):
-    import heapq
-
-    dist = {root: 0.0}
-    todo = [(0.0, root)]
-    while todo:
-        d, v = heapq.heappop(todo)
-        if d > dist[v]:
-            continue
-        for a in range(succ.shape[1]):
-            u = int(succ[v, a])
-            if u >= 0 and d + float(length[v, a]) < dist.get(u, float("inf")):
-                dist[u] = d + float(length[v, a])
-                heapq.heappush(todo, (dist[u], u))
-    return dist
-
-
 def test_target_paths_are_shortest_paths_to_reachable_targets():
     """One disk per vertex: every returned cover is the vertex set of a shortest path from the start to
     its farthest vertex, which lies within the budget (a plain Dijkstra as the reference)."""
@@ -351,7 +316,7 @@ def test_target_paths_are_shortest_paths_to_reachable_targets():
     for e in range(E):
         for r in range(R):
             root = int(roots[e, r])
-            dist = _dijkstra(succ, length, root)
+            dist = dijkstra(succ, length, root)
             for w in range(W):
                 S = [v for v in range(V) if bool(out[e, r, w, v])]
                 assert root in S and all(dist.get(v, float("inf")) <= 2.5 for v in S)
@@ -359,7 +324,7 @@ def test_target_paths_are_shortest_paths_to_reachable_targets():
                 sub = succ.clone()
                 sub[~torch.isin(sub, torch.tensor(S))] = -1  # the subgraph the path's vertices induce
                 sub[[v for v in range(V) if v not in S]] = -1
-                assert _dijkstra(sub, length, root).get(t) == pytest.approx(dist[t], rel=1e-12)
+                assert dijkstra(sub, length, root).get(t) == pytest.approx(dist[t], rel=1e-12)
 
 
 def test_tiny_world_paths_isolated_zero_overlapping_positive():

@@ -1,0 +1,67 @@
+"""References shared by the staleness tests (not a test module): a plain Dijkstra over a
+successor graph, and a planner state with random learned counts and sums."""
+
+from __future__ import annotations
+
+import heapq
+
+import torch
+
+
+def dijkstra(succ, length, root: int) -> dict:
+    """Shortest path lengths from ``root`` over ``succ [V, A]`` (``-1`` = none) with ``length [V, A]``:
+    a plain heap Dijkstra, ``{vertex: distance}`` for every reachable vertex."""
+    dist = {root: 0.0}
+    todo = [(0.0, root)]
+    while todo:
+        d, v = heapq.heappop(todo)
+        if d > dist[v]:
+            continue
+        for a in range(succ.shape[1]):
+            u = int(succ[v, a])
+            if u >= 0 and d + float(length[v, a]) < dist.get(u, float("inf")):
+                dist[u] = d + float(length[v, a])
+                heapq.heappush(todo, (dist[u], u))
+    return dist
+
+
+def random_learned_state(pol, views, seed: int, *, unheard=(), n_prior_low: int = 0, sum_s_bin: bool | None = None):
+    """``pol.init(views)`` with random learned counts and sums in every field the options read.
+
+    Args:
+        pol: a :class:`~torchcomm.staleness.CalibratedPlanner`.
+        views: its ``[E, R, ...]`` views.
+        seed: the draws' seed (the fields are drawn in one fixed order).
+        unheard: ``(i, j)`` pairs marked never heard in every trial (none: ``heard`` as ``init`` left it).
+        n_prior_low: the least first-reply count drawn (``n_prior`` in ``[n_prior_low, 3)``).
+        sum_s_bin: ``True``: also draw the within-pair curve's weight sums (``curve_fit="pair"``);
+            ``False``: set them to ``None``; ``None``: leave them as ``init`` left them.
+    """
+    g = torch.Generator().manual_seed(seed)
+    st = pol.init(views)
+    E, R = views.shape[:2]
+    B = pol.bins
+
+    def r(*shape, scale=1.0):
+        return scale * torch.rand(*shape, generator=g, dtype=torch.float64)
+
+    extra = {}
+    if unheard:
+        heard = torch.ones(E, R, R, dtype=torch.bool)
+        for i, j in unheard:
+            heard[:, i, j] = False
+        extra["heard"] = heard
+    st = st._replace(age=torch.randint(0, 6, (E, R, R), generator=g), **extra,
+                     hist_changed=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
+                     hist_same=torch.randint(0, 4, (E, R, R, B), generator=g).double(),
+                     sum_e2_changed=r(E, R, R, scale=1e-3), sum_z2_same=r(E, R, R, scale=3.0),
+                     n_same=torch.randint(0, 4, (E, R, R), generator=g).double(),
+                     sum_e2_same=r(E, R, R, scale=1e-4), sum_s2_same=r(E, R, R, scale=1e-4),
+                     sum_e2_prior=r(E, R, R, scale=1e-3), sum_m02_prior=r(E, R, R, scale=1e-3),
+                     n_prior=torch.randint(n_prior_low, 3, (E, R, R), generator=g).double(),
+                     sum_r2_drift=r(E, R, R, scale=1e-5),
+                     sum_tau_drift=torch.randint(0, 5, (E, R, R), generator=g).double(),
+                     sum_e2_bin=r(E, R, R, B, scale=1e-3))
+    if sum_s_bin is not None:
+        st = st._replace(sum_s_bin=r(E, R, R, B, scale=3.0) if sum_s_bin else None)
+    return st
