@@ -146,6 +146,15 @@ CALIBRATED_VARIANTS = {
                                                      forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
                                                      unheard_model="stale", prior_plans="paths",
                                                      prior_fit="first_curve", curve_fit="pair"),
+    # session 17, helper-36 (docs/belief_combined.md): both of today's fixes together — helper-33's learned
+    # Bernoulli cover model for the never-heard / relative prior (prior_plans="learned") and helper-34's
+    # staleness curve fitted within pairs (curve_fit="pair"); the pair curve's factors s_ij shrink towards
+    # the learned prior's s⁰. Decided on after both default-seed evaluations had been read, so evaluated on
+    # the fresh seed set seed=2000 (docs/belief_combined.md)
+    "calibrated_budget_stale_first_learned_pair": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                       forget=0.95, budget_share=0.2,
+                                                       prior_kind="current_or_reach", unheard_model="stale",
+                                                       prior_plans="learned", prior_fit="first", curve_fit="pair"),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
