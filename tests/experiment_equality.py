@@ -34,6 +34,13 @@ budget's Dec-MCTS worlds, which were not, have no fixture).
 ``"carry_keep"``, commit 18c6cf8): the fixture was re-recorded; the one before it is kept as
 ``tests/data/equality_info_gathering_carry.json``, which ``--set reinit=carry`` reproduces
 (``tests/test_info_gathering.py``) and which ``seed-scheme fixture`` compares.
+
+**And once more, the default belief** (session 17, issue #9 deliver 4: ``belief`` is
+``"calibrated_budget_stale_first_learned"``, chosen by measurement in ``docs/default_belief.md``;
+the first-contact rule stays only as an ablation): the fixture was re-recorded; the one before it is kept
+byte-identical as ``tests/data/equality_info_gathering_particles.json``, which ``--set
+belief=particles`` reproduces (``tests/test_info_gathering.py``); the ``_carry`` fixture is
+reproduced by ``--set reinit=carry --set belief=particles``.
 """
 
 from __future__ import annotations

@@ -208,9 +208,10 @@ def test_shared_decmcts_config_keeps_keys_and_hashes():
     recorded = {  # config_hash(., 16) before the move (the information-gathering default was reinit="carry"
         # then; it became "carry_keep" on purpose in 18c6cf8, which moved its default hash to de00da82)
         BudgetConfig(): "4201856ff852792c",
-        C.apply_overrides(InfoGatheringConfig(), ["reinit=carry"]): "c440c3e0e333e5f4",
+        C.apply_overrides(InfoGatheringConfig(), ["reinit=carry", "belief=particles"]): "c440c3e0e333e5f4",
         C.apply_overrides(BudgetConfig(), ["info.reinit=carry", "info.max_depth=8"]): "bb7e852f62e61ebf",
-        C.apply_overrides(InfoGatheringConfig(), ["reinit=values", "max_depth=8", "sims_per_iteration=4"]):
+        C.apply_overrides(InfoGatheringConfig(), ["reinit=values", "max_depth=8", "sims_per_iteration=4",
+                                                  "belief=particles"]):
             "bdf78dc5ceed7cf0",
     }
     for cfg, h in recorded.items():

@@ -27,8 +27,10 @@ from torchcomm.experiment.info_gathering import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the tiny run of the θ-rule tests: ``belief="particles"`` pinned (the default until session 17; its θ is
+#: calibrated, which these tests check — the default's own numbers are the equality fixture's)
 TINY = dict(world=TINY_WORLD, trials=2, robot_iterations=12, report_every=6, sims_per_iteration=4, max_depth=6,
-            calibration_trials=2, calibration_grid=3, calibration_rounds=2)
+            calibration_trials=2, calibration_grid=3, calibration_rounds=2, belief="particles")
 
 
 @pytest.fixture(scope="module")
@@ -428,7 +430,8 @@ def test_belief_config_checks():
         InfoGatheringConfig(belief="oracle")
     with pytest.raises(C.ConfigError, match="calibrated_theta_range"):
         InfoGatheringConfig(calibrated_theta_range=(1.0, 0.1))
-    assert InfoGatheringConfig().theta_bracket == InfoGatheringConfig().theta_range
+    assert InfoGatheringConfig(belief="particles").theta_bracket == InfoGatheringConfig().theta_range
+    assert InfoGatheringConfig().theta_bracket == InfoGatheringConfig().calibrated_theta_range  # the default is calibrated
 
 
 def test_sweep_merge_sums_sigma_calibration(tiny_run):
@@ -484,54 +487,86 @@ def _equality():
 #: default (session 16): a byte-identical copy of tests/data/equality_info_gathering.json at commit
 #: 4ef524e, every case recorded under ``reinit="carry"`` (the single module's numbers, hashed seeds)
 CARRY_FIXTURE = ROOT / "tests" / "data" / "equality_info_gathering_carry.json"
+#: the fixture as it was before the default belief became ``NEW_DEFAULT`` (session 17, issue #9
+#: deliver 4, docs/default_belief.md): a byte-identical copy of tests/data/equality_info_gathering.json
+#: at commit ea15dd8, every case recorded under ``belief="particles"`` and ``reinit="carry_keep"``
+PARTICLES_FIXTURE = ROOT / "tests" / "data" / "equality_info_gathering_particles.json"
+#: the default belief since session 17 (chosen by measurement: docs/default_belief.md)
+NEW_DEFAULT = "calibrated_budget_stale_first_learned"
 
 
 @pytest.mark.parametrize("case", ["tiny", "tiny_calibrated_worlds", "paper"])
 def test_numbers_equal_the_recording(case):
     """Issue #10 "same config -> same numbers": the package reproduces the numbers recorded in
     tests/data/equality_info_gathering.json (everything but wall times and machine). ``paper`` is
-    the default config reduced (R = 8, V = 1000, every scenario and reference, θ calibrated); its
-    worlds-protocol twin is compared by `python tests/experiment_equality.py compare
-    info_gathering`. The fixture was re-recorded on purpose once the default became
-    ``reinit="carry_keep"`` (session 16; ``python tests/experiment_equality.py record
-    info_gathering``); that only the default moved is
-    :func:`test_reinit_carry_reproduces_the_numbers_before_the_default_changed`."""
+    the default config reduced (R = 8, V = 1000, every scenario and reference, θ calibrated for the
+    θ-rule beliefs); its worlds-protocol twin is compared by `python tests/experiment_equality.py
+    compare info_gathering`. The fixture was re-recorded on purpose twice (``python
+    tests/experiment_equality.py record info_gathering``): when the default became
+    ``reinit="carry_keep"`` (session 16) and when it became ``belief=NEW_DEFAULT`` (session 17); that
+    only the default moved is
+    :func:`test_reinit_carry_reproduces_the_numbers_before_the_default_changed` and
+    :func:`test_belief_particles_reproduces_the_numbers_before_the_default_belief_changed`."""
     EQ = _equality()
     got = EQ.run_case("info_gathering", case)
     want = EQ.recorded("info_gathering")[case]
     assert want["config"]["reinit"] == "carry_keep"
+    assert want["config"]["belief"] == (NEW_DEFAULT if case != "tiny_calibrated_worlds" else "calibrated")
     assert EQ.close(got, want) == []
     assert C.config_hash(EQ.info_cases()[case]) == C.config_hash(C.from_dict(InfoGatheringConfig, want["config"]))
 
 
 @pytest.mark.parametrize("case", ["tiny", "paper"])
 def test_reinit_carry_reproduces_the_numbers_before_the_default_changed(case):
-    """Only the default moved (session 16): the cases with ``--set reinit=carry`` give exactly the
-    numbers recorded before, under the old default (:data:`CARRY_FIXTURE`: the single module's
-    numbers, re-recorded only for the seed scheme); and the ``paper`` case's numbers did change with
-    the default (the re-recording was needed). The worlds-protocol and calibrated twins are compared
-    the same way by the command in docs/info_gathering_strength.md, session 16."""
+    """Only the default moved (session 16): the cases with ``--set reinit=carry`` (and, since
+    session 17, ``--set belief=particles``) give exactly the numbers recorded before, under the old
+    default (:data:`CARRY_FIXTURE`: the single module's numbers, re-recorded only for the seed
+    scheme). The worlds-protocol and calibrated twins are compared the same way by the command in
+    docs/info_gathering_strength.md, session 16."""
     EQ = _equality()
     want = json.loads(CARRY_FIXTURE.read_text())[case]
-    assert want["config"]["reinit"] == "carry"
-    cfg = C.apply_overrides(EQ.info_cases()[case], ["reinit=carry"])
+    assert want["config"]["reinit"] == "carry" and want["config"]["belief"] == "particles"
+    cfg = C.apply_overrides(EQ.info_cases()[case], ["reinit=carry", "belief=particles"])
     torch.set_num_threads(1)
     got = EQ.numbers(run_info_gathering(cfg, progress=False, run_name=f"equality_info_gathering_{case}").to_dict())
     assert EQ.close(got, want) == []
     assert C.config_hash(cfg) == C.config_hash(C.from_dict(InfoGatheringConfig, want["config"]))
-    if case == "paper":
-        now = EQ.recorded("info_gathering")[case]
+    if case == "paper":  # the reinit default did move these numbers (the session-16 re-recording was needed)
+        now = json.loads(PARTICLES_FIXTURE.read_text())[case]
         assert now["scenarios"]["all-to-all"]["reward_percent_by_trial"] != want["scenarios"]["all-to-all"]["reward_percent_by_trial"]
 
 
+@pytest.mark.parametrize("case", ["tiny", "paper"])
+def test_belief_particles_reproduces_the_numbers_before_the_default_belief_changed(case):
+    """Only the default belief moved (session 17): the cases with ``--set belief=particles`` give
+    exactly the numbers recorded before (:data:`PARTICLES_FIXTURE`, the fixture of session 16 kept
+    byte-identical), the belief-independent scenarios (all-to-all, random, none, the references)
+    are the same under the new default, and ``planned`` did change (the re-recording was needed)."""
+    EQ = _equality()
+    want = json.loads(PARTICLES_FIXTURE.read_text())[case]
+    assert want["config"]["belief"] == "particles" and want["config"]["reinit"] == "carry_keep"
+    cfg = C.apply_overrides(EQ.info_cases()[case], ["belief=particles"])
+    torch.set_num_threads(1)
+    got = EQ.numbers(run_info_gathering(cfg, progress=False, run_name=f"equality_info_gathering_{case}").to_dict())
+    assert EQ.close(got, want) == []
+    assert C.config_hash(cfg) == C.config_hash(C.from_dict(InfoGatheringConfig, want["config"]))
+    now = EQ.recorded("info_gathering")[case]
+    for s in ("all-to-all", "random", "none") + REFERENCES:
+        assert now["scenarios"][s]["reward_percent_by_trial"] == want["scenarios"][s]["reward_percent_by_trial"], s
+    assert now["scenarios"]["planned"]["reward_percent_by_trial"] != want["scenarios"]["planned"]["reward_percent_by_trial"]
+
+
 def test_default_config_hash():
-    """The default config's hash moved once, on purpose, with ``reinit="carry_keep"`` (session 16);
-    ``reinit=carry`` is the config of every run folder written before (the hash recorded before
-    the package split), so such a folder resumes only under ``--set reinit=carry``; with the new
-    default it is refused as another config, naming ``reinit``."""
-    assert InfoGatheringConfig().reinit == "carry_keep"
-    assert C.config_hash(InfoGatheringConfig()) == "de00da82"
-    assert C.config_hash(C.apply_overrides(InfoGatheringConfig(), ["reinit=carry"])) == "c440c3e0"
+    """The default config's hash moved twice, on purpose: with ``reinit="carry_keep"`` (session 16)
+    and with ``belief=NEW_DEFAULT`` (session 17, docs/default_belief.md). ``belief=particles`` is the
+    config of every run folder written in session 16 (hash de00da82), ``reinit=carry`` and
+    ``belief=particles`` that of every folder written before (c440c3e0, the hash recorded before the
+    package split); such folders resume only under those overrides and are refused otherwise."""
+    cfg = InfoGatheringConfig()
+    assert cfg.belief == NEW_DEFAULT and cfg.reinit == "carry_keep"
+    assert C.config_hash(cfg) == "cfe61f45"
+    assert C.config_hash(C.apply_overrides(cfg, ["belief=particles"])) == "de00da82"
+    assert C.config_hash(C.apply_overrides(cfg, ["reinit=carry", "belief=particles"])) == "c440c3e0"
 
 
 def test_old_default_run_folder_is_refused_under_the_new_default(tmp_path):
@@ -550,6 +585,42 @@ def test_old_default_run_folder_is_refused_under_the_new_default(tmp_path):
     assert sorted(p.name for p in (tmp_path / "run").rglob("*")) == before
     with open_run(tmp_path / "run", "info_gathering", old) as run:
         assert run.records()["part_0"] == {"x": 1}
+
+
+def test_session16_run_folder_is_refused_under_the_new_default_belief(tmp_path, capsys):
+    """A run folder written under the session-16 default (``belief="particles"``) does not resume
+    silently under the new default belief: refused before anything is written (the message names
+    ``belief``, old -> new); it resumes with ``--set belief=particles``. Through the script too:
+    exit status 2 and the message on stderr."""
+    import importlib.util
+
+    from torchcomm.experiment.errors import RunFolderError
+    from torchcomm.experiment.runtime import open_run
+
+    tiny = {k: v for k, v in TINY.items() if k != "belief"}
+    new = InfoGatheringConfig(**tiny)
+    assert new.belief == NEW_DEFAULT
+    old = C.apply_overrides(new, ["belief=particles"])
+    with open_run(tmp_path / "run", "info_gathering", old) as run:
+        run.write_record("part_0", {"x": 1})
+    before = sorted(p.name for p in (tmp_path / "run").rglob("*"))
+    with pytest.raises(RunFolderError, match=f"belief: 'particles' -> '{NEW_DEFAULT}'"):
+        open_run(tmp_path / "run", "info_gathering", new).open()
+    assert sorted(p.name for p in (tmp_path / "run").rglob("*")) == before
+    with open_run(tmp_path / "run", "info_gathering", old) as run:
+        assert run.records()["part_0"] == {"x": 1}
+    # the script: a folder of the old default is refused under the new default's config (exit 2)
+    spec = importlib.util.spec_from_file_location("ig_script_belief", ROOT / "scripts" / "info_gathering.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    cfgfile = tmp_path / "tiny.json"
+    C.save_config(new, cfgfile)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        script.main(["--config", str(cfgfile), "--out", str(tmp_path / "run"), "--no-progress", "--quiet"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and f"belief: 'particles' -> '{NEW_DEFAULT}'" in err, err
+    assert sorted(q.name for q in (tmp_path / "run").rglob("*")) == before
 
 
 #: every public name the single module torchcomm/experiment/info_gathering.py defined or imported

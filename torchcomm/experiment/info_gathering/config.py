@@ -40,9 +40,10 @@ TINY_WORLD = WorldConfig(width=40.0, height=40.0, num_obstacles=2, num_vertices=
 CALIBRATION_OFFSET = 100000
 # Issue #9's calibrated belief and its ablations (:data:`torchcomm.staleness.CALIBRATED_VARIANTS`,
 # keyword arguments of :class:`~torchcomm.staleness.CalibratedPlanner`; docs/belief_calibration.md).
-#: The planned / greedy policies' belief models (config field ``belief``): today's particles
-#: (the paper's, default) and the Gaussian belief, both with the first-contact rule, and
-#: :data:`CALIBRATED_BELIEFS`.
+#: The planned / greedy policies' belief models (config field ``belief``): the paper's particles
+#: (the default until session 16) and the Gaussian belief, both with the first-contact rule, and
+#: :data:`CALIBRATED_BELIEFS`, among them the default ``"calibrated_budget_stale_first_learned"``
+#: (no first-contact rule; chosen by measurement, docs/default_belief.md).
 BELIEFS = ("particles", "gaussian") + CALIBRATED_BELIEFS
 
 
@@ -97,13 +98,24 @@ class InfoGatheringConfig(CommPlannerConfig, DecMCTSConfig):
             5% needs ``hi ~ 1e-1``; ``at_range_edge`` in the calibration record flags it).
         rate_tolerance: |calibrated rate - target| above this is flagged in the results.
         example_trial: trial drawn in ``paths.png``.
-        belief: the planned/greedy policies' belief model, one of :data:`BELIEFS`:
-            ``"particles"`` (the paper's, default) or ``"gaussian"`` — today's belief, with the
-            first-contact rule (:class:`~torchcomm.decmcts.FirstContact`) — or ``"calibrated"``
+        belief: the planned/greedy policies' belief model, one of :data:`BELIEFS`. The default
+            ``"calibrated_budget_stale_first_learned"`` (since session 17; issue #9 deliver 4,
+            chosen by measurement in ``docs/default_belief.md``) is the calibrated belief (a
+            staleness curve learned from the replies, the noise fitted by moments, forgetting)
+            under a per-step request budget of ``target_rate`` (no θ, no θ calibration). A
+            never-heard teammate's copy is its start plan, aged like a heard copy and priced by
+            the mean squared move of the observer's utility over the teammate's direct paths,
+            with disk covers from a model learned from the heard teammates' copies
+            (:mod:`torchcomm.staleness.plans`; every direct path before any reply) and the
+            prior's scale learned from first replies. There is no first-contact rule: an
+            isolated teammate is not asked for being unheard. ``"particles"`` (the paper's, the
+            default until session 16: ``--set belief=particles`` reproduces those runs) and
+            ``"gaussian"`` use the first-contact rule (:class:`~torchcomm.decmcts.FirstContact`),
+            kept as ablations like ``"calibrated_budget_first_contact"``. ``"calibrated"``
             (issue #9, :class:`~torchcomm.staleness.CalibratedPlanner`: a staleness curve learned
             from the replies, noise fitted online, a never-heard prior from ``prior_walks``
             random walks with a learned scale, forgetting; no first-contact rule) and its
-            variants / ablations of :data:`CALIBRATED_VARIANTS` (one part off each).
+            variants / ablations of :data:`CALIBRATED_VARIANTS` (one part off each) are the others.
             Whatever the belief, ``planned`` and ``greedy`` are measured
             (:class:`~torchcomm.staleness.MeasuredPolicy`, no decision changes):
             ``results.json`` → ``scenarios[s]["sigma_calibration"]``.
@@ -151,7 +163,7 @@ class InfoGatheringConfig(CommPlannerConfig, DecMCTSConfig):
     device: str = "cpu"
     dtype: str = "float32"
     cache_worlds: bool = True
-    belief: str = "particles"
+    belief: str = "calibrated_budget_stale_first_learned"  # issue #9 deliver 4 (session 17): docs/default_belief.md
     prior_walks: int = 64
     calibrated_theta_range: tuple[float, ...] = (1e-5, 1.0)
     reference_beam_width: int = 2048
