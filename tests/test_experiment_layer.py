@@ -228,13 +228,14 @@ def test_merge_refuses_chunks_it_cannot_merge_exactly():
 
 #: ``config_hash(., 16)`` computed by the code before the comm-planner fields moved into
 #: CommPlannerConfig (commit 60910e5: each config declared them itself); the information-gathering
-#: and budget overrides pin ``reinit``, so the Dec-MCTS default does not enter
+#: and budget overrides pin ``reinit`` (and the information-gathering ones ``belief``, the default
+#: until session 17), so neither the Dec-MCTS nor the belief default enters
 RECORDED_HASHES = {
     ("chain_game", ()): "8836d5de8753f864",
     ("chain_game", ("alpha=0.3", "horizon=2", "beta.gamma=0.5", "particles=7", "noise_scale=0.02")): "0914493369430966",
     ("chain_game", ("trial_offset=3", "horizon=1")): "f1ba1858a254fa88",
-    ("info_gathering", ("reinit=carry",)): "c440c3e0e333e5f4",
-    ("info_gathering", ("reinit=carry", "alpha=0.3", "horizon=2", "beta.gamma=0.5", "particles=7",
+    ("info_gathering", ("reinit=carry", "belief=particles")): "c440c3e0e333e5f4",
+    ("info_gathering", ("reinit=carry", "belief=particles", "alpha=0.3", "horizon=2", "beta.gamma=0.5", "particles=7",
                         "noise_scale=0.02")): "8b0aae252588fb73",
     ("budget", ("info.reinit=values",)): "4201856ff852792c",
     ("budget", ("info.reinit=values", "info.alpha=0.3", "chain.horizon=2", "chain.noise_scale=0.2",
