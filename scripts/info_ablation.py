@@ -57,6 +57,8 @@ from torchcomm.experiment.info_gathering import InfoGatheringConfig, run_info_ga
 #: 15's beam widths (the names of its tables; ``sims64`` is the old lever). Every variant is relative
 #: to today's defaults: since session 16 ``reinit`` is ``"carry_keep"``, so ``baseline`` / ``sims64`` /
 #: ``bw256`` are session 15's ``*_keep`` rows, and its tables need ``--set decmcts.reinit=carry``.
+#: A ``planned`` / ``greedy`` scenario, if asked for, runs the default belief (since session 17
+#: ``calibrated_budget_stale_first_learned``; ``--set belief=particles`` for the earlier tables).
 VARIANTS = {
     "baseline": [],
     "sims64": ["sims_per_iteration=64"],
