@@ -1,5 +1,6 @@
 """References shared by the staleness tests (not a test module): a plain Dijkstra over a
-successor graph, and a planner state with random learned counts and sums."""
+successor graph, the tiny two-chain world of the never-heard prior, and a planner state with
+random learned counts and sums."""
 
 from __future__ import annotations
 
@@ -23,6 +24,25 @@ def dijkstra(succ, length, root: int) -> dict:
                 dist[u] = d + float(length[v, a])
                 heapq.heappush(todo, (dist[u], u))
     return dist
+
+
+def tiny_world():
+    """Vertices 0-1-2-3 a chain (robots 0 and 1 start at its ends and can both reach vertices 1-2);
+    vertices 4-5 another chain (robot 2 alone). One disk per vertex, unit edges, budget 2.
+
+    Returns:
+        ``(succ [6, 2], length [6, 2], vertex_cover [6, 6], roots [1, 3], budget [1, 3])``.
+    """
+    edges = [(0, 1), (1, 2), (2, 3), (4, 5)]
+    V, A = 6, 2
+    succ = torch.full((V, A), -1, dtype=torch.int64)
+    fill = [0] * V
+    for u, v in edges:
+        for a, b in ((u, v), (v, u)):
+            succ[a, fill[a]] = b
+            fill[a] += 1
+    return (succ, torch.ones(V, A, dtype=torch.float64), torch.eye(V, dtype=torch.bool), torch.tensor([[0, 3, 4]]),
+            torch.full((1, 3), 2.0, dtype=torch.float64))
 
 
 def random_learned_state(pol, views, seed: int, *, unheard=(), n_prior_low: int = 0, sum_s_bin: bool | None = None):

@@ -20,7 +20,7 @@ from torchcomm.staleness.plans import (PlanPrior, bernoulli_prior_m2, direct_pat
                                        disk_reach_ratio, learned_cover_rates, moment_prior_m2, plan_prior_m2)
 from torchcomm.staleness.prior import pair_disk_values, reachable_prior_m2
 from torchcomm.staleness.variants import CALIBRATED_VARIANTS
-from staleness_refs import dijkstra
+from staleness_refs import dijkstra, tiny_world
 
 
 def _local(obj, q, cover, i):
@@ -179,24 +179,10 @@ def test_learned_cover_rates_match_loop():
     assert not bool(fitted[1, 2])
 
 
-def _tiny_world():
-    """0-1-2-3 a chain (robots 0 and 1 at its ends), 4-5 another (robot 2 alone); one disk per vertex."""
-    edges = [(0, 1), (1, 2), (2, 3), (4, 5)]
-    V, A = 6, 2
-    succ = torch.full((V, A), -1, dtype=torch.int64)
-    fill = [0] * V
-    for u, v in edges:
-        for a, b in ((u, v), (v, u)):
-            succ[a, fill[a]] = b
-            fill[a] += 1
-    return (succ, torch.ones(V, A, dtype=torch.float64), torch.eye(V, dtype=torch.bool), torch.tensor([[0, 3, 4]]),
-            torch.full((1, 3), 2.0, dtype=torch.float64))
-
-
 @pytest.mark.parametrize("bins", [0, 4])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_tiny_world_isolated_zero_exactly_overlapping_positive(bins, dtype):
-    succ, length, vc, roots, budget = _tiny_world()
+    succ, length, vc, roots, budget = tiny_world()
     pp = direct_path_moments(succ, length, vc, roots, budget, bins=bins)
     assert torch.equal(pp.ratio[0, 2], torch.tensor([float("inf")] * 4 + [0.0, 0.5], dtype=torch.float64))
     K, D = 2, 6
@@ -222,7 +208,7 @@ def test_tiny_world_isolated_zero_exactly_overlapping_positive(bins, dtype):
 
 
 def test_planner_with_plan_prior_asks_overlapping_first_and_never_the_isolated():
-    succ, length, vc, roots, budget = _tiny_world()
+    succ, length, vc, roots, budget = tiny_world()
     K, D = 2, 6
     obj = TrialCoverage(torch.ones(1, D, dtype=torch.float64))
     copies = vc[roots[0]].view(1, 1, 3, 1, D).expand(1, 3, 3, K, D).clone()
@@ -294,7 +280,7 @@ def test_experiment_direct_path_prior_per_world_equals_the_stacked_graph():
 
 
 def test_bad_input():
-    succ, length, vc, roots, budget = _tiny_world()
+    succ, length, vc, roots, budget = tiny_world()
     pp = direct_path_moments(succ, length, vc, roots, budget)
     views = torch.full((1, 3, 3, 1), 1.0, dtype=torch.float64)
     cover = torch.zeros(1, 3, 3, 1, 6, dtype=torch.bool)

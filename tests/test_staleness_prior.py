@@ -16,7 +16,7 @@ from torchcomm.objectives import Chain
 from torchcomm.staleness import CalibratedPlanner, random_walk_cover
 from torchcomm.staleness.prior import pair_disk_values, reachable_prior_m2, walk_covers
 from torchcomm.staleness.variants import CALIBRATED_VARIANTS
-from staleness_refs import dijkstra, random_learned_state
+from staleness_refs import dijkstra, tiny_world, random_learned_state
 
 
 def _walk_loop(succ, length, vc, roots, budget, u):
@@ -145,27 +145,9 @@ def test_pair_disk_values_match_loop():
                 assert torch.allclose(p[e, i, j], pl[j], rtol=1e-12, atol=1e-15)
 
 
-def _tiny_world():
-    """Vertices 0-1-2-3 a chain (robots 0 and 1 start at its ends and can both reach vertex 1-2);
-    vertices 4-5 another chain (robot 2 alone). One disk per vertex, unit edges."""
-    edges = [(0, 1), (1, 2), (2, 3), (4, 5)]
-    V, A = 6, 2
-    succ = torch.full((V, A), -1, dtype=torch.int64)
-    fill = [0] * V
-    for u, v in edges:
-        for a, b in ((u, v), (v, u)):
-            succ[a, fill[a]] = b
-            fill[a] += 1
-    length = torch.ones(V, A, dtype=torch.float64)
-    vc = torch.eye(V, dtype=torch.bool)
-    roots = torch.tensor([[0, 3, 4]])
-    budget = torch.full((1, 3), 2.0, dtype=torch.float64)
-    return succ, length, vc, roots, budget
-
-
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_tiny_world_isolated_zero_exactly_overlapping_positive(dtype):
-    succ, length, vc, roots, budget = _tiny_world()
+    succ, length, vc, roots, budget = tiny_world()
     walks = walk_covers(succ, length, vc, roots, budget, walks=16, max_depth=2, generator=torch.Generator().manual_seed(0))
     K, D = 2, 6
     own = vc[roots[0]].view(1, 3, 1, D).expand(1, 3, K, D)  # never heard: every copy stays at its start
@@ -190,7 +172,7 @@ def test_tiny_world_isolated_zero_exactly_overlapping_positive(dtype):
 def test_planner_asks_overlapping_never_heard_first_and_never_the_isolated():
     """Budget of one request per requester and step; every copy never heard and identical candidates
     (σ̃ = 0): robot 0 and 1 ask each other, robot 2 (disjoint) asks nobody and is never asked."""
-    succ, length, vc, roots, budget = _tiny_world()
+    succ, length, vc, roots, budget = tiny_world()
     walks = walk_covers(succ, length, vc, roots, budget, walks=16, max_depth=2, generator=torch.Generator().manual_seed(0))
     K, D = 2, 6
     obj = TrialCoverage(torch.ones(1, D, dtype=torch.float64))
@@ -330,7 +312,7 @@ def test_target_paths_are_shortest_paths_to_reachable_targets():
 def test_tiny_world_paths_isolated_zero_overlapping_positive():
     from torchcomm.staleness.prior import target_path_covers
 
-    succ, length, vc, roots, budget = _tiny_world()
+    succ, length, vc, roots, budget = tiny_world()
     paths = target_path_covers(succ, length, vc, roots, budget, walks=16, generator=torch.Generator().manual_seed(0))
     K, D = 2, 6
     cover = vc[roots[0]].view(1, 1, 3, 1, D).expand(1, 3, 3, K, D)
@@ -404,7 +386,7 @@ def test_solo_plans_are_best_paths_under_their_random_views():
     from torchcomm.mcts import Graph
     from torchcomm.staleness.prior import solo_plan_covers
 
-    succ, length, vc, roots, budget = _tiny_world()
+    succ, length, vc, roots, budget = tiny_world()
     D, W = vc.shape[1], 6
     weights = torch.tensor([[1.0, 2.0, 3.0, 1.5, 0.5, 2.5]], dtype=torch.float64)
     out = solo_plan_covers(Graph(succ, length, vc), roots, budget, weights, walks=W, beam_width=64, max_depth=2,
