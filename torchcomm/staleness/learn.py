@@ -205,7 +205,8 @@ def estimates(state, prior_m2: Tensor | None = None, *, shrink: float, noise_fit
     return kappa2, hazard, m2
 
 
-def curve(state, prior_m2: Tensor | None = None, *, shrink: float, curve_fit: str = "pooled") -> tuple:
+def curve(state, prior_m2: Tensor | None = None, *, shrink: float, curve_fit: str = "pooled",
+          prior_level: Tensor | None = None) -> tuple:
     """``(g, s)``: observer ``i``'s staleness curve ``g [E, R, R, B]`` (the same for every ``j``)
     and the pair factors ``s [E, R, R]`` (``staleness="curve"``). With ``prior_m2`` the pair
     factors shrink towards the pair's relative prior ``s⁰_ij = m⁰²_ij / mean_{j'≠i} m⁰²_ij'``
@@ -216,7 +217,16 @@ def curve(state, prior_m2: Tensor | None = None, *, shrink: float, curve_fit: st
     every reply weighted by its pair's factor, ``(Σ_j E_ijb + λ ḡ) / (Σ_j S_ijb + λ)`` with ``S_ijb`` the
     sum of ``s_ij`` at the replies (``state.sum_s_bin``, :func:`learn`), the ratio estimator of
     ``e²_ij(τ) = s_ij g_i(τ)``: the growth *within* a pair, not confounded by which pairs the planner
-    leaves unasked for long (``docs/belief_horizon.md``). ``ḡ`` the overall ratio; cummax in ``τ``."""
+    leaves unasked for long (``docs/belief_horizon.md``). ``ḡ`` the overall ratio; cummax in ``τ``.
+
+    ``prior_level`` (``None``: today's curve, whose ``λ`` pseudo-replies of ``ḡ`` sit at 0): ``[E, R, R]``,
+    the variance the never-heard prior gives each pair (the planner's ``c_i σ⁰²_ij``). The overall ratio then
+    shrinks towards the observer's mean of it, ``ḡ_i = (Σ_jb E_ijb + λ p̄_i) / (Σ_jb n_ijb + λ)`` with
+    ``p̄_i = mean_{j≠i} prior_level_ij``, so before observer ``i`` has measured any reply that feeds the curve
+    ``g_i ≡ p̄_i`` and ``s_ij g_i = c_i σ⁰²_ij``: a heard copy keeps the prior's variance instead of a
+    staleness term of exactly 0 (``docs/belief_outliers.md``; ``curve_fit="pooled"`` only)."""
+    if prior_level is not None and curve_fit != "pooled":
+        raise ValueError(f"prior_level: expected None with curve_fit={curve_fit!r} (pooled curve only), got a tensor")
     lam = shrink
     n_b = state.hist_changed + state.hist_same  # [E, R, R, B]
     e_b = state.sum_e2_bin
@@ -224,7 +234,11 @@ def curve(state, prior_m2: Tensor | None = None, *, shrink: float, curve_fit: st
     if curve_fit == "pair":
         w_b = state.sum_s_bin if getattr(state, "sum_s_bin", None) is not None else torch.zeros_like(e_b)
     pe, pn = pool(e_b), pool(w_b)  # [E, R, R, B]
-    overall = pe.sum(-1, keepdim=True) / (pn.sum(-1, keepdim=True) + lam)
+    if prior_level is None:
+        overall = pe.sum(-1, keepdim=True) / (pn.sum(-1, keepdim=True) + lam)
+    else:
+        pbar = (pool(prior_level.double()) / max(e_b.shape[1] - 1, 1)).unsqueeze(-1)  # [E, R, R, 1]
+        overall = (pe.sum(-1, keepdim=True) + lam * pbar) / (pn.sum(-1, keepdim=True) + lam)
     g = (pe + lam * overall) / (pn + lam)
     g = torch.cummax(g, dim=-1).values  # staler is never expected to move less
     M = g.mean(-1)

@@ -180,6 +180,8 @@ class CalibratedPlanner(CommPolicy):
             as ``"first"``, and the first replies feed the staleness curve too, at their true staleness.
         curve_fit: ``"pooled"`` (default) or ``"pair"``: the curve ``g_i(τ)`` as the ratio estimator of
             ``e² = s_ij g_i(τ)`` (each reply weighted by its pair factor; :func:`~torchcomm.staleness.learn.curve`).
+        curve_prior: ``"zero"`` (default) or ``"prior"`` (pooled curve, with a prior): the curve's ``λ`` pseudo-replies
+            at the never-heard prior ``c_i σ⁰²`` instead of 0 (``learn.curve``'s ``prior_level``, docs/belief_outliers.md).
         unheard_model: the "no reply since the start" node of a never-heard pair: ``"prior"``
             (default) its prior ``c_i m⁰²`` alone; ``"stale"``: the copy is the teammate's start plan,
             which every observer knew exactly at iteration 0, so it is a copy of staleness
@@ -199,7 +201,8 @@ class CalibratedPlanner(CommPolicy):
                  unheard_sigma: float | None = None, max_age: int | None = None,
                  budget_iterations: int | None = None, unheard_floor: float | None = None, budget_front: float = 1.0,
                  prior_walks: "Tensor | PlanPrior | None" = None, prior_kind: str = "reach", unheard_model: str = "prior",
-                 prior_plans: str = "walks", prior_fit: str = "changed", curve_fit: str = "pooled"):
+                 prior_plans: str = "walks", prior_fit: str = "changed", curve_fit: str = "pooled",
+                 curve_prior: str = "zero"):
         self.objective = objective
         self.horizon = check_int("horizon", horizon, minimum=1)
         check_positive("theta", theta, allow_zero=True, allow_inf=True)
@@ -271,6 +274,9 @@ class CalibratedPlanner(CommPolicy):
             raise ValueError(f"prior_plans: expected one of {PRIOR_PLANS}, got {prior_plans!r}")
         self.prior_plans = prior_plans
         self.prior_fit, self.curve_fit = _learn_mod.check_learning(prior_fit, curve_fit)
+        if curve_prior not in ("zero", "prior") or (curve_prior == "prior" and curve_fit != "pooled"):
+            raise ValueError(f"curve_prior: expected 'zero', or 'prior' with curve_fit='pooled', got {curve_prior!r}")
+        self.curve_prior = curve_prior
 
     def __repr__(self) -> str:
         extra = "" if (self.noise_fit, self.forget, self.prior_scale, self.staleness) == ("mean", 1.0, False, "hazard") \
@@ -292,6 +298,8 @@ class CalibratedPlanner(CommPolicy):
             extra += f", prior_fit={self.prior_fit!r}"
         if self.curve_fit != "pooled":
             extra += f", curve_fit={self.curve_fit!r}"
+        if self.curve_prior != "zero":
+            extra += f", curve_prior={self.curve_prior!r}"
         return (f"CalibratedPlanner(horizon={self.horizon}, theta={self.theta}, num_particles={self.num_particles}, "
                 f"noise_scale={self.noise_scale}, change={self.change}, fit_noise={self.fit_noise}, "
                 f"prior={self._has_prior}{extra})")
@@ -337,6 +345,9 @@ class CalibratedPlanner(CommPolicy):
     def curve(self, state: CalibratedState, prior_m2: Tensor | None = None) -> tuple:
         """``(g [E, R, R, B], s [E, R, R])``: the staleness curve and the pair factors
         (:func:`~torchcomm.staleness.learn.curve`)."""
+        if self.curve_prior == "prior" and prior_m2 is not None:  # the curve's target: the prior c_i σ⁰² (§ outliers)
+            level = prior_m2 * self.prior_factor(state) if self.prior_scale else prior_m2
+            return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit, prior_level=level)
         return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit)
 
     def drift(self, state: CalibratedState) -> Tensor:

@@ -155,6 +155,15 @@ CALIBRATED_VARIANTS = {
                                                        forget=0.95, budget_share=0.2,
                                                        prior_kind="current_or_reach", unheard_model="stale",
                                                        prior_plans="learned", prior_fit="first", curve_fit="pair"),
+    # session 17, helper-38 (docs/belief_outliers.md): calibrated_budget_stale_first_learned with the staleness
+    # curve's λ pseudo-replies at the never-heard prior c_i σ⁰² instead of 0 (curve_prior="prior"): under
+    # prior_fit="first" an observer's curve is empty until its first *later* reply, so a just-heard copy had a
+    # staleness term of exactly 0 and σ = κ σ̃ (~1e-4); those replies carried 74% of Σ z² on the calibration seeds
+    "calibrated_budget_stale_first_learned_curveprior": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                             forget=0.95, budget_share=0.2,
+                                                             prior_kind="current_or_reach", unheard_model="stale",
+                                                             prior_plans="learned", prior_fit="first",
+                                                             curve_prior="prior"),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
