@@ -60,7 +60,9 @@ class PlanPrior(NamedTuple):
     ``B >= 1`` = the learned cover model with ``B`` bins (the plan set before any reply); ``fallback``:
     ``None`` or bool ``[E, R, W, D]`` sampled plans whose prior
     (:func:`~torchcomm.staleness.prior.reachable_prior_m2`) the learned model falls back to instead of the
-    moments (an observer that has heard nobody decides exactly as with those plans).
+    moments (an observer that has heard nobody decides exactly as with those plans); ``prior_weight``: the
+    learned rates as a posterior mean with the direct paths' rates (``mean``) as the prior mean and this many
+    plans' worth of pseudo-observations (:func:`learned_cover_rates`; ``0``: the plain mean, as before).
     """
 
     mean: Tensor
@@ -69,6 +71,7 @@ class PlanPrior(NamedTuple):
     ratio: Tensor
     bins: int = 0
     fallback: Tensor | None = None
+    prior_weight: float = 0.0
 
 
 def direct_path_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor,
@@ -217,7 +220,8 @@ def bernoulli_prior_m2(views: Tensor, cover: Tensor, weights: Tensor, pi: Tensor
     return _blank_to_reach(m2, reach) if kind == "current_or_reach" else m2
 
 
-def learned_cover_rates(p: Tensor, heard: Tensor, ratio: Tensor, bins: int) -> tuple[Tensor, Tensor]:
+def learned_cover_rates(p: Tensor, heard: Tensor, ratio: Tensor, bins: int, *, prior_mean: Tensor | None = None,
+                        prior_weight: float = 0.0) -> tuple[Tensor, Tensor]:
     """``(pi [E, R, R, D], fitted [E, R])``: every observer's Bernoulli cover model of every robot.
 
     ``π_i(b)`` = the mean of ``p[e, i, j, d]`` over the heard teammates ``j ≠ i`` and the disks ``d`` with
@@ -225,13 +229,44 @@ def learned_cover_rates(p: Tensor, heard: Tensor, ratio: Tensor, bins: int) -> t
     ``i``'s data); ``pi[e, i, l, d] = π_i(b(r_ld))`` for ``r_ld <= 1``, else 0. ``fitted``: the observer
     has heard some teammate (elsewhere ``pi`` is 0 and unused).
 
+    With ``prior_weight = w > 0`` the rate is a posterior mean: ``w`` plans' worth of pseudo-observations
+    at the prior mean ``prior_mean`` (the direct paths' mean cover) join the data — the average teammate
+    ``l ≠ i``'s disks of bin ``b`` at ``prior_mean[l, d]``,
+
+        π_i(b) = (S_ib + w/(R-1) Σ_{l≠i} Σ_{d: b(r_ld)=b} μ_ld) / (N_ib + w/(R-1) Σ_{l≠i} |{d: b(r_ld)=b}|),
+
+    with ``S_ib``, ``N_ib`` the sum and count of the heard copies above (one heard teammate ``j`` adds
+    ``|{d: b(r_jd)=b}|`` to ``N_ib``: ``w = 1`` weighs the prior as one plan). A bin with few observations
+    stays near the direct paths' rate; ``fitted`` is unchanged (real data only).
+
     Args:
         p: ``[E, R(i), R(j), D]`` observer ``i``'s copy of ``j``'s cover probabilities.
         heard: bool ``[E, R, R]``.
         ratio: ``[E or 1, R, D]`` (:func:`disk_reach_ratio`).
         bins: ``B >= 1``.
+        prior_mean: ``[E or 1, R, D]`` the prior mean cover (needed when ``prior_weight > 0``).
+        prior_weight: ``w >= 0`` plans' worth (``0``: the plain mean, bit-identical to before).
+
+    Example:
+        >>> p = torch.tensor([[[[0.0, 0.0], [1.0, 1.0]], [[0.0, 0.0], [0.0, 0.0]]]])  # i=0 heard j=1 at [1, 1]
+        >>> heard = torch.tensor([[[False, True], [False, False]]])
+        >>> ratio = torch.tensor([[[0.2, 0.2], [0.2, 0.2]]])
+        >>> learned_cover_rates(p, heard, ratio, 1)[0][0, 0, 1].tolist()
+        [1.0, 1.0]
+        >>> mu = torch.full((1, 2, 2), 0.25)
+        >>> learned_cover_rates(p, heard, ratio, 1, prior_mean=mu, prior_weight=1.0)[0][0, 0, 1].tolist()
+        [0.625, 0.625]
     """
     check_int("bins", bins, minimum=1)
+    if isinstance(prior_weight, bool) or not isinstance(prior_weight, (int, float)) or not prior_weight >= 0 \
+            or prior_weight == float("inf"):
+        raise ValueError(f"prior_weight: expected a finite number >= 0, got {prior_weight!r}")
+    if prior_weight > 0:
+        if prior_mean is None:
+            raise ValueError("prior_mean: expected a tensor [E or 1, R, D] with prior_weight > 0, got None")
+        if prior_mean.dim() != 3 or prior_mean.shape[1:] != p.shape[2:]:
+            raise ValueError(f"prior_mean: expected shape [E or 1, {p.shape[2]}, {p.shape[3]}], "
+                             f"got {tuple(prior_mean.shape)}")
     E, R = p.shape[:2]
     dt = torch.float64
     ratio = ratio.to(dt).expand(E, *ratio.shape[1:])
@@ -245,7 +280,16 @@ def learned_cover_rates(p: Tensor, heard: Tensor, ratio: Tensor, bins: int) -> t
     n = torch.einsum("eijd,ejdb->eib", w, onehot)
     tot_s, tot_n = s.sum(-1, keepdim=True), n.sum(-1, keepdim=True)
     fitted = tot_n.squeeze(-1) > 0
-    rate = torch.where(n > 0, s / n.clamp_min(1), tot_s / tot_n.clamp_min(1))  # [E, R(i), B]
+    if prior_weight > 0:  # w plans' worth at the prior mean: the average teammate l != i's disks of each bin
+        mu = prior_mean.to(dt).expand(E, R, -1)  # [E, R(l), D]
+        k = prior_weight / max(R - 1, 1)
+        oth = off.to(dt).expand(E, R, R)  # [E, R(i), R(l)]
+        s = s + k * torch.einsum("eil,eldb->eib", oth, mu.unsqueeze(-1) * onehot)
+        n = n + k * torch.einsum("eil,eldb->eib", oth, onehot)
+        tot_s, tot_n = s.sum(-1, keepdim=True), n.sum(-1, keepdim=True)
+        rate = torch.where(n > 0, s / n.clamp_min(torch.finfo(dt).tiny), tot_s / tot_n.clamp_min(torch.finfo(dt).tiny))
+    else:
+        rate = torch.where(n > 0, s / n.clamp_min(1), tot_s / tot_n.clamp_min(1))  # [E, R(i), B]
     pi = torch.gather(rate.unsqueeze(2).expand(E, R, R, bins), -1,
                       b.unsqueeze(1).expand(E, R, R, -1))  # [E, R(i), R(l), D]
     return pi * inside.unsqueeze(1), fitted
@@ -268,7 +312,8 @@ def plan_prior_m2(prior: PlanPrior, views: Tensor, cover: Tensor, weights: Tenso
     if prior.bins == 0 or heard is None:
         return m2
     a, p = pair_disk_values(views.double(), cover, weights.double())
-    pi, fitted = learned_cover_rates(p, heard, prior.ratio, prior.bins)
+    pi, fitted = learned_cover_rates(p, heard, prior.ratio, prior.bins, prior_mean=prior.mean,
+                                     prior_weight=prior.prior_weight)
     if not bool(fitted.any()):
         return m2
     learned = bernoulli_prior_m2(views, cover, weights, pi, kind=kind)
