@@ -22,8 +22,9 @@ B, LAM = 4, 2.0
 
 
 def _planner(weights, walks, **kw):
+    kw = {"noise_fit": "moment", **kw}
     return CalibratedPlanner(TrialCoverage(weights), 2, 1e-3, 4, prior_walks=walks, staleness="curve",
-                             noise_fit="moment", prior_scale=True, bins=B, shrink=LAM, prior_kind="reach",
+                             prior_scale=True, bins=B, shrink=LAM, prior_kind="reach",
                              unheard_model="stale", prior_fit="first", **kw)
 
 
@@ -128,3 +129,40 @@ def test_options_checked_and_variant_row():
     assert row == CALIBRATED_VARIANTS["calibrated_budget_stale_first_learned"]
     assert "curve_prior='prior'" in repr(_planner(weights, walks, curve_prior="prior"))
     assert "curve_prior" not in repr(_planner(weights, walks))
+
+
+@pytest.mark.parametrize("E", [1, 3])
+def test_moment_pool_noise_fit_matches_loop_and_bounds_one_tiny_reply(E):
+    """κ²_ij = (Σ e² + λ κ²_i· s̄²_i) / (Σ σ̃² + λ s̄²_i) with s̄²_i the observer's pooled mean σ̃² (a loop);
+    a pair whose one unchanged reply had σ̃² = 1e-20 gets κ² ~ its z̃² = 1e16 from "moment", and at most
+    κ²_i· + e² / (λ s̄²_i) from "moment_pool"; "moment" itself is unchanged (the loop with the pair's own mean)."""
+    R = 3
+    views, walks, weights = _case(E, R=R, seed=2)
+    pm_ = _planner(weights, walks, noise_fit="moment_pool")
+    st = random_learned_state(pm_, views, 11)
+    st = st._replace(n_same=st.n_same.clone(), sum_e2_same=st.sum_e2_same.clone(), sum_s2_same=st.sum_s2_same.clone())
+    st.n_same[0, 0, 1], st.sum_e2_same[0, 0, 1], st.sum_s2_same[0, 0, 1] = 1.0, 1e-4, 1e-20  # one tiny-σ̃ reply
+    st.n_same[0, 0, 2] = 2.0
+    k2p, _, _ = pm_.estimates(st)
+    k2m, _, _ = _planner(weights, walks, noise_fit="moment").estimates(st)
+    for e in range(E):
+        for i in range(R):
+            o = [j for j in range(R) if j != i]
+            pn, pe, ps = (sum(float(x[e, i, j]) for j in o) for x in (st.n_same, st.sum_e2_same, st.sum_s2_same))
+            pmean = ps / max(pn, 1.0)
+            kpool = (pe + LAM * pmean) / (ps + LAM * pmean) if ps > 0 else 1.0
+            for j in range(R):
+                n, se, ss = (float(x[e, i, j]) for x in (st.n_same, st.sum_e2_same, st.sum_s2_same))
+                ref_p = (se + LAM * kpool * pmean) / (ss + LAM * pmean) if ss + pmean > 0 else kpool
+                mean = ss / n if n > 0 else pmean
+                ref_m = (se + LAM * kpool * mean) / (ss + LAM * mean) if ss + mean > 0 else kpool
+                assert float(k2p[e, i, j]) == pytest.approx(ref_p, rel=1e-12)
+                assert float(k2m[e, i, j]) == pytest.approx(ref_m, rel=1e-12)
+    assert float(k2m[0, 0, 1]) > 1e15  # the moment fit's explosion
+    o = [1, 2]
+    pmean = float(st.sum_s2_same[0, 0, o].sum()) / max(float(st.n_same[0, 0, o].sum()), 1.0)
+    bound = float((st.sum_e2_same[0, 0, o].sum() + LAM * pmean) / (st.sum_s2_same[0, 0, o].sum() + LAM * pmean)) \
+        + 1e-4 / (LAM * pmean)
+    assert float(k2p[0, 0, 1]) <= bound * (1 + 1e-12)
+    with pytest.raises(ValueError, match="noise_fit"):
+        _planner(weights, walks, noise_fit="moments")

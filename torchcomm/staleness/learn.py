@@ -171,16 +171,23 @@ def pool(x: Tensor) -> Tensor:
 
 def estimates(state, prior_m2: Tensor | None = None, *, shrink: float, noise_fit: str, fit_noise: bool,
               prior_scale: bool):
-    """``(kappa2, hazard, m2)``, each ``[E, R, R]`` float64 (the planner's equations)."""
+    """``(kappa2, hazard, m2)``, each ``[E, R, R]`` float64 (the planner's equations).
+
+    ``noise_fit="moment_pool"``: the moment fit with the pair's ``λ`` pseudo-replies weighted by observer
+    ``i``'s pooled mean ``σ̃²`` instead of the pair's own, ``κ²_ij = (Σ e² + λ κ²_i· s̄²_i) / (Σ σ̃² + λ s̄²_i)``:
+    with the pair's own mean a pair with one reply gets ``κ²_ij = (z̃² + λ κ²_i·) / (1 + λ)``, the mean fit's
+    explosion (``z̃² ~ 1e13`` when ``σ̃ ~ 1e-9``); with the pool's it is at most ``κ²_i· + Σ e² / (λ s̄²_i)``."""
     lam = shrink
     n_same, z2 = state.n_same, state.sum_z2_same
-    if noise_fit == "moment":  # κ² = Σ e² / Σ σ̃², λ pseudo-replies of the mean σ̃² at κ = 1
+    if noise_fit in ("moment", "moment_pool"):  # κ² = Σ e² / Σ σ̃², λ pseudo-replies of the mean σ̃² at κ = 1
         se, ss = state.sum_e2_same, state.sum_s2_same
         pool_n, pool_e, pool_s = pool(n_same), pool(se), pool(ss)
         pool_mean = pool_s / pool_n.clamp_min(1.0)
         k2_pool = torch.where(pool_s > 0, (pool_e + lam * pool_mean) / (pool_s + lam * pool_mean),
                               torch.ones_like(pool_s))
         pair_mean = torch.where(n_same > 0, ss / n_same.clamp_min(1.0), pool_mean)
+        if noise_fit == "moment_pool":  # the pair's pseudo-replies at the observer's mean σ̃², not the pair's own:
+            pair_mean = pool_mean  # one reply of tiny σ̃ no longer sets κ²_ij = its z̃² (docs/belief_outliers.md)
         kappa2 = torch.where(ss + pair_mean > 0, (se + lam * k2_pool * pair_mean) / (ss + lam * pair_mean), k2_pool)
     else:
         pool_n, pool_z2 = pool(n_same), pool(z2)

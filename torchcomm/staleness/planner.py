@@ -105,7 +105,8 @@ class CalibratedPlanner(CommPolicy):
         noise_fit: ``"mean"`` (default): ``κ² = mean z̃²`` over the unchanged replies (the
             Gaussian MLE of a scale; one reply with a tiny ``σ̃`` can make it explode);
             ``"moment"``: ``κ² = Σ e² / Σ σ̃²`` over them (the moment estimator: ``κ σ̃`` has the
-            replies' mean square whatever the spread of ``σ̃``), pooled and shrunk alike;
+            replies' mean square whatever the spread of ``σ̃``), pooled and shrunk alike (``"moment_pool"``: the
+            pair's pseudo-replies at the pool's mean ``σ̃²``, :func:`~torchcomm.staleness.learn.estimates`);
             ``"drift"``: ``κ = 1`` and an additive drift ``d²_ij τ_eff`` in every node, fitted from
             the unchanged replies' residual ``d² = Σ max(e² − σ̃², 0) / Σ τ`` (what moves a copy
             whose candidates did not change beyond the modelled noise, e.g. the teammate's replies
@@ -216,8 +217,8 @@ class CalibratedPlanner(CommPolicy):
         self.prior_ctx = None if prior_ctx is None else tuple(prior_ctx)
         self.change, self.fit_noise, self.use_prior = bool(change), bool(fit_noise), bool(prior)
         self.bins = check_int("bins", bins, minimum=1)
-        if noise_fit not in ("mean", "moment", "drift"):
-            raise ValueError(f"noise_fit: expected 'mean', 'moment' or 'drift', got {noise_fit!r}")
+        if noise_fit not in ("mean", "moment", "moment_pool", "drift"):
+            raise ValueError(f"noise_fit: expected 'mean', 'moment', 'moment_pool' or 'drift', got {noise_fit!r}")
         if not (isinstance(forget, (int, float)) and 0 < forget <= 1):
             raise ValueError(f"forget: expected a number in (0, 1], got {forget!r}")
         self.noise_fit, self.forget, self.prior_scale = noise_fit, float(forget), bool(prior_scale)
