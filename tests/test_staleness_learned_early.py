@@ -10,7 +10,7 @@ import torch
 from torchcomm.decmcts import TrialCoverage
 from torchcomm.staleness import CalibratedPlanner
 from torchcomm.staleness.plans import (PlanPrior, bernoulli_prior_m2, direct_path_moments, learned_cover_rates,
-                                       moment_prior_m2, plan_prior_m2)
+                                       moment_prior_m2, plan_prior_m2, scaled_cover_rates)
 from torchcomm.staleness.prior import pair_disk_values
 from torchcomm.staleness.variants import CALIBRATED_VARIANTS
 
@@ -154,3 +154,85 @@ def test_bad_input():
         learned_cover_rates(p, heard, ratio, 2, prior_weight=1.0)
     with pytest.raises(ValueError, match="prior_mean"):
         learned_cover_rates(p, heard, ratio, 2, prior_mean=mu[..., :2], prior_weight=1.0)
+
+
+def _loop_scaled(p, heard, ratio, mu, B):
+    """Per observer: rho(b) = sum of heard copies / sum of the direct paths' mean over the same (j, d)."""
+    E, R, _, D = p.shape
+    out = torch.zeros(E, R, R, D, dtype=torch.float64)
+    for e in range(E):
+        for i in range(R):
+            s, m = [0.0] * B, [0.0] * B
+            for j in range(R):
+                for d in range(D):
+                    r = float(ratio[e, j, d])
+                    if j != i and r <= 1 and bool(heard[e, i, j]):
+                        b = min(int(r * B), B - 1)
+                        s[b] += float(p[e, i, j, d])
+                        m[b] += float(mu[e, j, d])
+            tot = sum(s) / sum(m) if sum(m) > 0 else 0.0
+            rho = [s[b] / m[b] if m[b] > 0 else tot for b in range(B)]
+            for l in range(R):
+                for d in range(D):
+                    r = float(ratio[e, l, d])
+                    out[e, i, l, d] = min(1.0, float(mu[e, l, d]) * rho[min(int(r * B), B - 1)]) if r <= 1 else 0.0
+    return out
+
+
+@pytest.mark.parametrize("E", [1, 3])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_scaled_rates_match_per_observer_loop(E, dtype):
+    R, D, B = 4, 9, 4
+    p, heard, ratio, mu = _data(E, R, D, dtype, seed=17 + E)
+    mu = mu + 0.05  # > 0 wherever reachable, as the direct paths' mean
+    pi, fitted = scaled_cover_rates(p, heard, ratio, B, mu)
+    ref = _loop_scaled(p.double(), heard, ratio, mu, B)
+    assert torch.allclose(pi, ref, rtol=1e-12, atol=1e-15)
+    assert torch.equal(fitted, learned_cover_rates(p, heard, ratio, B)[1])
+    assert float(pi.max()) == 1.0 or float(ref.max()) < 1.0  # the clip is exercised or not needed
+    # without clipping, the model's sum over the heard (j, d) of a bin is the heard copies' sum (ratio estimator)
+    big = _data(E, R, D, torch.float64, seed=40 + E)
+    p2, mu2 = big[0] * 0.05, big[3] + 0.05
+    pi2, f2 = scaled_cover_rates(p2, big[1], big[2], B, mu2)
+    assert float(pi2.max()) < 1.0
+    inside = big[2] <= 1
+    b = (big[2].clamp(0, 1) * B).floor().long().clamp_max(B - 1)
+    for e in range(E):
+        for i in range(R):
+            use = [(j, d) for j in range(R) for d in range(D) if j != i and bool(big[1][e, i, j]) and bool(inside[e, j, d])]
+            for bb in range(B):
+                ids = [(j, d) for j, d in use if int(b[e, j, d]) == bb]
+                if ids:
+                    got = sum(float(pi2[e, i, j, d]) for j, d in ids)
+                    want = sum(float(p2[e, i, j, d]) for j, d in ids)
+                    assert got == pytest.approx(want, rel=1e-10)
+
+
+def test_plan_prior_m2_scaled_shape():
+    E, R, K, D, V = 2, 3, 2, 5, 9
+    g = torch.Generator().manual_seed(23)
+    succ = torch.randint(-1, V, (V, 3), generator=g)
+    length = torch.rand(V, 3, generator=g, dtype=torch.float64) + 0.5
+    vc = torch.rand(V, D, generator=g) < 0.4
+    roots = torch.randint(0, V, (E, R), generator=g)
+    budget = torch.full((E, R), 2.5, dtype=torch.float64)
+    pp = direct_path_moments(succ, length, vc, roots, budget, bins=3)._replace(shape="scaled")
+    views = torch.rand(E, R, R, K, generator=g, dtype=torch.float64) + 0.1
+    views = views / views.sum(-1, keepdim=True)
+    cover = torch.rand(E, R, R, K, D, generator=g) < 0.4
+    obj = TrialCoverage(torch.rand(E, D, generator=g, dtype=torch.float64) + 0.1)
+    heard = torch.zeros(E, R, R, dtype=torch.bool)
+    heard[0, 0, 1] = heard[1, 2, 0] = True
+    kind = "current_or_reach"
+    _, p = pair_disk_values(views, cover, obj.weights)
+    got = plan_prior_m2(pp, views, cover, obj.weights, heard, kind=kind)
+    pi = _loop_scaled(p, heard, pp.ratio.expand(E, -1, -1), pp.mean.expand(E, -1, -1), 3)
+    fitted = (heard & ~torch.eye(R, dtype=torch.bool)).any(-1)
+    ref = torch.where(fitted.unsqueeze(-1), bernoulli_prior_m2(views, cover, obj.weights, pi, kind=kind),
+                      moment_prior_m2(views, cover, obj.weights, pp.mean, pp.cov, pp.second, kind=kind))
+    assert torch.allclose(got, ref, rtol=1e-12, atol=0)
+    assert not torch.allclose(got, plan_prior_m2(pp._replace(shape="pooled"), views, cover, obj.weights, heard, kind=kind))
+    with pytest.raises(ValueError, match="shape"):
+        plan_prior_m2(pp._replace(shape="nope"), views, cover, obj.weights, heard, kind=kind)
+    with pytest.raises(ValueError, match="mean"):
+        scaled_cover_rates(p, heard, pp.ratio, 3, pp.mean[..., :2])

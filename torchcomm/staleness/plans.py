@@ -45,7 +45,7 @@ from torchcomm._checks import check_int
 from torchcomm.staleness.prior import PRIOR_KINDS, pair_disk_values, reachable_prior_m2, shortest_paths
 
 __all__ = ["COVER_BINS", "PlanPrior", "direct_path_covers", "direct_path_moments", "disk_reach_ratio", "moment_prior_m2",
-           "bernoulli_prior_m2", "learned_cover_rates", "plan_prior_m2"]
+           "bernoulli_prior_m2", "learned_cover_rates", "scaled_cover_rates", "plan_prior_m2"]
 
 #: the learned cover model's bins of the reach ratio ``r`` in ``[0, 1]`` (deciles of the budget; fixed before any run)
 COVER_BINS = 10
@@ -62,7 +62,10 @@ class PlanPrior(NamedTuple):
     (:func:`~torchcomm.staleness.prior.reachable_prior_m2`) the learned model falls back to instead of the
     moments (an observer that has heard nobody decides exactly as with those plans); ``prior_weight``: the
     learned rates as a posterior mean with the direct paths' rates (``mean``) as the prior mean and this many
-    plans' worth of pseudo-observations (:func:`learned_cover_rates`; ``0``: the plain mean, as before).
+    plans' worth of pseudo-observations (:func:`learned_cover_rates`; ``0``: the plain mean, as before);
+    ``shape``: ``"pooled"`` (one rate per bin for every teammate, :func:`learned_cover_rates`) or ``"scaled"``
+    (each teammate's direct-path cover probabilities rescaled per bin to the heard plans' size,
+    :func:`scaled_cover_rates`; ``prior_weight`` unused).
     """
 
     mean: Tensor
@@ -72,6 +75,7 @@ class PlanPrior(NamedTuple):
     bins: int = 0
     fallback: Tensor | None = None
     prior_weight: float = 0.0
+    shape: str = "pooled"
 
 
 def direct_path_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor,
@@ -295,6 +299,50 @@ def learned_cover_rates(p: Tensor, heard: Tensor, ratio: Tensor, bins: int, *, p
     return pi * inside.unsqueeze(1), fitted
 
 
+def scaled_cover_rates(p: Tensor, heard: Tensor, ratio: Tensor, bins: int, mean: Tensor) -> tuple[Tensor, Tensor]:
+    """``(pi [E, R, R, D], fitted [E, R])``: the direct paths' cover probabilities of every teammate rescaled,
+    per bin, to the size of the plans observer ``i`` has heard (``docs/belief_learned_early.md`` §4).
+
+    ``ρ_i(b) = S_ib / M_ib`` with ``S_ib`` the sum of ``i``'s heard copies ``p[e, i, j, d]`` (``j ≠ i`` heard,
+    ``b(r_jd) = b``, ``r_jd <= 1``) and ``M_ib`` the sum of the direct paths' ``mean[e, j, d]`` over the same
+    ``(j, d)`` — the ratio estimator of "real cover / direct-path cover" in bin ``b`` (a bin without data: the
+    ratio over all of ``i``'s data). ``pi[e, i, l, d] = min(1, mean[e, l, d] ρ_i(b(r_ld)))`` for ``r_ld <= 1``,
+    else 0: the teammate's own geometry (which disks lie on the way to many targets) with the learned plan
+    size. ``fitted`` as :func:`learned_cover_rates`.
+
+    Args:
+        p: ``[E, R(i), R(j), D]``; heard: bool ``[E, R, R]``; ratio: ``[E or 1, R, D]``; bins: ``B >= 1``.
+        mean: ``[E or 1, R, D]`` the direct paths' mean cover (``> 0`` wherever ``ratio <= 1``).
+
+    Example:
+        >>> p = torch.tensor([[[[0.0, 0.0], [0.6, 0.2]], [[0.0, 0.0], [0.0, 0.0]]]])  # i=0 heard j=1
+        >>> heard = torch.tensor([[[False, True], [False, False]]])
+        >>> ratio = torch.full((1, 2, 2), 0.2); mu = torch.tensor([[[0.1, 0.1], [0.3, 0.1]]])
+        >>> [round(x, 6) for x in scaled_cover_rates(p, heard, ratio, 1, mu)[0][0, 0, 1].tolist()]  # ρ = 0.8 / 0.4
+        [0.6, 0.2]
+    """
+    check_int("bins", bins, minimum=1)
+    E, R = p.shape[:2]
+    if mean.dim() != 3 or mean.shape[1:] != p.shape[2:]:
+        raise ValueError(f"mean: expected shape [E or 1, {p.shape[2]}, {p.shape[3]}], got {tuple(mean.shape)}")
+    dt = torch.float64
+    ratio = ratio.to(dt).expand(E, *ratio.shape[1:])
+    mu = mean.to(dt).expand(E, *mean.shape[1:])
+    inside = ratio <= 1
+    b = (ratio.clamp(0, 1) * bins).floor().long().clamp_max(bins - 1)
+    off = ~torch.eye(R, dtype=torch.bool, device=p.device)
+    w = ((heard & off).unsqueeze(-1) & inside.unsqueeze(1)).to(dt)  # [E, R(i), R(j), D]
+    onehot = torch.nn.functional.one_hot(b, bins).to(dt) * inside.unsqueeze(-1)  # [E, R(j), D, B]
+    s = torch.einsum("eijd,ejdb->eib", w * p.to(dt), onehot)
+    m = torch.einsum("eijd,ejdb->eib", w * mu.unsqueeze(1), onehot)
+    n = torch.einsum("eijd,ejdb->eib", w, onehot)
+    fitted = n.sum(-1) > 0
+    tiny = torch.finfo(dt).tiny
+    rho = torch.where(m > 0, s / m.clamp_min(tiny), s.sum(-1, keepdim=True) / m.sum(-1, keepdim=True).clamp_min(tiny))
+    rl = torch.gather(rho.unsqueeze(2).expand(E, R, R, bins), -1, b.unsqueeze(1).expand(E, R, R, -1))  # [E, R, R(l), D]
+    return (mu.unsqueeze(1) * rl).clamp_max(1) * inside.unsqueeze(1), fitted
+
+
 def plan_prior_m2(prior: PlanPrior, views: Tensor, cover: Tensor, weights: Tensor, heard: Tensor | None = None, *,
                   kind: str = "current") -> Tensor:
     """``[E, R, R]`` float64: the never-heard prior of every pair under ``prior`` (module docstring).
@@ -312,8 +360,13 @@ def plan_prior_m2(prior: PlanPrior, views: Tensor, cover: Tensor, weights: Tenso
     if prior.bins == 0 or heard is None:
         return m2
     a, p = pair_disk_values(views.double(), cover, weights.double())
-    pi, fitted = learned_cover_rates(p, heard, prior.ratio, prior.bins, prior_mean=prior.mean,
-                                     prior_weight=prior.prior_weight)
+    if prior.shape == "scaled":
+        pi, fitted = scaled_cover_rates(p, heard, prior.ratio, prior.bins, prior.mean)
+    elif prior.shape == "pooled":
+        pi, fitted = learned_cover_rates(p, heard, prior.ratio, prior.bins, prior_mean=prior.mean,
+                                         prior_weight=prior.prior_weight)
+    else:
+        raise ValueError(f"prior.shape: expected 'pooled' or 'scaled', got {prior.shape!r}")
     if not bool(fitted.any()):
         return m2
     learned = bernoulli_prior_m2(views, cover, weights, pi, kind=kind)
