@@ -5,7 +5,8 @@ References: ``curve(prior_level=...)`` against a per-observer plain loop (the ov
 per-bin shrinkage, cummax and the pair factors); without ``prior_level`` the loop with ``p̄ = 0`` (the
 default, unchanged); on an empty curve (no reply measured yet) the staleness term ``s_ij g_i(τ)`` is
 exactly the prior ``c_i σ⁰²_ij`` with the option and exactly 0 without it (the gap the option closes);
-the planner passes ``c_i σ⁰²`` and refuses the option where it is not defined.
+the planner passes ``c_i σ⁰²`` and refuses the option where it is not defined. ``noise_fit="moment_pool"``
+(the moment fit's pair pseudo-replies at the observer's pooled mean ``σ̃²``) against a loop, and its bound.
 """
 
 from __future__ import annotations
