@@ -164,6 +164,13 @@ CALIBRATED_VARIANTS = {
                                                              prior_kind="current_or_reach", unheard_model="stale",
                                                              prior_plans="learned", prior_fit="first",
                                                              curve_prior="prior"),
+    # the other fix of the empty curve: the first replies feed the curve at their true staleness (helper-34's
+    # prior_fit="first_curve") with the learned prior; added after the curveprior evaluation; calibration seeds only
+    # (z_std 0.58, planned − planned −1.59 ± 0.41 at 400: not evaluated, docs/belief_outliers.md §5.1)
+    "calibrated_budget_stale_first_learned_firstcurve": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                             forget=0.95, budget_share=0.2,
+                                                             prior_kind="current_or_reach", unheard_model="stale",
+                                                             prior_plans="learned", prior_fit="first_curve"),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
