@@ -42,7 +42,7 @@ PRIOR_KINDS = ("reach", "current", "current_or_reach")
 #: (:func:`target_path_covers`) or best solo plans under random views (:func:`solo_plan_covers`); §13 (the
 #: moments of :mod:`torchcomm.staleness.plans`): every direct path enumerated, or the learned cover model (falling
 #: back to every direct path, or with ``"learned_paths"`` to the sampled ``"paths"``)
-PRIOR_PLANS = ("walks", "paths", "solo", "all_paths", "learned", "learned_paths")
+PRIOR_PLANS = ("walks", "paths", "solo", "all_paths", "learned", "learned_paths", "learned_prior", "learned_scaled")
 
 
 def walk_covers(succ: Tensor, edge_len: Tensor, vertex_cover: Tensor, roots: Tensor, budget: Tensor, *,

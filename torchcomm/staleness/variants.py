@@ -171,6 +171,18 @@ CALIBRATED_VARIANTS = {
                                                              forget=0.95, budget_share=0.2,
                                                              prior_kind="current_or_reach", unheard_model="stale",
                                                              prior_plans="learned", prior_fit="first_curve"),
+    # session 17, helper-37 (docs/belief_learned_early.md): calibrated_budget_stale_first_learned with the learned
+    # cover rates as a posterior around the direct paths' rates (one plan's weight; evaluated on seed 4000: no
+    # fix of the early deficit, −0.43 ± 0.21 at 400), and with each teammate's direct paths rescaled to the heard
+    # plans' size (calibration seeds only, never evaluated)
+    "calibrated_budget_stale_first_learned_prior1": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                         forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
+                                                         unheard_model="stale", prior_plans="learned_prior",
+                                                         prior_fit="first"),
+    "calibrated_budget_stale_first_learned_scaled": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                         forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
+                                                         unheard_model="stale", prior_plans="learned_scaled",
+                                                         prior_fit="first"),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)

@@ -58,12 +58,18 @@ def prior_walks(cfg: InfoGatheringConfig, batch: "TrialBatch", plans: str = "wal
     draws), or (``plans="paths"``) direct paths to reachable targets drawn with that generator, or
     (``plans="solo"``) best solo plans under random views (beam width 32); ``"all_paths"`` / ``"learned"`` /
     ``"learned_paths"``: a :class:`~torchcomm.staleness.plans.PlanPrior` (:func:`direct_path_prior`; the last
-    with the ``"paths"`` as its fallback)."""
+    with the ``"paths"`` as its fallback); ``"learned_prior"`` / ``"learned_scaled"``: the learned model with its
+    rates as a posterior around the direct paths' (one plan's weight), or rescaled per teammate
+    (docs/belief_learned_early.md)."""
     g = batch.graph
     if plans in ("all_paths", "learned"):  # §13: every direct path's moments (and the learned cover model)
         return direct_path_prior(batch, bins=COVER_BINS if plans == "learned" else 0)
     if plans == "learned_paths":  # §13: the learned cover model, before any reply the sampled direct paths
         return direct_path_prior(batch, bins=COVER_BINS)._replace(fallback=prior_walks(cfg, batch, "paths"))
+    if plans == "learned_prior":  # docs/belief_learned_early.md: the learned rates as a posterior, one plan at the direct paths
+        return direct_path_prior(batch, bins=COVER_BINS)._replace(prior_weight=1.0)
+    if plans == "learned_scaled":  # docs/belief_learned_early.md §4: each teammate's direct paths rescaled to the heard plans' size
+        return direct_path_prior(batch, bins=COVER_BINS)._replace(shape="scaled")
     gen = torch.Generator(device=batch.weights.device).manual_seed(cfg.prior_seed())
     if plans == "paths":
         if batch.shared:
