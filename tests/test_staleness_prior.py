@@ -199,11 +199,14 @@ def test_planner_asks_overlapping_never_heard_first_and_never_the_isolated():
                                  if {"prior_kind", "unheard_model", "prior_fit"} & set(kw) and "unheard_sigma" not in kw])
 def test_new_rows_without_walks_are_the_calibrated_budget_row(row):
     """The chain game passes no plans and has no never-heard teammate: every new row then decides and
-    learns exactly as calibrated_budget over a few steps of a chain team."""
+    learns exactly as calibrated_budget over a few steps of a chain team (with the row's noise fit, the
+    one option of these rows that acts on heard pairs too)."""
     g = torch.Generator().manual_seed(2)
     views = torch.rand(2, 3, 3, 3, generator=g, dtype=torch.float64)
     views = views / views.sum(-1, keepdim=True)
-    a = CalibratedPlanner(Chain(3, 3), 2, float("inf"), 4, **CALIBRATED_VARIANTS["calibrated_budget"])
+    ref = dict(CALIBRATED_VARIANTS["calibrated_budget"], **{k: v for k, v in CALIBRATED_VARIANTS[row].items()
+                                                            if k == "noise_fit"})
+    a = CalibratedPlanner(Chain(3, 3), 2, float("inf"), 4, **ref)
     b = CalibratedPlanner(Chain(3, 3), 2, float("inf"), 4, **CALIBRATED_VARIANTS[row])
     sa, sb = a.init(views), b.init(views)
     for n in range(4):

@@ -171,6 +171,13 @@ CALIBRATED_VARIANTS = {
                                                              forget=0.95, budget_share=0.2,
                                                              prior_kind="current_or_reach", unheard_model="stale",
                                                              prior_plans="learned", prior_fit="first_curve"),
+    # session 17, helper-38 (docs/belief_outliers.md §4): the default with the moment noise fit's pair
+    # pseudo-replies at the observer's pooled mean σ̃² (noise_fit="moment_pool"): one reply with σ̃ ~ 1e-9 no
+    # longer sets κ² ~ 1e13 (calibration seeds: largest σ 3.6e3 -> 0.84, decisions unchanged); not evaluated
+    "calibrated_budget_stale_first_learned_kpool": dict(staleness="curve", noise_fit="moment_pool", prior_scale=True,
+                                                        forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
+                                                        unheard_model="stale", prior_plans="learned",
+                                                        prior_fit="first"),
     # session 17, helper-37 (docs/belief_learned_early.md): calibrated_budget_stale_first_learned with the learned
     # cover rates as a posterior around the direct paths' rates (one plan's weight; evaluated on seed 4000: no
     # fix of the early deficit, −0.43 ± 0.21 at 400), and with each teammate's direct paths rescaled to the heard
