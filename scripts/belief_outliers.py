@@ -41,20 +41,9 @@ import horizon_diag  # noqa: E402
 import torchcomm.staleness.planner as _planner_mod  # noqa: E402
 
 
-class PartsRecorder:
-    """Pass-through wrapper of a budget :class:`~torchcomm.staleness.CalibratedPlanner` recording σ²'s parts."""
-
-    def __init__(self, policy):
-        self.policy = policy
-        self.rec: list[dict] = []
-
-    def __getattr__(self, k):
-        if k == "policy":
-            raise AttributeError(k)
-        return getattr(self.policy, k)
-
-    def init(self, views):
-        return self.policy.init(views)
+class PartsRecorder(horizon_diag.Recorder):
+    """Pass-through wrapper of a budget :class:`~torchcomm.staleness.CalibratedPlanner` recording σ²'s parts
+    (:class:`horizon_diag.Recorder`'s pass-through, with its own ``decide``)."""
 
     def decide(self, state, views, *ctx, betas=1.0, generator=None):
         p = self.policy
@@ -94,10 +83,6 @@ class PartsRecorder:
                      first=(m.mask & state.pending.unheard).clone())
         self.rec.append(r)
         return d
-
-    def observe(self, state, decision, delivered, views):
-        self.rec[-1]["delivered"] = delivered.clone()
-        return self.policy.observe(state, decision, delivered, views)
 
 
 def record(belief: str, seed: int, trials: int, out: Path) -> None:
