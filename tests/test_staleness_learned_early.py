@@ -109,9 +109,10 @@ def test_limits_of_the_weight():
         assert float(pi2[0, 0, 1, 0]) == pytest.approx(want, rel=1e-12)
 
 
-def test_plan_prior_m2_with_weight_is_the_bernoulli_model_of_the_posterior_rates():
+def _prior_case(seed):
+    """A random graph's direct-path moments (3 bins), views, covers and weights; two pairs heard."""
     E, R, K, D, V = 2, 3, 2, 5, 9
-    g = torch.Generator().manual_seed(21)
+    g = torch.Generator().manual_seed(seed)
     succ = torch.randint(-1, V, (V, 3), generator=g)
     length = torch.rand(V, 3, generator=g, dtype=torch.float64) + 0.5
     vc = torch.rand(V, D, generator=g) < 0.4
@@ -124,8 +125,13 @@ def test_plan_prior_m2_with_weight_is_the_bernoulli_model_of_the_posterior_rates
     obj = TrialCoverage(torch.rand(E, D, generator=g, dtype=torch.float64) + 0.1)
     heard = torch.zeros(E, R, R, dtype=torch.bool)
     heard[0, 0, 1] = heard[1, 2, 0] = True
-    kind = "current_or_reach"
     _, p = pair_disk_values(views, cover, obj.weights)
+    return (E, R, D), pp, views, cover, obj, heard, p
+
+
+def test_plan_prior_m2_with_weight_is_the_bernoulli_model_of_the_posterior_rates():
+    (E, R, D), pp, views, cover, obj, heard, p = _prior_case(21)
+    kind = "current_or_reach"
     base = plan_prior_m2(pp, views, cover, obj.weights, heard, kind=kind)
     assert torch.equal(base, plan_prior_m2(pp._replace(prior_weight=0.0), views, cover, obj.weights, heard, kind=kind))
     pw = pp._replace(prior_weight=1.0)
@@ -209,22 +215,9 @@ def test_scaled_rates_match_per_observer_loop(E, dtype):
 
 
 def test_plan_prior_m2_scaled_shape():
-    E, R, K, D, V = 2, 3, 2, 5, 9
-    g = torch.Generator().manual_seed(23)
-    succ = torch.randint(-1, V, (V, 3), generator=g)
-    length = torch.rand(V, 3, generator=g, dtype=torch.float64) + 0.5
-    vc = torch.rand(V, D, generator=g) < 0.4
-    roots = torch.randint(0, V, (E, R), generator=g)
-    budget = torch.full((E, R), 2.5, dtype=torch.float64)
-    pp = direct_path_moments(succ, length, vc, roots, budget, bins=3)._replace(shape="scaled")
-    views = torch.rand(E, R, R, K, generator=g, dtype=torch.float64) + 0.1
-    views = views / views.sum(-1, keepdim=True)
-    cover = torch.rand(E, R, R, K, D, generator=g) < 0.4
-    obj = TrialCoverage(torch.rand(E, D, generator=g, dtype=torch.float64) + 0.1)
-    heard = torch.zeros(E, R, R, dtype=torch.bool)
-    heard[0, 0, 1] = heard[1, 2, 0] = True
+    (E, R, D), pp, views, cover, obj, heard, p = _prior_case(23)
+    pp = pp._replace(shape="scaled")
     kind = "current_or_reach"
-    _, p = pair_disk_values(views, cover, obj.weights)
     got = plan_prior_m2(pp, views, cover, obj.weights, heard, kind=kind)
     pi = _loop_scaled(p, heard, pp.ratio.expand(E, -1, -1), pp.mean.expand(E, -1, -1), 3)
     fitted = (heard & ~torch.eye(R, dtype=torch.bool)).any(-1)
