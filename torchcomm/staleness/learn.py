@@ -32,7 +32,7 @@ from torchcomm.staleness.measure import Measured, update_stats
 from torchcomm.staleness.prior import walk_covers
 
 __all__ = ["substituted_local", "change_probability", "hazard_grid", "hazard_mle", "random_walk_cover", "pool",
-           "estimates", "curve",
+           "estimates", "curve", "first_level",
            "drift", "prior_factor", "prior_m2", "LEARNED", "LEARNED_OPTIONAL", "CURVE_FITS", "PRIOR_FITS",
            "check_learning", "decay", "learn"]
 
@@ -259,6 +259,27 @@ def curve(state, prior_m2: Tensor | None = None, *, shrink: float, curve_fit: st
     denom = (n_b * g).sum(-1) + lam * M
     s = torch.where(denom > 0, (e_b.sum(-1) + lam * M * s0) / denom.clamp_min(torch.finfo(g.dtype).tiny), s0)
     return g, s
+
+
+def first_level(state, *, shrink: float) -> Tensor:
+    """``[E, R, R]`` float64: the level the observer's own first replies showed, shrunk towards 0 with ``λ``
+    (the same for every ``j``; :func:`curve`'s ``prior_level`` under the planner's ``curve_prior="first"``).
+
+    ``f_i = Σ_{j≠i} e²_first,ij / (Σ_{j≠i} n_first,ij + λ)``: the mean squared move of the first replies of
+    never-heard teammates that observer ``i`` has measured (``sum_e2_prior`` / ``n_prior`` under
+    ``prior_fit="first"``), with ``λ`` pseudo-replies at 0 — the form of the curve's own overall ratio
+    ``ḡ = Σ E / (Σ n + λ)``, fed by the only replies ``i`` has before its first later one. Before any first
+    reply it is 0 (today's curve); it is learned from the replies, with no constant of its own
+    (docs/belief_justheard.md).
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> z = torch.zeros(1, 2, 2, dtype=torch.float64)
+        >>> st = SimpleNamespace(sum_e2_prior=z + torch.tensor([[0.0, 3.0], [0.0, 0.0]]), n_prior=z + torch.tensor([[0.0, 1.0], [0.0, 0.0]]))
+        >>> first_level(st, shrink=2.0)[0].tolist()   # observer 0: 3 / (1 + 2); observer 1: nothing heard
+        [[1.0, 1.0], [0.0, 0.0]]
+    """
+    return pool(state.sum_e2_prior.double()) / (pool(state.n_prior.double()) + shrink)
 
 
 def drift(state, *, shrink: float, noise_fit: str, fit_noise: bool) -> Tensor:

@@ -182,7 +182,8 @@ class CalibratedPlanner(CommPolicy):
         curve_fit: ``"pooled"`` (default) or ``"pair"``: the curve ``g_i(τ)`` as the ratio estimator of
             ``e² = s_ij g_i(τ)`` (each reply weighted by its pair factor; :func:`~torchcomm.staleness.learn.curve`).
         curve_prior: ``"zero"`` (default) or ``"prior"`` (pooled curve, with a prior): the curve's ``λ`` pseudo-replies
-            at the never-heard prior ``c_i σ⁰²`` instead of 0 (``learn.curve``'s ``prior_level``, docs/belief_outliers.md).
+            at the never-heard prior ``c_i σ⁰²`` instead of 0 (``learn.curve``'s ``prior_level``, docs/belief_outliers.md);
+            ``"first"`` (with ``prior_fit="first"``): at the observer's first replies' level ``learn.first_level``.
         unheard_model: the "no reply since the start" node of a never-heard pair: ``"prior"``
             (default) its prior ``c_i m⁰²`` alone; ``"stale"``: the copy is the teammate's start plan,
             which every observer knew exactly at iteration 0, so it is a copy of staleness
@@ -275,8 +276,10 @@ class CalibratedPlanner(CommPolicy):
             raise ValueError(f"prior_plans: expected one of {PRIOR_PLANS}, got {prior_plans!r}")
         self.prior_plans = prior_plans
         self.prior_fit, self.curve_fit = _learn_mod.check_learning(prior_fit, curve_fit)
-        if curve_prior not in ("zero", "prior") or (curve_prior == "prior" and curve_fit != "pooled"):
-            raise ValueError(f"curve_prior: expected 'zero', or 'prior' with curve_fit='pooled', got {curve_prior!r}")
+        if curve_prior not in ("zero", "prior", "first") or (curve_prior != "zero" and curve_fit != "pooled") \
+                or (curve_prior == "first" and prior_fit != "first"):
+            raise ValueError(f"curve_prior: expected 'zero', or 'prior' / 'first' with curve_fit='pooled' ('first' with "
+                             f"prior_fit='first'), got {curve_prior!r} (curve_fit={curve_fit!r}, prior_fit={prior_fit!r})")
         self.curve_prior = curve_prior
 
     def __repr__(self) -> str:
@@ -348,6 +351,9 @@ class CalibratedPlanner(CommPolicy):
         (:func:`~torchcomm.staleness.learn.curve`)."""
         if self.curve_prior == "prior" and prior_m2 is not None:  # the curve's target: the prior c_i σ⁰² (§ outliers)
             level = prior_m2 * self.prior_factor(state) if self.prior_scale else prior_m2
+            return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit, prior_level=level)
+        if self.curve_prior == "first":  # the target: the observer's first replies' level (docs/belief_justheard.md)
+            level = _learn_mod.first_level(state, shrink=self.shrink)
             return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit, prior_level=level)
         return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit)
 

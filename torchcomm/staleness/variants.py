@@ -190,6 +190,16 @@ CALIBRATED_VARIANTS = {
                                                          forget=0.95, budget_share=0.2, prior_kind="current_or_reach",
                                                          unheard_model="stale", prior_plans="learned_scaled",
                                                          prior_fit="first"),
+    # session 17, helper-39 (docs/belief_justheard.md): calibrated_budget_stale_first_learned with the staleness
+    # curve's λ pseudo-replies at the level the observer's own first replies showed, shrunk towards 0 with λ
+    # (curve_prior="first", learn.first_level): a just-heard copy's staleness term is no longer exactly 0 once
+    # the observer has measured a first reply. Calibration seeds: z_std 0.74, planned − planned −1.26 ± 0.72 at
+    # 400, like curveprior: the first replies' level is at the prior's (median S/P 1.24), not below it
+    "calibrated_budget_stale_first_learned_curvefirst": dict(staleness="curve", noise_fit="moment", prior_scale=True,
+                                                             forget=0.95, budget_share=0.2,
+                                                             prior_kind="current_or_reach", unheard_model="stale",
+                                                             prior_plans="learned", prior_fit="first",
+                                                             curve_prior="first"),
 }
 #: The names of :data:`CALIBRATED_VARIANTS`.
 CALIBRATED_BELIEFS = tuple(CALIBRATED_VARIANTS)
