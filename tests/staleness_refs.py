@@ -1,6 +1,6 @@
 """References shared by the staleness tests (not a test module): a plain Dijkstra over a
-successor graph, the tiny two-chain world of the never-heard prior, and a planner state with
-random learned counts and sums."""
+successor graph, the tiny two-chain world of the never-heard prior, a planner state with
+random learned counts and sums, and the staleness curve of one observer, one float at a time."""
 
 from __future__ import annotations
 
@@ -85,3 +85,40 @@ def random_learned_state(pol, views, seed: int, *, unheard=(), n_prior_low: int 
     if sum_s_bin is not None:
         st = st._replace(sum_s_bin=r(E, R, R, B, scale=3.0) if sum_s_bin else None)
     return st
+
+
+def curve_loop(st, prior, e: int, i: int, *, bins: int, lam: float, pbar: float = 0.0, pair: bool = False):
+    """Observer ``i``'s staleness curve and pair factors in trial ``e``, one float at a time.
+
+    The overall level ``(Σ_jb E_ijb + λ pbar) / (Σ_jb n_ijb + λ)``, each bin shrunk to it with ``λ``
+    pseudo-replies, the running maximum over the bins; the pair factors
+    ``s_ij = (Σ_b E_ijb + λ M s⁰_ij) / (Σ_b n_ijb g_b + λ M)`` (``M`` the curve's mean, ``s⁰`` the prior's
+    share of the observer's mean). ``n`` counts the replies per bin (the pooled curve) or, with ``pair``,
+    sums their pair factors (``sum_s_bin``: the within-pair curve).
+
+    Returns:
+        ``(curve: list of B floats, s: list of R floats)``.
+    """
+    R = st.sum_e2_bin.shape[1]
+    o = [j for j in range(R) if j != i]
+    PE = [sum(float(st.sum_e2_bin[e, i, j, b]) for j in o) for b in range(bins)]
+    if pair:
+        PN = [sum(float(st.sum_s_bin[e, i, j, b]) for j in o) for b in range(bins)]
+    else:
+        PN = [sum(float(st.hist_changed[e, i, j, b] + st.hist_same[e, i, j, b]) for j in o) for b in range(bins)]
+    overall = (sum(PE) + lam * pbar) / (sum(PN) + lam)
+    curve, run = [], 0.0
+    for b in range(bins):
+        run = max(run, (PE[b] + lam * overall) / (PN[b] + lam))
+        curve.append(run)
+    M = sum(curve) / bins
+    pm = [float(prior[e, i, j]) for j in range(R)]
+    mean = sum(pm[j] for j in o) / len(o)
+    s = []
+    for j in range(R):
+        s0 = pm[j] / mean if mean > 0 else 0.0
+        n_b = [float(st.hist_changed[e, i, j, b] + st.hist_same[e, i, j, b]) for b in range(bins)]
+        den = sum(n_b[b] * curve[b] for b in range(bins)) + lam * M
+        num = sum(float(st.sum_e2_bin[e, i, j, b]) for b in range(bins)) + lam * M * s0
+        s.append(num / den if den > 0 else s0)
+    return curve, s

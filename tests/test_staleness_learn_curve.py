@@ -19,7 +19,7 @@ from torchcomm.decmcts import TrialCoverage
 from torchcomm.staleness import CalibratedPlanner
 from torchcomm.staleness import learn as L
 from torchcomm.staleness.measure import Measured, Pending
-from staleness_refs import random_learned_state
+from staleness_refs import curve_loop, random_learned_state
 
 B, LAM = 4, 2.0
 
@@ -46,25 +46,7 @@ def _planner(weights, walks, **kw):
 
 def _curve_loop(st, prior, e, i, R):
     """The pair curve of observer ``i`` and its pair factors, one float at a time."""
-    o = [j for j in range(R) if j != i]
-    PE = [sum(float(st.sum_e2_bin[e, i, j, b]) for j in o) for b in range(B)]
-    PS = [sum(float(st.sum_s_bin[e, i, j, b]) for j in o) for b in range(B)]
-    overall = sum(PE) / (sum(PS) + LAM)
-    curve, run = [], 0.0
-    for b in range(B):
-        run = max(run, (PE[b] + LAM * overall) / (PS[b] + LAM))
-        curve.append(run)
-    M = sum(curve) / B
-    pm = [float(prior[e, i, j]) for j in range(R)]
-    mean = sum(pm[j] for j in o) / len(o)
-    s = []
-    for j in range(R):
-        s0 = pm[j] / mean if mean > 0 else 0.0
-        n_b = [float(st.hist_changed[e, i, j, b] + st.hist_same[e, i, j, b]) for b in range(B)]
-        den = sum(n_b[b] * curve[b] for b in range(B)) + LAM * M
-        num = sum(float(st.sum_e2_bin[e, i, j, b]) for b in range(B)) + LAM * M * s0
-        s.append(num / den if den > 0 else s0)
-    return curve, s
+    return curve_loop(st, prior, e, i, bins=B, lam=LAM, pair=True)
 
 
 @pytest.mark.parametrize("E", [1, 3])
