@@ -122,3 +122,25 @@ def curve_loop(st, prior, e: int, i: int, *, bins: int, lam: float, pbar: float 
         num = sum(float(st.sum_e2_bin[e, i, j, b]) for b in range(bins)) + lam * M * s0
         s.append(num / den if den > 0 else s0)
     return curve, s
+
+
+def views_walks_weights(E: int, R: int = 3, K: int = 2, D: int = 5, W: int = 3, seed: int = 0):
+    """Random normalised views ``[E, R, R, K]``, walk covers bool ``[E, R, W, D]`` and disk weights ``[E, D]``."""
+    g = torch.Generator().manual_seed(seed)
+    views = torch.rand(E, R, R, K, generator=g, dtype=torch.float64) + 0.1
+    views = views / views.sum(-1, keepdim=True)
+    walks = torch.rand(E, R, W, D, generator=g) < 0.4
+    weights = torch.rand(E, D, generator=g, dtype=torch.float64) + 0.05
+    return views, walks, weights
+
+
+def first_fit_planner(weights, walks, *, bins: int, lam: float, **kw):
+    """A budget-free :class:`~torchcomm.staleness.CalibratedPlanner` on coverage with the pooled staleness curve,
+    the stale never-heard model, the "reach" prior over ``walks`` and (by default) the moment noise fit and the
+    first-reply prior fit; ``kw`` adds or overrides keywords."""
+    from torchcomm.decmcts import TrialCoverage
+    from torchcomm.staleness import CalibratedPlanner
+
+    kw = {"noise_fit": "moment", "prior_fit": "first", **kw}
+    return CalibratedPlanner(TrialCoverage(weights), 2, 1e-3, 4, prior_walks=walks, staleness="curve",
+                             prior_scale=True, bins=bins, shrink=lam, prior_kind="reach", unheard_model="stale", **kw)

@@ -14,28 +14,18 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchcomm.decmcts import TrialCoverage
-from torchcomm.staleness import CALIBRATED_VARIANTS, CalibratedPlanner
+from torchcomm.staleness import CALIBRATED_VARIANTS
 from torchcomm.staleness import learn as L
-from staleness_refs import curve_loop, random_learned_state
+from staleness_refs import curve_loop, first_fit_planner, random_learned_state, views_walks_weights
 
 B, LAM = 4, 2.0
 
 
 def _planner(weights, walks, **kw):
-    kw = {"noise_fit": "moment", **kw}
-    return CalibratedPlanner(TrialCoverage(weights), 2, 1e-3, 4, prior_walks=walks, staleness="curve",
-                             prior_scale=True, bins=B, shrink=LAM, prior_kind="reach",
-                             unheard_model="stale", prior_fit="first", **kw)
+    return first_fit_planner(weights, walks, bins=B, lam=LAM, **kw)
 
 
-def _case(E, R=3, K=2, D=5, W=3, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    views = torch.rand(E, R, R, K, generator=g, dtype=torch.float64) + 0.1
-    views = views / views.sum(-1, keepdim=True)
-    walks = torch.rand(E, R, W, D, generator=g) < 0.4
-    weights = torch.rand(E, D, generator=g, dtype=torch.float64) + 0.05
-    return views, walks, weights
+_case = views_walks_weights
 
 
 def _loop(st, prior, level, e, i, R):
