@@ -349,13 +349,12 @@ class CalibratedPlanner(CommPolicy):
     def curve(self, state: CalibratedState, prior_m2: Tensor | None = None) -> tuple:
         """``(g [E, R, R, B], s [E, R, R])``: the staleness curve and the pair factors
         (:func:`~torchcomm.staleness.learn.curve`)."""
-        if self.curve_prior == "prior" and prior_m2 is not None:  # the curve's target: the prior c_i σ⁰² (§ outliers)
+        level = None  # the curve's target: 0, the prior c_i σ⁰² (docs/belief_outliers.md) or the first replies' level
+        if self.curve_prior == "prior" and prior_m2 is not None:
             level = prior_m2 * self.prior_factor(state) if self.prior_scale else prior_m2
-            return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit, prior_level=level)
-        if self.curve_prior == "first":  # the target: the observer's first replies' level (docs/belief_justheard.md)
+        elif self.curve_prior == "first":  # docs/belief_justheard.md
             level = _learn_mod.first_level(state, shrink=self.shrink)
-            return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit, prior_level=level)
-        return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit)
+        return _learn_mod.curve(state, prior_m2, shrink=self.shrink, curve_fit=self.curve_fit, prior_level=level)
 
     def drift(self, state: CalibratedState) -> Tensor:
         """``[E, R, R]`` float64: the drift variance per step ``d²`` (:func:`~torchcomm.staleness.learn.drift`)."""
@@ -480,8 +479,6 @@ class CalibratedPlanner(CommPolicy):
         return _learn_mod.decay(st, self.forget)
 
     def _learn(self, st: CalibratedState, m: Measured) -> CalibratedState:
-        if (self.prior_fit, self.curve_fit) == ("changed", "pooled"):
-            return _learn_mod.learn(st, m, self.bins)
         return _learn_mod.learn(st, m, self.bins, prior_fit=self.prior_fit, curve_fit=self.curve_fit, shrink=self.shrink)
 
     def observe(self, state, decision, delivered, views):
